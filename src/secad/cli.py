@@ -1,0 +1,74 @@
+"""The single `secad` command. Each stage registers its own sub-commands.
+
+A stage module `secad.<stage>.commands` exposes ``register(subparsers)`` and may expose
+``register_bench(bench_subparsers)`` for `secad bench <name>`. Handlers import their heavy
+dependencies (torch, OpenCascade) lazily so that `secad --help` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Sequence
+
+from secad import __version__
+from secad.errors import SecadError
+
+STAGE_COMMAND_MODULES = (
+    "secad.data.commands",
+    "secad.train.commands",
+    "secad.cad.commands",
+    "secad.eval.commands",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="secad",
+        description="Reverse-engineer a mesh or voxel model into an editable sketch-extrude CAD model.",
+    )
+    parser.add_argument("--version", action="version", version=f"secad {__version__}")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    bench = subparsers.add_parser("bench", help="speed and quality benchmarks")
+    bench_subparsers = bench.add_subparsers(dest="bench_command", metavar="BENCHMARK")
+    bench.set_defaults(handler=lambda args: _missing_subcommand(bench))
+    for module_name in STAGE_COMMAND_MODULES:
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as error:
+            if error.name == module_name:  # the stage is not built yet
+                continue
+            raise
+        module.register(subparsers)
+        if hasattr(module, "register_bench"):
+            module.register_bench(bench_subparsers)
+    return parser
+
+
+def _missing_subcommand(parser: argparse.ArgumentParser) -> int:
+    parser.print_help(sys.stderr)
+    return 2
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+    handler = getattr(args, "handler", None)
+    if handler is None:
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return int(handler(args) or 0)
+    except SecadError as error:
+        print(f"secad: error: {error}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("secad: interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,1 @@
+"""Data stage: mesh input, normalization, voxels, occupancy and surface samples, HDF5 datasets."""

@@ -1,0 +1,102 @@
+"""Sub-commands of the data stage: `secad prepare` and `secad bench prepare`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+# The repository checkout sits beside the shared data folder (../shared from the repository root).
+DEFAULT_VAL_FOLDER = Path(__file__).resolve().parents[3].parent / "shared" / "data" / "f360" / "val"
+
+
+def _add_sampling_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--resolution", type=int, default=64, help="voxel grid size per axis (default 64)")
+    parser.add_argument("--points", type=int, default=16384, help="occupancy samples per shape (default 16384)")
+    parser.add_argument("--surface-points", type=int, default=8192,
+                        help="surface samples with normals per shape (default 8192)")
+    parser.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    parser.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "prepare",
+        help="turn meshes or STEP files into the HDF5 dataset the network trains on",
+        description="Normalize each shape, voxelize it conservatively and sample occupancy and surface "
+        "points into one HDF5 file. Shapes that fail are listed and the run goes on.",
+    )
+    parser.add_argument("inputs", nargs="+", metavar="INPUT",
+                        help="mesh files (OBJ, STL, PLY, OFF, GLB, GLTF, STEP) or folders of them")
+    parser.add_argument("-o", "--output", required=True, metavar="OUT.h5", help="the HDF5 file to write")
+    _add_sampling_options(parser)
+    parser.add_argument("--manifest", metavar="CSV", help="keep only the inputs this manifest lists for --split")
+    parser.add_argument("--split", default="train", help="manifest split to keep (default train)")
+    parser.add_argument("--resume", action="store_true", help="continue an interrupted run")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.set_defaults(handler=run_prepare)
+
+
+def register_bench(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("prepare", help="meshes per second of `secad prepare`")
+    parser.add_argument("inputs", nargs="*", metavar="INPUT",
+                        help="meshes or folders (default: the shared f360 val split)")
+    _add_sampling_options(parser)
+    parser.add_argument("--json", action="store_true", help="print the result as JSON")
+    parser.set_defaults(handler=run_bench_prepare)
+
+
+def _config(args: argparse.Namespace):  # noqa: ANN202
+    from secad.data.prepare import PrepareConfig
+
+    return PrepareConfig(resolution=args.resolution, points=args.points,
+                         surface_points=args.surface_points, seed=args.seed)
+
+
+def run_prepare(args: argparse.Namespace) -> int:
+    from secad.data.prepare import prepare_dataset
+
+    summary = prepare_dataset(
+        args.inputs, args.output, _config(args), workers=args.workers, resume=args.resume,
+        manifest=args.manifest, split=args.split if args.manifest else None,
+        progress=not args.no_progress,
+    )
+    resumed = f", {summary.skipped} from the interrupted run" if summary.skipped else ""
+    print(f"{summary.output}: {summary.done} shapes{resumed}, {len(summary.failed)} failed")
+    for name, reason in summary.failed:
+        print(f"  failed {name}: {reason}")
+    return 0
+
+
+def run_bench_prepare(args: argparse.Namespace) -> int:
+    from secad.data.prepare import prepare_dataset
+    from secad.errors import SecadError
+
+    inputs = args.inputs or [str(DEFAULT_VAL_FOLDER)]
+    if not args.inputs and not Path(inputs[0]).is_dir():
+        raise SecadError(f"{inputs[0]}: the shared val split is not there; name the meshes to time")
+    with tempfile.TemporaryDirectory() as folder:
+        start = time.perf_counter()
+        summary = prepare_dataset(inputs, Path(folder) / "bench.h5", _config(args),
+                                  workers=args.workers, progress=False)
+        seconds = time.perf_counter() - start
+    shapes = summary.done + len(summary.failed)
+    result = {
+        "shapes": shapes,
+        "failed": len(summary.failed),
+        "seconds": round(seconds, 2),
+        "meshes_per_second": round(shapes / seconds, 3),
+        "workers": args.workers,
+        "resolution": args.resolution,
+        "points": args.points,
+        "surface_points": args.surface_points,
+    }
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(f"prepare: {shapes} meshes in {seconds:.1f} s = {result['meshes_per_second']:.2f} meshes/s "
+              f"({args.workers} workers, {len(summary.failed)} failed)")
+    return 0

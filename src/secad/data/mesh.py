@@ -1,0 +1,143 @@
+"""Reading shapes from disk into a checked triangle mesh.
+
+Every failure names the file and the problem, so that a batch over thousands of real-world files can
+list what went wrong with each one and go on.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from secad.errors import InputError
+
+MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off", ".glb", ".gltf")
+STEP_SUFFIXES = (".step", ".stp")
+SUPPORTED_SUFFIXES = MESH_SUFFIXES + STEP_SUFFIXES
+
+# Relative to the largest extent: below these a mesh is flat or has no volume to reconstruct.
+_MIN_RELATIVE_EXTENT = 1e-6
+_MIN_RELATIVE_VOLUME = 1e-9
+
+
+def is_shape_file(path: Path) -> bool:
+    return path.is_file() and path.suffix.lower() in SUPPORTED_SUFFIXES
+
+
+def find_shape_files(inputs: list[str | os.PathLike[str]]) -> tuple[list[Path], list[tuple[Path, str]]]:
+    """Expand files and folders (searched recursively) into shape files, and the inputs that are not.
+
+    A named file is kept whatever its suffix, so that a wrong file gets a clear error from the reader
+    rather than being skipped in silence. Returns (files, problems) where each problem is a missing
+    path or a folder without any shape file, with the reason.
+    """
+    found: list[Path] = []
+    problems: list[tuple[Path, str]] = []
+    for item in inputs:
+        path = Path(item)
+        if path.is_dir():
+            inside = sorted(p for p in path.rglob("*") if is_shape_file(p))
+            if inside:
+                found.extend(inside)
+            else:
+                problems.append((path, f"folder holds no shape files ({', '.join(SUPPORTED_SUFFIXES)})"))
+        elif path.exists():
+            found.append(path)
+        else:
+            problems.append((path, "no such file or folder"))
+    return found, problems
+
+
+def _load_step(path: Path, tolerance: float) -> trimesh.Trimesh:
+    """Tessellate a STEP file through OpenCascade."""
+    from build123d import import_step
+
+    try:
+        shape = import_step(str(path))
+    except Exception as error:  # OCP raises a variety of types for unreadable files
+        raise InputError(path, f"not a readable STEP file ({error})") from error
+    bounding_box = shape.bounding_box()
+    extent = max(bounding_box.size.X, bounding_box.size.Y, bounding_box.size.Z)
+    if not extent > 0:
+        raise InputError(path, "STEP file holds no geometry")
+    vertices, triangles = shape.tessellate(tolerance * extent)
+    if not triangles:
+        raise InputError(path, "STEP file holds no faces to tessellate")
+    vertex_array = np.array([[v.X, v.Y, v.Z] for v in vertices], dtype=np.float64)
+    return trimesh.Trimesh(vertex_array, np.asarray(triangles, dtype=np.int64), process=True)
+
+
+def load_mesh(path: str | os.PathLike[str], step_tolerance: float = 1e-3) -> trimesh.Trimesh:
+    """Load a mesh (OBJ, STL, PLY, OFF, GLB/GLTF) or a STEP solid as one checked triangle mesh.
+
+    Raises `InputError` for a missing, empty, corrupt or degenerate input. `step_tolerance` is the
+    chordal deviation of STEP tessellation relative to the largest extent (the shared data uses 0.1 %).
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(path, "no such file")
+    if not path.is_file():
+        raise InputError(path, "not a file")
+    if path.stat().st_size == 0:
+        raise InputError(path, "file is empty")
+    suffix = path.suffix.lower()
+    if suffix == ".stl":
+        _check_binary_stl_length(path)
+    if suffix in STEP_SUFFIXES:
+        mesh = _load_step(path, step_tolerance)
+    elif suffix in MESH_SUFFIXES:
+        try:
+            # Unprocessed first: trimesh's clean-up would silently drop NaN vertices.
+            loaded = trimesh.load(path, force="mesh", process=False)
+        except Exception as error:  # trimesh raises many types for corrupt files
+            raise InputError(path, f"not a readable {suffix[1:].upper()} mesh ({error})") from error
+        if not isinstance(loaded, trimesh.Trimesh):
+            raise InputError(path, "holds no triangle mesh")
+        if len(loaded.vertices) and not np.isfinite(np.asarray(loaded.vertices)).all():
+            raise InputError(path, "mesh has NaN or infinite vertex coordinates")
+        mesh = loaded.process()
+    else:
+        raise InputError(path, f"unsupported file type '{suffix}' (use one of {', '.join(SUPPORTED_SUFFIXES)})")
+    check_mesh(mesh, path)
+    return mesh
+
+
+def _check_binary_stl_length(path: Path) -> None:
+    """A binary STL says how many triangles it holds; a shorter file was cut off in transfer."""
+    size = path.stat().st_size
+    with open(path, "rb") as handle:
+        header = handle.read(84)
+    if header[:5].lower() == b"solid" and b"facet" in path.read_bytes()[:4096].lower():
+        return  # ASCII STL
+    if len(header) < 84:
+        raise InputError(path, f"truncated STL ({size} bytes, shorter than a binary STL header)")
+    count = int.from_bytes(header[80:84], "little")
+    expected = 84 + 50 * count
+    if size < expected:
+        raise InputError(path, f"truncated binary STL (header says {count} triangles, "
+                               f"file holds {(size - 84) // 50})")
+
+
+def check_mesh(mesh: trimesh.Trimesh, path: str | os.PathLike[str]) -> None:
+    """Raise `InputError` unless the mesh has finite vertices, faces, extent and volume."""
+    vertices = np.asarray(mesh.vertices)
+    faces = np.asarray(mesh.faces)
+    if len(faces) == 0 or len(vertices) == 0:
+        raise InputError(path, "mesh has no faces")
+    if not np.isfinite(vertices).all():
+        raise InputError(path, "mesh has NaN or infinite vertex coordinates")
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise InputError(path, "mesh faces refer to vertices that do not exist")
+    extents = vertices.max(axis=0) - vertices.min(axis=0)
+    largest = float(extents.max())
+    if not largest > 0:
+        raise InputError(path, "mesh has zero extent (all vertices coincide)")
+    if float(extents.min()) <= _MIN_RELATIVE_EXTENT * largest:
+        raise InputError(path, "mesh is flat (zero extent along one axis), so it encloses no volume")
+    if float(mesh.area) <= 0:
+        raise InputError(path, "mesh has zero surface area (degenerate triangles only)")
+    if mesh.is_watertight and abs(float(mesh.volume)) <= _MIN_RELATIVE_VOLUME * largest**3:
+        raise InputError(path, "mesh encloses zero volume")
