@@ -96,9 +96,15 @@ def load_mesh(path: str | os.PathLike[str], step_tolerance: float = 1e-3) -> tri
             raise InputError(path, f"not a readable {suffix[1:].upper()} mesh ({error})") from error
         if not isinstance(loaded, trimesh.Trimesh):
             raise InputError(path, "holds no triangle mesh")
-        if len(loaded.vertices) and not np.isfinite(np.asarray(loaded.vertices)).all():
+        vertices, faces = np.asarray(loaded.vertices), np.asarray(loaded.faces)
+        if len(vertices) and not np.isfinite(vertices).all():
             raise InputError(path, "mesh has NaN or infinite vertex coordinates")
-        mesh = loaded.process()
+        if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
+            raise InputError(path, "mesh faces refer to vertices that do not exist")
+        try:
+            mesh = loaded.process()
+        except Exception as error:  # trimesh's clean-up can fail on broken connectivity
+            raise InputError(path, f"mesh cannot be cleaned up ({type(error).__name__}: {error})") from error
     else:
         raise InputError(path, f"unsupported file type '{suffix}' (use one of {', '.join(SUPPORTED_SUFFIXES)})")
     check_mesh(mesh, path)
