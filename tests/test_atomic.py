@@ -58,3 +58,18 @@ def test_atomic_torch_save_round_trip(tmp_path: Path) -> None:
     atomic_torch_save({"weight": torch.arange(3.0)}, path)
     loaded = torch.load(path, weights_only=True)
     assert torch.equal(loaded["weight"], torch.arange(3.0))
+
+
+def test_outputs_get_ordinary_permissions(tmp_path: Path) -> None:
+    import os
+
+    mask = os.umask(0o022)
+    try:
+        with atomic_open(tmp_path / "file.txt") as handle:
+            handle.write("x")
+        with atomic_directory(tmp_path / "folder"):
+            pass
+    finally:
+        os.umask(mask)
+    assert (tmp_path / "file.txt").stat().st_mode & 0o777 == 0o644
+    assert (tmp_path / "folder").stat().st_mode & 0o777 == 0o755

@@ -17,9 +17,17 @@ from typing import IO, Any
 from secad.errors import SecadError
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def _temporary_sibling(path: Path, suffix: str = "") -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{suffix}", dir=path.parent)
+    # mkstemp makes the file private (0600); give it the permissions a plain open() would have.
+    os.fchmod(handle, 0o666 & ~_umask())
     os.close(handle)
     return Path(name)
 
@@ -76,6 +84,7 @@ def atomic_directory(path: str | os.PathLike[str]) -> Iterator[Path]:
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     temporary = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
+    temporary.chmod(0o777 & ~_umask())  # mkdtemp makes it private (0700), unlike mkdir
     try:
         yield temporary
         if target.exists():

@@ -21,8 +21,17 @@ def normalized_copy(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, np.ndarray,
     return trimesh.Trimesh(vertices, np.asarray(mesh.faces), process=False), center, scale
 
 
+# Exact winding numbers cost about 1e-9 s per (query, triangle) pair here, while libigl's fast
+# (Barnes-Hut) ones degrade badly on CAD tessellations, whose long thin triangles put most queries in
+# the near field (a 1,024-face Fusion 360 mesh: 0.6 s exact, 6 s fast, for 100k points). Up to this
+# many pairs the exact sum is used; above it the mesh is first split into triangles no longer than
+# FAST_WINDING_EDGE, which keeps the fast method fast, and the fast method is used.
+EXACT_WINDING_PAIRS = 1_000_000_000
+FAST_WINDING_EDGE = 0.05
+
+
 def winding_numbers(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
-    """Generalized winding number of each point (libigl's fast approximation).
+    """Generalized winding number of each point (libigl).
 
     About 1 inside a closed surface and 0 outside; on meshes with small holes it degrades gracefully,
     which is why inside/outside is decided by it (DESIGN.md) rather than by ray parity.
@@ -32,7 +41,12 @@ def winding_numbers(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
     vertices = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
     faces = np.ascontiguousarray(mesh.faces, dtype=np.int64)
     queries = np.ascontiguousarray(points, dtype=np.float64)
-    return np.asarray(igl.fast_winding_number(vertices, faces, queries))
+    if len(faces) * len(queries) <= EXACT_WINDING_PAIRS:
+        return np.asarray(igl.winding_number(vertices, faces, queries))
+    vertices, faces = trimesh.remesh.subdivide_to_size(vertices, faces, FAST_WINDING_EDGE)
+    return np.asarray(igl.fast_winding_number(
+        np.ascontiguousarray(vertices, dtype=np.float64), np.ascontiguousarray(faces, dtype=np.int64), queries
+    ))
 
 
 def inside(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:

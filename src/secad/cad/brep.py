@@ -1,0 +1,272 @@
+"""B-rep construction of sketch-extrude cylinders from plain curve data, on OpenCascade.
+
+This module imports nothing from secad: `program.py`, the script that `secad convert` writes, embeds
+its source verbatim, so the solid that a designer rebuilds from the script is made by exactly the
+same code as the one in model.step.
+
+Sketch coordinates are 2D points in a cylinder's sketch plane. A plane is given by its origin and a
+rotation whose rows are the plane's x axis, y axis and normal in world coordinates, so a sketch point
+(u, v) at height w lies at  origin + u * rotation[0] + v * rotation[1] + w * rotation[2].
+A loop is a closed chain of curves, counter-clockwise; a profile is an outer loop with hole loops.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from OCP.Bnd import Bnd_Box
+from OCP.BRepAlgoAPI import BRepAlgoAPI_Fuse
+from OCP.BRepBndLib import BRepBndLib
+from OCP.BRepBuilderAPI import (
+    BRepBuilderAPI_MakeEdge,
+    BRepBuilderAPI_MakeFace,
+    BRepBuilderAPI_MakeWire,
+    BRepBuilderAPI_Transform,
+)
+from OCP.BRepCheck import BRepCheck_Analyzer
+from OCP.BRepGProp import BRepGProp
+from OCP.BRepMesh import BRepMesh_IncrementalMesh
+from OCP.BRepPrimAPI import BRepPrimAPI_MakePrism
+from OCP.collections import Array1_double, Array1_gp_Pnt, Array1_int
+from OCP.GC import GC_MakeArcOfCircle, GC_MakeSegment
+from OCP.Geom import Geom_BSplineCurve
+from OCP.gp import gp_Ax2, gp_Ax3, gp_Circ, gp_Dir, gp_Pln, gp_Pnt, gp_Trsf, gp_Vec
+from OCP.GProp import GProp_GProps
+from OCP.ShapeFix import ShapeFix_Shape
+from OCP.TopAbs import TopAbs_SOLID
+from OCP.TopExp import TopExp_Explorer
+from OCP.TopoDS import TopoDS, TopoDS_Edge, TopoDS_Face, TopoDS_Shape, TopoDS_Wire
+
+Point2 = Sequence[float]
+
+
+class BrepError(Exception):
+    """OpenCascade could not build a curve, loop, face or solid from the given numbers."""
+
+
+def _point(p: Point2) -> gp_Pnt:
+    return gp_Pnt(float(p[0]), float(p[1]), 0.0)
+
+
+def line(start: Point2, end: Point2) -> TopoDS_Edge:
+    """A straight segment from `start` to `end`."""
+    segment = GC_MakeSegment(_point(start), _point(end))
+    if not segment.IsDone():
+        raise BrepError(f"line {tuple(start)} -> {tuple(end)} is degenerate")
+    return BRepBuilderAPI_MakeEdge(segment.Value()).Edge()
+
+
+def arc(start: Point2, mid: Point2, end: Point2) -> TopoDS_Edge:
+    """The circular arc from `start` through `mid` to `end`."""
+    arc_curve = GC_MakeArcOfCircle(_point(start), _point(mid), _point(end))
+    if not arc_curve.IsDone():
+        raise BrepError(f"arc {tuple(start)} -> {tuple(mid)} -> {tuple(end)}: the points are collinear")
+    return BRepBuilderAPI_MakeEdge(arc_curve.Value()).Edge()
+
+
+def circle(center: Point2, radius: float) -> TopoDS_Edge:
+    """A full circle, counter-clockwise."""
+    if radius <= 0:
+        raise BrepError(f"circle radius {radius} is not positive")
+    axis = gp_Ax2(_point(center), gp_Dir(0.0, 0.0, 1.0))
+    return BRepBuilderAPI_MakeEdge(gp_Circ(axis, float(radius))).Edge()
+
+
+def bspline(
+    degree: int,
+    knots: Sequence[float],
+    multiplicities: Sequence[int],
+    control_points: Sequence[Point2],
+    periodic: bool,
+) -> TopoDS_Edge:
+    """A B-spline curve in OpenCascade's form: distinct knots with their multiplicities.
+
+    For a periodic curve the control points are not repeated and the first and last knot bound
+    one period.
+    """
+    poles = Array1_gp_Pnt(1, len(control_points))
+    for i, p in enumerate(control_points, start=1):
+        poles.SetValue(i, _point(p))
+    knot_values = Array1_double(1, len(knots))
+    knot_multiplicities = Array1_int(1, len(knots))
+    for i, (knot, multiplicity) in enumerate(zip(knots, multiplicities, strict=True), start=1):
+        knot_values.SetValue(i, float(knot))
+        knot_multiplicities.SetValue(i, int(multiplicity))
+    try:
+        curve = Geom_BSplineCurve(poles, knot_values, knot_multiplicities, int(degree), bool(periodic))
+    except Exception as error:  # OCP raises Standard_ConstructionError for inconsistent data
+        raise BrepError(f"B-spline of degree {degree} with {len(control_points)} poles: {error}") from error
+    return BRepBuilderAPI_MakeEdge(curve).Edge()
+
+
+def loop(edges: Sequence[TopoDS_Edge]) -> TopoDS_Wire:
+    """A closed wire from edges given in order."""
+    builder = BRepBuilderAPI_MakeWire()
+    for edge in edges:
+        builder.Add(edge)
+        if not builder.IsDone():
+            raise BrepError(f"the curves of a loop do not connect (wire error {builder.Error()})")
+    wire = builder.Wire()
+    if not wire.Closed():
+        raise BrepError("a loop is not closed")
+    return wire
+
+
+def profile(outer: TopoDS_Wire, holes: Sequence[TopoDS_Wire] = ()) -> TopoDS_Face:
+    """A planar face bounded by a counter-clockwise outer loop, minus counter-clockwise hole loops."""
+    face_builder = BRepBuilderAPI_MakeFace(gp_Pln(gp_Ax3()), outer, True)
+    if not face_builder.IsDone():
+        raise BrepError(f"no face from the outer loop (face error {face_builder.Error()})")
+    for hole in holes:
+        # OpenCascade wants holes clockwise with respect to the face normal
+        face_builder.Add(TopoDS.Wire(hole.Reversed()))
+    return face_builder.Face()
+
+
+def _placement(origin: Sequence[float], rotation: Sequence[Sequence[float]]) -> gp_Trsf:
+    x_axis = gp_Dir(*map(float, rotation[0]))
+    normal = gp_Dir(*map(float, rotation[2]))
+    placement = gp_Trsf()
+    placement.SetTransformation(gp_Ax3(gp_Pnt(*map(float, origin)), normal, x_axis), gp_Ax3())
+    return placement
+
+
+def cylinder(
+    origin: Sequence[float],
+    rotation: Sequence[Sequence[float]],
+    half_height: float,
+    profiles: Sequence[TopoDS_Face],
+) -> TopoDS_Shape:
+    """Extrude the profiles from -h to +h along the plane normal and place them; their union."""
+    if half_height <= 0:
+        raise BrepError(f"half height {half_height} is not positive")
+    if not profiles:
+        raise BrepError("no profile to extrude")
+    lift = gp_Trsf()
+    lift.SetTranslation(gp_Vec(0.0, 0.0, -float(half_height)))
+    prisms = []
+    for face in profiles:
+        lowered = BRepBuilderAPI_Transform(face, lift, True).Shape()
+        prism = BRepPrimAPI_MakePrism(lowered, gp_Vec(0.0, 0.0, 2.0 * float(half_height)), True)
+        if not prism.IsDone():
+            raise BrepError("the extrusion failed")
+        prisms.append(prism.Shape())
+    solid = prisms[0]
+    for prism in prisms[1:]:
+        solid = fuse(solid, prism)
+    return BRepBuilderAPI_Transform(solid, _placement(origin, rotation), True).Shape()
+
+
+def fuse(first: TopoDS_Shape, second: TopoDS_Shape) -> TopoDS_Shape:
+    """Boolean union; raises BrepError when OpenCascade reports a failure."""
+    operation = BRepAlgoAPI_Fuse(first, second)
+    if not operation.IsDone():
+        raise BrepError("the boolean union failed")
+    return operation.Shape()
+
+
+def problems(shape: TopoDS_Shape) -> list[str]:
+    """What BRepCheck finds wrong with a shape; empty when it is a valid solid."""
+    if shape is None or shape.IsNull():
+        return ["the shape is empty"]
+    analyzer = BRepCheck_Analyzer(shape)
+    found: list[str] = []
+    if not analyzer.IsValid():
+        found.append("BRepCheck found defects: " + ", ".join(_defects(analyzer, shape)))
+    explorer = TopExp_Explorer(shape, TopAbs_SOLID)
+    if not explorer.More():
+        found.append("the shape holds no solid")
+    else:
+        # the exact integration is imprecise (see volume) but its sign is right, and it is fast
+        properties = GProp_GProps()
+        BRepGProp.VolumeProperties_s(shape, properties)
+        box = Bnd_Box()
+        BRepBndLib.Add_s(shape, box)
+        size = 0.0 if box.IsVoid() else box.CornerMin().Distance(box.CornerMax())
+        if properties.Mass() <= 1e-9 * size**3:
+            found.append(f"the solid is degenerate (volume {properties.Mass():.3g})")
+    return found
+
+
+def _defects(analyzer: BRepCheck_Analyzer, shape: TopoDS_Shape) -> list[str]:
+    """Which kinds of sub-shape BRepCheck rejects, e.g. ["face", "wire"]."""
+    from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SHELL, TopAbs_VERTEX, TopAbs_WIRE
+
+    kinds = {
+        "vertex": TopAbs_VERTEX,
+        "edge": TopAbs_EDGE,
+        "wire": TopAbs_WIRE,
+        "face": TopAbs_FACE,
+        "shell": TopAbs_SHELL,
+        "solid": TopAbs_SOLID,
+    }
+    defects = []
+    for name, kind in kinds.items():
+        explorer = TopExp_Explorer(shape, kind)
+        invalid = 0
+        while explorer.More():
+            invalid += not analyzer.IsValid(explorer.Current())
+            explorer.Next()
+        if invalid:
+            defects.append(f"{invalid} invalid {name}{'s' if invalid > 1 else ''}")
+    return defects or ["an invalid shape"]
+
+
+def fix(shape: TopoDS_Shape) -> TopoDS_Shape:
+    """One pass of ShapeFix over the shape."""
+    fixer = ShapeFix_Shape(shape)
+    fixer.Perform()
+    return fixer.Shape()
+
+
+def checked(shape: TopoDS_Shape) -> tuple[TopoDS_Shape, list[str]]:
+    """The shape if valid, else its ShapeFix repair if that is valid; and the problems left (empty if none)."""
+    found = problems(shape)
+    if not found:
+        return shape, []
+    repaired = fix(shape)
+    if not problems(repaired):
+        return repaired, []
+    return shape, found
+
+
+def volume(shape: TopoDS_Shape, relative_deflection: float = 1e-4) -> float:
+    """Volume from a fine triangulation of the shape.
+
+    OpenCascade's exact integration (BRepGProp without triangulation) comes out percent-level wrong
+    on extruded B-spline faces, while a triangulation this fine is good to a few 1e-4.
+    """
+    box = Bnd_Box()
+    BRepBndLib.Add_s(shape, box)
+    if box.IsVoid():
+        return 0.0
+    diagonal = box.CornerMin().Distance(box.CornerMax())
+    BRepMesh_IncrementalMesh(shape, max(diagonal * relative_deflection, 1e-9), False, 0.05, True)
+    properties = GProp_GProps()
+    BRepGProp.VolumeProperties_s(shape, properties, False, False, True)
+    return float(properties.Mass())
+
+
+def union(shapes: Sequence[TopoDS_Shape | None]) -> tuple[TopoDS_Shape | None, dict[int, str]]:
+    """Fuse shapes one at a time, skipping any that is missing or would make the union invalid.
+
+    Returns the union (None if nothing is left) and, per skipped position, the reason.
+    """
+    result: TopoDS_Shape | None = None
+    failures: dict[int, str] = {}
+    for position, shape in enumerate(shapes):
+        if shape is None:
+            continue
+        if result is None:
+            result = shape
+            continue
+        try:
+            fused, found = checked(fuse(result, shape))
+        except BrepError as error:
+            failures[position] = str(error)
+            continue
+        if found:
+            failures[position] = "the union with it is invalid: " + "; ".join(found)
+            continue
+        result = fused
+    return result, failures

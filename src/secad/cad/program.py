@@ -1,0 +1,462 @@
+"""The editable program: program.json (plain data), the solid it describes, and program.py.
+
+program.json (version 1):
+  {"format": "secad-program", "version": 1, "units": "input" | "normalized",
+   "normalization": {"center": [3], "scale": s},
+   "cylinders": [{"index": i, "origin": [3], "rotation": [[3], [3], [3]], "quaternion": [w, x, y, z],
+                  "half_height": h,
+                  "loops": [{"depth": d, "operation": "add" | "cut", "parent": j | null, "curves": [...]}]}],
+   "boolean": "union"}
+Every length (origins, curve coordinates, half heights) is in `units`. The rows of `rotation` are the
+sketch plane's x axis, y axis and normal in world coordinates (the box -> world map is
+x = origin + rotation^T (u, v, w)); `quaternion` is the same rotation in the ShapeField convention.
+Loops of even depth add material and odd ones cut it; `parent` is the position of the enclosing loop
+in the same list. Curve dicts are described in secad.cad.curves. #P is the total number of loops.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from secad.cad.curves import Curve
+
+PROGRAM_FORMAT = "secad-program"
+PROGRAM_VERSION = 1
+
+
+def count_primitives(program: dict[str, Any]) -> int:
+    """#P: extruded loops over all cylinders."""
+    return sum(len(cylinder["loops"]) for cylinder in program["cylinders"])
+
+
+def scale_curve(curve: Curve, factor: float) -> Curve:
+    kind = curve["type"]
+    scaled = dict(curve)
+    if kind == "line":
+        scaled["start"] = [c * factor for c in curve["start"]]
+        scaled["end"] = [c * factor for c in curve["end"]]
+    elif kind == "arc":
+        for key in ("start", "mid", "end"):
+            scaled[key] = [c * factor for c in curve[key]]
+    elif kind == "circle":
+        scaled["center"] = [c * factor for c in curve["center"]]
+        scaled["radius"] = curve["radius"] * factor
+    elif kind == "bspline":
+        scaled["control_points"] = [[c * factor for c in point] for point in curve["control_points"]]
+    else:
+        raise ValueError(f"unknown curve type {kind!r}")
+    return scaled
+
+
+def length_decimals(scale: float) -> int:
+    """Decimals that keep lengths to about a millionth of the shape's size."""
+    return max(0, 6 - math.ceil(math.log10(max(scale, 1e-12))))
+
+
+def _round(value: Any, decimals: int) -> Any:
+    if isinstance(value, float):
+        rounded = round(value, decimals)
+        return 0.0 if rounded == 0 else rounded  # no "-0.0" in the program
+    if isinstance(value, list):
+        return [_round(item, decimals) for item in value]
+    return value
+
+
+def round_program(program: dict[str, Any]) -> dict[str, Any]:
+    """The program with readable numbers: lengths to about 1e-6 of the shape's size, directions and
+    knots to 1e-9. Shared vertices stay shared, since equal numbers round equally."""
+    scale = float(program["normalization"]["scale"]) if program["units"] == "input" else 1.0
+    decimals = length_decimals(scale)
+    rounded = dict(program)
+    rounded["cylinders"] = []
+    for cylinder in program["cylinders"]:
+        entry = dict(cylinder)
+        entry["origin"] = _round([float(v) for v in cylinder["origin"]], decimals)
+        entry["rotation"] = _round([[float(v) for v in row] for row in cylinder["rotation"]], 9)
+        entry["quaternion"] = _round([float(v) for v in cylinder["quaternion"]], 9)
+        entry["half_height"] = _round(float(cylinder["half_height"]), decimals)
+        entry["loops"] = []
+        for loop in cylinder["loops"]:
+            curves = []
+            for curve in loop["curves"]:
+                rounded_curve = {key: _round(value, decimals) for key, value in curve.items()}
+                if curve["type"] == "bspline":
+                    rounded_curve["knots"] = _round([float(k) for k in curve["knots"]], 9)
+                curves.append(rounded_curve)
+            entry["loops"].append({**loop, "curves": curves})
+        rounded["cylinders"].append(entry)
+    return rounded
+
+
+def validate_program(program: object, source: str = "program") -> dict[str, Any]:
+    """Check the structure of a program dict; raise InputError naming what is wrong."""
+    from secad.errors import InputError
+
+    if not isinstance(program, dict) or program.get("format") != PROGRAM_FORMAT:
+        raise InputError(source, f"not a {PROGRAM_FORMAT} document")
+    if program.get("version") != PROGRAM_VERSION:
+        raise InputError(source, f"program version {program.get('version')!r}, this secad reads {PROGRAM_VERSION}")
+    cylinders = program.get("cylinders")
+    if not isinstance(cylinders, list):
+        raise InputError(source, "'cylinders' is missing or not a list")
+    kinds = {"line", "arc", "circle", "bspline"}
+    for position, cylinder in enumerate(cylinders):
+        for key in ("origin", "rotation", "half_height", "loops"):
+            if key not in cylinder:
+                raise InputError(source, f"cylinder {position} has no {key!r}")
+        for loop_position, loop in enumerate(cylinder["loops"]):
+            if not loop.get("curves") or any(curve.get("type") not in kinds for curve in loop["curves"]):
+                raise InputError(source, f"cylinder {position} loop {loop_position}: missing or unknown curves")
+            parent = loop.get("parent")
+            if loop["depth"] % 2 == 1 and (not isinstance(parent, int) or not 0 <= parent < len(cylinder["loops"])):
+                raise InputError(source, f"cylinder {position} loop {loop_position}: a hole needs its parent loop")
+    return program
+
+
+_NUMBER_LIST = re.compile(r"\[\s*([-+0-9.eE,\s]*?)\s*\]")
+
+
+def program_json(program: dict[str, Any]) -> str:
+    """program.json text: indented, with each list of numbers (a point, a row) on one line."""
+    text = json.dumps(program, indent=1)
+    return _NUMBER_LIST.sub(lambda match: "[" + " ".join(match.group(1).split()) + "]", text) + "\n"
+
+
+def load_program(path: str | Path) -> dict[str, Any]:
+    from secad.errors import InputError
+
+    try:
+        program = json.loads(Path(path).read_text())
+    except FileNotFoundError as error:
+        raise InputError(path, "no such file") from error
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise InputError(path, f"not a readable JSON program ({error})") from error
+    return validate_program(program, str(path))
+
+
+# -------------------------------------------------------------------------------------------- building
+
+
+@dataclass
+class CylinderFailure:
+    index: int  # the cylinder's "index" in the program (its position among the network's cylinders)
+    stage: str  # "build", "check" or "union"
+    reason: str
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"index": self.index, "stage": self.stage, "reason": self.reason}
+
+
+@dataclass
+class BuiltSolid:
+    """The union of the cylinders that built, and what happened to the others."""
+
+    shape: Any  # TopoDS_Shape of the union, or None when no cylinder built
+    cylinder_shapes: dict[int, Any] = field(default_factory=dict)  # cylinder index -> its TopoDS_Shape
+    failures: list[CylinderFailure] = field(default_factory=list)
+    valid: bool = False
+    problems: list[str] = field(default_factory=list)  # what BRepCheck says about the union, if invalid
+
+    def volume(self) -> float:
+        from secad.cad import brep
+
+        return brep.volume(self.shape) if self.shape is not None else 0.0
+
+
+def make_curve(curve: Curve) -> Any:
+    from secad.cad import brep
+
+    kind = curve["type"]
+    if kind == "line":
+        return brep.line(curve["start"], curve["end"])
+    if kind == "arc":
+        return brep.arc(curve["start"], curve["mid"], curve["end"])
+    if kind == "circle":
+        return brep.circle(curve["center"], curve["radius"])
+    if kind == "bspline":
+        return brep.bspline(
+            curve["degree"], curve["knots"], curve["multiplicities"], curve["control_points"], curve["periodic"]
+        )
+    raise brep.BrepError(f"unknown curve type {kind!r}")
+
+
+def build_cylinder(cylinder: dict[str, Any]) -> Any:
+    """The TopoDS_Shape of one cylinder: each even-depth loop a face with its odd-depth children as
+    holes, extruded from -h to +h and placed on the cylinder's plane."""
+    from secad.cad import brep
+
+    loops = cylinder["loops"]
+    wires = [brep.loop([make_curve(curve) for curve in loop["curves"]]) for loop in loops]
+    faces = []
+    for position, loop in enumerate(loops):
+        if loop["depth"] % 2 == 0:
+            holes = [wires[j] for j, other in enumerate(loops) if other.get("parent") == position]
+            faces.append(brep.profile(wires[position], holes))
+    return brep.cylinder(cylinder["origin"], cylinder["rotation"], cylinder["half_height"], faces)
+
+
+def build_solid(program: dict[str, Any]) -> BuiltSolid:
+    """Build the union of a program's cylinders. A cylinder that cannot be built, is invalid after
+    one ShapeFix pass, or whose union with the others fails, is left out and reported; this never
+    raises for bad geometry."""
+    from secad.cad import brep
+
+    built = BuiltSolid(shape=None)
+    shapes: list[Any] = []
+    indices: list[int] = []
+    for position, cylinder in enumerate(program["cylinders"]):
+        index = int(cylinder.get("index", position))
+        try:
+            shape = build_cylinder(cylinder)
+        except Exception as error:  # OpenCascade raises its own exception types for bad geometry
+            built.failures.append(CylinderFailure(index, "build", _describe(error)))
+            continue
+        shape, found = brep.checked(shape)
+        if found:
+            built.failures.append(CylinderFailure(index, "check", "; ".join(found)))
+            continue
+        built.cylinder_shapes[index] = shape
+        shapes.append(shape)
+        indices.append(index)
+    try:
+        union, skipped = brep.union(shapes)
+    except Exception as error:
+        union, skipped = (
+            (shapes[0] if shapes else None),
+            {position: _describe(error) for position in range(1, len(shapes))},
+        )
+    for position, reason in skipped.items():
+        built.failures.append(CylinderFailure(indices[position], "union", reason))
+        built.cylinder_shapes.pop(indices[position], None)
+    built.shape = union
+    if union is not None:
+        built.problems = brep.problems(union)
+        built.valid = not built.problems
+    else:
+        built.problems = ["no cylinder could be built"]
+    return built
+
+
+def _describe(error: BaseException) -> str:
+    message = str(error).strip()
+    return f"{type(error).__name__}: {message}" if message else type(error).__name__
+
+
+# ---------------------------------------------------------------------------------------- program.py
+
+
+def _number(value: float) -> str:
+    text = repr(float(value))
+    return "0.0" if text == "-0.0" else text
+
+
+def _point(point: Any) -> str:
+    return "(" + ", ".join(_number(v) for v in point) + ")"
+
+
+def _curve_call(curve: Curve) -> str:
+    kind = curve["type"]
+    if kind == "line":
+        return f"line({_point(curve['start'])}, {_point(curve['end'])})"
+    if kind == "arc":
+        return f"arc({_point(curve['start'])}, {_point(curve['mid'])}, {_point(curve['end'])})"
+    if kind == "circle":
+        return f"circle({_point(curve['center'])}, {_number(curve['radius'])})"
+    knots = ", ".join(_number(k) for k in curve["knots"])
+    multiplicities = ", ".join(str(int(m)) for m in curve["multiplicities"])
+    poles = ",\n                ".join(_point(p) for p in curve["control_points"])
+    return (
+        f"bspline(\n            degree={int(curve['degree'])},\n            knots=[{knots}],\n"
+        f"            multiplicities=[{multiplicities}],\n            control_points=[\n"
+        f"                {poles},\n            ],\n            periodic={bool(curve['periodic'])},\n        )"
+    )
+
+
+def render_script(program: dict[str, Any], title: str = "") -> str:
+    """The source of program.py: the B-rep helpers (secad.cad.brep, verbatim) and one function per
+    cylinder with its numbers written out."""
+    brep_source = (Path(__file__).with_name("brep.py")).read_text()
+    brep_docstring = ast.parse(brep_source).body[0]
+    brep_body = "\n".join(brep_source.splitlines()[brep_docstring.end_lineno :]).strip()
+    units = program["units"]
+    normalization = program["normalization"]
+    lines = [
+        "#!/usr/bin/env python3",
+        f"# program.py: the sketch-extrude model{f' of {title}' if title else ''}, written by `secad convert`.",
+        "# Edit any number below and run:  python program.py [OUT.step]",
+        "# It rebuilds the solid with build123d's OpenCascade, writes OUT.step (default: program.step",
+        "# beside this file) and prints the volume.",
+        f"# Units: {units}"
+        + (
+            f" (normalized = (input - {normalization['center']}) / {normalization['scale']})"
+            if units == "input"
+            else f" (input = normalized * {normalization['scale']} + {normalization['center']})"
+        ),
+        "# Each cylinder: a sketch on a plane (origin; rows of `rotation` = sketch x axis, sketch y",
+        "# axis, extrusion direction), extruded from -half_height to +half_height. Even-depth loops add,",
+        "# odd-depth loops cut holes; the model is the union of the cylinders.",
+        '"""A sketch-extrude CAD model; rebuild it with `python program.py [OUT.step]`."""',
+        "",
+        brep_body,
+        "",
+        "",
+        "# " + "-" * 90 + " the model",
+        "",
+    ]
+    function_names = []
+    for cylinder in program["cylinders"]:
+        index = int(cylinder["index"])
+        name = f"cylinder_{index}"
+        function_names.append(name)
+        loops = cylinder["loops"]
+        lines.append("")
+        lines.append(f"def {name}() -> TopoDS_Shape:")
+        lines.append(f'    """Cylinder {index}: {len(loops)} loop{"s" if len(loops) != 1 else ""}."""')
+        lines.append(f"    origin = {_point(cylinder['origin'])}")
+        rows = [_point(row) for row in cylinder["rotation"]]
+        lines.append("    rotation = (")
+        lines.append(f"        {rows[0]},  # sketch x axis")
+        lines.append(f"        {rows[1]},  # sketch y axis")
+        lines.append(f"        {rows[2]},  # extrusion direction")
+        lines.append("    )")
+        lines.append(f"    half_height = {_number(cylinder['half_height'])}")
+        for position, loop in enumerate(loops):
+            role = "add" if loop["depth"] % 2 == 0 else f"cut from loop_{loop.get('parent')}"
+            lines.append(f"    # loop {position}: depth {loop['depth']}, {role}")
+            lines.append(f"    loop_{position} = loop([")
+            for curve in loop["curves"]:
+                lines.append(f"        {_curve_call(curve)},")
+            lines.append("    ])")
+        profiles = []
+        for position, loop in enumerate(loops):
+            if loop["depth"] % 2 == 0:
+                holes = [f"loop_{j}" for j, other in enumerate(loops) if other.get("parent") == position]
+                profiles.append(f"profile(loop_{position}, [{', '.join(holes)}])")
+        lines.append(f"    profiles = [{', '.join(profiles)}]")
+        lines.append("    return cylinder(origin, rotation, half_height, profiles)")
+        lines.append("")
+    lines.append("")
+    lines.append(f"CYLINDERS = [{', '.join(function_names)}]")
+    lines.append("")
+    lines.append(_SCRIPT_MAIN)
+    return "\n".join(lines) + "\n"
+
+
+_SCRIPT_MAIN = '''
+def build_model() -> TopoDS_Shape:
+    """Build every cylinder, check it (one ShapeFix pass if needed) and fuse them; say which fail."""
+    shapes = []
+    for make in CYLINDERS:
+        try:
+            shape, found = checked(make())
+        except Exception as error:
+            print(f"{make.__name__}: could not be built ({error})", file=sys.stderr)
+            continue
+        if found:
+            print(f"{make.__name__}: left out, " + "; ".join(found), file=sys.stderr)
+            continue
+        shapes.append(shape)
+    model, skipped = union(shapes)
+    for position, reason in skipped.items():
+        print(f"cylinder at position {position}: left out of the union, {reason}", file=sys.stderr)
+    if model is None:
+        raise SystemExit("no cylinder could be built")
+    found = problems(model)
+    if found:
+        raise SystemExit("the model is not a valid solid: " + "; ".join(found))
+    return model
+
+
+def main(argv: list[str]) -> int:
+    import build123d
+    from OCP.TopoDS import TopoDS
+
+    target = Path(argv[1]) if len(argv) > 1 else Path(__file__).with_name("program.step")
+    model = build_model()
+    solids = []
+    explorer = TopExp_Explorer(model, TopAbs_SOLID)
+    while explorer.More():
+        solids.append(build123d.Solid(TopoDS.Solid(explorer.Current())))
+        explorer.Next()
+    part = solids[0] if len(solids) == 1 else build123d.Compound(solids)
+    build123d.export_step(part, str(target))
+    print(f"wrote {target}")
+    print(f"volume {volume(model):.9g}")
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+    from pathlib import Path
+
+    sys.exit(main(sys.argv))
+'''
+
+
+def solids_of(shape: Any) -> list[Any]:
+    """The TopoDS_Solids in a shape."""
+    from OCP.TopAbs import TopAbs_SOLID
+    from OCP.TopExp import TopExp_Explorer
+    from OCP.TopoDS import TopoDS
+
+    found = []
+    explorer = TopExp_Explorer(shape, TopAbs_SOLID)
+    while explorer.More():
+        found.append(TopoDS.Solid(explorer.Current()))
+        explorer.Next()
+    return found
+
+
+def as_build123d(shape: Any) -> Any:
+    """A build123d Solid (or Compound of Solids) for a TopoDS shape, for the exporters."""
+    import build123d
+
+    solids = [build123d.Solid(solid) for solid in solids_of(shape)]
+    return solids[0] if len(solids) == 1 else build123d.Compound(solids)
+
+
+def program_from_arrays(
+    cylinders: list[dict[str, Any]], center: np.ndarray, scale: float, normalized: bool
+) -> dict[str, Any]:
+    """Assemble a program from cylinders in normalized units (origin, rotation, quaternion,
+    half_height, loops with curves in normalized sketch coordinates), mapped to input units unless
+    `normalized`, with rounded numbers."""
+    entries = []
+    for cylinder in cylinders:
+        factor = 1.0 if normalized else float(scale)
+        shift = np.zeros(3) if normalized else np.asarray(center, dtype=np.float64)
+        entries.append(
+            {
+                "index": int(cylinder["index"]),
+                "origin": (np.asarray(cylinder["origin"], dtype=np.float64) * factor + shift).tolist(),
+                "rotation": np.asarray(cylinder["rotation"], dtype=np.float64).tolist(),
+                "quaternion": np.asarray(cylinder["quaternion"], dtype=np.float64).tolist(),
+                "half_height": float(cylinder["half_height"]) * factor,
+                "loops": [
+                    {
+                        "depth": int(loop["depth"]),
+                        "operation": "add" if loop["depth"] % 2 == 0 else "cut",
+                        "parent": loop["parent"],
+                        "curves": [scale_curve(curve, factor) for curve in loop["curves"]],
+                    }
+                    for loop in cylinder["loops"]
+                ],
+            }
+        )
+    program = {
+        "format": PROGRAM_FORMAT,
+        "version": PROGRAM_VERSION,
+        "units": "normalized" if normalized else "input",
+        "normalization": {"center": np.asarray(center, dtype=np.float64).tolist(), "scale": float(scale)},
+        "cylinders": entries,
+        "boolean": "union",
+    }
+    return round_program(program)

@@ -1,0 +1,324 @@
+"""The paper's reconstruction metrics (supplement, section 1), plus IoU and validity.
+
+All distances are measured on shapes normalized with the ground truth's bounding box: its centre
+moves to the origin and its largest extent becomes 1, and the prediction gets the same transform
+(so a prediction in the wrong place or at the wrong size is penalized, not forgiven).
+
+- CD: E_{x in P} min_{y in G} |x - y|^2 + E_{y in G} min_{x in P} |x - y|^2 over 8,192 area-uniform
+  samples of each surface, x 1000.
+- NC: mean |n_x . n_y| between each sample and its nearest neighbour, both directions, averaged.
+- ECD: the same CD restricted to samples near sharp edges, x 100.
+- #P: extruded loops in the program.
+- IoU: occupancy IoU on 100,000 seeded points in the normalized cube, inside = winding number >= 0.5.
+- valid: the prediction is a closed, valid solid.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+
+from secad.data import geometry
+from secad.data.geometry import EXACT_WINDING_PAIRS  # noqa: F401 (re-exported for tests)
+from secad.errors import InputError
+from secad.eval import sampling
+
+METRIC_KEYS = ("cd", "ecd", "nc", "num_primitives", "iou", "valid")
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    """The paper's protocol. Edge thresholds are BSP-Net's (Chen et al. 2020, evaluation/edge_from_point.py
+    in czq142857/BSP-NET-original): a sample is an edge point when some other sample closer than
+    0.01 (squared distance < 0.0001) has a normal with |n . n'| < 0.1, on the unit-normalized shape."""
+
+    surface_samples: int = 8192
+    edge_samples: int = 12000
+    edge_radius: float = 0.01
+    edge_normal_dot: float = 0.1
+    occupancy_points: int = 100_000
+    cd_scale: float = 1000.0
+    ecd_scale: float = 100.0
+
+
+STEP_SUFFIXES = (".step", ".stp")
+RECONSTRUCT_MODEL = "model.step"
+RECONSTRUCT_PROGRAM = "program.json"
+
+
+# ---------------------------------------------------------------------------------------------
+# Point-set metrics
+
+
+def chamfer_distance(points_a: np.ndarray, points_b: np.ndarray) -> float:
+    """Sum of the two directional means of squared nearest-neighbour distances (unscaled)."""
+    distance_ab, _ = cKDTree(points_b).query(points_a)
+    distance_ba, _ = cKDTree(points_a).query(points_b)
+    return float(np.mean(distance_ab**2) + np.mean(distance_ba**2))
+
+
+def chamfer_and_normal_consistency(
+    points_a: np.ndarray, normals_a: np.ndarray, points_b: np.ndarray, normals_b: np.ndarray
+) -> tuple[float, float]:
+    """(CD unscaled, NC) from one nearest-neighbour query each way."""
+    distance_ab, nearest_in_b = cKDTree(points_b).query(points_a)
+    distance_ba, nearest_in_a = cKDTree(points_a).query(points_b)
+    chamfer = float(np.mean(distance_ab**2) + np.mean(distance_ba**2))
+    # Absolute value: orientation is not part of the comparison (as in BSP-Net and the paper's sources).
+    dot_ab = np.abs(np.einsum("ij,ij->i", normals_a, normals_b[nearest_in_b]))
+    dot_ba = np.abs(np.einsum("ij,ij->i", normals_b, normals_a[nearest_in_a]))
+    return chamfer, float((np.mean(dot_ab) + np.mean(dot_ba)) / 2.0)
+
+
+def sharp_edge_mask(points: np.ndarray, normals: np.ndarray, radius: float, normal_dot: float) -> np.ndarray:
+    """Samples that have a neighbour within `radius` whose normal is nearly perpendicular to theirs.
+
+    BSP-Net's rule: |n_i . n_j| < normal_dot for some j with |p_i - p_j| < radius.
+    """
+    pairs = cKDTree(points).query_pairs(radius, output_type="ndarray")
+    mask = np.zeros(len(points), dtype=bool)
+    if len(pairs) == 0:
+        return mask
+    dots = np.abs(np.einsum("ij,ij->i", normals[pairs[:, 0]], normals[pairs[:, 1]]))
+    sharp = pairs[dots < normal_dot]
+    mask[sharp[:, 0]] = True
+    mask[sharp[:, 1]] = True
+    return mask
+
+
+def edge_chamfer_distance(edges_a: np.ndarray, edges_b: np.ndarray) -> float:
+    """CD between two edge point sets (unscaled).
+
+    A shape without sharp edges (a sphere) has an empty set. Both empty: 0. One empty: BSP-Net's
+    convention, which stands a single point at the origin in for the empty set, so that missing all
+    edges costs about as much as the edges' distance from the centre.
+    """
+    if len(edges_a) == 0 and len(edges_b) == 0:
+        return 0.0
+    if len(edges_a) == 0:
+        edges_a = np.zeros((1, 3))
+    if len(edges_b) == 0:
+        edges_b = np.zeros((1, 3))
+    return chamfer_distance(edges_a, edges_b)
+
+
+def occupancy_iou(inside_a: np.ndarray, inside_b: np.ndarray) -> float:
+    union = np.count_nonzero(inside_a | inside_b)
+    if union == 0:
+        return 1.0  # both empty: they agree everywhere
+    return float(np.count_nonzero(inside_a & inside_b) / union)
+
+
+# ---------------------------------------------------------------------------------------------
+# Inputs
+
+
+def count_primitives(program: dict[str, Any] | str | os.PathLike[str]) -> int:
+    """#P: the number of extruded loops, summed over the program's cylinders."""
+    source = "program"
+    if not isinstance(program, dict):
+        source = str(program)
+        path = Path(program)
+        if not path.is_file():
+            raise InputError(path, "program file does not exist")
+        try:
+            program = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+            raise InputError(path, f"not a readable program.json ({error})") from error
+    cylinders = program.get("cylinders") if isinstance(program, dict) else None
+    if not isinstance(cylinders, list):
+        raise InputError(source, "program has no 'cylinders' list")
+    total = 0
+    for index, cylinder in enumerate(cylinders):
+        loops = cylinder.get("loops") if isinstance(cylinder, dict) else None
+        if not isinstance(loops, list):
+            raise InputError(source, f"cylinder {index} has no 'loops' list")
+        total += len(loops)
+    return total
+
+
+def _folder_is_normalized(folder: Path) -> bool:
+    """Whether a reconstruct folder's model is in normalized coordinates (its report.json says so)."""
+    try:
+        report = json.loads((folder / "report.json").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return False
+    return bool(isinstance(report, dict) and report.get("normalized", False))
+
+
+def resolve_prediction(pred: str | os.PathLike[str]) -> tuple[Path, Path | None]:
+    """A prediction path as (shape file, program.json or None): a reconstruct folder gives its model."""
+    path = Path(pred)
+    if not path.exists():
+        raise InputError(path, "prediction does not exist")
+    if path.is_dir():
+        model = path / RECONSTRUCT_MODEL
+        if not model.is_file():
+            raise InputError(path, f"folder has no {RECONSTRUCT_MODEL} (is it a `secad reconstruct` output?)")
+        program = path / RECONSTRUCT_PROGRAM
+        return model, program if program.is_file() else None
+    return path, None
+
+
+def _load(shape: trimesh.Trimesh | str | os.PathLike[str], role: str) -> trimesh.Trimesh:
+    from secad.data.mesh import check_mesh, load_mesh
+
+    if isinstance(shape, trimesh.Trimesh):
+        check_mesh(shape, f"{role} mesh")
+        return shape
+    return load_mesh(shape)
+
+
+def mesh_is_valid_solid(mesh: trimesh.Trimesh) -> bool:
+    """Watertight, consistently wound and enclosing a positive volume (outward normals)."""
+    return bool(mesh.is_watertight and mesh.is_winding_consistent and float(mesh.volume) > 0)
+
+
+def step_is_valid_solid(path: str | os.PathLike[str]) -> bool:
+    """At least one solid; OpenCascade's BRepCheck_Analyzer passes; every shell is closed; volume > 0."""
+    from build123d import import_step
+    from OCP.BRep import BRep_Tool
+    from OCP.BRepCheck import BRepCheck_Analyzer
+    from OCP.BRepGProp import BRepGProp
+    from OCP.GProp import GProp_GProps
+    from OCP.TopAbs import TopAbs_SHELL, TopAbs_SOLID
+    from OCP.TopExp import TopExp_Explorer
+
+    try:
+        shape = import_step(str(path)).wrapped
+    except Exception as error:  # OCP raises a variety of types for unreadable files
+        raise InputError(path, f"not a readable STEP file ({error})") from error
+    solids = TopExp_Explorer(shape, TopAbs_SOLID)
+    if not solids.More():
+        return False
+    if not BRepCheck_Analyzer(shape).IsValid():
+        return False
+    shells = TopExp_Explorer(shape, TopAbs_SHELL)
+    while shells.More():
+        if not BRep_Tool.IsClosed_s(shells.Current()):
+            return False
+        shells.Next()
+    properties = GProp_GProps()
+    BRepGProp.VolumeProperties_s(shape, properties)
+    return bool(properties.Mass() > 0)
+
+
+def inside_by_winding_number(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
+    """Generalized winding number >= 0.5 (DESIGN.md's inside test) of each point."""
+    return geometry.inside(mesh, points)
+
+
+def _transformed(mesh: trimesh.Trimesh, center: np.ndarray, scale: float) -> trimesh.Trimesh:
+    vertices = (np.asarray(mesh.vertices, dtype=np.float64) - center) / scale
+    return trimesh.Trimesh(vertices, np.asarray(mesh.faces), process=False)
+
+
+# ---------------------------------------------------------------------------------------------
+# The evaluation
+
+
+def evaluate(
+    pred: trimesh.Trimesh | str | os.PathLike[str],
+    gt: trimesh.Trimesh | str | os.PathLike[str],
+    program: dict[str, Any] | str | os.PathLike[str] | None = None,
+    *,
+    seed: int = 0,
+    pred_normalized: bool | None = None,
+    config: EvaluationConfig | None = None,
+) -> dict[str, Any]:
+    """Compare a prediction with the ground truth; returns the JSON-ready dict of `METRIC_KEYS`.
+
+    `pred` and `gt` are meshes or paths to mesh/STEP files; `pred` may also be a `secad reconstruct`
+    output folder (its model.step, and its program.json unless `program` is given). `num_primitives`
+    is None without a program. `pred_normalized`: the prediction is already in the ground truth's
+    normalized frame (a reconstruction written with `normalized=True`), so only the ground truth
+    is normalized; None means False, or for a folder what its report.json says. Raises
+    `InputError` for a missing or unreadable input.
+    """
+    from secad.data.geometry import normalization
+
+    config = config or EvaluationConfig()
+    pred_step: Path | None = None
+    if isinstance(pred, trimesh.Trimesh):
+        pred_mesh = _load(pred, "prediction")
+    else:
+        pred_path, folder_program = resolve_prediction(pred)
+        if program is None:
+            program = folder_program
+        if pred_normalized is None and Path(pred).is_dir():
+            pred_normalized = _folder_is_normalized(Path(pred))
+        pred_mesh = _load(pred_path, "prediction")
+        if pred_path.suffix.lower() in STEP_SUFFIXES:
+            pred_step = pred_path
+    if not isinstance(gt, trimesh.Trimesh) and not Path(gt).exists():
+        raise InputError(gt, "ground truth does not exist")
+    gt_mesh = _load(gt, "ground truth")
+    num_primitives = count_primitives(program) if program is not None else None
+
+    center, scale = normalization(gt_mesh)
+    gt_unit = _transformed(gt_mesh, center, scale)
+    if pred_normalized:
+        pred_unit = pred_mesh
+    else:
+        pred_unit = _transformed(pred_mesh, center, scale)
+
+    # The same seed for both shapes: identical meshes get identical samples (CD 0, NC 1 exactly);
+    # different meshes get unrelated samples.
+    gt_points, gt_normals = sampling.sample_surface(
+        gt_unit, config.surface_samples, sampling.generator(seed, sampling.SURFACE_STREAM)
+    )
+    pred_points, pred_normals = sampling.sample_surface(
+        pred_unit, config.surface_samples, sampling.generator(seed, sampling.SURFACE_STREAM)
+    )
+    chamfer, normal_consistency = chamfer_and_normal_consistency(pred_points, pred_normals, gt_points, gt_normals)
+
+    edge_sets = []
+    for mesh in (pred_unit, gt_unit):
+        points, normals = sampling.sample_surface(
+            mesh, config.edge_samples, sampling.generator(seed, sampling.EDGE_STREAM)
+        )
+        edge_sets.append(points[sharp_edge_mask(points, normals, config.edge_radius, config.edge_normal_dot)])
+    edge_chamfer = edge_chamfer_distance(edge_sets[0], edge_sets[1])
+
+    queries = sampling.occupancy_points(config.occupancy_points, sampling.generator(seed, sampling.OCCUPANCY_STREAM))
+    iou = occupancy_iou(inside_by_winding_number(pred_unit, queries), inside_by_winding_number(gt_unit, queries))
+
+    valid = step_is_valid_solid(pred_step) if pred_step is not None else mesh_is_valid_solid(pred_mesh)
+    return {
+        "cd": chamfer * config.cd_scale,
+        "ecd": edge_chamfer * config.ecd_scale,
+        "nc": normal_consistency,
+        "num_primitives": num_primitives,
+        "iou": iou,
+        "valid": valid,
+    }
+
+
+def format_metrics(metrics: dict[str, Any]) -> str:
+    """Human-readable lines for the terminal."""
+    labels = {
+        "cd": "CD (x1000)",
+        "ecd": "ECD (x100)",
+        "nc": "NC",
+        "num_primitives": "#P",
+        "iou": "IoU",
+        "valid": "valid solid",
+    }
+    lines = []
+    for key in METRIC_KEYS:
+        value = metrics.get(key)
+        if isinstance(value, bool) or value is None:
+            text = "n/a" if value is None else ("yes" if value else "no")
+        elif isinstance(value, int):
+            text = str(value)
+        else:
+            text = f"{value:.4f}"
+        lines.append(f"{labels[key]:<12} {text}")
+    return "\n".join(lines)

@@ -1,0 +1,412 @@
+"""`secad bench quality`: reconstruct a set of shapes, evaluate each, and summarize beside the paper.
+
+The run is resumable: each shape goes to DIR/shapes/<name>/ and a shape whose report.json exists
+is read back, not redone. Aggregates (results.csv, summary.md, PNG plots, report.html) are
+rewritten from all finished shapes at the end of every run.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime
+import json
+import logging
+import math
+import os
+import statistics
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from secad.atomic import atomic_open, atomic_path
+from secad.errors import InputError, SecadError
+from secad.eval.metrics import METRIC_KEYS
+
+log = logging.getLogger(__name__)
+
+HDF5_SUFFIXES = (".h5", ".hdf5")
+STAGES = ("prepare", "finetune", "convert", "evaluate", "total")
+CSV_COLUMNS = ("name", *METRIC_KEYS, *(f"{stage}_s" for stage in STAGES), "error")
+
+# Paper, table 2 (Fusion 360 Gallery): CD x1000, ECD x100, NC, #P.
+PAPER_FUSION360 = (
+    {"method": "SECAD-Net (paper, Fusion 360)", "cd": 2.052, "ecd": 3.282, "nc": 0.803, "num_primitives": 5.44},
+    {"method": "ExtrudeNet (paper, Fusion 360)", "cd": 2.263, "ecd": 3.558, "nc": 0.819, "num_primitives": 15.72},
+)
+
+
+@dataclass(frozen=True)
+class QualityConfig:
+    """Options of one benchmark run; None leaves reconstruct's own default (the paper's)."""
+
+    n: int = 50
+    steps: int | None = None
+    weights: str | None = None
+    workers: int = 1
+    curves: str = "lines-arcs"
+    mc_resolution: int = 256
+
+
+@dataclass(frozen=True)
+class ShapeJob:
+    name: str
+    input_path: Path
+    index: int | None  # shape index inside an HDF5 file; None for a mesh file
+
+    @property
+    def is_mesh(self) -> bool:
+        return self.index is None
+
+
+def _hdf5_names(path: Path) -> list[str]:
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as handle:
+            names = handle["names"][()]
+    except (OSError, KeyError) as error:
+        raise InputError(path, f"not a prepared SECAD HDF5 file ({error})") from error
+    return [name.decode("utf-8") if isinstance(name, bytes) else str(name) for name in names]
+
+
+def collect_jobs(data: Sequence[str | os.PathLike[str]], n: int | None) -> list[ShapeJob]:
+    """Shapes from mesh/STEP files, folders of them and prepared HDF5 files, in the given order (folders
+    sorted), the first `n` of them; names made unique so that each gets its own output folder."""
+    from secad.data.mesh import find_shape_files
+
+    jobs: list[ShapeJob] = []
+    mesh_inputs: list[str | os.PathLike[str]] = []
+
+    def flush_meshes() -> None:
+        if mesh_inputs:
+            files, problems = find_shape_files(list(mesh_inputs))
+            if problems:
+                raise InputError(*problems[0])
+            jobs.extend(ShapeJob(path.stem, path, None) for path in files)
+            mesh_inputs.clear()
+
+    for item in data:
+        path = Path(item)
+        if path.is_file() and path.suffix.lower() in HDF5_SUFFIXES:
+            flush_meshes()
+            jobs.extend(ShapeJob(name, path, index) for index, name in enumerate(_hdf5_names(path)))
+        else:
+            mesh_inputs.append(path)
+    flush_meshes()
+    if not jobs:
+        raise SecadError("no shapes to benchmark")
+    if n is not None:
+        jobs = jobs[:n]
+    seen: dict[str, int] = {}
+    unique = []
+    for job in jobs:
+        count = seen.get(job.name, 0)
+        seen[job.name] = count + 1
+        unique.append(job if count == 0 else ShapeJob(f"{job.name}_{count}", job.input_path, job.index))
+    return unique
+
+
+def shape_dir(out_dir: Path, name: str) -> Path:
+    return out_dir / "shapes" / name
+
+
+def _read_report(path: Path) -> dict[str, Any] | None:
+    try:
+        report = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    return report if isinstance(report, dict) else None
+
+
+def _limit_threads(threads: int) -> None:
+    """Share the cores between the workers. Set before torch is first imported in the fresh (spawned)
+    worker, which reads them then; importing torch here would cost every worker seconds."""
+    for variable in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ[variable] = str(threads)
+
+
+def run_shape(job: ShapeJob, out_dir: Path, config: QualityConfig) -> dict[str, Any]:
+    """Reconstruct one shape into its folder and return its report dict (with metrics)."""
+    from secad.cad.reconstruct import reconstruct
+    from secad.eval.report import write_report
+
+    folder = shape_dir(out_dir, job.name)
+    report = reconstruct(
+        job.input_path,
+        folder,
+        weights=config.weights,
+        steps=config.steps,
+        curves=config.curves,
+        # index and name pick an entry of a prepared file; a mesh file is one shape.
+        index=job.index,
+        name=None,
+        mc_resolution=config.mc_resolution,
+    )
+    if not report.get("metrics") and job.is_mesh and (folder / "model.step").is_file():
+        # reconstruct evaluates against the input itself; this covers a report written without it.
+        from secad.eval.metrics import evaluate
+
+        report = {**report, "metrics": evaluate(folder, job.input_path)}
+    if not (folder / "report.html").is_file():
+        write_report(folder, input_mesh=job.input_path if job.is_mesh else None)
+    return report
+
+
+def _run_shape_safely(job: ShapeJob, out_dir: Path, config: QualityConfig) -> tuple[ShapeJob, dict | None, str | None]:
+    try:
+        return job, run_shape(job, out_dir, config), None
+    except SecadError as error:
+        return job, None, str(error)
+    except Exception as error:  # one broken shape must not end a long benchmark
+        log.exception("%s failed", job.name)
+        return job, None, f"{type(error).__name__}: {error}"
+
+
+def row_from_report(name: str, report: dict[str, Any] | None, error: str | None = None) -> dict[str, Any]:
+    """One results.csv row: the metrics, then seconds per stage, then the error if the shape failed."""
+    row: dict[str, Any] = dict.fromkeys(CSV_COLUMNS)
+    row["name"] = name
+    if report is not None:
+        metrics = report.get("metrics") or {}
+        for key in METRIC_KEYS:
+            row[key] = metrics.get(key, report.get(key))
+        timings = report.get("timings") or {}
+        for stage in STAGES:
+            row[f"{stage}_s"] = timings.get(stage)
+    row["error"] = error
+    return row
+
+
+def run_quality_benchmark(
+    data: Sequence[str | os.PathLike[str]],
+    out_dir: str | os.PathLike[str],
+    config: QualityConfig | None = None,
+    *,
+    command: str | None = None,
+    shape_runner: Callable[[ShapeJob, Path, QualityConfig], dict[str, Any]] | None = None,
+) -> list[dict[str, Any]]:
+    """Run (or resume) the benchmark and write its aggregates; returns the results.csv rows.
+
+    `shape_runner` replaces `run_shape` (another reconstruction method to compare, say).
+    """
+    config = config or QualityConfig()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    jobs = collect_jobs(data, config.n)
+    runner = shape_runner or run_shape
+    results: dict[str, tuple[dict[str, Any] | None, str | None]] = {}
+    pending = []
+    for job in jobs:
+        report = _read_report(shape_dir(out_dir, job.name) / "report.json")
+        if report is not None:
+            results[job.name] = (report, None)
+        else:
+            pending.append(job)
+    log.info("%d shapes: %d done before, %d to run", len(jobs), len(results), len(pending))
+
+    def record(job: ShapeJob, report: dict[str, Any] | None, error: str | None) -> None:
+        results[job.name] = (report, error)
+        if error:
+            log.warning("%s: %s", job.name, error)
+        else:
+            log.info("%s done (%d/%d)", job.name, sum(r is not None for r, _ in results.values()), len(jobs))
+
+    if config.workers <= 1 or len(pending) <= 1:
+        for job in pending:
+            try:
+                record(job, runner(job, out_dir, config), None)
+            except SecadError as error:
+                record(job, None, str(error))
+            except Exception as error:  # one broken shape must not end a long benchmark
+                log.exception("%s failed", job.name)
+                record(job, None, f"{type(error).__name__}: {error}")
+    else:
+        import multiprocessing
+
+        threads = max(1, (os.cpu_count() or 1) // config.workers)
+        with ProcessPoolExecutor(
+            max_workers=config.workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_limit_threads,
+            initargs=(threads,),
+        ) as pool:
+            task = _run_shape_safely if shape_runner is None else shape_runner
+            futures = {pool.submit(task, job, out_dir, config): job for job in pending}
+            for future in as_completed(futures):
+                job = futures[future]
+                try:
+                    outcome = future.result()
+                except Exception as error:  # a worker that died (out of memory, say)
+                    record(job, None, f"{type(error).__name__}: {error}")
+                    continue
+                if shape_runner is None:
+                    _, report, error = outcome
+                    record(job, report, error)
+                else:
+                    record(job, outcome, None)
+
+    rows = [row_from_report(job.name, *results[job.name]) for job in jobs]
+    write_aggregates(out_dir, rows, command=command)
+    return rows
+
+
+# ---------------------------------------------------------------------------------------------
+# Aggregates
+
+
+def _numbers(rows: Sequence[dict[str, Any]], key: str) -> list[float]:
+    values = []
+    for row in rows:
+        value = row.get(key)
+        if value is None or value == "":
+            continue
+        number = float(value)
+        if math.isfinite(number):
+            values.append(number)
+    return values
+
+
+def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Mean and median of each metric over the finished shapes (valid: the share of valid solids)."""
+    finished = [row for row in rows if not row.get("error")]
+    summary = []
+    for label, reduce in (("mean", statistics.fmean), ("median", statistics.median)):
+        entry: dict[str, Any] = {"method": f"ours, {label} of {len(finished)}"}
+        for key in METRIC_KEYS:
+            values = _numbers(finished, key)
+            entry[key] = reduce(values) if values else None
+        valid = [bool(row["valid"]) for row in finished if row.get("valid") is not None]
+        entry["valid"] = (sum(valid) / len(valid)) if valid else None
+        for stage in STAGES:
+            values = _numbers(finished, f"{stage}_s")
+            entry[f"{stage}_s"] = reduce(values) if values else None
+        summary.append(entry)
+    return summary
+
+
+def _cell(value: Any, digits: int = 3) -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
+def summary_markdown(rows: Sequence[dict[str, Any]], summary: Sequence[dict[str, Any]], command: str | None) -> str:
+    failed = [row for row in rows if row.get("error")]
+    evaluated = sum(1 for row in rows if not row.get("error") and row.get("cd") not in (None, ""))
+    lines = ["# SECAD quality benchmark", ""]
+    if command:
+        lines += [f"Command: `{command}`", ""]
+    lines += [
+        f"Date: {datetime.date.today().isoformat()}. Shapes: {len(rows)} ({len(rows) - len(failed)} finished, "
+        f"{len(failed)} failed); {evaluated} evaluated (a shape without a valid solid has no CD, ECD, NC or "
+        "IoU, so those means are over the evaluated ones). Metrics by the paper's protocol (supplement, "
+        "section 1) on shapes normalized with the ground truth's bounding box; `valid` is the share of "
+        "closed valid solids among the finished shapes.",
+        "",
+        "| method | CD ×1000 ↓ | ECD ×100 ↓ | NC ↑ | #P ↓ | IoU ↑ | valid ↑ |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for entry in [*summary, *PAPER_FUSION360]:
+        cells = [_cell(entry.get(key)) for key in ("cd", "ecd", "nc")]
+        cells.append(_cell(entry.get("num_primitives"), 2))
+        cells += [_cell(entry.get("iou")), _cell(entry.get("valid"), 2)]
+        lines.append(f"| {entry['method']} | " + " | ".join(cells) + " |")
+    lines += ["", "Seconds per shape:", "", "| | " + " | ".join(STAGES) + " |", "|---|" + "---|" * len(STAGES)]
+    for entry in summary:
+        lines.append(f"| {entry['method']} | " + " | ".join(_cell(entry.get(f"{s}_s"), 1) for s in STAGES) + " |")
+    if failed:
+        lines += ["", "Failed shapes:", ""]
+        lines += [f"- {row['name']}: {row['error']}" for row in failed]
+    return "\n".join(lines) + "\n"
+
+
+def write_plots(out_dir: Path, rows: Sequence[dict[str, Any]]) -> list[Path]:
+    """CD histogram, stacked seconds per stage for each shape, #P histogram (PNG, Agg-free Figure API)."""
+    from matplotlib.figure import Figure
+
+    finished = [row for row in rows if not row.get("error")]
+    paths = []
+
+    def save(figure: Figure, name: str) -> None:
+        target = out_dir / name
+        figure.tight_layout()
+        with atomic_path(target, suffix=".png") as temporary:
+            figure.savefig(temporary, dpi=110, format="png")
+        paths.append(target)
+
+    cd = _numbers(finished, "cd")
+    figure = Figure(figsize=(6.4, 3.6))
+    axes = figure.add_subplot()
+    if cd:
+        axes.hist(cd, bins=min(30, max(5, len(cd))), color="#4e79a7")
+    for paper in PAPER_FUSION360:
+        axes.axvline(
+            paper["cd"],
+            linestyle="--",
+            color="#e15759" if "SECAD" in paper["method"] else "#59a14f",
+            label=f"{paper['method'].split(' (')[0]} mean {paper['cd']}",
+        )
+    axes.set_xlabel("CD ×1000")
+    axes.set_ylabel("shapes")
+    axes.set_title("Chamfer distance per shape")
+    axes.legend(fontsize=8)
+    save(figure, "cd_histogram.png")
+
+    figure = Figure(figsize=(max(6.4, 0.18 * len(finished) + 2), 3.6))
+    axes = figure.add_subplot()
+    names = [row["name"] for row in finished]
+    bottom = [0.0] * len(finished)
+    for stage, colour in zip(STAGES[:-1], ("#76b7b2", "#4e79a7", "#f28e2b", "#59a14f"), strict=True):
+        heights = [float(row.get(f"{stage}_s") or 0.0) for row in finished]
+        axes.bar(range(len(finished)), heights, bottom=bottom, color=colour, label=stage)
+        bottom = [b + h for b, h in zip(bottom, heights, strict=True)]
+    axes.set_xticks(range(len(finished)), names, rotation=90, fontsize=6)
+    axes.set_ylabel("seconds")
+    axes.set_title("Time per shape, by stage")
+    axes.legend(fontsize=8)
+    save(figure, "time_per_shape.png")
+
+    primitives = _numbers(finished, "num_primitives")
+    figure = Figure(figsize=(6.4, 3.6))
+    axes = figure.add_subplot()
+    if primitives:
+        top = int(max(primitives))
+        axes.hist(primitives, bins=[b - 0.5 for b in range(0, top + 2)], color="#f28e2b")
+    for paper in PAPER_FUSION360:
+        axes.axvline(
+            paper["num_primitives"],
+            linestyle="--",
+            color="#e15759" if "SECAD" in paper["method"] else "#59a14f",
+            label=f"{paper['method'].split(' (')[0]} mean {paper['num_primitives']}",
+        )
+    axes.set_xlabel("#P (extruded loops)")
+    axes.set_ylabel("shapes")
+    axes.set_title("Primitives per shape")
+    axes.legend(fontsize=8)
+    save(figure, "num_primitives.png")
+    return paths
+
+
+def write_aggregates(out_dir: Path, rows: Sequence[dict[str, Any]], *, command: str | None = None) -> None:
+    """results.csv, summary.md, the plots and report.html, from the rows of all shapes."""
+    from secad.eval.report import write_bench_report
+
+    with atomic_open(out_dir / "results.csv", "w", newline="", encoding="utf-8") as handle:
+        writer = csv.DictWriter(handle, fieldnames=CSV_COLUMNS)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({key: "" if row.get(key) is None else row[key] for key in CSV_COLUMNS})
+    summary = summarize(rows)
+    with atomic_open(out_dir / "summary.md", "w", encoding="utf-8") as handle:
+        handle.write(summary_markdown(rows, summary, command))
+    plots = write_plots(out_dir, rows)
+    links = {
+        row["name"]: f"shapes/{row['name']}/report.html"
+        for row in rows
+        if (shape_dir(out_dir, row["name"]) / "report.html").is_file()
+    }
+    write_bench_report(out_dir, rows, [*summary, *PAPER_FUSION360], plots, shape_reports=links)

@@ -1,0 +1,1 @@
+"""The SECAD-Net network: encoder, extrusion-box head, sketch heads, extrusion SDF and union."""

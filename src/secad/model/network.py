@@ -1,0 +1,103 @@
+"""SECAD-Net: voxels -> z -> extrusion boxes and sketches -> cylinder SDFs -> union occupancy."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from secad.errors import SecadError
+from secad.model.box_head import Boxes, BoxHead, world_to_box
+from secad.model.config import IMPLEMENTATIONS, ModelConfig
+from secad.model.encoder import VoxelEncoder
+from secad.model.extrusion import extrusion_sdf, occupancy_from_sdf, union_occupancy
+from secad.model.sketch_heads import SketchHeads
+
+PRECISIONS = ("bf16", "fp32")
+
+
+@dataclass
+class NetworkOutput:
+    occupancy: torch.Tensor  # (B, P) union occupancy
+    cylinder_occupancy: torch.Tensor  # (B, N, P)
+    sketch_sdf: torch.Tensor  # (B, N, P) 2D sketch distance at each point's box-frame (x, y)
+    z_box: torch.Tensor  # (B, N, P) each point's box-frame height
+    boxes: Boxes
+
+
+class SECADNet(nn.Module):
+    def __init__(self, config: ModelConfig, impl: str = "fast", precision: str = "bf16") -> None:
+        super().__init__()
+        self.config = config
+        self.encoder = VoxelEncoder(config)
+        self.box_head = BoxHead(config)
+        self.sketch_heads = SketchHeads(config)
+        self.impl = impl
+        self.precision = precision
+
+    @property
+    def impl(self) -> str:
+        return self._impl
+
+    @impl.setter
+    def impl(self, value: str) -> None:
+        if value not in IMPLEMENTATIONS:
+            raise SecadError(f"unknown implementation {value!r}; choose one of {', '.join(IMPLEMENTATIONS)}")
+        self._impl = value
+
+    @property
+    def precision(self) -> str:
+        return self._precision
+
+    @precision.setter
+    def precision(self, value: str) -> None:
+        if value not in PRECISIONS:
+            raise SecadError(f"unknown precision {value!r}; choose one of {', '.join(PRECISIONS)}")
+        self._precision = value
+
+    def _autocast(self, device: torch.device) -> contextlib.AbstractContextManager[object]:
+        # The reference path is the authors' fp32 computation whatever the precision setting.
+        enabled = self.precision == "bf16" and self.impl == "fast"
+        return torch.autocast(device.type, dtype=torch.bfloat16, enabled=enabled)
+
+    def encode(self, voxels: torch.Tensor) -> torch.Tensor:
+        """(B, 1, R, R, R) -> (B, Z)."""
+        with self._autocast(voxels.device):
+            return self.encoder(voxels).float()
+
+    def decode(self, z: torch.Tensor, points: torch.Tensor) -> NetworkOutput:
+        """Shape codes (B, Z) and normalized points (B, P, 3) -> occupancy and its parts."""
+        boxes = self.box_head(z)
+        local = world_to_box(points, boxes)  # (B, N, P, 3)
+        with self._autocast(points.device):
+            sketch_sdf = self.sketch_heads(local[..., :2], z, impl=self.impl)
+        sketch_sdf = sketch_sdf.float()
+        z_box = local[..., 2]
+        cylinder_sdf = extrusion_sdf(sketch_sdf, z_box, boxes.half_height[..., None])
+        cylinder_occupancy = occupancy_from_sdf(cylinder_sdf, self.config.eta)
+        occupancy = union_occupancy(cylinder_occupancy, self.config.phi, self.config.detach_union_weights)
+        return NetworkOutput(occupancy, cylinder_occupancy, sketch_sdf, z_box, boxes)
+
+    def forward(self, voxels: torch.Tensor, points: torch.Tensor) -> NetworkOutput:
+        return self.decode(self.encode(voxels), points)
+
+
+@contextlib.contextmanager
+def flush_denormals(enabled: bool) -> Iterator[None]:
+    """Flush subnormal floats to zero while inside (the fast path), restoring IEEE behaviour after.
+
+    softplus with beta = 100 underflows into subnormals, which slow CPU arithmetic by a large factor.
+    """
+    torch.set_flush_denormal(enabled)
+    try:
+        yield
+    finally:
+        torch.set_flush_denormal(False)
+
+
+def select_device() -> torch.device:
+    """CUDA when there is a GPU, else the CPU."""
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")

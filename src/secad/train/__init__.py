@@ -1,0 +1,1 @@
+"""Training: losses, checkpoints, pre-training (optionally distributed) and per-shape fine-tuning."""

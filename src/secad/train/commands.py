@@ -1,0 +1,138 @@
+"""`secad train`, `secad finetune` and `secad bench step`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+from secad.errors import SecadError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    train = subparsers.add_parser("train", help="pre-train SECAD-Net on a prepared dataset (torchrun for DDP)")
+    train.add_argument("--data", required=True, help="training dataset (HDF5 from `secad prepare`)")
+    train.add_argument("--val", help="validation dataset; best.pt follows its loss")
+    train.add_argument("-o", "--output", required=True, help="run folder for checkpoints and TensorBoard logs")
+    length = train.add_mutually_exclusive_group()
+    length.add_argument("--epochs", type=int)
+    length.add_argument("--steps", type=int)
+    train.add_argument("--batch-size", type=int, help="shapes per step over all processes (default 24)")
+    train.add_argument("--points-per-shape", type=int, help="occupancy samples per shape per step (8192)")
+    train.add_argument("--resume", action="store_true", help="continue from RUN_DIR/last.pt")
+    train.add_argument("--precision", choices=("bf16", "fp32"))
+    train.add_argument("--impl", choices=("fast", "reference"))
+    train.add_argument("--seed", type=int)
+    train.add_argument("--config", help='JSON file: {"model": {...}, "train": {...}}')
+    train.add_argument("--no-progress", action="store_true")
+    train.set_defaults(handler=run_train)
+
+    finetune = subparsers.add_parser("finetune", help="fine-tune the network on one shape")
+    finetune.add_argument("data", help="dataset (HDF5 from `secad prepare`)")
+    which = finetune.add_mutually_exclusive_group(required=True)
+    which.add_argument("--index", type=int)
+    which.add_argument("--name")
+    finetune.add_argument("--weights", help="pre-trained checkpoint; without it, start from initialization")
+    finetune.add_argument("-o", "--output", required=True, help="fine-tuned state file (.pt)")
+    finetune.add_argument("--steps", type=int)
+    finetune.add_argument("--points-per-step", type=int)
+    finetune.add_argument("--precision", choices=("bf16", "fp32"))
+    finetune.add_argument("--impl", choices=("fast", "reference"))
+    finetune.add_argument("--seed", type=int)
+    finetune.add_argument("--config", help='JSON file: {"model": {...}, "finetune": {...}}')
+    finetune.add_argument("--no-progress", action="store_true")
+    finetune.set_defaults(handler=run_finetune)
+
+
+def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
+    step = bench_subparsers.add_parser("step", help="ms per training step: reference vs fast implementation")
+    step.add_argument("--json", action="store_true", help="print the figures as JSON")
+    step.add_argument("--skip-pretrain", action="store_true", help="only the fine-tune step")
+    step.set_defaults(handler=run_bench_step)
+
+
+def _overrides(args: argparse.Namespace, names: dict[str, str]) -> dict[str, Any]:
+    return {field: getattr(args, arg) for arg, field in names.items() if getattr(args, arg) is not None}
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from secad.model.config import ModelConfig
+    from secad.train.config import TrainConfig, config_from_dict, load_config_file
+    from secad.train.pretrain import train
+
+    sections = load_config_file(args.config) if args.config else {}
+    source = args.config or "config"
+    model_config = ModelConfig.from_dict(sections.get("model", {}))
+    values = {
+        **sections.get("train", {}),
+        **_overrides(
+            args,
+            {
+                "epochs": "epochs",
+                "steps": "steps",
+                "batch_size": "batch_size",
+                "points_per_shape": "points_per_shape",
+                "precision": "precision",
+                "impl": "impl",
+                "seed": "seed",
+            },
+        ),
+    }
+    if args.epochs is not None:
+        values["steps"] = None
+    config = config_from_dict(TrainConfig, values, source)
+    if config.batch_size < 1 or config.points_per_shape < 1:
+        raise SecadError("--batch-size and --points-per-shape must be positive")
+    if args.resume and args.steps is None and args.epochs is None:
+        config = None  # the resumed run keeps its own length
+    outcome = train(
+        args.data, args.output, config, model_config, val=args.val, resume=args.resume, progress=not args.no_progress
+    )
+    if os.environ.get("RANK", "0") == "0":  # under torchrun, rank 0 alone reports
+        print(outcome.last_checkpoint)
+    return 0
+
+
+def run_finetune(args: argparse.Namespace) -> int:
+    from secad.data.dataset import read_shape
+    from secad.model.config import ModelConfig
+    from secad.train.config import FinetuneConfig, config_from_dict, load_config_file
+    from secad.train.finetune import finetune_shape, save_finetuned
+
+    sections = load_config_file(args.config) if args.config else {}
+    values = {
+        **sections.get("finetune", {}),
+        **_overrides(
+            args,
+            {
+                "steps": "steps",
+                "points_per_step": "points_per_step",
+                "precision": "precision",
+                "impl": "impl",
+                "seed": "seed",
+            },
+        ),
+    }
+    config = config_from_dict(FinetuneConfig, values, args.config or "config")
+    model_config = ModelConfig.from_dict(sections["model"]) if "model" in sections and not args.weights else None
+    shape = read_shape(args.data, index=args.index, name=args.name)
+    state = finetune_shape(shape, args.weights, config, progress=not args.no_progress, model_config=model_config)
+    save_finetuned(state, args.output)
+    metrics = ", ".join(f"{key} {value:.4f}" for key, value in state.metrics.items())
+    print(f"{Path(args.output)}: {shape.name}, {state.steps} steps, {metrics}")
+    return 0
+
+
+def run_bench_step(args: argparse.Namespace) -> int:
+    from secad.train.bench import format_results, run_step_benchmark
+
+    results, details = run_step_benchmark(include_pretrain=not args.skip_pretrain)
+    if args.json:
+        print(json.dumps(results, indent=2))
+        print(format_results({}, details), file=sys.stderr)
+    else:
+        print(format_results(results, details))
+    return 0

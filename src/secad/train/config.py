@@ -1,0 +1,77 @@
+"""Training and fine-tuning settings; the defaults are the paper's (section 4.4)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TypeVar
+
+from secad.errors import InputError, SecadError
+
+ConfigT = TypeVar("ConfigT")
+
+
+@dataclass
+class TrainConfig:
+    epochs: int = 1000
+    steps: int | None = None  # when set, train this many optimizer steps instead of `epochs`
+    batch_size: int = 24
+    points_per_shape: int = 8192
+    learning_rate: float = 1e-4
+    betas: tuple[float, float] = (0.5, 0.99)
+    sketch_loss_weight: float = 0.01  # lambda
+    precision: str = "bf16"
+    impl: str = "fast"
+    seed: int = 0
+    log_every: int = 10  # steps between TensorBoard scalars
+    checkpoint_every: int = 200  # steps between last.pt writes (also written at each epoch end)
+    val_every_epochs: int = 1
+
+
+@dataclass
+class FinetuneConfig:
+    # Measured from initialization (no pre-trained weights exist yet) on real validation shapes at 4,096
+    # points per step: IoU still rose a little between 1,000 and 1,500 steps on one shape and was flat on
+    # another (benchmarks/results/model.md); 2,000 leaves margin. The authors run 12,000 from pre-trained
+    # weights. Revisit once pre-trained weights exist.
+    steps: int = 2000
+    points_per_step: int = 4096
+    learning_rate: float = 1e-4
+    betas: tuple[float, float] = (0.5, 0.99)
+    sketch_loss_weight: float = 0.01
+    precision: str = "bf16"
+    impl: str = "fast"
+    seed: int = 0
+    record_iou_at: tuple[int, ...] = ()  # steps after which the IoU on all samples goes into the metrics
+
+
+def config_to_dict(config: object) -> dict[str, Any]:
+    data = dataclasses.asdict(config)  # type: ignore[call-overload]
+    return {key: list(value) if isinstance(value, tuple) else value for key, value in data.items()}
+
+
+def config_from_dict(cls: type[ConfigT], data: dict[str, Any], source: str = "config") -> ConfigT:
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = set(data) - set(fields)
+    if unknown:
+        raise SecadError(f"{source}: unknown {cls.__name__} keys: {', '.join(sorted(unknown))}")
+    values = {key: tuple(value) if isinstance(value, list) else value for key, value in data.items()}
+    try:
+        return cls(**values)
+    except TypeError as error:
+        raise SecadError(f"{source}: {error}") from error
+
+
+def load_config_file(path: str | Path) -> dict[str, Any]:
+    """A JSON file with optional sections {"model": {...}, "train": {...}, "finetune": {...}}."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError as error:
+        raise InputError(path, "no such config file") from error
+    except (OSError, ValueError) as error:
+        raise InputError(path, f"not a readable JSON config ({error})") from error
+    if not isinstance(data, dict) or set(data) - {"model", "train", "finetune"}:
+        raise InputError(path, 'expected a JSON object with sections "model", "train" and/or "finetune"')
+    return data

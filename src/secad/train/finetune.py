@@ -1,0 +1,245 @@
+"""Per-shape fine-tuning (the paper's test-time optimization) and the fine-tuned state file.
+
+The encoder gives the initial shape code z; then z, the box head and the sketch heads are optimized on
+that one shape's occupancy samples. The result is a small state (z, box parameters, head weights and
+the shape's normalization) that `shape_field` turns into the plain data the CAD converter reads.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from secad.atomic import atomic_torch_save
+from secad.errors import InputError, SecadError
+from secad.model.config import ModelConfig
+from secad.model.network import SECADNet, flush_denormals, select_device
+from secad.shape_field import ExtrusionField, ShapeField
+from secad.train.checkpoints import (
+    FINETUNED_FORMAT,
+    FORMAT_VERSION,
+    checkpoint_model_config,
+    load_module_state,
+    read_checkpoint,
+    read_torch_file,
+)
+from secad.train.config import FinetuneConfig
+from secad.train.losses import occupancy_iou, secad_loss
+from secad.train.optim import make_adam
+
+if TYPE_CHECKING:
+    from secad.data.prepare import PreparedShape
+
+log = logging.getLogger(__name__)
+
+EVALUATION_BATCH = 65536  # points per forward pass when evaluating a fine-tuned field
+
+
+@dataclass
+class FinetunedState:
+    model_config: ModelConfig
+    latent: torch.Tensor  # (Z,) the optimized shape code
+    box_head: dict[str, torch.Tensor]
+    sketch_heads: dict[str, torch.Tensor]
+    name: str
+    center: np.ndarray  # (3,) normalization centre, input units
+    scale: float  # normalization scale, input units per normalized unit
+    steps: int = 0
+    metrics: dict[str, float] = field(default_factory=dict)  # e.g. final loss and IoU on all samples
+
+    def boxes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(N, 4) quaternions, (N, 3) centres, (N,) half-heights of the fine-tuned extrusion boxes."""
+        network = _decoder_network(self)
+        with torch.no_grad():
+            boxes = network.box_head(self.latent[None].float())
+        return (
+            boxes.quaternion[0].double().numpy(),
+            boxes.center[0].double().numpy(),
+            boxes.half_height[0].double().numpy(),
+        )
+
+
+def _network_for(weights: str | Path | None, model_config: ModelConfig | None) -> SECADNet:
+    if weights is None:
+        return SECADNet(model_config or ModelConfig())
+    data = read_checkpoint(weights)
+    config = checkpoint_model_config(weights, data)
+    if model_config is not None and model_config != config:
+        raise SecadError(f"{weights}: its model config differs from the one requested")
+    network = SECADNet(config)
+    load_module_state(network, data["model"], weights, "model")
+    return network
+
+
+def finetune_shape(
+    shape: PreparedShape,
+    weights: str | Path | None = None,
+    config: FinetuneConfig | None = None,
+    *,
+    progress: bool = True,
+    model_config: ModelConfig | None = None,
+) -> FinetunedState:
+    """Fine-tune the network on one prepared shape; without `weights`, start from initialization.
+
+    `model_config` chooses the architecture when there are no weights (the paper's by default).
+    """
+    from tqdm import tqdm
+
+    config = config or FinetuneConfig()
+    if config.steps < 0 or config.points_per_step < 1:
+        raise SecadError(f"invalid fine-tune config: {config}")
+    torch.manual_seed(config.seed)
+    device = select_device()
+    network = _network_for(weights, model_config).to(device)
+    network.impl = config.impl
+    network.precision = config.precision
+    resolution = network.config.voxel_resolution
+    if shape.voxels.shape != (resolution,) * 3:
+        raise SecadError(f"shape {shape.name!r}: voxels of {shape.voxels.shape} do not fit the model ({resolution}^3)")
+    points = torch.from_numpy(np.ascontiguousarray(shape.points, dtype=np.float32)).to(device)
+    target = torch.from_numpy(np.asarray(shape.occupancy, dtype=np.float32)).to(device)
+    voxels = torch.from_numpy(np.asarray(shape.voxels, dtype=np.float32)).to(device)[None, None]
+    generator = torch.Generator().manual_seed(config.seed)
+
+    with flush_denormals(config.impl == "fast"):
+        with torch.no_grad():
+            latent = nn.Parameter(network.encode(voxels).detach().clone())
+        network.encoder.requires_grad_(False)
+        parameters = [latent, *network.box_head.parameters(), *network.sketch_heads.parameters()]
+        optimizer = make_adam(parameters, config.learning_rate, config.betas, config.impl)
+        count = points.shape[0]
+        per_step = min(config.points_per_step, count)
+        bar = tqdm(range(config.steps), desc=f"fine-tune {shape.name}", disable=not progress, unit="step")
+        losses = None
+        metrics: dict[str, float] = {}
+
+        def sample_iou() -> float:
+            with torch.no_grad():
+                chunks = torch.split(points, EVALUATION_BATCH)
+                occupancy = torch.cat([network.decode(latent, chunk[None]).occupancy[0] for chunk in chunks])
+            return occupancy_iou(occupancy, target)
+
+        for step in bar:
+            index = torch.randperm(count, generator=generator)[:per_step].to(device)
+            output = network.decode(latent, points[index][None])
+            losses = secad_loss(output, target[index][None], network.config.eta, config.sketch_loss_weight)
+            optimizer.zero_grad(set_to_none=True)
+            losses.total.backward()
+            optimizer.step()
+            bar.set_postfix(loss=f"{losses.total.item():.4f}", refresh=False)
+            if step + 1 in config.record_iou_at:
+                metrics[f"iou@{step + 1}"] = sample_iou()
+        metrics["iou"] = sample_iou()
+        if losses is not None:
+            metrics["loss"] = float(losses.total.item())
+    return FinetunedState(
+        model_config=network.config,
+        latent=latent.detach()[0].float().cpu(),
+        box_head={k: v.detach().cpu() for k, v in network.box_head.state_dict().items()},
+        sketch_heads={k: v.detach().cpu() for k, v in network.sketch_heads.state_dict().items()},
+        name=shape.name,
+        center=np.asarray(shape.center, dtype=np.float64),
+        scale=float(shape.scale),
+        steps=config.steps,
+        metrics=metrics,
+    )
+
+
+def save_finetuned(state: FinetunedState, path: str | Path) -> None:
+    """Write the fine-tuned state as a small torch file, whole or not at all."""
+    payload: dict[str, Any] = {
+        "format": FINETUNED_FORMAT,
+        "format_version": FORMAT_VERSION,
+        "model_config": state.model_config.to_dict(),
+        "latent": state.latent,
+        "box_head": state.box_head,
+        "sketch_heads": state.sketch_heads,
+        "name": state.name,
+        "center": [float(c) for c in state.center],
+        "scale": float(state.scale),
+        "steps": int(state.steps),
+        "metrics": {k: float(v) for k, v in state.metrics.items()},
+    }
+    atomic_torch_save(payload, path)
+
+
+def load_finetuned(path: str | Path) -> FinetunedState:
+    data = read_torch_file(path, FINETUNED_FORMAT)
+    try:
+        config = checkpoint_model_config(path, data)
+        state = FinetunedState(
+            model_config=config,
+            latent=data["latent"],
+            box_head=data["box_head"],
+            sketch_heads=data["sketch_heads"],
+            name=str(data["name"]),
+            center=np.asarray(data["center"], dtype=np.float64),
+            scale=float(data["scale"]),
+            steps=int(data["steps"]),
+            metrics=dict(data["metrics"]),
+        )
+    except KeyError as error:
+        raise InputError(path, f"fine-tuned state lacks {error}") from error
+    if not isinstance(state.latent, torch.Tensor) or state.latent.shape != (config.latent_dim,):
+        raise InputError(path, f"latent code does not have shape ({config.latent_dim},)")
+    _decoder_network(state, path)  # checks the head weights against the config
+    return state
+
+
+def _decoder_network(state: FinetunedState, path: str | Path = "fine-tuned state") -> SECADNet:
+    network = SECADNet(dataclasses.replace(state.model_config), impl="fast", precision="fp32")
+    load_module_state(network.box_head, state.box_head, path, "box head")
+    load_module_state(network.sketch_heads, state.sketch_heads, path, "sketch head")
+    network.eval()
+    return network
+
+
+def _as_points(points: np.ndarray, dimension: int) -> torch.Tensor:
+    array = np.ascontiguousarray(points, dtype=np.float32)
+    if array.ndim != 2 or array.shape[1] != dimension:
+        raise SecadError(f"expected an (M, {dimension}) array of points, got shape {array.shape}")
+    return torch.from_numpy(array)
+
+
+def shape_field(state: FinetunedState) -> ShapeField:
+    """The fine-tuned shape as plain data: per cylinder its box and a numpy sketch SDF, plus occupancy."""
+    network = _decoder_network(state)
+    latent = state.latent.float()
+    quaternions, centers, half_heights = state.boxes()
+
+    def sketch_sdf_of(head: int):  # noqa: ANN202 - a closure per head
+        def sketch_sdf(points_2d: np.ndarray) -> np.ndarray:
+            points = _as_points(points_2d, 2)
+            with torch.no_grad(), flush_denormals(True):
+                parts = [
+                    network.sketch_heads.single_head(head, chunk, latent) for chunk in points.split(EVALUATION_BATCH)
+                ]
+            return (torch.cat(parts) if parts else torch.zeros(0)).numpy().astype(np.float32)
+
+        return sketch_sdf
+
+    def occupancy(points_3d: np.ndarray) -> np.ndarray:
+        points = _as_points(points_3d, 3)
+        with torch.no_grad(), flush_denormals(True):
+            parts = [network.decode(latent[None], chunk[None]).occupancy[0] for chunk in points.split(EVALUATION_BATCH)]
+        return (torch.cat(parts) if parts else torch.zeros(0)).numpy().astype(np.float32)
+
+    cylinders = [
+        ExtrusionField(
+            quaternion=quaternions[i],
+            center=centers[i],
+            half_height=float(half_heights[i]),
+            sketch_sdf=sketch_sdf_of(i),
+        )
+        for i in range(state.model_config.num_cylinders)
+    ]
+    return ShapeField(
+        name=state.name, cylinders=cylinders, center=state.center.copy(), scale=state.scale, occupancy=occupancy
+    )

@@ -1,0 +1,296 @@
+"""Round trips of the CAD conversion on analytic sketches (no network): contours, curves, B-rep,
+STEP, program.py, post-processing and failure reporting."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from secad.cad import brep
+from secad.cad.convert import ConvertConfig, convert_field, write_outputs
+from secad.cad.program import build_solid, count_primitives, load_program
+from secad.shape_field import ExtrusionField, ShapeField
+
+
+def box_sdf(points: np.ndarray, center: tuple[float, float], half: tuple[float, float]) -> np.ndarray:
+    d = np.abs(points - np.asarray(center)) - np.asarray(half)
+    return np.linalg.norm(np.maximum(d, 0.0), axis=1) + np.minimum(d.max(axis=1), 0.0)
+
+
+def disc_sdf(points: np.ndarray, center: tuple[float, float], radius: float) -> np.ndarray:
+    return np.linalg.norm(points - np.asarray(center), axis=1) - radius
+
+
+def rectangle_with_hole(points: np.ndarray) -> np.ndarray:
+    return np.maximum(box_sdf(points, (0.0, 0.0), (0.3, 0.2)), -disc_sdf(points, (0.05, 0.0), 0.1))
+
+
+RECTANGLE_WITH_HOLE_AREA = 0.6 * 0.4 - np.pi * 0.1**2
+
+
+def l_profile(points: np.ndarray) -> np.ndarray:
+    return np.minimum(box_sdf(points, (-0.2, 0.05), (0.1, 0.25)), box_sdf(points, (0.05, -0.15), (0.35, 0.05)))
+
+
+L_PROFILE_AREA = 0.2 * 0.5 + 0.7 * 0.1 - 0.2 * 0.1
+
+
+def disc_in_ring_in_square(points: np.ndarray) -> np.ndarray:
+    """Depth 0: a square with a round hole (depth 1) and a disc in that hole (depth 2)."""
+    square_with_hole = np.maximum(box_sdf(points, (0.0, 0.0), (0.4, 0.4)), -disc_sdf(points, (0.0, 0.0), 0.3))
+    return np.minimum(square_with_hole, disc_sdf(points, (0.0, 0.0), 0.12))
+
+
+NESTED_AREA = 0.8 * 0.8 - np.pi * 0.3**2 + np.pi * 0.12**2
+
+
+def rotation_quaternion(axis: tuple[float, float, float], angle: float) -> np.ndarray:
+    axis_array = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    return np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis_array])
+
+
+IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
+TILTED = rotation_quaternion((1.0, 1.0, 0.3), 0.5)
+FAST = {"mc_resolution": 32, "overlap_resolution": 32}
+
+
+def field_of(
+    *cylinders: ExtrusionField, center: tuple[float, float, float] = (0, 0, 0), scale: float = 1.0
+) -> ShapeField:
+    return ShapeField(name="analytic", cylinders=list(cylinders), center=np.asarray(center, float), scale=scale)
+
+
+def reimported(step_path: Path) -> object:
+    from build123d import import_step
+
+    return import_step(str(step_path)).wrapped
+
+
+@pytest.mark.parametrize("curves", ["lines-arcs", "bspline"])
+@pytest.mark.parametrize(
+    ("sketch", "area", "quaternion"),
+    [
+        (rectangle_with_hole, RECTANGLE_WITH_HOLE_AREA, TILTED),
+        (l_profile, L_PROFILE_AREA, IDENTITY),
+        (disc_in_ring_in_square, NESTED_AREA, TILTED),
+    ],
+    ids=["rectangle-hole-rotated", "l-profile", "nested-rotated"],
+)
+def test_step_round_trip_volume(tmp_path: Path, sketch, area: float, quaternion: np.ndarray, curves: str) -> None:
+    half_height = 0.12
+    field = field_of(ExtrusionField(quaternion, np.array([0.02, -0.03, 0.01]), half_height, sketch))
+    result = convert_field(field, ConvertConfig(curves=curves, normalized=True, **FAST))
+    assert result.valid and not result.built.failures
+    write_outputs(result, tmp_path / "out")
+    shape = reimported(tmp_path / "out" / "model.step")
+    assert brep.problems(shape) == []
+    expected = area * 2 * half_height
+    assert brep.volume(shape) == pytest.approx(expected, rel=0.01)
+
+
+def test_lines_arcs_gives_four_lines_and_a_circle() -> None:
+    field = field_of(ExtrusionField(TILTED, np.zeros(3), 0.1, rectangle_with_hole))
+    result = convert_field(field, ConvertConfig(**FAST))
+    (cylinder,) = result.program["cylinders"]
+    outer, hole = cylinder["loops"]
+    assert (outer["depth"], outer["operation"], hole["depth"], hole["operation"]) == (0, "add", 1, "cut")
+    assert [curve["type"] for curve in outer["curves"]] == ["line"] * 4
+    assert [curve["type"] for curve in hole["curves"]] == ["circle"]
+    corners = sorted(tuple(np.round(curve["start"], 3)) for curve in outer["curves"])
+    assert corners == [(-0.3, -0.2), (-0.3, 0.2), (0.3, -0.2), (0.3, 0.2)]  # sharp and exact
+    assert hole["curves"][0]["radius"] == pytest.approx(0.1, abs=1e-3)
+    assert count_primitives(result.program) == 2
+
+
+def test_nested_loops_have_depths_and_parents() -> None:
+    result = convert_field(
+        field_of(ExtrusionField(IDENTITY, np.zeros(3), 0.1, disc_in_ring_in_square)), ConvertConfig(**FAST)
+    )
+    loops = result.program["cylinders"][0]["loops"]
+    assert [(loop["depth"], loop["parent"]) for loop in loops] == [(0, None), (1, 0), (2, 1)]
+    assert [loop["operation"] for loop in loops] == ["add", "cut", "add"]
+
+
+def test_input_units_and_program_script(tmp_path: Path) -> None:
+    """Outputs are in the input's units (x * scale + center); program.py rebuilds the same solid."""
+    center, scale, half_height = (100.0, -20.0, 5.0), 40.0, 0.1
+    field = field_of(
+        ExtrusionField(TILTED, np.array([0.1, 0.0, -0.05]), half_height, l_profile), center=center, scale=scale
+    )
+    result = convert_field(field, ConvertConfig(**FAST))
+    out = tmp_path / "out"
+    report = write_outputs(result, out)
+    expected = L_PROFILE_AREA * 2 * half_height * scale**3
+    assert report["volume"] == pytest.approx(expected, rel=0.01)
+    program = load_program(out / "program.json")
+    assert program["units"] == "input"
+    assert program["cylinders"][0]["origin"] == pytest.approx(np.array([0.1, 0.0, -0.05]) * scale + center, abs=1e-6)
+
+    target = tmp_path / "edited.step"
+    run = subprocess.run(
+        [sys.executable, str(out / "program.py"), str(target)], capture_output=True, text=True, timeout=120
+    )
+    assert run.returncode == 0, run.stderr
+    printed = float(run.stdout.split("volume")[-1])
+    assert printed == pytest.approx(report["volume"], rel=1e-3)
+    rebuilt = reimported(target)
+    assert brep.problems(rebuilt) == []
+    assert brep.volume(rebuilt) == pytest.approx(report["volume"], rel=1e-3)
+
+    default = subprocess.run([sys.executable, str(out / "program.py")], capture_output=True, text=True, timeout=120)
+    assert default.returncode == 0 and (out / "program.step").is_file()
+
+
+def test_output_folder_contents(tmp_path: Path) -> None:
+    import ezdxf
+    import trimesh
+
+    occupancy_center = np.zeros(3)
+
+    def ball_occupancy(points: np.ndarray) -> np.ndarray:
+        return 1.0 / (1.0 + np.exp(150.0 * (np.linalg.norm(points - occupancy_center, axis=1) - 0.3)))
+
+    field = field_of(
+        ExtrusionField(IDENTITY, np.zeros(3), 0.1, rectangle_with_hole),
+        ExtrusionField(rotation_quaternion((1, 0, 0), np.pi / 2), np.array([0.0, 0.1, 0.0]), 0.05, l_profile),
+    )
+    field.occupancy = ball_occupancy
+    out = tmp_path / "out"
+    report = write_outputs(convert_field(field, ConvertConfig(**FAST)), out)
+    for name in ("model.step", "model.stl", "model.glb", "mc.obj", "program.json", "program.py", "report.json"):
+        assert (out / name).is_file(), name
+    on_disk = json.loads((out / "report.json").read_text())
+    assert on_disk["num_primitives"] == report["num_primitives"] == 3 and on_disk["valid"] is True
+    # the sketch grids do not reproduce this (unrelated) occupancy, so mc.obj comes from the field itself
+    assert on_disk["marching_cubes"]["source"] == "network"
+    scene = trimesh.load(out / "model.glb")
+    assert sorted(scene.graph.nodes_geometry) == ["cylinder_0", "cylinder_1"]
+    colours = {tuple(scene.geometry[name].visual.face_colors[0]) for name in scene.geometry}
+    assert len(colours) == 2
+    stl = trimesh.load(out / "model.stl")
+    assert stl.is_watertight
+    mc = trimesh.load(out / "mc.obj")
+    assert mc.volume == pytest.approx(4 / 3 * np.pi * 0.3**3, rel=0.1)
+    document = ezdxf.readfile(out / "sketches" / "cylinder_0.dxf")
+    assert sorted(entity.dxftype() for entity in document.modelspace()) == ["CIRCLE"] + ["LINE"] * 4
+    assert (out / "sketches" / "cylinder_1.png").stat().st_size > 0
+    assert "<path" in (out / "sketches" / "cylinder_1.svg").read_text()
+
+
+def test_postprocessing_drops_duplicate_flat_and_empty() -> None:
+    def nothing(points: np.ndarray) -> np.ndarray:
+        return np.ones(len(points))
+
+    field = field_of(
+        ExtrusionField(IDENTITY, np.zeros(3), 0.2, rectangle_with_hole),
+        ExtrusionField(IDENTITY, np.array([0.0, 0.0, 0.005]), 0.19, rectangle_with_hole),  # inside the first
+        ExtrusionField(IDENTITY, np.array([0.0, 0.0, 0.3]), 0.005, l_profile),  # flat
+        ExtrusionField(IDENTITY, np.zeros(3), 0.2, nothing),  # empty sketch
+        ExtrusionField(TILTED, np.array([0.1, 0.1, 0.1]), 0.1, l_profile),  # kept
+    )
+    result = convert_field(field, ConvertConfig(**FAST))
+    reasons = {entry.index: entry.reason for entry in result.dropped}
+    assert sorted(reasons) == [1, 2, 3]
+    assert "overlaps cylinder 0" in reasons[1]
+    assert "flat" in reasons[2] and "empty" in reasons[3]
+    assert [c["index"] for c in result.program["cylinders"]] == [0, 4]
+    assert result.valid
+
+
+def test_specks_are_dropped() -> None:
+    def square_and_speck(points: np.ndarray) -> np.ndarray:
+        return np.minimum(box_sdf(points, (0.0, 0.0), (0.2, 0.2)), disc_sdf(points, (0.4, 0.4), 0.004))
+
+    result = convert_field(
+        field_of(ExtrusionField(IDENTITY, np.zeros(3), 0.1, square_and_speck)), ConvertConfig(**FAST)
+    )
+    assert count_primitives(result.program) == 1
+
+
+def _square_loop(size: float, depth: int = 0, parent: int | None = None) -> dict:
+    corners = [(-size, -size), (size, -size), (size, size), (-size, size)]
+    return {
+        "depth": depth,
+        "operation": "add" if depth % 2 == 0 else "cut",
+        "parent": parent,
+        "curves": [{"type": "line", "start": corners[i], "end": corners[(i + 1) % 4]} for i in range(4)],
+    }
+
+
+def _program(*cylinders: dict) -> dict:
+    return {
+        "format": "secad-program",
+        "version": 1,
+        "units": "normalized",
+        "normalization": {"center": [0, 0, 0], "scale": 1.0},
+        "cylinders": list(cylinders),
+        "boolean": "union",
+    }
+
+
+def _cylinder(index: int, loops: list[dict], origin=(0.0, 0.0, 0.0)) -> dict:
+    return {
+        "index": index,
+        "origin": list(origin),
+        "rotation": np.eye(3).tolist(),
+        "quaternion": [1, 0, 0, 0],
+        "half_height": 0.1,
+        "loops": loops,
+    }
+
+
+def test_failing_cylinder_is_reported_not_raised() -> None:
+    bowtie = {
+        "depth": 0,
+        "operation": "add",
+        "parent": None,
+        "curves": [
+            {"type": "line", "start": [0, 0], "end": [0.2, 0.2]},
+            {"type": "line", "start": [0.2, 0.2], "end": [0.2, 0]},
+            {"type": "line", "start": [0.2, 0], "end": [0, 0.2]},
+            {"type": "line", "start": [0, 0.2], "end": [0, 0]},
+        ],
+    }
+    crossing_hole = _square_loop(0.1, 1, 0)  # a hole that sticks out of its outer loop
+    for curve in crossing_hole["curves"]:
+        curve["start"] = [curve["start"][0] + 0.08, curve["start"][1]]
+        curve["end"] = [curve["end"][0] + 0.08, curve["end"][1]]
+    gap = _square_loop(0.1)
+    gap["curves"][2]["start"] = [0.05, 0.1]  # the loop does not close
+    program = _program(
+        _cylinder(0, [_square_loop(0.2), _square_loop(0.1, 1, 0)]),
+        _cylinder(1, [bowtie], origin=(0.3, 0.0, 0.0)),
+        _cylinder(2, [gap], origin=(0.0, 0.3, 0.0)),
+        _cylinder(3, [_square_loop(0.1), crossing_hole], origin=(0.0, -0.3, 0.0)),
+    )
+    built = build_solid(program)
+    assert built.valid
+    failures = {failure.index: failure for failure in built.failures}
+    assert sorted(failures) == [1, 2, 3]
+    assert failures[1].stage == "check" and "degenerate" in failures[1].reason  # ShapeFix flattens it
+    assert failures[3].stage == "check" and "invalid face" in failures[3].reason
+    assert failures[2].stage == "build" and failures[2].reason
+    assert sorted(built.cylinder_shapes) == [0]
+    assert built.volume() == pytest.approx((0.4**2 - 0.2**2) * 0.2, rel=1e-3)
+
+
+def test_invalid_solid_writes_no_step(tmp_path: Path) -> None:
+    """Without a valid solid the folder holds the program and the report, which says why, but no STEP."""
+    result = convert_field(field_of(ExtrusionField(IDENTITY, np.zeros(3), 0.1, l_profile)), ConvertConfig(**FAST))
+    result.built = build_solid(_program(_cylinder(0, [_square_loop(0.0)])))
+    report = write_outputs(result, tmp_path / "out")
+    assert not (tmp_path / "out" / "model.step").exists()
+    assert (tmp_path / "out" / "program.json").is_file()
+    on_disk = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert on_disk["valid"] is False and on_disk["problems"] == report["problems"] != []
+
+
+def test_invalid_program_is_not_a_valid_solid() -> None:
+    built = build_solid(_program(_cylinder(0, [_square_loop(0.0)])))
+    assert not built.valid and built.shape is None and built.problems
+    assert built.failures[0].index == 0
