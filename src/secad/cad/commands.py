@@ -86,6 +86,8 @@ def run_convert(args: argparse.Namespace) -> int:
 def run_reconstruct(args: argparse.Namespace) -> int:
     from secad.cad.reconstruct import reconstruct
 
+    if not sys.stderr.isatty():  # no progress bar then; say what the next minutes are spent on
+        print(f"secad: reconstructing {args.input} ...", file=sys.stderr, flush=True)
     report = reconstruct(
         args.input,
         args.output,
@@ -99,12 +101,15 @@ def run_reconstruct(args: argparse.Namespace) -> int:
         grid=args.grid,
         progress=sys.stderr.isatty(),
     )
-    metrics = report.get("metrics")
-    if metrics:
-        print(
-            "  "
-            + ", ".join(
-                f"{key} {value:.4g}" if isinstance(value, float) else f"{key} {value}" for key, value in metrics.items()
-            )
-        )
-    return _summary(report, args.output)
+    return _reconstruct_summary(report, args.output)
+
+
+def _reconstruct_summary(report: dict[str, Any], out_dir: str) -> int:
+    """One line per shape: the metrics a user judges a reconstruction by, the validity and the time."""
+    code = _summary(report, out_dir)
+    metrics = report.get("metrics") or {}
+    parts = [f"{key.upper()} {metrics[key]:.4g}" for key in ("cd", "ecd", "nc", "iou") if metrics.get(key) is not None]
+    parts += [f"#P {report['num_primitives']}", "valid" if report["valid"] else "INVALID",
+              f"{report['timings']['total']:.0f} s"]
+    print(f"{report['name']}: " + ", ".join(parts))
+    return code
