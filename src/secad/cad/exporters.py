@@ -87,8 +87,11 @@ def sketch_grid_occupancy(
     grid instead of its MLP: the sketch SDF is bilinearly interpolated from the grid, which costs no
     network evaluation, so a 256^3 marching-cubes grid takes seconds instead of an hour on a CPU.
     `boxes` holds per cylinder (quaternion, centre, half height, SketchGrid)."""
+    import torch
     from scipy.ndimage import map_coordinates
 
+    # The model's own formulas, so that mc.obj cannot drift from what the network computes.
+    from secad.model.extrusion import extrusion_sdf, occupancy_from_sdf, union_occupancy
     from secad.shape_field import world_to_box
 
     def occupancy(points: np.ndarray) -> np.ndarray:
@@ -97,13 +100,12 @@ def sketch_grid_occupancy(
             local = world_to_box(points, quaternion, center)
             cols_rows = (local[:, :2] - grid.origin) / grid.pixel - 0.5
             sketch = map_coordinates(grid.values, [cols_rows[:, 1], cols_rows[:, 0]], order=1, mode="nearest")
-            height = np.abs(local[:, 2]) - half_height
-            inside = np.minimum(np.maximum(sketch, height), 0.0)
-            outside = np.hypot(np.maximum(sketch, 0.0), np.maximum(height, 0.0))
-            per_cylinder.append(1.0 / (1.0 + np.exp(np.clip(eta * (inside + outside), -60, 60))))
-        stacked = np.stack(per_cylinder)
-        weights = np.exp(phi * (stacked - stacked.max(axis=0)))
-        return (weights * stacked).sum(axis=0) / weights.sum(axis=0)
+            sdf = extrusion_sdf(
+                torch.from_numpy(sketch), torch.from_numpy(local[:, 2]), torch.tensor(float(half_height))
+            )
+            per_cylinder.append(occupancy_from_sdf(sdf, eta))
+        with torch.no_grad():
+            return union_occupancy(torch.stack(per_cylinder)[None], phi)[0].numpy()
 
     return occupancy
 
