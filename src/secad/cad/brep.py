@@ -15,7 +15,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from OCP.Bnd import Bnd_Box
-from OCP.BRepAlgoAPI import BRepAlgoAPI_Fuse
+from OCP.BRepAlgoAPI import BRepAlgoAPI_Cut, BRepAlgoAPI_Fuse
 from OCP.BRepBndLib import BRepBndLib
 from OCP.BRepBuilderAPI import (
     BRepBuilderAPI_MakeEdge,
@@ -162,6 +162,14 @@ def fuse(first: TopoDS_Shape, second: TopoDS_Shape) -> TopoDS_Shape:
     operation = BRepAlgoAPI_Fuse(first, second)
     if not operation.IsDone():
         raise BrepError("the boolean union failed")
+    return operation.Shape()
+
+
+def cut(first: TopoDS_Shape, second: TopoDS_Shape) -> TopoDS_Shape:
+    """Boolean difference, `first` minus `second`; raises BrepError when OpenCascade reports a failure."""
+    operation = BRepAlgoAPI_Cut(first, second)
+    if not operation.IsDone():
+        raise BrepError("the boolean difference failed")
     return operation.Shape()
 
 

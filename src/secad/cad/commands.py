@@ -1,4 +1,5 @@
-"""`secad convert` (a fine-tuned state to CAD files) and `secad reconstruct` (a mesh end to end)."""
+"""`secad convert` (a fine-tuned state to CAD files), `secad reconstruct` (a mesh end to end) ,
+`secad edit` (a reconstruction changed by edits into a new folder) and `secad interpolate`."""
 
 from __future__ import annotations
 
@@ -49,6 +50,92 @@ def register(subparsers: Any) -> None:
     selection.add_argument("--index", type=int, metavar="I", help="entry of the .h5 file by position")
     selection.add_argument("--name", metavar="N", help="entry of the .h5 file by name")
     reconstruct.set_defaults(handler=run_reconstruct)
+
+    edit = subparsers.add_parser(
+        "edit",
+        help="edit a reconstruction (move, rotate, scale, set heights, delete, combine cylinders)",
+        description=(
+            "Apply edits to the program.json of a `secad reconstruct`/`convert` folder, in command-line "
+            "order, and write the rebuilt model (STEP, STL, GLB, program.json/.py, sketches, report) to a "
+            "new folder. I is a cylinder's index in program.json; lengths are in the program's units. "
+            "The input folder is never changed; an edit that makes an invalid solid is refused."
+        ),
+    )
+    edit.add_argument("folder", metavar="OUT_DIR", help="the folder to edit (holds program.json)")
+    edit.add_argument("-o", "--output", required=True, metavar="NEW_DIR", help="the edited model's folder")
+    for flag, words, text in _EDIT_OPTIONS:
+        edit.add_argument(
+            f"--{flag}", nargs=len(words), metavar=words, action=_EditAction, dest="edits", default=[], help=text
+        )
+    edit.set_defaults(handler=run_edit)
+
+    interpolate = subparsers.add_parser(
+        "interpolate",
+        help="CAD models between two fine-tuned shapes, and a strip image of them",
+        description=(
+            "Interpolate two fine-tuned states (from `secad finetune`): the latent codes and the fine-tuned "
+            "head weights, linearly, converting every step like `secad convert` into OUT_DIR/step_<k>/, "
+            "with OUT_DIR/strip.png showing the steps and their sketches."
+        ),
+    )
+    interpolate.add_argument("a", metavar="A", help="fine-tuned state at t = 0")
+    interpolate.add_argument("b", metavar="B", help="fine-tuned state at t = 1")
+    interpolate.add_argument("--steps", type=int, default=5, metavar="K", help="states from A to B, both included (5)")
+    _add_conversion_options(interpolate)
+    interpolate.set_defaults(handler=run_interpolate)
+
+
+_EDIT_OPTIONS = (
+    ("move", ("I", "DX", "DY", "DZ"), "translate cylinder I"),
+    ("rotate", ("I", "AXIS", "DEG"), "rotate cylinder I about the world x, y or z axis through its origin"),
+    ("scale", ("I", "F"), "scale cylinder I (sketch and height) by F about its origin"),
+    ("height", ("I", "H"), "set cylinder I's full extrusion height to H (half_height = H/2)"),
+    ("delete", ("I",), "remove cylinder I"),
+    ("union", ("I", "J"), "group cylinders I and J (and what they are combined with) into one union"),
+    ("difference", ("I", "J"), "cut cylinder J (and what it is combined with) from cylinder I"),
+    ("scale-loop", ("I", "LOOP", "F"), "scale loop LOOP of cylinder I (with its holes) about its centroid"),
+    ("offset-loop", ("I", "LOOP", "D"), "move loop LOOP of cylinder I outward by D (inward if negative)"),
+)
+
+
+class _EditAction(argparse.Action):
+    """Collects every edit option into one list, so the edits apply in command-line order."""
+
+    def __call__(
+        self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any, option: Any = None
+    ) -> None:
+        edits = list(getattr(namespace, self.dest) or [])
+        edits.append((str(option).lstrip("-"), [str(value) for value in values]))
+        setattr(namespace, self.dest, edits)
+
+
+def run_edit(args: argparse.Namespace) -> int:
+    from secad.cad.edit import Program, apply_edit, write_edited
+    from secad.errors import SecadError
+
+    if not args.edits:
+        raise SecadError("no edit given (see `secad edit --help`)")
+    program = Program.load(args.folder)
+    for operation, values in args.edits:
+        program = apply_edit(program, operation, values)
+    described = [f"--{operation} {' '.join(values)}" for operation, values in args.edits]
+    report = write_edited(program, args.output, source=args.folder, edits=described)
+    print(f"{args.output}: {report['num_primitives']} primitives, valid solid, volume {report['volume']:.6g}")
+    return 0
+
+
+def run_interpolate(args: argparse.Namespace) -> int:
+    from secad.cad.convert import ConvertConfig
+    from secad.cad.interpolate import interpolate
+
+    config = ConvertConfig(
+        grid=args.grid, curves=args.curves, normalized=args.normalized, mc_resolution=args.mc_resolution
+    )
+    summary = interpolate(args.a, args.b, args.output, steps=args.steps, config=config)
+    for step in summary["steps"]:
+        state = "valid" if step["valid"] else "NO VALID SOLID"
+        print(f"{args.output}/{step['folder']}: t = {step['t']:.3g}, {step['num_primitives']} primitives, {state}")
+    return 0
 
 
 def _summary(report: dict[str, Any], out_dir: str) -> int:

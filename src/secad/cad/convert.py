@@ -267,6 +267,27 @@ def _write_marching_cubes(
     return summary
 
 
+def write_model_files(
+    folder: Path, program: dict[str, Any], built: BuiltSolid, name: str, tolerance: float
+) -> list[str]:
+    """program.json, program.py and, for a valid solid, model.step, model.stl and model.glb (meshes to
+    the chordal `tolerance`, in the program's units) in `folder`; the names written. Shared by
+    `secad convert` and `secad edit`, so that both write one and the same set of files."""
+    from secad.cad import exporters
+
+    with atomic_open(folder / "program.json", "w", encoding="utf-8") as handle:
+        handle.write(program_json(program))
+    with atomic_open(folder / "program.py", "w", encoding="utf-8") as handle:
+        handle.write(render_script(program, title=name))
+    files = ["program.json", "program.py"]
+    if built.valid:
+        exporters.write_step(built.shape, folder / "model.step")
+        exporters.write_stl(built.shape, folder / "model.stl", tolerance)
+        exporters.write_glb(built.cylinder_shapes, folder / "model.glb", tolerance)
+        files += ["model.step", "model.stl", "model.glb"]
+    return files
+
+
 def write_outputs(
     result: ConversionResult,
     out_dir: str | Path,
@@ -280,7 +301,7 @@ def write_outputs(
     `before_commit(folder, report)` runs on the complete temporary folder before report.json is
     written and the folder renamed, so a caller can evaluate the files and add to the report.
     """
-    from secad.cad import exporters, sketches
+    from secad.cad import sketches
 
     report = conversion_report(result)
     if report_extra:
@@ -293,17 +314,8 @@ def write_outputs(
 
     with atomic_directory(out_dir) as folder:
         started = time.perf_counter()
-        with atomic_open(folder / "program.json", "w", encoding="utf-8") as handle:
-            handle.write(program_json(result.program))
-        with atomic_open(folder / "program.py", "w", encoding="utf-8") as handle:
-            handle.write(render_script(result.program, title=result.name))
-        files += ["program.json", "program.py"]
-        if result.valid:
-            tolerance = result.config.mesh_tolerance * units_factor
-            exporters.write_step(result.built.shape, folder / "model.step")
-            exporters.write_stl(result.built.shape, folder / "model.stl", tolerance)
-            exporters.write_glb(result.built.cylinder_shapes, folder / "model.glb", tolerance)
-            files += ["model.step", "model.stl", "model.glb"]
+        tolerance = result.config.mesh_tolerance * units_factor
+        files += write_model_files(folder, result.program, result.built, result.name, tolerance)
         stages["export"] = round(time.perf_counter() - started, 4)
 
         started = time.perf_counter()

@@ -6,7 +6,10 @@ program.json (version 1):
    "cylinders": [{"index": i, "origin": [3], "rotation": [[3], [3], [3]], "quaternion": [w, x, y, z],
                   "half_height": h,
                   "loops": [{"depth": d, "operation": "add" | "cut", "parent": j | null, "curves": [...]}]}],
-   "boolean": "union"}
+   "boolean": "union" | {"operation": "union" | "difference", "operands": [i | {...}, ...]}}
+"boolean" is "union" (the union of every cylinder, what `secad convert` writes) or a tree whose leaves
+are cylinder indices, each cylinder exactly once: a union fuses its operands, a difference cuts every
+later operand from the first (`secad edit --difference`). The root of a tree is a union.
 Every length (origins, curve coordinates, half heights) is in `units`. The rows of `rotation` are the
 sketch plane's x axis, y axis and normal in world coordinates (the box -> world map is
 x = origin + rotation^T (u, v, w)); `quaternion` is the same rotation in the ShapeField convention.
@@ -118,7 +121,59 @@ def validate_program(program: object, source: str = "program") -> dict[str, Any]
             parent = loop.get("parent")
             if loop["depth"] % 2 == 1 and (not isinstance(parent, int) or not 0 <= parent < len(cylinder["loops"])):
                 raise InputError(source, f"cylinder {position} loop {loop_position}: a hole needs its parent loop")
+    if "boolean" in program:
+        indices = [int(cylinder.get("index", position)) for position, cylinder in enumerate(cylinders)]
+        if len(set(indices)) != len(indices):
+            raise InputError(source, "two cylinders share an index")
+        _validate_tree(program["boolean"], set(indices), source)
     return program
+
+
+BOOLEAN_OPERATIONS = ("union", "difference")
+
+
+def boolean_tree(program: dict[str, Any]) -> dict[str, Any]:
+    """The program's boolean structure as a tree: "union" (or none) is the union of every cylinder."""
+    boolean = program.get("boolean", "union")
+    if boolean == "union":
+        return {
+            "operation": "union",
+            "operands": [int(c.get("index", position)) for position, c in enumerate(program["cylinders"])],
+        }
+    return boolean
+
+
+def tree_leaves(node: int | dict[str, Any]) -> list[int]:
+    """The cylinder indices in a boolean (sub)tree, in order."""
+    if isinstance(node, int):
+        return [node]
+    return [leaf for operand in node["operands"] for leaf in tree_leaves(operand)]
+
+
+def _validate_tree(boolean: object, indices: set[int], source: str) -> None:
+    from secad.errors import InputError
+
+    if boolean == "union":
+        return
+    if not isinstance(boolean, dict) or boolean.get("operation") != "union":
+        raise InputError(source, "'boolean' is neither \"union\" nor a tree whose root is a union")
+
+    def check(node: object) -> None:
+        if isinstance(node, bool) or not isinstance(node, int | dict):
+            raise InputError(source, f"boolean tree: {node!r} is neither a cylinder index nor an operation")
+        if isinstance(node, dict):
+            operation, operands = node.get("operation"), node.get("operands")
+            if operation not in BOOLEAN_OPERATIONS or not isinstance(operands, list):
+                raise InputError(source, f"boolean tree: {node!r} is not a union or difference with operands")
+            if not operands or (operation == "difference" and len(operands) < 2):
+                raise InputError(source, f"boolean tree: a {operation} without enough operands")
+            for operand in operands:
+                check(operand)
+
+    check(boolean)
+    leaves = tree_leaves(boolean)  # type: ignore[arg-type]
+    if sorted(leaves) != sorted(indices):
+        raise InputError(source, "the boolean tree must name every cylinder index exactly once")
 
 
 _NUMBER_LIST = re.compile(r"\[\s*([-+0-9.eE,\s]*?)\s*\]")
@@ -148,7 +203,7 @@ def load_program(path: str | Path) -> dict[str, Any]:
 @dataclass
 class CylinderFailure:
     index: int  # the cylinder's "index" in the program (its position among the network's cylinders)
-    stage: str  # "build", "check" or "union"
+    stage: str  # "build", "check", "union" or "difference"
     reason: str
 
     def as_dict(self) -> dict[str, Any]:
@@ -204,14 +259,14 @@ def build_cylinder(cylinder: dict[str, Any]) -> Any:
 
 
 def build_solid(program: dict[str, Any]) -> BuiltSolid:
-    """Build the union of a program's cylinders. A cylinder that cannot be built, is invalid after
-    one ShapeFix pass, or whose union with the others fails, is left out and reported; this never
-    raises for bad geometry."""
+    """Build a program's solid: its cylinders combined by its boolean tree (by default their union).
+    A cylinder that cannot be built, is invalid after one ShapeFix pass, or whose union (or, as a
+    tool, difference) with the others fails, is left out and reported; this never raises for bad
+    geometry."""
     from secad.cad import brep
 
     built = BuiltSolid(shape=None)
-    shapes: list[Any] = []
-    indices: list[int] = []
+    built_shapes: dict[int, Any] = {}
     for position, cylinder in enumerate(program["cylinders"]):
         index = int(cylinder.get("index", position))
         try:
@@ -223,26 +278,66 @@ def build_solid(program: dict[str, Any]) -> BuiltSolid:
         if found:
             built.failures.append(CylinderFailure(index, "check", "; ".join(found)))
             continue
-        built.cylinder_shapes[index] = shape
-        shapes.append(shape)
-        indices.append(index)
-    try:
-        union, skipped = brep.union(shapes)
-    except Exception as error:
-        union, skipped = (
-            (shapes[0] if shapes else None),
-            {position: _describe(error) for position in range(1, len(shapes))},
-        )
-    for position, reason in skipped.items():
-        built.failures.append(CylinderFailure(indices[position], "union", reason))
-        built.cylinder_shapes.pop(indices[position], None)
-    built.shape = union
-    if union is not None:
-        built.problems = brep.problems(union)
+        built_shapes[index] = shape
+    built.shape, parts = _evaluate(boolean_tree(program), built_shapes, built)
+    built.cylinder_shapes = parts
+    if built.shape is not None:
+        built.problems = brep.problems(built.shape)
         built.valid = not built.problems
     else:
         built.problems = ["no cylinder could be built"]
     return built
+
+
+def _evaluate(
+    node: int | dict[str, Any], shapes: dict[int, Any], built: BuiltSolid
+) -> tuple[Any, dict[int, Any]]:
+    """The shape of a boolean (sub)tree and, per cylinder in it, the part of the cylinder that the
+    result keeps (the GLB shows those, so a cut cylinder shows cut and a tool does not show)."""
+    from secad.cad import brep
+
+    if isinstance(node, int):
+        shape = shapes.get(node)
+        return shape, ({node: shape} if shape is not None else {})
+    results = [_evaluate(operand, shapes, built) for operand in node["operands"]]
+    if node["operation"] == "union":
+        try:
+            union, skipped = brep.union([shape for shape, _ in results])
+        except Exception as error:  # OpenCascade's own exception types
+            first = next((position for position, (shape, _) in enumerate(results) if shape is not None), 0)
+            union = results[first][0] if results else None
+            skipped = {position: _describe(error) for position in range(first + 1, len(results))}
+        parts: dict[int, Any] = {}
+        for position, (_, operand_parts) in enumerate(results):
+            if position in skipped:
+                built.failures += [CylinderFailure(index, "union", skipped[position]) for index in operand_parts]
+            else:
+                parts.update(operand_parts)
+        return union, parts
+    model, parts = results[0]
+    for tool, tool_parts in results[1:]:
+        if model is None or tool is None:
+            continue  # a missing base or tool is already reported as a failure of its cylinder
+        try:
+            difference, found = brep.checked(brep.cut(model, tool))
+        except Exception as error:
+            found = [_describe(error)]
+        if found:
+            built.failures += [
+                CylinderFailure(index, "difference", "; ".join(found)) for index in tool_parts
+            ]
+            continue
+        model = difference
+        kept = {}
+        for index, part in parts.items():
+            try:
+                remainder = brep.cut(part, tool)
+            except Exception:  # only the per-cylinder display suffers: show the part uncut
+                remainder = part
+            if solids_of(remainder):  # a part wholly inside the tool is gone from the model
+                kept[index] = remainder
+        parts = kept
+    return model, parts
 
 
 def _describe(error: BaseException) -> str:
@@ -345,28 +440,63 @@ def render_script(program: dict[str, Any], title: str = "") -> str:
         lines.append("")
     lines.append("")
     lines.append(f"CYLINDERS = [{', '.join(function_names)}]")
+    if program.get("boolean", "union") == "union":
+        lines.append("MODEL = (\"union\", CYLINDERS)  # the union of every cylinder")
+    else:
+        lines.append("# how the cylinders combine: (\"union\", [...]) fuses them,")
+        lines.append("# (\"difference\", [a, b, ...]) cuts b, ... from a")
+        lines.append(f"MODEL = {_tree_source(program['boolean'])}")
     lines.append("")
     lines.append(_SCRIPT_MAIN)
     return "\n".join(lines) + "\n"
 
 
+def _tree_source(node: int | dict[str, Any]) -> str:
+    if isinstance(node, int):
+        return f"cylinder_{node}"
+    operands = ", ".join(_tree_source(operand) for operand in node["operands"])
+    return f'("{node["operation"]}", [{operands}])'
+
+
 _SCRIPT_MAIN = '''
-def build_model() -> TopoDS_Shape:
-    """Build every cylinder, check it (one ShapeFix pass if needed) and fuse them; say which fail."""
-    shapes = []
-    for make in CYLINDERS:
+def evaluate(node) -> TopoDS_Shape | None:
+    """A cylinder function: build and check it (one ShapeFix pass if needed). ("union", operands):
+    fuse them. ("difference", operands): cut the later ones from the first. Says what is left out."""
+    if callable(node):
         try:
-            shape, found = checked(make())
+            shape, found = checked(node())
         except Exception as error:
-            print(f"{make.__name__}: could not be built ({error})", file=sys.stderr)
-            continue
+            print(f"{node.__name__}: could not be built ({error})", file=sys.stderr)
+            return None
         if found:
-            print(f"{make.__name__}: left out, " + "; ".join(found), file=sys.stderr)
+            print(f"{node.__name__}: left out, " + "; ".join(found), file=sys.stderr)
+            return None
+        return shape
+    operation, operands = node
+    shapes = [evaluate(operand) for operand in operands]
+    if operation == "union":
+        model, skipped = union(shapes)
+        for position, reason in skipped.items():
+            print(f"operand at position {position}: left out of the union, {reason}", file=sys.stderr)
+        return model
+    model = shapes[0]
+    for position, tool in enumerate(shapes[1:], start=1):
+        if model is None or tool is None:
             continue
-        shapes.append(shape)
-    model, skipped = union(shapes)
-    for position, reason in skipped.items():
-        print(f"cylinder at position {position}: left out of the union, {reason}", file=sys.stderr)
+        try:
+            difference, found = checked(cut(model, tool))
+        except Exception as error:
+            found = [str(error)]
+        if found:
+            print(f"operand at position {position}: not cut, " + "; ".join(found), file=sys.stderr)
+            continue
+        model = difference
+    return model
+
+
+def build_model() -> TopoDS_Shape:
+    """Build the cylinders and combine them as MODEL says; fail unless that is a valid solid."""
+    model = evaluate(MODEL)
     if model is None:
         raise SystemExit("no cylinder could be built")
     found = problems(model)
