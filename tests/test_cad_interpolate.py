@@ -72,3 +72,17 @@ def test_interpolate_command_refuses_one_step(tmp_path: Path, capsys: pytest.Cap
     assert main(["interpolate", str(tmp_path / "a.pt"), str(tmp_path / "a.pt"), "-o", str(out), "--steps", "1"]) == 1
     assert "at least 2" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_mesh_inputs_are_fine_tuned_first(tmp_path: Path) -> None:
+    import trimesh
+
+    from secad.cad.interpolate import load_or_finetune
+
+    mesh_path = tmp_path / "block.stl"
+    trimesh.creation.box(extents=(2.0, 1.0, 0.5)).export(mesh_path)
+    fine_tuned = load_or_finetune(mesh_path, finetune_steps=2)
+    assert fine_tuned.name == "block" and fine_tuned.steps == 2
+    assert fine_tuned.scale == pytest.approx(2.0)
+    save_finetuned(fine_tuned, tmp_path / "block.pt")
+    assert torch.equal(load_or_finetune(tmp_path / "block.pt").latent, fine_tuned.latent)

@@ -78,8 +78,10 @@ def register(subparsers: Any) -> None:
             "with OUT_DIR/strip.png showing the steps and their sketches."
         ),
     )
-    interpolate.add_argument("a", metavar="A", help="fine-tuned state at t = 0")
-    interpolate.add_argument("b", metavar="B", help="fine-tuned state at t = 1")
+    interpolate.add_argument("a", metavar="A", help="fine-tuned state at t = 0, or a mesh (fine-tuned first)")
+    interpolate.add_argument("b", metavar="B", help="fine-tuned state at t = 1, or a mesh (fine-tuned first)")
+    interpolate.add_argument("--weights", metavar="CKPT", help="pre-trained checkpoint for mesh inputs")
+    interpolate.add_argument("--finetune-steps", type=int, metavar="S", help="fine-tune steps for mesh inputs")
     interpolate.add_argument("--steps", type=int, default=5, metavar="K", help="states from A to B, both included (5)")
     _add_conversion_options(interpolate)
     interpolate.set_defaults(handler=run_interpolate)
@@ -131,7 +133,8 @@ def run_interpolate(args: argparse.Namespace) -> int:
     config = ConvertConfig(
         grid=args.grid, curves=args.curves, normalized=args.normalized, mc_resolution=args.mc_resolution
     )
-    summary = interpolate(args.a, args.b, args.output, steps=args.steps, config=config)
+    summary = interpolate(args.a, args.b, args.output, steps=args.steps, config=config, weights=args.weights,
+                          finetune_steps=args.finetune_steps)
     for step in summary["steps"]:
         state = "valid" if step["valid"] else "NO VALID SOLID"
         print(f"{args.output}/{step['folder']}: t = {step['t']:.3g}, {step['num_primitives']} primitives, {state}")

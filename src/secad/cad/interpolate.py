@@ -107,6 +107,22 @@ def write_strip(path: Path, results: list[Any], ts: list[float]) -> tuple[int, i
     return columns, rows
 
 
+def load_or_finetune(path: str | Path, weights: str | Path | None = None, finetune_steps: int | None = None) -> Any:
+    """A fine-tuned state file as it is; a mesh or STEP file is prepared and fine-tuned first."""
+    from secad.data.mesh import SUPPORTED_SUFFIXES
+    from secad.train.finetune import load_finetuned
+
+    path = Path(path)
+    if path.suffix.lower() not in SUPPORTED_SUFFIXES:
+        return load_finetuned(path)
+    from secad.data.prepare import prepare_shape
+    from secad.train.config import FinetuneConfig
+    from secad.train.finetune import finetune_shape
+
+    config = FinetuneConfig() if finetune_steps is None else FinetuneConfig(steps=finetune_steps)
+    return finetune_shape(prepare_shape(path), weights, config, progress=False)
+
+
 def interpolate(
     a_path: str | Path,
     b_path: str | Path,
@@ -114,16 +130,20 @@ def interpolate(
     *,
     steps: int = 5,
     config: Any = None,
+    weights: str | Path | None = None,
+    finetune_steps: int | None = None,
 ) -> dict[str, Any]:
     """Convert `steps` states from A (t = 0) to B (t = 1) into out_dir/step_<k>/ and draw
     out_dir/strip.png; out_dir appears whole once everything is written. Returns the summary that
-    is also out_dir/interpolation.json."""
+    is also out_dir/interpolation.json. A and B are fine-tuned state files, or meshes (any format
+    `secad prepare` reads), which are fine-tuned first (from `weights`, for `finetune_steps`)."""
     from secad.cad.convert import ConvertConfig, convert_field, write_outputs
-    from secad.train.finetune import load_finetuned, shape_field
+    from secad.train.finetune import shape_field
 
     if steps < 2:
         raise SecadError(f"--steps {steps}: at least 2 (A and B)")
-    a, b = load_finetuned(a_path), load_finetuned(b_path)
+    a = load_or_finetune(a_path, weights, finetune_steps)
+    b = load_or_finetune(b_path, weights, finetune_steps)
     config = config or ConvertConfig()
     config = dataclasses.replace(config, eta=a.model_config.eta, phi=a.model_config.phi)
     ts = [k / (steps - 1) for k in range(steps)]
