@@ -110,23 +110,59 @@ def validate_program(program: object, source: str = "program") -> dict[str, Any]
     cylinders = program.get("cylinders")
     if not isinstance(cylinders, list):
         raise InputError(source, "'cylinders' is missing or not a list")
-    kinds = {"line", "arc", "circle", "bspline"}
+    kinds = ("line", "arc", "circle", "bspline")  # a tuple: a hostile list-valued "type" is unhashable
     for position, cylinder in enumerate(cylinders):
+        if not isinstance(cylinder, dict):
+            raise InputError(source, f"cylinder {position} is not an object")
+        index = cylinder.get("index", position)
+        if not isinstance(index, int) or isinstance(index, bool):
+            raise InputError(source, f"cylinder {position} 'index' must be a whole number, not {index!r}")
         for key in ("origin", "rotation", "half_height", "loops"):
             if key not in cylinder:
                 raise InputError(source, f"cylinder {position} has no {key!r}")
-        for loop_position, loop in enumerate(cylinder["loops"]):
-            if not loop.get("curves") or any(curve.get("type") not in kinds for curve in loop["curves"]):
-                raise InputError(source, f"cylinder {position} loop {loop_position}: missing or unknown curves")
+        # Nothing non-finite may reach OpenCascade: NaN or inf placements crash or hang its checks.
+        _require_finite(cylinder["origin"], (3,), f"cylinder {position} 'origin'", source)
+        _require_finite(cylinder["rotation"], (3, 3), f"cylinder {position} 'rotation'", source)
+        _require_finite(cylinder["half_height"], (), f"cylinder {position} 'half_height'", source)
+        if "quaternion" in cylinder:
+            _require_finite(cylinder["quaternion"], (4,), f"cylinder {position} 'quaternion'", source)
+        loops = cylinder["loops"]
+        if not isinstance(loops, list):
+            raise InputError(source, f"cylinder {position} 'loops' is not a list")
+        for loop_position, loop in enumerate(loops):
+            where = f"cylinder {position} loop {loop_position}"
+            if not isinstance(loop, dict):
+                raise InputError(source, f"{where} is not an object")
+            curves = loop.get("curves")
+            if not isinstance(curves, list) or not curves or any(
+                not isinstance(curve, dict) or curve.get("type") not in kinds for curve in curves
+            ):
+                raise InputError(source, f"{where}: missing or unknown curves")
+            depth = loop.get("depth")
+            if not isinstance(depth, int) or isinstance(depth, bool) or depth < 0:
+                raise InputError(source, f"{where}: 'depth' must be a non-negative whole number")
             parent = loop.get("parent")
-            if loop["depth"] % 2 == 1 and (not isinstance(parent, int) or not 0 <= parent < len(cylinder["loops"])):
-                raise InputError(source, f"cylinder {position} loop {loop_position}: a hole needs its parent loop")
+            if depth % 2 == 1 and (not isinstance(parent, int) or not 0 <= parent < len(loops)):
+                raise InputError(source, f"{where}: a hole needs its parent loop")
     if "boolean" in program:
         indices = [int(cylinder.get("index", position)) for position, cylinder in enumerate(cylinders)]
         if len(set(indices)) != len(indices):
             raise InputError(source, "two cylinders share an index")
         _validate_tree(program["boolean"], set(indices), source)
     return program
+
+
+def _require_finite(value: object, shape: tuple[int, ...], what: str, source: str) -> None:
+    from secad.errors import InputError
+
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(source, f"{what} is not a number array of shape {shape}") from None
+    if array.shape != shape:
+        raise InputError(source, f"{what} has shape {array.shape}, expected {shape}")
+    if not np.isfinite(array).all():
+        raise InputError(source, f"{what} holds NaN or infinite numbers")
 
 
 BOOLEAN_OPERATIONS = ("union", "difference")

@@ -10,6 +10,7 @@ units on the 64^3 grid and are mapped to voxel centres in [-0.5, 0.5]^3; float o
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +19,12 @@ import numpy as np
 
 from secad.data.prepare import PreparedShape
 from secad.errors import InputError
+
+# Far beyond any real dataset (the paper uses 64^3 voxels and 16,384 points per shape). An HDF5 dataset
+# that is declared but never written takes no space on disk, so a file of a few KB can claim terabytes;
+# these bounds refuse it before a read tries to allocate that much.
+MAX_RESOLUTION = 512
+MAX_POINTS_PER_SHAPE = 1 << 24
 
 
 @dataclass(frozen=True)
@@ -66,9 +73,8 @@ def inspect_layout(file, path: Path) -> Layout:  # noqa: ANN001
         _require(file, path, "points", 3, "f")
         _require(file, path, "occupancy", 2, "biuf")
         kind, points_key, values_key = "secad", "points", "occupancy"
-        for key in ("surface_points", "surface_normals", "center", "scale"):
-            if key not in file:
-                raise InputError(path, f"HDF5 file has no '{key}' dataset")
+        for key, ndim in (("surface_points", 3), ("surface_normals", 3), ("center", 2), ("scale", 1)):
+            _require(file, path, key, ndim, "biuf")
     else:
         _require(file, path, "voxels", 5, "biuf")
         kind = "imnet"
@@ -89,7 +95,13 @@ def inspect_layout(file, path: Path) -> Layout:  # noqa: ANN001
         raise InputError(path, f"'voxels' has shape {voxels.shape}, expected a cubic grid per shape")
     if count == 0:
         raise InputError(path, "dataset holds no shapes")
+    if resolution > MAX_RESOLUTION:
+        raise InputError(path, f"'voxels' has a {resolution}^3 grid per shape, more than {MAX_RESOLUTION}^3")
     points = file[points_key]
+    if points.shape[1] > MAX_POINTS_PER_SHAPE:
+        raise InputError(
+            path, f"'{points_key}' has {points.shape[1]} points per shape, more than {MAX_POINTS_PER_SHAPE}"
+        )
     if points.shape[0] != count or (kind == "secad" and points.shape[2] != 3):
         raise InputError(path, f"'{points_key}' has shape {points.shape}, expected ({count}, P, 3)")
     if values_key is not None:
@@ -97,9 +109,9 @@ def inspect_layout(file, path: Path) -> Layout:  # noqa: ANN001
         if values.shape[0] != count or values.shape[1] != points.shape[1]:
             raise InputError(path, f"'{values_key}' has shape {values.shape}, expected ({count}, {points.shape[1]})")
     if kind == "secad":
-        for key, width in (("surface_points", 3), ("surface_normals", 3), ("center", None)):
+        for key, width in (("surface_points", 3), ("surface_normals", 3), ("center", 3)):
             shape = file[key].shape
-            if shape[0] != count or (width is not None and (len(shape) != 3 or shape[2] != width)):
+            if shape[0] != count or shape[-1] != width or (key != "center" and shape[1] > MAX_POINTS_PER_SHAPE):
                 raise InputError(path, f"'{key}' has shape {shape}, which does not match {count} shapes")
         if file["names"].shape != (count,) or file["scale"].shape != (count,):
             raise InputError(path, "'names' and 'scale' must hold one entry per shape")
@@ -175,6 +187,8 @@ class ShapeFile:
             surface_normals = file["surface_normals"][index].astype(np.float32)
             center = file["center"][index].astype(np.float64)
             scale = float(file["scale"][index])
+            if not (np.isfinite(center).all() and math.isfinite(scale) and scale > 0):
+                raise InputError(self.path, f"shape {index} has a NaN, infinite or non-positive normalization")
         else:
             surface_points = surface_normals = np.zeros((0, 3), dtype=np.float32)
             center, scale = np.zeros(3), 1.0

@@ -6,6 +6,7 @@ list what went wrong with each one and go on.
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 
@@ -13,6 +14,8 @@ import numpy as np
 import trimesh
 
 from secad.errors import InputError
+
+log = logging.getLogger(__name__)
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off", ".glb", ".gltf")
 STEP_SUFFIXES = (".step", ".stp")
@@ -70,11 +73,16 @@ def _load_step(path: Path, tolerance: float) -> trimesh.Trimesh:
     return trimesh.Trimesh(vertex_array, np.asarray(triangles, dtype=np.int64), process=True)
 
 
-def load_mesh(path: str | os.PathLike[str], step_tolerance: float = 1e-3) -> trimesh.Trimesh:
+def load_mesh(
+    path: str | os.PathLike[str], step_tolerance: float = 1e-3, *, fix_orientation: bool = True
+) -> trimesh.Trimesh:
     """Load a mesh (OBJ, STL, PLY, OFF, GLB/GLTF) or a STEP solid as one checked triangle mesh.
 
     Raises `InputError` for a missing, empty, corrupt or degenerate input. `step_tolerance` is the
     chordal deviation of STEP tessellation relative to the largest extent (the shared data uses 0.1 %).
+    An open mesh is kept with a warning (inside is then decided by the generalized winding number).
+    With `fix_orientation`, a consistently wound mesh with inward normals (negative volume) is turned
+    inside out with a warning; otherwise its winding number would be -1 inside and it would read as empty.
     """
     path = Path(path)
     if not path.exists():
@@ -86,6 +94,8 @@ def load_mesh(path: str | os.PathLike[str], step_tolerance: float = 1e-3) -> tri
     suffix = path.suffix.lower()
     if suffix == ".stl":
         _check_binary_stl_length(path)
+    elif suffix == ".ply":
+        _check_ascii_ply_length(path)
     if suffix in STEP_SUFFIXES:
         mesh = _load_step(path, step_tolerance)
     elif suffix in MESH_SUFFIXES:
@@ -108,6 +118,11 @@ def load_mesh(path: str | os.PathLike[str], step_tolerance: float = 1e-3) -> tri
     else:
         raise InputError(path, f"unsupported file type '{suffix}' (use one of {', '.join(SUPPORTED_SUFFIXES)})")
     check_mesh(mesh, path)
+    if not mesh.is_watertight:
+        log.warning("%s: mesh is not watertight; inside and outside follow its generalized winding number", path)
+    if fix_orientation and mesh.is_winding_consistent and float(mesh.volume) < 0:
+        log.warning("%s: mesh normals point inwards; turned it inside out", path)
+        mesh.invert()
     return mesh
 
 
@@ -125,6 +140,29 @@ def _check_binary_stl_length(path: Path) -> None:
     if size < expected:
         raise InputError(path, f"truncated binary STL (header says {count} triangles, "
                                f"file holds {(size - 84) // 50})")
+
+
+def _check_ascii_ply_length(path: Path) -> None:
+    """An ASCII PLY header counts its elements, one per line; trimesh reads fewer lines without a word.
+
+    A header whose counts the file cannot hold (a transfer cut off, or a hostile 10^12) is refused here,
+    before any reader sizes an array by it.
+    """
+    with open(path, "rb") as handle:
+        head = handle.read(65536)
+    end = head.find(b"end_header")
+    if not head.startswith(b"ply") or end < 0 or b"format ascii" not in head[:end]:
+        return  # binary PLY: trimesh checks the length itself
+    claimed = 0
+    for line in head[:end].splitlines():
+        words = line.split()
+        if len(words) == 3 and words[0] == b"element" and words[2].isdigit():
+            claimed += int(words[2])
+    with open(path, "rb") as handle:
+        handle.seek(head.index(b"\n", end) + 1 if b"\n" in head[end:] else len(head))
+        lines = sum(1 for line in handle if line.strip())
+    if lines < claimed:
+        raise InputError(path, f"truncated ASCII PLY (header says {claimed} elements, file holds {lines} lines)")
 
 
 def check_mesh(mesh: trimesh.Trimesh, path: str | os.PathLike[str]) -> None:

@@ -173,7 +173,9 @@ def _load(shape: trimesh.Trimesh | str | os.PathLike[str], role: str) -> trimesh
     if isinstance(shape, trimesh.Trimesh):
         check_mesh(shape, f"{role} mesh")
         return shape
-    return load_mesh(shape)
+    # An inside-out prediction is the model's fault and must count as invalid, so only the ground
+    # truth has its orientation fixed.
+    return load_mesh(shape, fix_orientation=role != "prediction")
 
 
 def mesh_is_valid_solid(mesh: trimesh.Trimesh) -> bool:

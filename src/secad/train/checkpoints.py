@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import pickle
 import zipfile
 from pathlib import Path
@@ -48,15 +50,53 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     return data
 
 
+# The paper's network has about 8 million parameters; a config far beyond that is a hostile or broken
+# file, and building the network for it would exhaust memory instead of giving an error.
+MAX_PARAMETERS = 250_000_000
+
+
+def model_parameter_count(config: ModelConfig) -> int:
+    """An upper estimate of the network's parameters, computed without building it."""
+    channels = (1, *config.encoder_channels)
+    encoder = sum(64 * c_in * c_out + c_out for c_in, c_out in zip(channels, channels[1:], strict=False))
+    width, hidden = config.sketch_width, config.sketch_layers - 2
+    sketch = config.num_cylinders * ((config.latent_dim + 3) * width + hidden * (width + 1) * width + width + 1)
+    box = (config.latent_dim + 1) * config.num_cylinders * 8
+    return encoder + sketch + box
+
+
 def checkpoint_model_config(path: str | Path, data: dict[str, Any]) -> ModelConfig:
+    """The file's model config, checked for types and for a size the network can be built at."""
+    raw = data.get("model_config")
+    if not isinstance(raw, dict):
+        raise InputError(path, "checkpoint has no model config")
     try:
-        return ModelConfig.from_dict(data["model_config"])
+        config = ModelConfig.from_dict(raw)
     except Exception as error:  # noqa: BLE001 - any malformed config is the file's fault
         raise InputError(path, f"invalid model config in checkpoint ({error})") from error
+    for name, value in dataclasses.asdict(config).items():
+        # bool is an int subclass; a float where an int belongs would fail deep inside torch.
+        expected = type(getattr(ModelConfig, name, value))
+        if expected is int and (not isinstance(value, int) or isinstance(value, bool) or value < 1):
+            raise InputError(path, f"invalid model config in checkpoint ({name} = {value!r})")
+        if expected is bool and not isinstance(value, bool):
+            raise InputError(path, f"invalid model config in checkpoint ({name} = {value!r})")
+        if expected is float and (not isinstance(value, (int, float)) or not math.isfinite(value)):
+            raise InputError(path, f"invalid model config in checkpoint ({name} = {value!r})")
+    if any(channel < 1 for channel in config.encoder_channels):
+        raise InputError(path, f"invalid model config in checkpoint (encoder_channels = {config.encoder_channels})")
+    parameters = model_parameter_count(config)
+    if parameters > MAX_PARAMETERS:
+        raise InputError(
+            path, f"model config asks for about {parameters:.3g} parameters, more than {MAX_PARAMETERS:.3g}"
+        )
+    return config
 
 
 def load_module_state(module: nn.Module, state: dict[str, torch.Tensor], path: str | Path, what: str) -> None:
     """`load_state_dict` with strict key and shape checks that name the file."""
+    if not isinstance(state, dict):
+        raise InputError(path, f"the {what} weights are a {type(state).__name__}, not a dict of tensors")
     expected = module.state_dict()
     missing = sorted(set(expected) - set(state))
     unexpected = sorted(set(state) - set(expected))

@@ -187,9 +187,22 @@ def load_finetuned(path: str | Path) -> FinetunedState:
         )
     except KeyError as error:
         raise InputError(path, f"fine-tuned state lacks {error}") from error
+    except (TypeError, ValueError, OverflowError) as error:  # e.g. a text centre, or steps that are not a count
+        raise InputError(path, f"fine-tuned state has a value of the wrong type ({error})") from error
     if not isinstance(state.latent, torch.Tensor) or state.latent.shape != (config.latent_dim,):
         raise InputError(path, f"latent code does not have shape ({config.latent_dim},)")
+    if state.center.shape != (3,) or not np.isfinite(state.center).all():
+        raise InputError(path, f"normalization centre {state.center.tolist()} is not three finite numbers")
+    if not (np.isfinite(state.scale) and state.scale > 0):
+        raise InputError(path, f"normalization scale {state.scale} is not a positive number")
     _decoder_network(state, path)  # checks the head weights against the config
+    # A NaN or infinite weight gives a NaN field, which the converter would turn into empty sketches
+    # and a confusing "no valid solid" far from the cause.
+    for what, tensors in (("latent code", {"latent": state.latent}), ("box head", state.box_head),
+                          ("sketch head", state.sketch_heads)):
+        for key, tensor in tensors.items():
+            if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+                raise InputError(path, f"the {what} weight {key!r} holds NaN or infinite values")
     return state
 
 
