@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -30,3 +31,12 @@ def mesh_files(tmp_path: Path, box_mesh: trimesh.Trimesh) -> list[Path]:
         mesh.export(path)
         paths.append(path)
     return paths
+
+
+# CI runs the property-based tests on a fixed set of examples, so that a submission's result does not
+# depend on the draw; locally each run explores new examples.
+from hypothesis import settings  # noqa: E402
+
+settings.register_profile("ci", derandomize=True)
+if os.environ.get("CI"):
+    settings.load_profile("ci")

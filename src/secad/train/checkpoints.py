@@ -35,10 +35,14 @@ def read_torch_file(path: str | Path, expected_format: str) -> dict[str, Any]:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, ValueError, OSError) as error:
         raise InputError(path, f"corrupt or truncated checkpoint ({type(error).__name__})") from error
-    if not isinstance(data, dict) or data.get("format") != expected_format:
+    except Exception as error:  # the weights-only unpickler fails in many ways on mangled bytes (IndexError, ...)
+        raise InputError(path, f"corrupt checkpoint ({type(error).__name__}: {error})") from error
+    format_tag = data.get("format") if isinstance(data, dict) else None
+    if not isinstance(format_tag, str) or format_tag != expected_format:
         raise InputError(path, f"not a {expected_format} file (written by another program or model?)")
-    if data.get("format_version") != FORMAT_VERSION:
-        raise InputError(path, f"unsupported format version {data.get('format_version')!r}")
+    version = data.get("format_version")
+    if not isinstance(version, int) or isinstance(version, bool) or version != FORMAT_VERSION:
+        raise InputError(path, f"unsupported format version {version!r}")
     return data
 
 
