@@ -253,3 +253,10 @@ def test_edit_into_the_input_folder_is_refused(model_folder: Path, capsys: pytes
     assert main(["edit", str(model_folder), "-o", str(model_folder), "--delete", "1"]) == 1
     assert "outside the input folder" in capsys.readouterr().err
     assert snapshot(model_folder) == before
+
+
+def test_program_is_reachable_as_secad_cad_program() -> None:
+    import secad.cad
+    from secad.cad.edit import Program as EditProgram
+
+    assert secad.cad.Program is EditProgram
