@@ -11,6 +11,7 @@ import trimesh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from mutations import BYTE_OPERATIONS, mutate_bytes
 from secad.data.dataset import OccupancyDataset
 from secad.data.mesh import load_mesh
 from secad.errors import InputError
@@ -29,19 +30,10 @@ TOKENS = [b"nan", b"inf", b"-1e308", b"4294967295", b"\x00" * 8, b"\xff" * 8, b"
 @st.composite
 def mutated_mesh(draw: st.DrawFn) -> tuple[str, bytes]:
     suffix = draw(st.sampled_from(sorted(SEEDS)))
-    data = bytearray(SEEDS[suffix])
-    operation = draw(st.sampled_from(["truncate", "overwrite", "insert", "random"]))
-    if operation == "truncate":
-        data = data[: draw(st.integers(0, len(data) - 1))]
-    elif operation == "overwrite":
-        for _ in range(draw(st.integers(1, 16))):
-            data[draw(st.integers(0, len(data) - 1))] = draw(st.integers(0, 255))
-    elif operation == "insert":
-        at = draw(st.integers(0, len(data)))
-        data[at:at] = draw(st.sampled_from(TOKENS))
-    else:
-        data = bytearray(draw(st.binary(min_size=0, max_size=512)))
-    return suffix, bytes(data)
+    operation = draw(st.sampled_from([*BYTE_OPERATIONS, "random"]))
+    if operation == "random":
+        return suffix, draw(st.binary(min_size=0, max_size=512))
+    return suffix, mutate_bytes(draw, SEEDS[suffix], operation, TOKENS)
 
 
 @settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -34,6 +34,7 @@ import trimesh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from mutations import BYTE_OPERATIONS, mutate_bytes
 from secad.cli import main
 from secad.data.dataset import OccupancyDataset, read_shape
 from secad.data.mesh import load_mesh
@@ -478,30 +479,22 @@ TOKENS = [b"\x00" * 8, b"\xff" * 8, pickle.dumps(os.getcwd), b"PK\x03\x04", b"\x
 @st.composite
 def mutated_checkpoint(draw: st.DrawFn) -> tuple[str, bytes]:
     kind = draw(st.sampled_from(sorted(SEED_FILES)))
-    data = bytearray(SEED_FILES[kind].read_bytes())
-    operation = draw(st.sampled_from(["truncate", "overwrite", "insert", "payload"]))
-    if operation == "truncate":
-        data = data[: draw(st.integers(0, len(data) - 1))]
-    elif operation == "overwrite":
-        for _ in range(draw(st.integers(1, 16))):
-            data[draw(st.integers(0, len(data) - 1))] = draw(st.integers(0, 255))
-    elif operation == "insert":
-        at = draw(st.integers(0, len(data)))
-        data[at:at] = draw(st.sampled_from(TOKENS))
-    else:  # a well-formed file whose payload has one entry replaced or removed
-        payload = torch.load(SEED_FILES[kind], weights_only=True)
-        key = draw(st.sampled_from(sorted(payload)))
-        if draw(st.booleans()):
-            del payload[key]
-        elif isinstance(payload[key], dict) and payload[key] and draw(st.booleans()):
-            inner = draw(st.sampled_from(sorted(payload[key])))
-            payload[key] = {**payload[key], inner: draw(st.sampled_from(HOSTILE_VALUES))}
-        else:
-            payload[key] = draw(st.sampled_from([*HOSTILE_VALUES, torch.zeros(2, 2), torch.full((8,), 1e38)]))
-        buffer = io.BytesIO()
-        torch.save(payload, buffer)
-        data = bytearray(buffer.getvalue())
-    return kind, bytes(data)
+    operation = draw(st.sampled_from([*BYTE_OPERATIONS, "payload"]))
+    if operation != "payload":
+        return kind, mutate_bytes(draw, SEED_FILES[kind].read_bytes(), operation, TOKENS)
+    # Otherwise a well-formed file whose payload has one entry replaced or removed.
+    payload = torch.load(SEED_FILES[kind], weights_only=True)
+    key = draw(st.sampled_from(sorted(payload)))
+    if draw(st.booleans()):
+        del payload[key]
+    elif isinstance(payload[key], dict) and payload[key] and draw(st.booleans()):
+        inner = draw(st.sampled_from(sorted(payload[key])))
+        payload[key] = {**payload[key], inner: draw(st.sampled_from(HOSTILE_VALUES))}
+    else:
+        payload[key] = draw(st.sampled_from([*HOSTILE_VALUES, torch.zeros(2, 2), torch.full((8,), 1e38)]))
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    return kind, buffer.getvalue()
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
