@@ -343,13 +343,7 @@ def write_plots(out_dir: Path, rows: Sequence[dict[str, Any]]) -> list[Path]:
     axes = figure.add_subplot()
     if cd:
         axes.hist(cd, bins=min(30, max(5, len(cd))), color="#4e79a7")
-    for paper in PAPER_FUSION360:
-        axes.axvline(
-            paper["cd"],
-            linestyle="--",
-            color="#e15759" if "SECAD" in paper["method"] else "#59a14f",
-            label=f"{paper['method'].split(' (')[0]} mean {paper['cd']}",
-        )
+    _paper_means(axes, "cd")
     axes.set_xlabel("CD ×1000")
     axes.set_ylabel("shapes")
     axes.set_title("Chamfer distance per shape")
@@ -376,19 +370,24 @@ def write_plots(out_dir: Path, rows: Sequence[dict[str, Any]]) -> list[Path]:
     if primitives:
         top = int(max(primitives))
         axes.hist(primitives, bins=[b - 0.5 for b in range(0, top + 2)], color="#f28e2b")
-    for paper in PAPER_FUSION360:
-        axes.axvline(
-            paper["num_primitives"],
-            linestyle="--",
-            color="#e15759" if "SECAD" in paper["method"] else "#59a14f",
-            label=f"{paper['method'].split(' (')[0]} mean {paper['num_primitives']}",
-        )
+    _paper_means(axes, "num_primitives")
     axes.set_xlabel("#P (extruded loops)")
     axes.set_ylabel("shapes")
     axes.set_title("Primitives per shape")
     axes.legend(fontsize=8)
     save(figure, "num_primitives.png")
     return paths
+
+
+def _paper_means(axes: Any, key: str) -> None:
+    """The paper's Fusion 360 means of `key` as dashed vertical lines, for comparison."""
+    for paper in PAPER_FUSION360:
+        axes.axvline(
+            paper[key],
+            linestyle="--",
+            color="#e15759" if "SECAD" in paper["method"] else "#59a14f",
+            label=f"{paper['method'].split(' (')[0]} mean {paper[key]}",
+        )
 
 
 def write_aggregates(out_dir: Path, rows: Sequence[dict[str, Any]], *, command: str | None = None) -> None:
