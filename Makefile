@@ -23,16 +23,11 @@ test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/python -m pytest -q
 
-# Until pre-trained weights ship, the demo fine-tunes each part from initialization, with fewer steps
-# than the default so that the three parts take a few minutes on two cores.
-DEMO_STEPS ?= 800
-DEMO_MC ?= 128
-
+# Each example with the defaults: the shipped weights (weights/secad-f360.pt) and their fine-tune steps.
 demo: $(STAMP)
 	@made=0; for mesh in examples/*.ply; do \
 	  name=$$(basename $$mesh .ply); \
-	  $(BIN)/secad reconstruct $$mesh -o out/$$name --steps $(DEMO_STEPS) --mc-resolution $(DEMO_MC) \
-	    && made=$$((made + 1)); \
+	  $(BIN)/secad reconstruct $$mesh -o out/$$name && made=$$((made + 1)); \
 	done; \
 	echo "$$made of $$(ls examples/*.ply | wc -l) parts reconstructed; outputs in out/<name>/" \
 	  "(model.step, program.py, sketches/, report.html)"; test $$made -gt 0

@@ -294,3 +294,63 @@ def test_invalid_program_is_not_a_valid_solid() -> None:
     built = build_solid(_program(_cylinder(0, [_square_loop(0.0)])))
     assert not built.valid and built.shape is None and built.problems
     assert built.failures[0].index == 0
+
+
+def _clockwise(loop: dict) -> dict:
+    curves = [{"type": "line", "start": c["end"], "end": c["start"]} for c in reversed(loop["curves"])]
+    return {**loop, "curves": curves}
+
+
+def test_a_clockwise_profile_extrudes_to_an_outward_solid(tmp_path: Path) -> None:
+    from secad.cad.exporters import write_step
+
+    built = build_solid(_program(_cylinder(0, [_clockwise(_square_loop(0.2))])))
+    assert built.valid
+    assert brep.signed_volume(built.shape) == pytest.approx(0.4 * 0.4 * 0.2, rel=1e-6)
+    write_step(built.shape, tmp_path / "model.step")
+    assert brep.step_signed_volume(str(tmp_path / "model.step")) == pytest.approx(0.4 * 0.4 * 0.2, rel=1e-6)
+
+
+def test_a_model_that_the_step_writer_turns_inside_out_is_written_outward(tmp_path: Path) -> None:
+    """A fine-tuned val shape (27682_04277f62_0011) whose valid solid read back from OpenCascade's STEP
+    writer with its volume negated; the evaluator (rightly) called it no valid solid."""
+    from secad.cad.exporters import write_step
+    from secad.cad.program import render_script
+
+    program = load_program(Path(__file__).parent / "data" / "programs" / "step_writer_inverts.json")
+    built = build_solid(program)
+    volume = brep.signed_volume(built.shape)
+    assert built.valid and volume > 0
+    write_step(built.shape, tmp_path / "model.step")
+    assert brep.step_signed_volume(str(tmp_path / "model.step")) == pytest.approx(volume, rel=1e-4)
+    # The runnable program.py writes its own STEP: the same check there.
+    script = tmp_path / "program.py"
+    script.write_text(render_script(program))
+    subprocess.run([sys.executable, str(script), str(tmp_path / "script.step")], check=True, capture_output=True)
+    assert brep.step_signed_volume(str(tmp_path / "script.step")) == pytest.approx(volume, rel=1e-4)
+
+
+def test_curves_that_fail_the_brep_are_refitted_as_polygons(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The first build of a cylinder whose fit holds arcs fails (as OpenCascade does on a tiny
+    self-intersection where two fits meet); the converter retries with the contour's polygon."""
+    import secad.cad.convert as convert
+    from secad.cad.program import CylinderFailure
+
+    real_build = convert.build_solid
+    calls: list[list[str]] = []
+
+    def build_failing_arcs(program: dict):  # noqa: ANN202
+        kinds = sorted({curve["type"] for c in program["cylinders"] for loop in c["loops"] for curve in loop["curves"]})
+        calls.append(kinds)
+        built = real_build(program)
+        if kinds != ["line"]:
+            built.failures.append(CylinderFailure(0, "check", "BRepCheck found defects: 1 invalid wire"))
+        return built
+
+    monkeypatch.setattr(convert, "build_solid", build_failing_arcs)
+    field = field_of(ExtrusionField(IDENTITY, np.zeros(3), 0.1, lambda p: disc_sdf(p, (0.0, 0.0), 0.3)))
+    result = convert_field(field, ConvertConfig(normalized=True, **FAST))
+    assert len(calls) == 2 and calls[0] != ["line"] and calls[1] == ["line"]
+    assert result.valid and not result.built.failures
+    assert [c["index"] for c in result.program["cylinders"]] == [0]
+    assert brep.volume(result.built.shape) == pytest.approx(np.pi * 0.3**2 * 0.2, rel=0.02)

@@ -84,3 +84,25 @@ def test_convert_command_on_a_saved_state(tmp_path: Path, box_mesh: Path) -> Non
         timeout=120,
     )
     assert missing.returncode == 1 and "nope.pt" in missing.stderr and "Traceback" not in missing.stderr
+
+
+@pytest.mark.slow
+def test_reconstruct_uses_the_default_weights_unless_told_none(
+    tmp_path: Path, box_mesh: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from secad.cad.reconstruct import reconstruct
+    from secad.model.config import tiny_config
+    from secad.model.network import SECADNet
+    from secad.train.checkpoints import save_checkpoint
+    from secad.train.weights import WEIGHTS_ENV, export_weights
+
+    network = SECADNet(tiny_config())
+    checkpoint = {"model_config": network.config.to_dict(), "model": network.state_dict(), "step": 3}
+    save_checkpoint(tmp_path / "last.pt", checkpoint)
+    export_weights(tmp_path / "last.pt", tmp_path / "tiny.pt")
+    monkeypatch.setenv(WEIGHTS_ENV, str(tmp_path / "tiny.pt"))
+    options = dict(steps=3, mc_resolution=24, grid=64)
+    with_default = reconstruct(box_mesh, tmp_path / "default", **options)
+    assert with_default["finetune"]["weights"] == str(tmp_path / "tiny.pt")
+    without = reconstruct(box_mesh, tmp_path / "init", weights="none", **options)
+    assert without["finetune"]["weights"] is None

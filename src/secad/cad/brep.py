@@ -32,7 +32,9 @@ from OCP.GC import GC_MakeArcOfCircle, GC_MakeSegment
 from OCP.Geom import Geom_BSplineCurve
 from OCP.gp import gp_Ax2, gp_Ax3, gp_Circ, gp_Dir, gp_Pln, gp_Pnt, gp_Trsf, gp_Vec
 from OCP.GProp import GProp_GProps
+from OCP.IFSelect import IFSelect_ReturnStatus
 from OCP.ShapeFix import ShapeFix_Shape
+from OCP.STEPControl import STEPControl_Reader
 from OCP.TopAbs import TopAbs_SOLID
 from OCP.TopExp import TopExp_Explorer
 from OCP.TopoDS import TopoDS, TopoDS_Edge, TopoDS_Face, TopoDS_Shape, TopoDS_Wire
@@ -155,6 +157,32 @@ def cylinder(
     for prism in prisms[1:]:
         solid = fuse(solid, prism)
     return BRepBuilderAPI_Transform(solid, _placement(origin, rotation), True).Shape()
+
+
+def signed_volume(shape: TopoDS_Shape) -> float:
+    """OpenCascade's volume integral: negative for an inside-out solid."""
+    properties = GProp_GProps()
+    BRepGProp.VolumeProperties_s(shape, properties)
+    return float(properties.Mass())
+
+
+def step_signed_volume(path: str) -> float:
+    """The signed volume of what a STEP file reads back as (0 for nothing readable)."""
+    reader = STEPControl_Reader()
+    if reader.ReadFile(str(path)) != IFSelect_ReturnStatus.IFSelect_RetDone:
+        return 0.0
+    reader.TransferRoots()
+    return signed_volume(reader.OneShape())
+
+
+def step_needs_reversing(shape: TopoDS_Shape, written: str) -> bool:
+    """Whether the STEP file `written` from `shape` reads back inside-out although the shape is not.
+
+    Seen on fine-tuned models: a solid that BRepCheck passes, of positive volume, reads back from
+    OpenCascade's own STEP writer with the same volume negated. Writing the reversed shape then reads
+    back right, so the writers check and rewrite.
+    """
+    return signed_volume(shape) > 0 and step_signed_volume(written) < 0
 
 
 def fuse(first: TopoDS_Shape, second: TopoDS_Shape) -> TopoDS_Shape:

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from typing import Any
 
@@ -39,16 +40,33 @@ def register(subparsers: Any) -> None:
 
     reconstruct = subparsers.add_parser(
         "reconstruct",
-        help="one mesh end to end: prepare, fine-tune, convert, evaluate",
-        description="Reconstruct a mesh (or an entry of a prepared .h5 file) as an editable CAD model.",
+        help="meshes end to end: prepare, fine-tune, convert, evaluate",
+        description=(
+            "Reconstruct a mesh (or an entry of a prepared .h5 file) as an editable CAD model in OUT_DIR. "
+            "Given a folder, a .h5 file without --index/--name, or several inputs, reconstruct every shape "
+            "into OUT_DIR/<name>/ with OUT_DIR/summary.csv: resumable (a rerun skips finished shapes), "
+            "--workers K in parallel, and split over the processes of `torchrun --nproc-per-node K -m "
+            "secad reconstruct ...`. A shape that fails is listed and the others go on; the exit status "
+            "is 1 only when no shape succeeded."
+        ),
     )
-    reconstruct.add_argument("input", metavar="INPUT", help="mesh or STEP file, or a prepared .h5 file")
+    reconstruct.add_argument(
+        "input", nargs="+", metavar="INPUT", help="mesh or STEP file, prepared .h5 file, or folder of meshes"
+    )
     _add_conversion_options(reconstruct)
-    reconstruct.add_argument("--weights", metavar="CKPT", help="pre-trained checkpoint (default: initialization)")
+    reconstruct.add_argument(
+        "--weights",
+        metavar="CKPT",
+        help="pre-trained weights (default: the shipped weights/secad-f360.pt, or $SECAD_WEIGHTS; "
+        "'none': fine-tune from the initialization)",
+    )
     reconstruct.add_argument("--steps", type=int, metavar="S", help="fine-tune steps (default: the fine-tune default)")
     selection = reconstruct.add_mutually_exclusive_group()
     selection.add_argument("--index", type=int, metavar="I", help="entry of the .h5 file by position")
     selection.add_argument("--name", metavar="N", help="entry of the .h5 file by name")
+    reconstruct.add_argument(
+        "--workers", type=int, default=1, metavar="K", help="shapes reconstructed in parallel (many shapes; 1)"
+    )
     reconstruct.set_defaults(handler=run_reconstruct)
 
     edit = subparsers.add_parser(
@@ -80,7 +98,11 @@ def register(subparsers: Any) -> None:
     )
     interpolate.add_argument("a", metavar="A", help="fine-tuned state at t = 0, or a mesh (fine-tuned first)")
     interpolate.add_argument("b", metavar="B", help="fine-tuned state at t = 1, or a mesh (fine-tuned first)")
-    interpolate.add_argument("--weights", metavar="CKPT", help="pre-trained checkpoint for mesh inputs")
+    interpolate.add_argument(
+        "--weights",
+        metavar="CKPT",
+        help="pre-trained weights for mesh inputs (default: as `secad reconstruct`; 'none': initialization)",
+    )
     interpolate.add_argument("--finetune-steps", type=int, metavar="S", help="fine-tune steps for mesh inputs")
     interpolate.add_argument("--steps", type=int, default=5, metavar="K", help="states from A to B, both included (5)")
     _add_conversion_options(interpolate)
@@ -133,8 +155,15 @@ def run_interpolate(args: argparse.Namespace) -> int:
     config = ConvertConfig(
         grid=args.grid, curves=args.curves, normalized=args.normalized, mc_resolution=args.mc_resolution
     )
-    summary = interpolate(args.a, args.b, args.output, steps=args.steps, config=config, weights=args.weights,
-                          finetune_steps=args.finetune_steps)
+    summary = interpolate(
+        args.a,
+        args.b,
+        args.output,
+        steps=args.steps,
+        config=config,
+        weights=args.weights,
+        finetune_steps=args.finetune_steps,
+    )
     for step in summary["steps"]:
         state = "valid" if step["valid"] else "NO VALID SOLID"
         print(f"{args.output}/{step['folder']}: t = {step['t']:.3g}, {step['num_primitives']} primitives, {state}")
@@ -173,13 +202,33 @@ def run_convert(args: argparse.Namespace) -> int:
     return _summary(report, args.output)
 
 
+def _is_batch(args: argparse.Namespace) -> bool:
+    """Many shapes: several inputs, a folder, or a whole prepared dataset (no entry picked)."""
+    from pathlib import Path
+
+    from secad.cad.reconstruct import H5_SUFFIXES
+
+    if len(args.input) > 1 or Path(args.input[0]).is_dir():
+        return True
+    return Path(args.input[0]).suffix.lower() in H5_SUFFIXES and args.index is None and args.name is None
+
+
 def run_reconstruct(args: argparse.Namespace) -> int:
     from secad.cad.reconstruct import reconstruct
+    from secad.errors import SecadError
 
+    if _is_batch(args):
+        return run_reconstruct_batch(args)
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        raise SecadError(
+            f"{args.input[0]}: one shape cannot be split over torchrun's processes; "
+            "give a folder, a prepared .h5 file or several inputs"
+        )
+    (input_path,) = args.input
     if not sys.stderr.isatty():  # no progress bar then; say what the next minutes are spent on
-        print(f"secad: reconstructing {args.input} ...", file=sys.stderr, flush=True)
+        print(f"secad: reconstructing {input_path} ...", file=sys.stderr, flush=True)
     report = reconstruct(
-        args.input,
+        input_path,
         args.output,
         weights=args.weights,
         steps=args.steps,
@@ -194,12 +243,49 @@ def run_reconstruct(args: argparse.Namespace) -> int:
     return _reconstruct_summary(report, args.output)
 
 
+def run_reconstruct_batch(args: argparse.Namespace) -> int:
+    """Every shape of the inputs into OUT_DIR/<name>/. Like `secad prepare`, the run succeeds when at
+    least one shape does: the failures are listed (and in summary.csv), and only a run in which every
+    shape failed exits 1."""
+    from secad.cad.batch import SUMMARY_NAME, BatchOptions, reconstruct_batch
+    from secad.errors import SecadError
+
+    if args.index is not None or args.name is not None:
+        raise SecadError("--index and --name pick one entry of one .h5 file; leave them out for every shape")
+    if args.workers < 1:
+        raise SecadError(f"--workers must be at least 1, not {args.workers}")
+    options = BatchOptions(
+        weights=args.weights,
+        steps=args.steps,
+        curves=args.curves,
+        normalized=args.normalized,
+        grid=args.grid,
+        mc_resolution=args.mc_resolution,
+    )
+    result = reconstruct_batch(args.input, args.output, options, workers=args.workers, progress=sys.stderr.isatty())
+    if result.rank != 0:  # under torchrun, rank 0 alone reports; every rank exits with the same status
+        return 0 if result.ok else 1
+    before = f", {result.done_before} of them done before" if result.done_before else ""
+    print(f"{args.output}: {len(result.rows)} shapes{before}: {result.ok} ok, {result.failed} failed")
+    for row in result.rows:
+        if row["status"] != "ok":
+            print(f"  failed {row['shape']}: {row['reason']}")
+    print(f"summary: {result.out_dir / SUMMARY_NAME}")
+    if not result.ok:
+        print(f"secad: error: {args.output}: no shape was reconstructed", file=sys.stderr)
+        return 1
+    return 0
+
+
 def _reconstruct_summary(report: dict[str, Any], out_dir: str) -> int:
     """One line per shape: the metrics a user judges a reconstruction by, the validity and the time."""
     code = _summary(report, out_dir)
     metrics = report.get("metrics") or {}
     parts = [f"{key.upper()} {metrics[key]:.4g}" for key in ("cd", "ecd", "nc", "iou") if metrics.get(key) is not None]
-    parts += [f"#P {report['num_primitives']}", "valid" if report["valid"] else "INVALID",
-              f"{report['timings']['total']:.0f} s"]
+    parts += [
+        f"#P {report['num_primitives']}",
+        "valid" if report["valid"] else "INVALID",
+        f"{report['timings']['total']:.0f} s",
+    ]
     print(f"{report['name']}: " + ", ".join(parts))
     return code

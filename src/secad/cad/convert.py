@@ -113,6 +113,7 @@ def convert_field(field: ShapeField, config: ConvertConfig | None = None) -> Con
     dropped: list[postprocess.Dropped] = []
     sketches: dict[int, SketchResult] = {}
     field_grids: dict[int, contours.SketchGrid] = {}
+    contour_loops: dict[int, list[contours.Loop]] = {}
 
     for index, cylinder in enumerate(field.cylinders):
         if not np.all(np.isfinite(cylinder.quaternion)) or not np.all(np.isfinite(cylinder.center)):
@@ -144,6 +145,7 @@ def convert_field(field: ShapeField, config: ConvertConfig | None = None) -> Con
         ]
         timings["curves"] += time.perf_counter() - started
         sketches[index] = SketchResult(index=index, grid=grid, loops=fitted)
+        contour_loops[index] = loops
 
     started = time.perf_counter()
     points = postprocess.cube_points(config.overlap_resolution)
@@ -163,24 +165,40 @@ def convert_field(field: ShapeField, config: ConvertConfig | None = None) -> Con
     timings["postprocess"] = time.perf_counter() - started
 
     started = time.perf_counter()
-    program = program_from_arrays(
-        [
-            {
-                "index": index,
-                "origin": field.cylinders[index].center,
-                "rotation": quaternion_to_matrix(field.cylinders[index].quaternion),
-                "quaternion": np.asarray(field.cylinders[index].quaternion)
-                / np.linalg.norm(field.cylinders[index].quaternion),
-                "half_height": field.cylinders[index].half_height,
-                "loops": sketch.loops,
-            }
-            for index, sketch in sorted(sketches.items())
-        ],
-        center=np.asarray(field.center, dtype=np.float64),
-        scale=float(field.scale),
-        normalized=config.normalized,
-    )
+
+    def make_program() -> dict[str, Any]:
+        return program_from_arrays(
+            [
+                {
+                    "index": index,
+                    "origin": field.cylinders[index].center,
+                    "rotation": quaternion_to_matrix(field.cylinders[index].quaternion),
+                    "quaternion": np.asarray(field.cylinders[index].quaternion)
+                    / np.linalg.norm(field.cylinders[index].quaternion),
+                    "half_height": field.cylinders[index].half_height,
+                    "loops": sketch.loops,
+                }
+                for index, sketch in sorted(sketches.items())
+            ],
+            center=np.asarray(field.center, dtype=np.float64),
+            scale=float(field.scale),
+            normalized=config.normalized,
+        )
+
+    program = make_program()
     built = build_solid(program)
+    # Fitted lines and arcs can make a wire that OpenCascade cannot face or that BRepCheck rejects (a
+    # tiny self-intersection where two fits meet); the contour's polygon within the fit tolerance is
+    # then tried before the cylinder is given up.
+    refit = sorted({f.index for f in built.failures if f.stage in ("build", "check") and f.index in sketches})
+    if refit:
+        for index in refit:
+            tolerance = max(config.fit_tolerance, sketches[index].grid.pixel)
+            for fitted, loop in zip(sketches[index].loops, contour_loops[index], strict=True):
+                fitted["curves"] = curves.polygon_curves(loop.points, tolerance)
+        log.info("cylinders %s: curves refitted as polygons after the B-rep failed", refit)
+        program = make_program()
+        built = build_solid(program)
     failed = {failure.index for failure in built.failures}
     if failed:
         program = {**program, "cylinders": [c for c in program["cylinders"] if c["index"] not in failed]}

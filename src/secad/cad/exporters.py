@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from secad.atomic import atomic_path
+from secad.atomic import OutputError, atomic_path
 
 OccupancyField = Callable[[np.ndarray], np.ndarray]
 
@@ -27,10 +27,19 @@ def write_step(shape: Any, path: str | os.PathLike[str]) -> None:
     """The TopoDS shape as STEP (AP214 through build123d)."""
     import build123d
 
+    from secad.cad.brep import step_needs_reversing
     from secad.cad.program import as_build123d
 
     with atomic_path(path, suffix=".step") as temporary:
-        build123d.export_step(as_build123d(shape), str(temporary))
+        for attempt in (shape, shape.Reversed()):
+            try:
+                written = build123d.export_step(as_build123d(attempt), str(temporary))
+            except RuntimeError as error:  # OpenCascade's writer says only "Failed to write STEP file"
+                raise OutputError(path, f"could not write the STEP file ({error})") from error
+            if written is False:
+                raise OutputError(path, "could not write the STEP file (OpenCascade's writer failed)")
+            if not step_needs_reversing(shape, str(temporary)):
+                break
 
 
 def tessellate(shape: Any, tolerance: float, angular_tolerance: float = 0.2) -> Any:

@@ -108,7 +108,8 @@ def write_strip(path: Path, results: list[Any], ts: list[float]) -> tuple[int, i
 
 
 def load_or_finetune(path: str | Path, weights: str | Path | None = None, finetune_steps: int | None = None) -> Any:
-    """A fine-tuned state file as it is; a mesh or STEP file is prepared and fine-tuned first."""
+    """A fine-tuned state file as it is; a mesh or STEP file is prepared and fine-tuned first (from
+    `weights`; None: the default weights as in `secad reconstruct`, "none": the initialization)."""
     from secad.data.mesh import SUPPORTED_SUFFIXES
     from secad.train.finetune import load_finetuned
 
@@ -118,9 +119,10 @@ def load_or_finetune(path: str | Path, weights: str | Path | None = None, finetu
     from secad.data.prepare import prepare_shape
     from secad.train.config import FinetuneConfig
     from secad.train.finetune import finetune_shape
+    from secad.train.weights import resolve_weights
 
     config = FinetuneConfig() if finetune_steps is None else FinetuneConfig(steps=finetune_steps)
-    return finetune_shape(prepare_shape(path), weights, config, progress=False)
+    return finetune_shape(prepare_shape(path), resolve_weights(weights), config, progress=False)
 
 
 def interpolate(

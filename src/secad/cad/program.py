@@ -554,6 +554,8 @@ def main(argv: list[str]) -> int:
         explorer.Next()
     part = solids[0] if len(solids) == 1 else build123d.Compound(solids)
     build123d.export_step(part, str(target))
+    if step_needs_reversing(part.wrapped, str(target)):  # OpenCascade's writer came out inside-out
+        build123d.export_step(type(part)(part.wrapped.Reversed()), str(target))
     print(f"wrote {target}")
     print(f"volume {volume(model):.9g}")
     return 0

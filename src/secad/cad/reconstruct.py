@@ -46,14 +46,25 @@ def reconstruct(
     progress: bool = False,
 ) -> dict[str, Any]:
     """Reconstruct one mesh (or one entry of a prepared .h5 file, by `index` or `name`) as a CAD
-    model in `out_dir`; returns the report, which is also out_dir/report.json."""
+    model in `out_dir`; returns the report, which is also out_dir/report.json.
+
+    `weights` None fine-tunes from the default weights (`secad.train.weights.default_weights`), "none"
+    from the initialization."""
+    from secad.atomic import check_writable
+    from secad.train.weights import resolve_weights
+
+    weights = resolve_weights(weights)  # None: the shipped weights (or $SECAD_WEIGHTS); "none": initialization
+    input_path = Path(input_path)
+    if not input_path.exists():
+        raise InputError(input_path, "no such file")
+    # Before minutes of fine-tuning, not after: an output folder that cannot be written (read-only, not
+    # a folder) is an error now. A disk that fills up meanwhile still fails the write, leaving nothing.
+    check_writable(out_dir)
+
     from secad.cad.convert import ConvertConfig, convert_field, write_outputs
     from secad.train.config import FinetuneConfig
     from secad.train.finetune import finetune_shape, shape_field
 
-    input_path = Path(input_path)
-    if not input_path.exists():
-        raise InputError(input_path, "no such file")
     config = ConvertConfig(grid=grid, curves=curves, normalized=normalized, mc_resolution=mc_resolution)
     timings: dict[str, float] = {}
     total_started = time.perf_counter()

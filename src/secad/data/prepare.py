@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from secad.atomic import atomic_open, atomic_path
+from secad.atomic import OutputError, atomic_open, atomic_path, remove_stale_temporaries
 from secad.data import geometry
 from secad.data.mesh import find_shape_files, load_mesh
 from secad.errors import InputError, SecadError
@@ -169,7 +169,14 @@ def _check_work_folder(part_dir: Path, config: PrepareConfig, resume: bool) -> N
                 f"{part_dir}: an interrupted run with other settings ({found}) is here; "
                 "rerun with the same settings or without --resume"
             )
-    part_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        part_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        problem = f"cannot create the work folder ({error.strerror or error})"
+        raise OutputError(part_dir, problem, error.errno) from error
+    # A run killed mid-write leaves temporaries of its part files (and of the HDF5 file, removed by
+    # the caller); nothing else writes here while this run holds the work folder.
+    remove_stale_temporaries(part_dir)
     with atomic_open(settings) as handle:
         json.dump(wanted, handle)
 
@@ -212,6 +219,7 @@ def prepare_dataset(
         raise SecadError(f"{output}: folder {output.parent} is not writable")
     part_dir = output.with_name(output.name + ".parts")
     _check_work_folder(part_dir, config, resume)
+    remove_stale_temporaries(output.parent, output.name)
 
     existing = {p.name for p in part_dir.iterdir()}
     todo = [p for p in files if f"{_part_stem(p)}.npz" not in existing
@@ -230,9 +238,16 @@ def prepare_dataset(
         else:
             with ProcessPoolExecutor(max_workers=workers) as pool:
                 futures = [pool.submit(_prepare_to_part, path, part_dir, config) for path in todo]
-                for future in as_completed(futures):
-                    name, reason = future.result()
-                    failures += _report(name, reason, bar, failures)
+                try:
+                    for future in as_completed(futures):
+                        name, reason = future.result()
+                        failures += _report(name, reason, bar, failures)
+                except BaseException:
+                    # A part that cannot be written (disk full, say) stops the run: the rest would
+                    # fail the same way. Leaving the pool would otherwise wait for every queued shape.
+                    for future in futures:
+                        future.cancel()
+                    raise
     finally:
         bar.close()
 
@@ -263,12 +278,25 @@ def _report(name: str, reason: str | None, bar, failures: int) -> int:  # noqa: 
 
 def write_hdf5(output: Path, parts: list[Path], failed: list[tuple[str, str]], config: PrepareConfig) -> None:
     """Assemble part files into the HDF5 layout, atomically."""
+    with atomic_path(output, suffix=".h5") as temporary:
+        try:
+            _write_hdf5_file(temporary, parts, failed, config)
+        except (OSError, RuntimeError) as error:
+            # HDF5 reports a failed write (a full disk, a file size limit) as an OSError or RuntimeError
+            # whose message carries the errno; name the output, not the temporary.
+            found = re.search(r"errno = (\d+)", str(error))
+            code = int(found.group(1)) if found else getattr(error, "errno", None)
+            reason = os.strerror(code) if code else str(error)
+            raise OutputError(output, f"could not be written ({reason})", code) from error
+
+
+def _write_hdf5_file(path: Path, parts: list[Path], failed: list[tuple[str, str]], config: PrepareConfig) -> None:
     import h5py
 
     count = len(parts)
     resolution = config.resolution
     string = h5py.string_dtype("utf-8")
-    with atomic_path(output, suffix=".h5") as temporary, h5py.File(temporary, "w") as file:
+    with h5py.File(path, "w") as file:
         file.attrs["format"] = "secad-shapes"
         file.attrs["format_version"] = FORMAT_VERSION
         file.attrs["resolution"] = resolution

@@ -9,24 +9,28 @@ from __future__ import annotations
 
 import csv
 import datetime
-import json
 import logging
 import math
 import os
 import statistics
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from secad.atomic import atomic_open, atomic_path
-from secad.errors import InputError, SecadError
+from secad.atomic import atomic_open, atomic_path, remove_stale_temporaries
+from secad.cad.batch import (
+    ShapeJob,
+    ShapeOutcome,
+    make_output_folder,
+    read_report,
+    run_jobs,
+)
+from secad.cad.batch import collect_jobs as collect_shape_jobs
 from secad.eval.metrics import METRIC_KEYS
 
 log = logging.getLogger(__name__)
 
-HDF5_SUFFIXES = (".h5", ".hdf5")
 STAGES = ("prepare", "finetune", "convert", "evaluate", "total")
 CSV_COLUMNS = ("name", *METRIC_KEYS, *(f"{stage}_s" for stage in STAGES), "error")
 
@@ -49,82 +53,13 @@ class QualityConfig:
     mc_resolution: int = 256
 
 
-@dataclass(frozen=True)
-class ShapeJob:
-    name: str
-    input_path: Path
-    index: int | None  # shape index inside an HDF5 file; None for a mesh file
-
-    @property
-    def is_mesh(self) -> bool:
-        return self.index is None
-
-
-def _hdf5_names(path: Path) -> list[str]:
-    import h5py
-
-    try:
-        with h5py.File(path, "r") as handle:
-            names = handle["names"][()]
-    except (OSError, KeyError) as error:
-        raise InputError(path, f"not a prepared SECAD HDF5 file ({error})") from error
-    return [name.decode("utf-8") if isinstance(name, bytes) else str(name) for name in names]
-
-
 def collect_jobs(data: Sequence[str | os.PathLike[str]], n: int | None) -> list[ShapeJob]:
-    """Shapes from mesh/STEP files, folders of them and prepared HDF5 files, in the given order (folders
-    sorted), the first `n` of them; names made unique so that each gets its own output folder."""
-    from secad.data.mesh import find_shape_files
-
-    jobs: list[ShapeJob] = []
-    mesh_inputs: list[str | os.PathLike[str]] = []
-
-    def flush_meshes() -> None:
-        if mesh_inputs:
-            files, problems = find_shape_files(list(mesh_inputs))
-            if problems:
-                raise InputError(*problems[0])
-            jobs.extend(ShapeJob(path.stem, path, None) for path in files)
-            mesh_inputs.clear()
-
-    for item in data:
-        path = Path(item)
-        if path.is_file() and path.suffix.lower() in HDF5_SUFFIXES:
-            flush_meshes()
-            jobs.extend(ShapeJob(name, path, index) for index, name in enumerate(_hdf5_names(path)))
-        else:
-            mesh_inputs.append(path)
-    flush_meshes()
-    if not jobs:
-        raise SecadError("no shapes to benchmark")
-    if n is not None:
-        jobs = jobs[:n]
-    seen: dict[str, int] = {}
-    unique = []
-    for job in jobs:
-        count = seen.get(job.name, 0)
-        seen[job.name] = count + 1
-        unique.append(job if count == 0 else ShapeJob(f"{job.name}_{count}", job.input_path, job.index))
-    return unique
+    """The benchmark's shapes (see `secad.cad.batch.collect_jobs`): the first `n`, with unique names."""
+    return collect_shape_jobs(data, n, nothing="no shapes to benchmark")
 
 
 def shape_dir(out_dir: Path, name: str) -> Path:
     return out_dir / "shapes" / name
-
-
-def _read_report(path: Path) -> dict[str, Any] | None:
-    try:
-        report = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return None
-    return report if isinstance(report, dict) else None
-
-
-def _limit_threads(threads: int) -> None:
-    """Share the cores between the workers. Set before torch is first imported in the fresh (spawned)
-    worker, which reads them then; importing torch here would cost every worker seconds."""
-    for variable in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-        os.environ[variable] = str(threads)
 
 
 def run_shape(job: ShapeJob, out_dir: Path, config: QualityConfig) -> dict[str, Any]:
@@ -152,16 +87,6 @@ def run_shape(job: ShapeJob, out_dir: Path, config: QualityConfig) -> dict[str, 
     if not (folder / "report.html").is_file():
         write_report(folder, input_mesh=job.input_path if job.is_mesh else None)
     return report
-
-
-def _run_shape_safely(job: ShapeJob, out_dir: Path, config: QualityConfig) -> tuple[ShapeJob, dict | None, str | None]:
-    try:
-        return job, run_shape(job, out_dir, config), None
-    except SecadError as error:
-        return job, None, str(error)
-    except Exception as error:  # one broken shape must not end a long benchmark
-        log.exception("%s failed", job.name)
-        return job, None, f"{type(error).__name__}: {error}"
 
 
 def row_from_report(name: str, report: dict[str, Any] | None, error: str | None = None) -> dict[str, Any]:
@@ -193,59 +118,29 @@ def run_quality_benchmark(
     """
     config = config or QualityConfig()
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    make_output_folder(out_dir, probe="results.csv")
     jobs = collect_jobs(data, config.n)
-    runner = shape_runner or run_shape
+    # Shape folders are built under temporary names; a run that was killed leaves its half-built ones.
+    remove_stale_temporaries(out_dir / "shapes")
     results: dict[str, tuple[dict[str, Any] | None, str | None]] = {}
     pending = []
     for job in jobs:
-        report = _read_report(shape_dir(out_dir, job.name) / "report.json")
+        report = read_report(shape_dir(out_dir, job.name) / "report.json")
         if report is not None:
             results[job.name] = (report, None)
         else:
             pending.append(job)
     log.info("%d shapes: %d done before, %d to run", len(jobs), len(results), len(pending))
 
-    def record(job: ShapeJob, report: dict[str, Any] | None, error: str | None) -> None:
-        results[job.name] = (report, error)
-        if error:
-            log.warning("%s: %s", job.name, error)
+    def record(outcome: ShapeOutcome) -> None:
+        results[outcome.job.name] = (outcome.report, outcome.error)
+        if outcome.error:
+            log.warning("%s: %s", outcome.job.name, outcome.error)
         else:
-            log.info("%s done (%d/%d)", job.name, sum(r is not None for r, _ in results.values()), len(jobs))
+            finished = sum(report is not None for report, _ in results.values())
+            log.info("%s done (%d/%d)", outcome.job.name, finished, len(jobs))
 
-    if config.workers <= 1 or len(pending) <= 1:
-        for job in pending:
-            try:
-                record(job, runner(job, out_dir, config), None)
-            except SecadError as error:
-                record(job, None, str(error))
-            except Exception as error:  # one broken shape must not end a long benchmark
-                log.exception("%s failed", job.name)
-                record(job, None, f"{type(error).__name__}: {error}")
-    else:
-        import multiprocessing
-
-        threads = max(1, (os.cpu_count() or 1) // config.workers)
-        with ProcessPoolExecutor(
-            max_workers=config.workers,
-            mp_context=multiprocessing.get_context("spawn"),
-            initializer=_limit_threads,
-            initargs=(threads,),
-        ) as pool:
-            task = _run_shape_safely if shape_runner is None else shape_runner
-            futures = {pool.submit(task, job, out_dir, config): job for job in pending}
-            for future in as_completed(futures):
-                job = futures[future]
-                try:
-                    outcome = future.result()
-                except Exception as error:  # a worker that died (out of memory, say)
-                    record(job, None, f"{type(error).__name__}: {error}")
-                    continue
-                if shape_runner is None:
-                    _, report, error = outcome
-                    record(job, report, error)
-                else:
-                    record(job, outcome, None)
+    run_jobs(pending, shape_runner or run_shape, out_dir, config, on_outcome=record, workers=config.workers)
 
     rows = [row_from_report(job.name, *results[job.name]) for job in jobs]
     write_aggregates(out_dir, rows, command=command)

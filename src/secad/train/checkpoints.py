@@ -12,7 +12,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from secad.atomic import atomic_torch_save
+from secad.atomic import atomic_torch_save, remove_stale_temporaries
 from secad.errors import InputError
 from secad.model.config import ModelConfig
 
@@ -22,8 +22,14 @@ FORMAT_VERSION = 1
 
 
 def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> None:
-    """Write `payload` (plain dicts, numbers, strings and tensors) with the checkpoint format tags."""
+    """Write `payload` (plain dicts, numbers, strings and tensors) with the checkpoint format tags.
+
+    A run killed while writing leaves its temporary behind; one process writes a run's checkpoints,
+    one at a time, so once this one is in place any other temporary of the same file is such a leftover.
+    """
+    path = Path(path)
     atomic_torch_save({"format": CHECKPOINT_FORMAT, "format_version": FORMAT_VERSION, **payload}, path)
+    remove_stale_temporaries(path.parent, path.name)
 
 
 def read_torch_file(path: str | Path, expected_format: str) -> dict[str, Any]:

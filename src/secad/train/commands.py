@@ -46,6 +46,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     finetune.add_argument("--no-progress", action="store_true")
     finetune.set_defaults(handler=run_finetune)
 
+    export = subparsers.add_parser(
+        "export-weights", help="write a training checkpoint's model as a small weights file (no optimizer state)"
+    )
+    export.add_argument("checkpoint", metavar="CKPT", help="training checkpoint (RUN_DIR/best.pt or last.pt)")
+    export.add_argument("-o", "--output", required=True, metavar="OUT", help="weights file to write (.pt)")
+    export.add_argument("--dtype", choices=("bf16", "fp16", "fp32"), default="bf16", help="storage dtype (bf16)")
+    export.set_defaults(handler=run_export_weights)
+
 
 def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     step = bench_subparsers.add_parser("step", help="ms per training step: reference vs fast implementation")
@@ -123,6 +131,17 @@ def run_finetune(args: argparse.Namespace) -> int:
     save_finetuned(state, args.output)
     metrics = ", ".join(f"{key} {value:.4f}" for key, value in state.metrics.items())
     print(f"{Path(args.output)}: {shape.name}, {state.steps} steps, {metrics}")
+    return 0
+
+
+def run_export_weights(args: argparse.Namespace) -> int:
+    from secad.train.weights import export_weights
+
+    summary = export_weights(args.checkpoint, args.output, args.dtype, notes={"source": Path(args.checkpoint).name})
+    print(
+        f"{args.output}: step {summary['step']}, {summary['parameters']:,} parameters in {summary['storage_dtype']}, "
+        f"{summary['bytes'] / 2**20:.1f} MiB"
+    )
     return 0
 
 

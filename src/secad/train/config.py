@@ -28,15 +28,23 @@ class TrainConfig:
     log_every: int = 10  # steps between TensorBoard scalars
     checkpoint_every: int = 200  # steps between last.pt writes (also written at each epoch end)
     val_every_epochs: int = 1
+    # Share of each shape's points per step drawn from its inside samples (None: uniform over all
+    # samples). Not in the paper: it keeps "empty everywhere" from being a minimum (secad.train.sampling).
+    inside_fraction: float | None = 0.5
+
+
+# Fine-tune steps when none are asked for (benchmarks/results/model.md, "Fine-tune steps"): from the
+# shipped weights the IoU on a shape's samples is as high after STEPS_FROM_WEIGHTS steps as after 1,500;
+# from initialization it still rose between 1,000 and 1,500 steps on real val shapes.
+STEPS_FROM_WEIGHTS = 300
+STEPS_FROM_INIT = 2000
 
 
 @dataclass
 class FinetuneConfig:
-    # Measured from initialization (no pre-trained weights exist yet) on real validation shapes at 4,096
-    # points per step: IoU still rose a little between 1,000 and 1,500 steps on one shape and was flat on
-    # another (benchmarks/results/model.md); 2,000 leaves margin. The authors run 12,000 from pre-trained
-    # weights. Revisit once pre-trained weights exist.
-    steps: int = 2000
+    # None: STEPS_FROM_WEIGHTS from pre-trained weights, STEPS_FROM_INIT from initialization. The
+    # authors run 12,000 from pre-trained weights (their schedule, compared in BENCHMARKS.md).
+    steps: int | None = None
     points_per_step: int = 4096
     learning_rate: float = 1e-4
     betas: tuple[float, float] = (0.5, 0.99)
@@ -44,7 +52,14 @@ class FinetuneConfig:
     precision: str = "bf16"
     impl: str = "fast"
     seed: int = 0
+    inside_fraction: float | None = 0.5  # as TrainConfig.inside_fraction
     record_iou_at: tuple[int, ...] = ()  # steps after which the IoU on all samples goes into the metrics
+
+    def steps_for(self, pretrained: bool) -> int:
+        """The steps to run: `steps`, or the default for a start from weights or from initialization."""
+        if self.steps is not None:
+            return self.steps
+        return STEPS_FROM_WEIGHTS if pretrained else STEPS_FROM_INIT
 
 
 def config_to_dict(config: object) -> dict[str, Any]:

@@ -33,6 +33,7 @@ from secad.train.checkpoints import (
 from secad.train.config import FinetuneConfig
 from secad.train.losses import occupancy_iou, secad_loss
 from secad.train.optim import make_adam
+from secad.train.sampling import PointSampler, check_inside_fraction
 
 if TYPE_CHECKING:
     from secad.data.prepare import PreparedShape
@@ -93,8 +94,10 @@ def finetune_shape(
     from tqdm import tqdm
 
     config = config or FinetuneConfig()
-    if config.steps < 0 or config.points_per_step < 1:
+    steps = config.steps_for(pretrained=weights is not None)
+    if steps < 0 or config.points_per_step < 1:
         raise SecadError(f"invalid fine-tune config: {config}")
+    check_inside_fraction(config.inside_fraction)
     torch.manual_seed(config.seed)
     device = select_device()
     network = _network_for(weights, model_config).to(device)
@@ -114,9 +117,8 @@ def finetune_shape(
         network.encoder.requires_grad_(False)
         parameters = [latent, *network.box_head.parameters(), *network.sketch_heads.parameters()]
         optimizer = make_adam(parameters, config.learning_rate, config.betas, config.impl)
-        count = points.shape[0]
-        per_step = min(config.points_per_step, count)
-        bar = tqdm(range(config.steps), desc=f"fine-tune {shape.name}", disable=not progress, unit="step")
+        sampler = PointSampler(target.cpu(), config.inside_fraction)
+        bar = tqdm(range(steps), desc=f"fine-tune {shape.name}", disable=not progress, unit="step")
         losses = None
         metrics: dict[str, float] = {}
 
@@ -127,7 +129,7 @@ def finetune_shape(
             return occupancy_iou(occupancy, target)
 
         for step in bar:
-            index = torch.randperm(count, generator=generator)[:per_step].to(device)
+            index = sampler.draw(config.points_per_step, generator).to(device)
             output = network.decode(latent, points[index][None])
             losses = secad_loss(output, target[index][None], network.config.eta, config.sketch_loss_weight)
             optimizer.zero_grad(set_to_none=True)
@@ -147,7 +149,7 @@ def finetune_shape(
         name=shape.name,
         center=np.asarray(shape.center, dtype=np.float64),
         scale=float(shape.scale),
-        steps=config.steps,
+        steps=steps,
         metrics=metrics,
     )
 
@@ -198,8 +200,11 @@ def load_finetuned(path: str | Path) -> FinetunedState:
     _decoder_network(state, path)  # checks the head weights against the config
     # A NaN or infinite weight gives a NaN field, which the converter would turn into empty sketches
     # and a confusing "no valid solid" far from the cause.
-    for what, tensors in (("latent code", {"latent": state.latent}), ("box head", state.box_head),
-                          ("sketch head", state.sketch_heads)):
+    for what, tensors in (
+        ("latent code", {"latent": state.latent}),
+        ("box head", state.box_head),
+        ("sketch head", state.sketch_heads),
+    ):
         for key, tensor in tensors.items():
             if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
                 raise InputError(path, f"the {what} weight {key!r} holds NaN or infinite values")

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
+from secad.atomic import OutputError, check_writable
 from secad.errors import InputError, SecadError
 from secad.model.config import ModelConfig
 from secad.model.network import SECADNet, flush_denormals, select_device
@@ -32,6 +33,7 @@ from secad.train.checkpoints import checkpoint_model_config, load_module_state, 
 from secad.train.config import TrainConfig, config_from_dict, config_to_dict
 from secad.train.losses import secad_loss
 from secad.train.optim import make_adam
+from secad.train.sampling import PointSampler, check_inside_fraction
 
 log = logging.getLogger(__name__)
 
@@ -107,18 +109,27 @@ class ShardedBatches:
         start = position * self.per_rank_batch
         return shard[start : start + self.per_rank_batch].tolist()
 
-    def point_choice(self, step: int, shape: int, available: int, wanted: int) -> torch.Tensor:
+    def point_choice(
+        self, step: int, shape: int, occupancy: np.ndarray, wanted: int, inside_fraction: float | None
+    ) -> torch.Tensor:
+        """The same points for the same (seed, step, shape), so a resumed run draws what it would have."""
         generator = torch.Generator().manual_seed(_mix_seed(self.seed, step, shape, 1))
-        return torch.randperm(available, generator=generator)[:wanted]
+        return PointSampler(torch.from_numpy(occupancy), inside_fraction).draw(wanted, generator)
 
 
 def load_batch(
-    shapes: Any, indices: list[int], points_per_shape: int, batches: ShardedBatches, step: int, device: torch.device
+    shapes: Any,
+    indices: list[int],
+    points_per_shape: int,
+    batches: ShardedBatches,
+    step: int,
+    device: torch.device,
+    inside_fraction: float | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     voxels, points, targets = [], [], []
     for index in indices:
         shape_points, occupancy = shapes.samples(index)
-        chosen = batches.point_choice(step, index, len(shape_points), points_per_shape).numpy()
+        chosen = batches.point_choice(step, index, occupancy, points_per_shape, inside_fraction).numpy()
         voxels.append(torch.from_numpy(shapes.voxels(index).astype(np.float32)))
         points.append(torch.from_numpy(shape_points[chosen]))
         targets.append(torch.from_numpy(occupancy[chosen]))
@@ -198,6 +209,14 @@ def train(
 
     run_dir = Path(run_dir)
     group = init_process_group()
+    if group.is_main:
+        # Now, not after the data is loaded or at the first checkpoint: a run folder that cannot be
+        # written (read-only, full, not a folder) is a clear error naming it.
+        try:
+            run_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            raise OutputError(run_dir, f"cannot create the run folder ({error.strerror})", error.errno) from error
+        check_writable(run_dir / LAST_CHECKPOINT)
     last_path = run_dir / LAST_CHECKPOINT
     checkpoint: dict[str, Any] | None = None
     if resume:
@@ -209,6 +228,7 @@ def train(
         # The run goes on with its own settings; only how long it runs may be changed on resuming.
         config = saved if config is None else dataclasses.replace(saved, epochs=config.epochs, steps=config.steps)
     config = config or TrainConfig()
+    check_inside_fraction(config.inside_fraction)
     model_config = model_config or ModelConfig()
     torch.manual_seed(config.seed)
     shapes = ShapeFile(data)
@@ -257,7 +277,6 @@ def train(
         from torch.utils.tensorboard import SummaryWriter
         from tqdm import tqdm
 
-        run_dir.mkdir(parents=True, exist_ok=True)
         writer = SummaryWriter(str(run_dir / "tensorboard"))
         bar = tqdm(total=total_steps, initial=step, desc="train", unit="step", disable=not progress)
     window_start, window_steps = time.perf_counter(), 0
@@ -265,7 +284,9 @@ def train(
         with flush_denormals(config.impl == "fast"):
             while step < total_steps:
                 indices = batches.shapes(step)
-                voxels, points, target = load_batch(shapes, indices, points_per_shape, batches, step, group.device)
+                voxels, points, target = load_batch(
+                    shapes, indices, points_per_shape, batches, step, group.device, config.inside_fraction
+                )
                 output = trained(voxels, points)
                 losses = secad_loss(output, target, model_config.eta, config.sketch_loss_weight)
                 optimizer.zero_grad(set_to_none=True)

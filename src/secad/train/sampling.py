@@ -1,0 +1,57 @@
+"""Which of a shape's occupancy samples a training or fine-tuning step uses.
+
+`secad prepare` writes half near-surface and half uniform samples, so on Fusion 360 parts only about
+5-25 % of them are inside. Drawn uniformly, "empty everywhere" is then a cheap local minimum, and one
+the model cannot leave: once every sketch head's output reaches the clamp at +1 its gradient is exactly
+zero (measured on val shape 129414_61c80644_0000 from initialization: IoU 0.23 at step 100, 0.0 from
+step 200 on, and a pre-training probe whose every head sat at +1 by step 200). Drawing a fixed fraction
+of each step's points from the inside samples keeps the inside worth as much as the outside.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from secad.errors import SecadError
+
+
+def check_inside_fraction(inside_fraction: float | None) -> None:
+    if inside_fraction is not None and not 0.0 < inside_fraction < 1.0:
+        raise SecadError(f"inside_fraction must lie strictly between 0 and 1 (or be null), not {inside_fraction}")
+
+
+class PointSampler:
+    """Draws sample indices of one shape: `inside_fraction` of them among the inside samples (target
+    occupancy >= 0.5), the rest among the outside ones; uniformly over all samples when the fraction is
+    None or the shape has no inside (or no outside) samples.
+
+    Without replacement while a side has enough samples, with replacement beyond, so the step always
+    gets the points it asks for.
+    """
+
+    def __init__(self, target: torch.Tensor, inside_fraction: float | None) -> None:
+        check_inside_fraction(inside_fraction)
+        self.count = int(target.shape[0])
+        inside = target >= 0.5
+        self.inside = torch.nonzero(inside).flatten()
+        self.outside = torch.nonzero(~inside).flatten()
+        balanced = inside_fraction is not None and len(self.inside) > 0 and len(self.outside) > 0
+        self.inside_fraction = inside_fraction if balanced else None
+
+    def draw(self, wanted: int, generator: torch.Generator) -> torch.Tensor:
+        """(min(wanted, count),) indices when uniform, (wanted,) when balanced; on the CPU."""
+        if self.inside_fraction is None:
+            return torch.randperm(self.count, generator=generator)[:wanted]
+        wanted_inside = min(max(round(wanted * self.inside_fraction), 1), wanted - 1)
+        return torch.cat(
+            [
+                _take(self.inside, wanted_inside, generator),
+                _take(self.outside, wanted - wanted_inside, generator),
+            ]
+        )
+
+
+def _take(pool: torch.Tensor, wanted: int, generator: torch.Generator) -> torch.Tensor:
+    if wanted <= len(pool):
+        return pool[torch.randperm(len(pool), generator=generator)[:wanted]]
+    return pool[torch.randint(len(pool), (wanted,), generator=generator)]
