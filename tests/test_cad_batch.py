@@ -33,7 +33,7 @@ from secad.cli import main
 from secad.errors import InputError, SecadError
 
 REPOSITORY = Path(__file__).resolve().parents[1]
-FAST = ["--steps", "2", "--grid", "16", "--mc-resolution", "0"]
+FAST = ["--steps", "2", "--grid", "32", "--mc-resolution", "0"]
 
 
 def _load_benchmark(name: str) -> Any:
@@ -115,7 +115,13 @@ def test_a_rerun_skips_finished_shapes(torchrun_batch: tuple[Path, str], meshes:
 
     # Other settings would mix two kinds of results in one folder: refused, nothing changed.
     with pytest.raises(SecadError, match=r"other settings \(steps 2 here, 3 now\)"):
-        reconstruct_batch([meshes], out, BatchOptions(steps=3, grid=16, mc_resolution=0))
+        reconstruct_batch([meshes], out, BatchOptions(steps=3, grid=32, mc_resolution=0))
+    # The weighting is recorded as resolved (the default from the shipped weights is "guarded"), so a
+    # folder made with the default refuses a run that asks for another one.
+    assert json.loads((out / "batch.json").read_text())["weighting"] == "guarded"
+    assert json.loads((out / "a_plate" / "report.json").read_text())["finetune"]["weighting"] == "guarded"
+    with pytest.raises(SecadError, match=r"other settings \(weighting 'guarded' here, 'balanced' now\)"):
+        reconstruct_batch([meshes], out, BatchOptions(steps=2, weighting="balanced", grid=32, mc_resolution=0))
 
 
 def test_a_killed_batch_resumes_to_the_outputs_of_an_uninterrupted_one(

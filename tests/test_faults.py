@@ -118,7 +118,7 @@ def inputs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 
 def _scenarios(inputs: dict[str, Path], out: Path, limits: dict[str, int]) -> dict[str, tuple[int, list[str]]]:
-    fast = ["--steps", "1", "--grid", "16", "--mc-resolution", "0"]
+    fast = ["--steps", "1", "--grid", "32", "--mc-resolution", "0"]
     commands = {
         "prepare": ["prepare", str(inputs["mesh"]), "-o", str(out / "data.h5"), "--no-progress"],
         "train": ["train", "--data", str(inputs["dataset"]), "-o", str(out / "run"), "--steps", "2"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import h5py
@@ -180,3 +181,60 @@ def test_finetune_rejects_voxels_of_another_resolution() -> None:
     shape.voxels = shape.voxels[:32, :32, :32]
     with pytest.raises(SecadError, match="voxels"):
         finetune_shape(shape, config=FinetuneConfig(steps=1), progress=False, model_config=tiny_config())
+
+
+def test_reweighted_draws_fit_a_thin_plate_without_growing_it() -> None:
+    """The balanced draw over-weights the inside (4 % of the volume here, 24 % of the samples), which
+    grows a thin part past its faces; the importance weights, switched on after half the steps from
+    initialization, bring the volume back to the plate's. Weighting from the first step instead
+    would let the fresh network collapse to empty, as the uniform draw does."""
+    half = np.array([0.35, 0.3, 0.04])
+    shape = box_shape(half=half, count=8192)
+    model = tiny_config(latent_dim=16, sketch_width=32, encoder_channels=(4, 4, 8, 8, 16))
+    centres = (np.arange(48) + 0.5) / 48 - 0.5
+    points = np.stack(np.meshgrid(centres, centres, centres, indexing="ij"), -1).reshape(-1, 3)
+    truth = (np.abs(points) <= half).all(1)
+    volume_ratio = {}
+    states = {}
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        for weighting in ("balanced", "reweighted", "guarded"):
+            config = FinetuneConfig(steps=300, points_per_step=1024, learning_rate=2e-3, weighting=weighting)
+            states[weighting] = finetune_shape(shape, config=config, progress=False, model_config=model)
+            volume_ratio[weighting] = (shape_field(states[weighting]).occupancy(points) >= 0.5).sum() / truth.sum()
+    finally:
+        torch.set_num_threads(threads)
+    assert volume_ratio["balanced"] > 1.1
+    assert abs(volume_ratio["reweighted"] - 1.0) < 0.05
+    # guarded ran both from the same start (same seed, so the same two fits) and kept the reweighted
+    # one, which did not collapse.
+    best = states["guarded"].metrics
+    assert best["iou_balanced"] == pytest.approx(states["balanced"].metrics["iou"])
+    assert best["iou_reweighted"] == pytest.approx(states["reweighted"].metrics["iou"])
+    assert best["iou_reweighted"] >= 0.5 * best["iou_balanced"]
+    assert best["reweighted"] == 1.0 and best["iou"] == states["reweighted"].metrics["iou"]
+    assert volume_ratio["guarded"] == volume_ratio["reweighted"]
+
+
+def test_default_weighting_is_guarded_from_weights_and_balanced_from_initialization() -> None:
+    assert FinetuneConfig().weighting_for(pretrained=True) == "guarded"
+    assert FinetuneConfig().weighting_for(pretrained=False) == "balanced"
+    with pytest.raises(SecadError, match="unknown fine-tune weighting 'uniform'"):
+        FinetuneConfig(weighting="uniform").weighting_for(pretrained=True)
+
+
+def test_snapshots_give_the_states_of_shorter_runs() -> None:
+    """A snapshot after k steps is the state a k-step run ends in (same seed, same draws)."""
+    model = tiny_config(latent_dim=8, sketch_width=16, encoder_channels=(2, 2, 4, 4, 8))
+    shape = box_shape(count=2048)
+    config = FinetuneConfig(steps=12, points_per_step=256, learning_rate=2e-3)
+    seen: list[FinetunedState] = []
+    final = finetune_shape(
+        shape, config=config, progress=False, model_config=model, snapshot_at=(5, 12), on_snapshot=seen.append
+    )
+    short = finetune_shape(shape, config=dataclasses.replace(config, steps=5), progress=False, model_config=model)
+    assert [state.steps for state in seen] == [5, 12] and seen[-1] is final
+    assert torch.equal(seen[0].latent, short.latent)
+    for key, value in short.sketch_heads.items():
+        assert torch.equal(seen[0].sketch_heads[key], value)

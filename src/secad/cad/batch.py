@@ -288,6 +288,7 @@ class BatchOptions:
 
     weights: str | None = None
     steps: int | None = None
+    weighting: str | None = None
     curves: str = "lines-arcs"
     normalized: bool = False
     grid: int = 256
@@ -301,6 +302,10 @@ class BatchOptions:
         # The weights actually used (the shipped default, $SECAD_WEIGHTS, or initialization as None).
         weights = resolve_weights(self.weights)
         values["weights"] = None if weights is None else str(weights.resolve())
+        # And the weighting actually used: the default changed once, and runs of both must not mix.
+        from secad.train.config import FinetuneConfig
+
+        values["weighting"] = FinetuneConfig(weighting=self.weighting).weighting_for(pretrained=weights is not None)
         return {"format": SETTINGS_FORMAT, **values}
 
 
@@ -313,6 +318,7 @@ def reconstruct_shape(job: ShapeJob, out_dir: Path, options: BatchOptions) -> di
         out_dir / job.name,
         weights=options.weights,
         steps=options.steps,
+        weighting=options.weighting,
         curves=options.curves,
         normalized=options.normalized,
         index=job.index,  # an entry of a prepared file; a mesh file is one shape

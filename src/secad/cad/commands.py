@@ -8,6 +8,10 @@ import os
 import sys
 from typing import Any
 
+from secad.train.config import WEIGHTINGS
+
+WEIGHTING_HELP = "fine-tune loss weighting (default: guarded from weights, balanced from initialization)"
+
 
 def _add_conversion_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-o", "--output", required=True, metavar="OUT_DIR", help="output folder (replaced whole)")
@@ -61,6 +65,7 @@ def register(subparsers: Any) -> None:
         "'none': fine-tune from the initialization)",
     )
     reconstruct.add_argument("--steps", type=int, metavar="S", help="fine-tune steps (default: the fine-tune default)")
+    reconstruct.add_argument("--weighting", choices=WEIGHTINGS, help=WEIGHTING_HELP)
     selection = reconstruct.add_mutually_exclusive_group()
     selection.add_argument("--index", type=int, metavar="I", help="entry of the .h5 file by position")
     selection.add_argument("--name", metavar="N", help="entry of the .h5 file by name")
@@ -232,6 +237,7 @@ def run_reconstruct(args: argparse.Namespace) -> int:
         args.output,
         weights=args.weights,
         steps=args.steps,
+        weighting=args.weighting,
         curves=args.curves,
         normalized=args.normalized,
         index=args.index,
@@ -257,6 +263,7 @@ def run_reconstruct_batch(args: argparse.Namespace) -> int:
     options = BatchOptions(
         weights=args.weights,
         steps=args.steps,
+        weighting=args.weighting,
         curves=args.curves,
         normalized=args.normalized,
         grid=args.grid,

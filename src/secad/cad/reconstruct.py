@@ -37,6 +37,7 @@ def reconstruct(
     *,
     weights: str | Path | None = None,
     steps: int | None = None,
+    weighting: str | None = None,
     curves: str = "lines-arcs",
     normalized: bool = False,
     index: int | None = None,
@@ -84,7 +85,8 @@ def reconstruct(
     timings["prepare"] = time.perf_counter() - started
 
     started = time.perf_counter()
-    finetune_config = FinetuneConfig() if steps is None else FinetuneConfig(steps=steps)
+    finetune_config = FinetuneConfig(steps=steps, weighting=weighting)
+    finetune_config.weighting_for(pretrained=weights is not None)  # an unknown weighting fails before any work
     state = finetune_shape(shape, weights, finetune_config, progress=progress)
     timings["finetune"] = time.perf_counter() - started
 
@@ -116,7 +118,12 @@ def reconstruct(
         timings["convert"] += sum(report["convert_stages"].get(stage, 0.0) for stage in writing)
         timings["total"] = time.perf_counter() - total_started
         report["timings"] = {key: round(value, 3) for key, value in timings.items()}
-        report["finetune"] = {"steps": state.steps, "weights": str(weights) if weights else None, **state.metrics}
+        report["finetune"] = {
+            "steps": state.steps,
+            "weights": str(weights) if weights else None,
+            "weighting": finetune_config.weighting_for(pretrained=weights is not None),
+            **state.metrics,
+        }
 
     report_extra: dict[str, Any] = {"name": shape.name, "input": str(input_path.resolve())}
     if is_dataset:

@@ -8,6 +8,8 @@ import shlex
 import sys
 from pathlib import Path
 
+from secad.train.config import WEIGHTINGS
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     evaluate = subparsers.add_parser(
@@ -48,6 +50,7 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     quality.add_argument("--n", type=int, default=50, help="number of shapes, the first N (default 50, the paper's)")
     quality.add_argument("--steps", type=int, help="fine-tuning steps per shape (default: reconstruct's)")
     quality.add_argument("--weights", help="pre-trained checkpoint (default: reconstruct's)")
+    quality.add_argument("--weighting", choices=WEIGHTINGS, help="fine-tune loss weighting (default: reconstruct's)")
     quality.add_argument("-o", "--output", type=Path, required=True, help="output folder")
     quality.add_argument("--workers", type=int, default=1, help="shapes reconstructed in parallel (default 1)")
     quality.add_argument("--curves", default="lines-arcs", help="sketch curve fitting (default lines-arcs)")
@@ -79,6 +82,7 @@ def _bench_quality(args: argparse.Namespace) -> int:
     config = QualityConfig(
         n=args.n,
         steps=args.steps,
+        weighting=args.weighting,
         weights=args.weights,
         workers=args.workers,
         curves=args.curves,

@@ -47,6 +47,7 @@ class QualityConfig:
 
     n: int = 50
     steps: int | None = None
+    weighting: str | None = None
     weights: str | None = None
     workers: int = 1
     curves: str = "lines-arcs"
@@ -73,6 +74,7 @@ def run_shape(job: ShapeJob, out_dir: Path, config: QualityConfig) -> dict[str, 
         folder,
         weights=config.weights,
         steps=config.steps,
+        weighting=config.weighting,
         curves=config.curves,
         # index and name pick an entry of a prepared file; a mesh file is one shape.
         index=job.index,

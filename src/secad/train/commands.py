@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from secad.errors import SecadError
+from secad.train.config import WEIGHTINGS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -42,6 +43,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     finetune.add_argument("--precision", choices=("bf16", "fp32"))
     finetune.add_argument("--impl", choices=("fast", "reference"))
     finetune.add_argument("--seed", type=int)
+    finetune.add_argument(
+        "--weighting",
+        choices=WEIGHTINGS,
+        help="loss weighting of the balanced draws (default guarded from --weights, balanced without)",
+    )
     finetune.add_argument("--config", help='JSON file: {"model": {...}, "finetune": {...}}')
     finetune.add_argument("--no-progress", action="store_true")
     finetune.set_defaults(handler=run_finetune)
@@ -121,6 +127,7 @@ def run_finetune(args: argparse.Namespace) -> int:
                 "precision": "precision",
                 "impl": "impl",
                 "seed": "seed",
+                "weighting": "weighting",
             },
         ),
     }

@@ -39,6 +39,14 @@ class TrainConfig:
 STEPS_FROM_WEIGHTS = 300
 STEPS_FROM_INIT = 2000
 
+# Loss weighting when none is asked for (FinetuneConfig.weighting; BENCHMARKS.md, "Fine-tune weighting"):
+# from the weights "guarded", since the importance weights fix the outgrown parts of most shapes (CD
+# better on 37 of 46 val shapes) but lose the thinnest plates; from initialization the balanced draw as
+# measured before (the reweighted one is a config choice there).
+WEIGHTINGS = ("balanced", "reweighted", "guarded")
+WEIGHTING_FROM_WEIGHTS = "guarded"
+WEIGHTING_FROM_INIT = "balanced"
+
 
 @dataclass
 class FinetuneConfig:
@@ -53,7 +61,24 @@ class FinetuneConfig:
     impl: str = "fast"
     seed: int = 0
     inside_fraction: float | None = 0.5  # as TrainConfig.inside_fraction
+    # How the balanced draw's loss is weighted (secad/train/sampling.py): "balanced" (unweighted, which
+    # grows thin parts past their faces), "reweighted" (importance weights that undo that bias; from
+    # initialization only after half the steps) or "guarded" (both from the same start, keeping the
+    # reweighted fit unless it collapsed, `secad.train.finetune.keeps_reweighted`). None:
+    # WEIGHTING_FROM_WEIGHTS or WEIGHTING_FROM_INIT.
+    weighting: str | None = None
     record_iou_at: tuple[int, ...] = ()  # steps after which the IoU on all samples goes into the metrics
+
+    def weighting_for(self, pretrained: bool) -> str:
+        """The weighting to run: `weighting`, or the default for a start from weights or initialization."""
+        weighting = (
+            self.weighting
+            if self.weighting is not None
+            else (WEIGHTING_FROM_WEIGHTS if pretrained else WEIGHTING_FROM_INIT)
+        )
+        if weighting not in WEIGHTINGS:
+            raise SecadError(f"unknown fine-tune weighting {weighting!r}; choose one of {', '.join(WEIGHTINGS)}")
+        return weighting
 
     def steps_for(self, pretrained: bool) -> int:
         """The steps to run: `steps`, or the default for a start from weights or from initialization."""

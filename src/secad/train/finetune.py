@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -86,18 +87,96 @@ def finetune_shape(
     *,
     progress: bool = True,
     model_config: ModelConfig | None = None,
+    snapshot_at: Collection[int] = (),
+    on_snapshot: Callable[[FinetunedState], None] | None = None,
 ) -> FinetunedState:
     """Fine-tune the network on one prepared shape; without `weights`, start from initialization.
 
     `model_config` chooses the architecture when there are no weights (the paper's by default).
+    With the weighting "guarded" (the default from weights, `FinetuneConfig.weighting_for`) it runs
+    the balanced and the reweighted fine-tune from the same start and keeps the reweighted one unless
+    it collapsed (`keeps_reweighted`); its metrics name the choice and both IoUs on the samples.
+    `on_snapshot` receives the state after each step count in `snapshot_at` (a copy, with its IoU on
+    all samples; for "guarded", the one kept at that count), so one long run gives the
+    result of every shorter schedule (benchmarks/finetune_schedule.py).
     """
-    from tqdm import tqdm
-
     config = config or FinetuneConfig()
-    steps = config.steps_for(pretrained=weights is not None)
+    pretrained = weights is not None
+    steps = config.steps_for(pretrained)
     if steps < 0 or config.points_per_step < 1:
         raise SecadError(f"invalid fine-tune config: {config}")
     check_inside_fraction(config.inside_fraction)
+    weighting = config.weighting_for(pretrained)
+    if weighting != "guarded":
+        return _finetune_once(
+            shape, weights, config, weighting, progress, model_config, snapshot_at, on_snapshot, pretrained
+        )
+
+    candidates: dict[str, FinetunedState] = {}
+    snapshots: dict[str, dict[int, FinetunedState]] = {}
+    for candidate in ("balanced", "reweighted"):
+        kept = snapshots.setdefault(candidate, {})
+        candidates[candidate] = _finetune_once(
+            shape,
+            weights,
+            config,
+            candidate,
+            progress,
+            model_config,
+            snapshot_at,
+            (lambda state, kept=kept: kept.__setitem__(state.steps, state)) if on_snapshot else None,
+            pretrained,
+        )
+    if on_snapshot is not None:
+        for count in sorted(snapshots["balanced"]):
+            on_snapshot(_guarded(snapshots["balanced"][count], snapshots["reweighted"][count]))
+    return _guarded(candidates["balanced"], candidates["reweighted"])
+
+
+# The reweighted fit has collapsed when its IoU on the shape's samples is under this share of the
+# balanced fit's: on the thinnest plates (a part under a voxel thick) the unbiased objective lets the
+# part vanish (val 100877_ac1e5a17_0017: IoU 0.096 against 0.353, CD 116 against 0.70).
+COLLAPSE_RATIO = 0.5
+
+
+def keeps_reweighted(iou_balanced: float, iou_reweighted: float) -> bool:
+    """Whether "guarded" keeps the reweighted fit, from the two fits' IoUs on the shape's samples."""
+    return iou_reweighted >= COLLAPSE_RATIO * iou_balanced
+
+
+def _guarded(balanced: FinetunedState, reweighted: FinetunedState) -> FinetunedState:
+    keep = keeps_reweighted(balanced.metrics["iou"], reweighted.metrics["iou"])
+    chosen, name = (reweighted, "reweighted") if keep else (balanced, "balanced")
+    metrics = {
+        **chosen.metrics,
+        "iou_balanced": balanced.metrics["iou"],
+        "iou_reweighted": reweighted.metrics["iou"],
+        "reweighted": float(name == "reweighted"),
+    }
+    return dataclasses.replace(chosen, metrics=metrics)
+
+
+def _finetune_once(
+    shape: PreparedShape,
+    weights: str | Path | None,
+    config: FinetuneConfig,
+    weighting: str,
+    progress: bool,
+    model_config: ModelConfig | None,
+    snapshot_at: Collection[int],
+    on_snapshot: Callable[[FinetunedState], None] | None,
+    pretrained: bool,
+) -> FinetunedState:
+    """One fine-tune with one weighting ("balanced" or "reweighted")."""
+    from tqdm import tqdm
+
+    steps = config.steps_for(pretrained)
+    # The first step whose loss carries importance weights: from weights at once; from initialization
+    # after half the steps, since the unbiased objective, like the uniform draw, lets a fresh network
+    # collapse to empty (tests/test_train_finetune.py, the thin plate).
+    reweight_after = None
+    if weighting == "reweighted" and config.inside_fraction is not None:
+        reweight_after = 0 if pretrained else steps // 2
     torch.manual_seed(config.seed)
     device = select_device()
     network = _network_for(weights, model_config).to(device)
@@ -118,7 +197,8 @@ def finetune_shape(
         parameters = [latent, *network.box_head.parameters(), *network.sketch_heads.parameters()]
         optimizer = make_adam(parameters, config.learning_rate, config.betas, config.impl)
         sampler = PointSampler(target.cpu(), config.inside_fraction)
-        bar = tqdm(range(steps), desc=f"fine-tune {shape.name}", disable=not progress, unit="step")
+        label = f"fine-tune {shape.name}" + (f" ({weighting})" if config.weighting_for(pretrained) == "guarded" else "")
+        bar = tqdm(range(steps), desc=label, disable=not progress, unit="step")
         losses = None
         metrics: dict[str, float] = {}
 
@@ -128,30 +208,41 @@ def finetune_shape(
                 occupancy = torch.cat([network.decode(latent, chunk[None]).occupancy[0] for chunk in chunks])
             return occupancy_iou(occupancy, target)
 
+        def state_now(done: int, state_metrics: dict[str, float]) -> FinetunedState:
+            return FinetunedState(
+                model_config=network.config,
+                latent=latent.detach()[0].float().cpu().clone(),
+                box_head={k: v.detach().cpu().clone() for k, v in network.box_head.state_dict().items()},
+                sketch_heads={k: v.detach().cpu().clone() for k, v in network.sketch_heads.state_dict().items()},
+                name=shape.name,
+                center=np.asarray(shape.center, dtype=np.float64),
+                scale=float(shape.scale),
+                steps=done,
+                metrics=state_metrics,
+            )
+
         for step in bar:
             index = sampler.draw(config.points_per_step, generator).to(device)
+            drawn_target = target[index][None]
+            reweighted = reweight_after is not None and step >= reweight_after
+            point_weights = sampler.loss_weights(drawn_target) if reweighted else None
             output = network.decode(latent, points[index][None])
-            losses = secad_loss(output, target[index][None], network.config.eta, config.sketch_loss_weight)
+            losses = secad_loss(output, drawn_target, network.config.eta, config.sketch_loss_weight, point_weights)
             optimizer.zero_grad(set_to_none=True)
             losses.total.backward()
             optimizer.step()
             bar.set_postfix(loss=f"{losses.total.item():.4f}", refresh=False)
             if step + 1 in config.record_iou_at:
                 metrics[f"iou@{step + 1}"] = sample_iou()
+            if on_snapshot is not None and step + 1 in snapshot_at and step + 1 < steps:
+                on_snapshot(state_now(step + 1, {"iou": sample_iou(), "loss": float(losses.total.item())}))
         metrics["iou"] = sample_iou()
         if losses is not None:
             metrics["loss"] = float(losses.total.item())
-    return FinetunedState(
-        model_config=network.config,
-        latent=latent.detach()[0].float().cpu(),
-        box_head={k: v.detach().cpu() for k, v in network.box_head.state_dict().items()},
-        sketch_heads={k: v.detach().cpu() for k, v in network.sketch_heads.state_dict().items()},
-        name=shape.name,
-        center=np.asarray(shape.center, dtype=np.float64),
-        scale=float(shape.scale),
-        steps=steps,
-        metrics=metrics,
-    )
+    final = state_now(steps, metrics)
+    if on_snapshot is not None and steps in snapshot_at:
+        on_snapshot(final)
+    return final
 
 
 def save_finetuned(state: FinetunedState, path: str | Path) -> None:

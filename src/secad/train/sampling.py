@@ -6,6 +6,12 @@ the model cannot leave: once every sketch head's output reaches the clamp at +1 
 zero (measured on val shape 129414_61c80644_0000 from initialization: IoU 0.23 at step 100, 0.0 from
 step 200 on, and a pre-training probe whose every head sat at +1 by step 200). Drawing a fixed fraction
 of each step's points from the inside samples keeps the inside worth as much as the outside.
+
+That draw also moves the optimum: an inside sample is drawn `inside_fraction / inside share` times as
+often as uniformly (3.3 times at a share of 0.15), so the fit grows past the true surface, which on thin
+plates means several times the true volume. `PointSampler.loss_weights` gives each drawn point the
+importance weight (its share over its drawn fraction) that makes the loss's expectation the uniform
+draw's again, while every step still sees half its points inside. Fine-tuning uses it by default.
 """
 
 from __future__ import annotations
@@ -37,6 +43,7 @@ class PointSampler:
         self.outside = torch.nonzero(~inside).flatten()
         balanced = inside_fraction is not None and len(self.inside) > 0 and len(self.outside) > 0
         self.inside_fraction = inside_fraction if balanced else None
+        self.inside_share = len(self.inside) / max(self.count, 1)
 
     def draw(self, wanted: int, generator: torch.Generator) -> torch.Tensor:
         """(min(wanted, count),) indices when uniform, (wanted,) when balanced; on the CPU."""
@@ -49,6 +56,17 @@ class PointSampler:
                 _take(self.outside, wanted - wanted_inside, generator),
             ]
         )
+
+    def loss_weights(self, drawn_target: torch.Tensor) -> torch.Tensor | None:
+        """Importance weights for the points of a balanced draw, from their target occupancy: inside
+        share / inside fraction inside, outside share / outside fraction outside. Their mean over a
+        draw is 1, and the weighted loss's expectation is the loss of a uniform draw. None when the
+        draw is uniform (nothing to undo)."""
+        if self.inside_fraction is None:
+            return None
+        inside_weight = self.inside_share / self.inside_fraction
+        outside_weight = (1.0 - self.inside_share) / (1.0 - self.inside_fraction)
+        return torch.where(drawn_target >= 0.5, inside_weight, outside_weight).to(drawn_target.dtype)
 
 
 def _take(pool: torch.Tensor, wanted: int, generator: torch.Generator) -> torch.Tensor:
