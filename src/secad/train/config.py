@@ -39,10 +39,10 @@ class TrainConfig:
 STEPS_FROM_WEIGHTS = 300
 STEPS_FROM_INIT = 2000
 
-# Loss weighting when none is asked for (FinetuneConfig.weighting; BENCHMARKS.md, "Fine-tune weighting"):
-# from the weights "guarded", since the importance weights fix the outgrown parts of most shapes (CD
-# better on 37 of 46 val shapes) but lose the thinnest plates; from initialization the balanced draw as
-# measured before (the reweighted one is a config choice there).
+# Loss weighting when none is asked for (FinetuneConfig.weighting; benchmarks/results/model.md, "Fine-tune
+# loss weighting"): from the weights "guarded", since the importance weights fix the outgrown parts of
+# most shapes (CD better on 37 of 46 val shapes) but lose the thinnest plates; from initialization the
+# balanced draw as measured before (the reweighted one is a config choice there).
 WEIGHTINGS = ("balanced", "reweighted", "guarded")
 WEIGHTING_FROM_WEIGHTS = "guarded"
 WEIGHTING_FROM_INIT = "balanced"
