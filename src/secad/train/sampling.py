@@ -11,7 +11,8 @@ That draw also moves the optimum: an inside sample is drawn `inside_fraction / i
 often as uniformly (3.3 times at a share of 0.15), so the fit grows past the true surface, which on thin
 plates means several times the true volume. `PointSampler.loss_weights` gives each drawn point the
 importance weight (its share over its drawn fraction) that makes the loss's expectation the uniform
-draw's again, while every step still sees half its points inside. Fine-tuning uses it by default.
+draw's again, while every step still sees half its points inside. Fine-tuning from weights uses it by
+default (`FinetuneConfig.weighting`, "guarded").
 """
 
 from __future__ import annotations
