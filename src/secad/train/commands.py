@@ -132,6 +132,10 @@ def run_finetune(args: argparse.Namespace) -> int:
         ),
     }
     config = config_from_dict(FinetuneConfig, values, args.config or "config")
+    try:
+        config.weighting_for(pretrained=args.weights is not None)
+    except SecadError as error:  # a config file's value: name the file
+        raise SecadError(f"{args.config}: {error}" if args.config else str(error)) from error
     model_config = ModelConfig.from_dict(sections["model"]) if "model" in sections and not args.weights else None
     shape = read_shape(args.data, index=args.index, name=args.name)
     state = finetune_shape(shape, args.weights, config, progress=not args.no_progress, model_config=model_config)
