@@ -120,6 +120,9 @@ def test_a_rerun_skips_finished_shapes(torchrun_batch: tuple[Path, str], meshes:
     # folder made with the default refuses a run that asks for another one.
     assert json.loads((out / "batch.json").read_text())["weighting"] == "guarded"
     assert json.loads((out / "a_plate" / "report.json").read_text())["finetune"]["weighting"] == "guarded"
+    # trimmed by default, which a resumed run must share too (an untrimmed run is another experiment)
+    assert json.loads((out / "batch.json").read_text())["trim"] is True
+    assert json.loads((out / "a_plate" / "report.json").read_text())["trim"]["applied"] is True
     with pytest.raises(SecadError, match=r"other settings \(weighting 'guarded' here, 'balanced' now\)"):
         reconstruct_batch([meshes], out, BatchOptions(steps=2, weighting="balanced", grid=32, mc_resolution=0))
 

@@ -354,3 +354,73 @@ def test_curves_that_fail_the_brep_are_refitted_as_polygons(monkeypatch: pytest.
     assert result.valid and not result.built.failures
     assert [c["index"] for c in result.program["cylinders"]] == [0]
     assert brep.volume(result.built.shape) == pytest.approx(np.pi * 0.3**2 * 0.2, rel=0.02)
+
+
+# ------------------------------------------------------------------------------------ the trim box
+
+
+def test_a_model_is_trimmed_to_the_inputs_bounding_box_and_program_py_trims_the_same(tmp_path: Path) -> None:
+    """An extrusion running on past the input's box (where the network saw no samples) is cut back
+    to the box grown by the margin, in the output's units; program.py rebuilds the trimmed solid."""
+    center, scale, margin = (10.0, 0.0, -4.0), 2.0, 1.0 / 64.0
+    # a 0.6 x 0.4 plate, 0.8 thick along z; the input is only 0.2 thick
+    field = field_of(
+        ExtrusionField(IDENTITY, np.zeros(3), 0.4, lambda p: box_sdf(p, (0.0, 0.0), (0.3, 0.2))),
+        center=center,
+        scale=scale,
+    )
+    field.bounds = np.array([[-0.5, -0.5, -0.1], [0.5, 0.5, 0.1]])
+    result = convert_field(field, ConvertConfig(trim_margin=margin, **FAST))
+    out = tmp_path / "out"
+    report = write_outputs(result, out)
+    assert report["trim"]["applied"] and report["trim"]["failure"] is None
+    kept_thickness = 0.2 + 2 * margin
+    assert report["volume"] == pytest.approx(0.6 * 0.4 * kept_thickness * scale**3, rel=0.01)
+    program = load_program(out / "program.json")
+    lower = np.array([-0.5, -0.5, -0.1]) - margin
+    assert program["trim"]["min"] == pytest.approx(lower * scale + np.asarray(center), abs=1e-6)
+    run = subprocess.run(
+        [sys.executable, str(out / "program.py"), str(tmp_path / "rebuilt.step")], capture_output=True, text=True,
+        timeout=120,
+    )
+    assert run.returncode == 0, run.stderr
+    assert float(run.stdout.split("volume")[-1]) == pytest.approx(report["volume"], rel=1e-3)
+
+    untrimmed = convert_field(field, ConvertConfig(trim=False, **FAST))
+    assert "trim" not in untrimmed.program
+    assert untrimmed.built.volume() == pytest.approx(0.6 * 0.4 * 0.8 * scale**3, rel=0.01)
+
+
+def test_a_trim_box_that_misses_the_model_leaves_it_whole_and_says_so() -> None:
+    program = _program(_cylinder(0, [_square_loop(0.2)]))
+    program["trim"] = {"min": [0.5, 0.5, 0.5], "max": [0.9, 0.9, 0.9]}
+    built = build_solid(program)
+    assert built.valid and built.trim_failure == "nothing of the model lies inside the box"
+    assert built.volume() == pytest.approx(0.4 * 0.4 * 0.2, rel=1e-3)
+
+
+def test_a_program_with_a_malformed_trim_box_is_refused() -> None:
+    from secad.cad.program import validate_program
+    from secad.errors import InputError
+
+    for trim, message in (
+        ({"min": [0, 0, 0]}, "'min' and 'max'"),
+        ({"min": [0, 0, 0], "max": [1, float("nan"), 1]}, "trim 'max'"),
+        ({"min": [0, 0, 0], "max": [1, 0, 1]}, "is empty"),
+    ):
+        program = {**_program(_cylinder(0, [_square_loop(0.2)])), "trim": trim}
+        with pytest.raises(InputError, match=message):
+            validate_program(program, "program.json")
+
+
+def test_no_trim_reaches_every_command_that_converts() -> None:
+    from secad.cli import build_parser
+
+    parser = build_parser()
+    for argv in (
+        ["convert", "state.pt", "-o", "out"],
+        ["reconstruct", "part.stl", "-o", "out"],
+        ["bench", "quality", "val", "-o", "out"],
+    ):
+        assert parser.parse_args(argv).trim is True
+        assert parser.parse_args([*argv, "--no-trim"]).trim is False

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from secad.cad.edit import Program, offset_curves
+from secad.cad.edit import Program, apply_edit, offset_curves
 from secad.cad.program import PROGRAM_FORMAT, PROGRAM_VERSION, load_program
 from secad.cli import main
 from secad.errors import SecadError
@@ -260,3 +260,13 @@ def test_program_is_reachable_as_secad_cad_program() -> None:
     from secad.cad.edit import Program as EditProgram
 
     assert secad.cad.Program is EditProgram
+
+
+def test_a_trimmed_program_keeps_its_trim_through_edits_until_untrimmed() -> None:
+    # the trim box cuts cylinder 2 (the disc at y = 0.3, radius 0.1) at y = 0.3: half of it remains
+    trimmed = Program({**analytic_program(), "trim": {"min": [-1.0, -1.0, -1.0], "max": [1.0, 0.3, 1.0]}})
+    assert_volume(trimmed, TOTAL - VOLUME_2 / 2)
+    assert_volume(trimmed.set_height(1, 0.2), TOTAL - VOLUME_2 / 2 + VOLUME_1)  # the box stays
+    assert "trim" in trimmed.move(1, 0.0, 0.1, 0.0).to_dict()
+    assert_volume(trimmed.untrimmed(), TOTAL)
+    assert_volume(apply_edit(trimmed, "untrim", []), TOTAL)

@@ -12,7 +12,7 @@ import torch
 
 from secad.cli import main
 from secad.data.prepare import PreparedShape
-from secad.errors import SecadError
+from secad.errors import InputError, SecadError
 from secad.model.config import tiny_config
 from secad.train.config import FinetuneConfig
 from secad.train.finetune import FinetunedState, finetune_shape, load_finetuned, save_finetuned, shape_field
@@ -126,6 +126,23 @@ def test_save_and_load_round_trip(finetuned_box: FinetunedState, tmp_path: Path)
     points = np.random.default_rng(0).uniform(-0.5, 0.5, (100, 3))
     np.testing.assert_array_equal(shape_field(loaded).occupancy(points), shape_field(finetuned_box).occupancy(points))
     assert path.stat().st_size < 2_000_000
+
+
+def test_the_state_keeps_the_inputs_bounding_box_for_the_trim(finetuned_box: FinetunedState, tmp_path: Path) -> None:
+    # the box's surface samples span its bounding box [-HALF, HALF]
+    np.testing.assert_allclose(finetuned_box.bounds, np.stack([-HALF, HALF]), atol=1e-6)
+    path = tmp_path / "state.pt"
+    save_finetuned(finetuned_box, path)
+    np.testing.assert_array_equal(shape_field(load_finetuned(path)).bounds, finetuned_box.bounds)
+    # a state written before bounds were kept still loads, and its model is not trimmed
+    data = torch.load(path, weights_only=True)
+    del data["bounds"]
+    torch.save(data, tmp_path / "old.pt")
+    assert load_finetuned(tmp_path / "old.pt").bounds is None
+    data["bounds"] = [[0.0, 0.0, 0.0], [1.0, -1.0, 1.0]]
+    torch.save(data, tmp_path / "inverted.pt")
+    with pytest.raises(InputError, match="input bounds"):
+        load_finetuned(tmp_path / "inverted.pt")
 
 
 def test_corrupt_truncated_and_foreign_state_files_give_clear_errors(finetuned_box: FinetunedState, tmp_path: Path):

@@ -14,6 +14,7 @@ import sys
 from collections.abc import Sequence
 
 from secad import __version__
+from secad.allocator import configure_allocator
 from secad.errors import SecadError
 
 STAGE_COMMAND_MODULES = (
@@ -65,6 +66,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return 2
     try:
+        configure_allocator()  # malloc reuses freed activations (secad/allocator.py); $SECAD_MALLOC overrides
         return int(handler(args) or 0)
     except SecadError as error:
         print(f"secad: error: {error}", file=sys.stderr)

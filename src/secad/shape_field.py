@@ -44,6 +44,8 @@ class ShapeField:
     center: np.ndarray = field(default_factory=lambda: np.zeros(3))  # normalization centre (input units)
     scale: float = 1.0  # normalization scale: the input's largest bounding-box extent
     occupancy: OccupancyField | None = None  # the network's union occupancy, for marching cubes
+    # (2, 3) lower and upper corner of the input's bounding box, normalized; None when not known
+    bounds: np.ndarray | None = None
 
 
 def quaternion_to_matrix(quaternion: np.ndarray) -> np.ndarray:

@@ -36,6 +36,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from secad.allocator import configure_allocator
 from secad.atomic import (
     OutputError,
     atomic_open,
@@ -181,9 +182,11 @@ def available_cores() -> int:
 
 def limit_threads(threads: int) -> None:
     """Share the cores between the workers. Set before torch is first imported in the fresh (spawned)
-    worker, which reads them then; importing torch here would cost every worker seconds."""
+    worker, which reads them then; importing torch here would cost every worker seconds. The worker
+    tunes malloc as the parent command does (``$SECAD_MALLOC``, else ``reuse``)."""
     for variable in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
         os.environ[variable] = str(threads)
+    configure_allocator()
 
 
 ShapeRunner = Callable[[ShapeJob, Path, Any], dict[str, Any]]
@@ -293,6 +296,7 @@ class BatchOptions:
     normalized: bool = False
     grid: int = 256
     mc_resolution: int = 256
+    trim: bool = True
 
     def settings(self) -> dict[str, Any]:
         """What a resumed run must share with the run that made the folder."""
@@ -324,6 +328,7 @@ def reconstruct_shape(job: ShapeJob, out_dir: Path, options: BatchOptions) -> di
         index=job.index,  # an entry of a prepared file; a mesh file is one shape
         mc_resolution=options.mc_resolution,
         grid=options.grid,
+        trim=options.trim,
         progress=False,
     )
 

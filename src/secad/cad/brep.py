@@ -15,7 +15,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from OCP.Bnd import Bnd_Box
-from OCP.BRepAlgoAPI import BRepAlgoAPI_Cut, BRepAlgoAPI_Fuse
+from OCP.BRepAlgoAPI import BRepAlgoAPI_Common, BRepAlgoAPI_Cut, BRepAlgoAPI_Fuse
 from OCP.BRepBndLib import BRepBndLib
 from OCP.BRepBuilderAPI import (
     BRepBuilderAPI_MakeEdge,
@@ -26,7 +26,7 @@ from OCP.BRepBuilderAPI import (
 from OCP.BRepCheck import BRepCheck_Analyzer
 from OCP.BRepGProp import BRepGProp
 from OCP.BRepMesh import BRepMesh_IncrementalMesh
-from OCP.BRepPrimAPI import BRepPrimAPI_MakePrism
+from OCP.BRepPrimAPI import BRepPrimAPI_MakeBox, BRepPrimAPI_MakePrism
 from OCP.collections import Array1_double, Array1_gp_Pnt, Array1_int
 from OCP.GC import GC_MakeArcOfCircle, GC_MakeSegment
 from OCP.Geom import Geom_BSplineCurve
@@ -199,6 +199,34 @@ def cut(first: TopoDS_Shape, second: TopoDS_Shape) -> TopoDS_Shape:
     if not operation.IsDone():
         raise BrepError("the boolean difference failed")
     return operation.Shape()
+
+
+def common(first: TopoDS_Shape, second: TopoDS_Shape) -> TopoDS_Shape:
+    """Boolean intersection; raises BrepError when OpenCascade reports a failure."""
+    operation = BRepAlgoAPI_Common(first, second)
+    if not operation.IsDone():
+        raise BrepError("the boolean intersection failed")
+    return operation.Shape()
+
+
+def box(lower: Sequence[float], upper: Sequence[float]) -> TopoDS_Shape:
+    """The axis-aligned box between two opposite corners."""
+    return BRepPrimAPI_MakeBox(gp_Pnt(*map(float, lower)), gp_Pnt(*map(float, upper))).Shape()
+
+
+def trimmed(model: TopoDS_Shape, lower: Sequence[float], upper: Sequence[float]) -> tuple[TopoDS_Shape, str | None]:
+    """The part of `model` inside the axis-aligned box [lower, upper], or `model` itself and the reason
+    when the intersection fails, is invalid, or leaves nothing."""
+    try:
+        inside = common(model, box(lower, upper))
+    except BrepError as error:
+        return model, str(error)
+    if not TopExp_Explorer(inside, TopAbs_SOLID).More():
+        return model, "nothing of the model lies inside the box"
+    inside, found = checked(inside)
+    if found:
+        return model, "the trimmed solid is invalid: " + "; ".join(found)
+    return inside, None
 
 
 def problems(shape: TopoDS_Shape) -> list[str]:

@@ -30,6 +30,13 @@ def _add_conversion_options(parser: argparse.ArgumentParser) -> None:
         metavar="N",
         help="marching-cubes grid of the learned field for mc.obj (256; 0 skips it)",
     )
+    parser.add_argument(
+        "--no-trim",
+        dest="trim",
+        action="store_false",
+        help="keep what the cylinders extrude past the input's bounding box (the paper's output; by default "
+        "the model is trimmed to that box grown by a voxel, where the network saw samples)",
+    )
 
 
 def register(subparsers: Any) -> None:
@@ -124,6 +131,7 @@ _EDIT_OPTIONS = (
     ("difference", ("I", "J"), "cut cylinder J (and what it is combined with) from cylinder I"),
     ("scale-loop", ("I", "LOOP", "F"), "scale loop LOOP of cylinder I (with its holes) about its centroid"),
     ("offset-loop", ("I", "LOOP", "D"), "move loop LOOP of cylinder I outward by D (inward if negative)"),
+    ("untrim", (), "drop the trim box: keep what the cylinders extrude past the input's bounding box"),
 )
 
 
@@ -158,7 +166,11 @@ def run_interpolate(args: argparse.Namespace) -> int:
     from secad.cad.interpolate import interpolate
 
     config = ConvertConfig(
-        grid=args.grid, curves=args.curves, normalized=args.normalized, mc_resolution=args.mc_resolution
+        grid=args.grid,
+        curves=args.curves,
+        normalized=args.normalized,
+        mc_resolution=args.mc_resolution,
+        trim=args.trim,
     )
     summary = interpolate(
         args.a,
@@ -199,6 +211,7 @@ def run_convert(args: argparse.Namespace) -> int:
         curves=args.curves,
         normalized=args.normalized,
         mc_resolution=args.mc_resolution,
+        trim=args.trim,
         eta=state.model_config.eta,
         phi=state.model_config.phi,
     )
@@ -244,6 +257,7 @@ def run_reconstruct(args: argparse.Namespace) -> int:
         name=args.name,
         mc_resolution=args.mc_resolution,
         grid=args.grid,
+        trim=args.trim,
         progress=sys.stderr.isatty(),
     )
     return _reconstruct_summary(report, args.output)
@@ -268,6 +282,7 @@ def run_reconstruct_batch(args: argparse.Namespace) -> int:
         normalized=args.normalized,
         grid=args.grid,
         mc_resolution=args.mc_resolution,
+        trim=args.trim,
     )
     result = reconstruct_batch(args.input, args.output, options, workers=args.workers, progress=sys.stderr.isatty())
     if result.rank != 0:  # under torchrun, rank 0 alone reports; every rank exits with the same status

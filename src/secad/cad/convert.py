@@ -53,6 +53,11 @@ class ConvertConfig:
     phi: float = 25.0  # the learned field's softmax-union modulation (for mc.obj)
     mc_max_deviation: float = 0.05  # largest tolerated gap between the grid-based and the exact field
     mc_exact_resolution: int = 64  # marching cubes of the exact field when the grid-based one deviates
+    # Trim the model to the input's bounding box (when the field knows it), grown on every side by
+    # trim_margin of the largest extent: one voxel of the network's 64^3 input. The network never saw a
+    # sample outside that box, so an extrusion running on past it is unconstrained, not learned.
+    trim: bool = True
+    trim_margin: float = 1.0 / 64.0
 
     def __post_init__(self) -> None:
         if self.curves not in CURVE_MODES:
@@ -61,6 +66,8 @@ class ConvertConfig:
             raise SecadError(f"--grid {self.grid} is too coarse (at least 16)")
         if self.mc_resolution < 0:
             raise SecadError(f"--mc-resolution {self.mc_resolution} is negative")
+        if not self.trim_margin >= 0:
+            raise SecadError(f"trim margin {self.trim_margin} is negative")
 
 
 @dataclass
@@ -165,6 +172,9 @@ def convert_field(field: ShapeField, config: ConvertConfig | None = None) -> Con
     timings["postprocess"] = time.perf_counter() - started
 
     started = time.perf_counter()
+    trim = None
+    if config.trim and field.bounds is not None:
+        trim = np.asarray(field.bounds, dtype=np.float64) + np.array([[-1.0], [1.0]]) * config.trim_margin
 
     def make_program() -> dict[str, Any]:
         return program_from_arrays(
@@ -183,6 +193,7 @@ def convert_field(field: ShapeField, config: ConvertConfig | None = None) -> Con
             center=np.asarray(field.center, dtype=np.float64),
             scale=float(field.scale),
             normalized=config.normalized,
+            trim=trim,
         )
 
     program = make_program()
@@ -207,6 +218,8 @@ def convert_field(field: ShapeField, config: ConvertConfig | None = None) -> Con
     timings["brep"] = time.perf_counter() - started
     for failure in built.failures:
         log.warning("cylinder %d left out (%s): %s", failure.index, failure.stage, failure.reason)
+    if built.trim_failure is not None:
+        log.warning("the model is not trimmed to the input's bounding box: %s", built.trim_failure)
 
     return ConversionResult(
         name=field.name,
@@ -239,6 +252,12 @@ def conversion_report(result: ConversionResult) -> dict[str, Any]:
         "dropped": [entry.as_dict() for entry in result.dropped],
         "failures": [failure.as_dict() for failure in result.built.failures],
         "problems": result.built.problems if not result.valid else [],
+        # the box the solid is trimmed to (in the program's units), and why it was not, if it was not
+        "trim": {
+            "box": result.program.get("trim"),
+            "applied": "trim" in result.program and result.built.trim_failure is None,
+            "failure": result.built.trim_failure,
+        },
         "volume": result.built.volume() if result.valid else None,
         "config": asdict(result.config),
         "timings": {},

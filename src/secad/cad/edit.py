@@ -324,6 +324,13 @@ class Program:
         data["boolean"] = "union" if data.get("boolean", "union") == "union" else tree
         return Program(data)
 
+    def untrimmed(self) -> Program:
+        """The program without its trim box: the cylinders' whole combination, as the paper builds it.
+        (A cylinder moved past the trim box of a reconstruction is otherwise cut back to the box.)"""
+        data = copy.deepcopy(self._data)
+        data.pop("trim", None)
+        return Program(data)
+
     def combine(self, first: int, second: int, operation: str) -> Program:
         """Group the parts of the model holding cylinders `first` and `second` into one `operation`:
         "union" fuses them, "difference" cuts the second's part from the first's."""
@@ -532,6 +539,8 @@ def write_edited(
         "normalized": data["units"] == "normalized",
         "cylinders": [int(c["index"]) for c in data["cylinders"]],
         "boolean": data.get("boolean", "union"),
+        "trim": {"box": data.get("trim"), "applied": "trim" in data and built.trim_failure is None,
+                 "failure": built.trim_failure},
         "failures": [],
         "problems": [],
         "volume": built.volume(),
@@ -595,4 +604,6 @@ def apply_edit(program: Program, operation: str, values: list[str]) -> Program:
         return program.scale_loop(cylinder(values[0]), cylinder(values[1]), number(values[2]))
     if operation == "offset-loop":
         return program.offset_loop(cylinder(values[0]), cylinder(values[1]), number(values[2]))
+    if operation == "untrim":
+        return program.untrimmed()
     raise SecadError(f"unknown edit --{operation}")

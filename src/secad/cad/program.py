@@ -6,10 +6,14 @@ program.json (version 1):
    "cylinders": [{"index": i, "origin": [3], "rotation": [[3], [3], [3]], "quaternion": [w, x, y, z],
                   "half_height": h,
                   "loops": [{"depth": d, "operation": "add" | "cut", "parent": j | null, "curves": [...]}]}],
-   "boolean": "union" | {"operation": "union" | "difference", "operands": [i | {...}, ...]}}
+   "boolean": "union" | {"operation": "union" | "difference", "operands": [i | {...}, ...]},
+   "trim": {"min": [3], "max": [3]}}                                                   (optional)
 "boolean" is "union" (the union of every cylinder, what `secad convert` writes) or a tree whose leaves
 are cylinder indices, each cylinder exactly once: a union fuses its operands, a difference cuts every
 later operand from the first (`secad edit --difference`). The root of a tree is a union.
+"trim", when present, is an axis-aligned box (world coordinates, in `units`) that the combined solid is
+intersected with as the last operation: `secad convert` writes the input's bounding box grown by a
+voxel, because the network only ever saw samples inside it and an extrusion is free to run on past it.
 Every length (origins, curve coordinates, half heights) is in `units`. The rows of `rotation` are the
 sketch plane's x axis, y axis and normal in world coordinates (the box -> world map is
 x = origin + rotation^T (u, v, w)); `quaternion` is the same rotation in the ShapeField convention.
@@ -96,6 +100,8 @@ def round_program(program: dict[str, Any]) -> dict[str, Any]:
                 curves.append(rounded_curve)
             entry["loops"].append({**loop, "curves": curves})
         rounded["cylinders"].append(entry)
+    if "trim" in program:
+        rounded["trim"] = {key: _round([float(v) for v in program["trim"][key]], decimals) for key in ("min", "max")}
     return rounded
 
 
@@ -144,6 +150,14 @@ def validate_program(program: object, source: str = "program") -> dict[str, Any]
             parent = loop.get("parent")
             if depth % 2 == 1 and (not isinstance(parent, int) or not 0 <= parent < len(loops)):
                 raise InputError(source, f"{where}: a hole needs its parent loop")
+    if "trim" in program:
+        trim = program["trim"]
+        if not isinstance(trim, dict) or "min" not in trim or "max" not in trim:
+            raise InputError(source, "'trim' must be an object with 'min' and 'max' corners")
+        _require_finite(trim["min"], (3,), "trim 'min'", source)
+        _require_finite(trim["max"], (3,), "trim 'max'", source)
+        if not all(low < high for low, high in zip(trim["min"], trim["max"], strict=True)):
+            raise InputError(source, f"trim box {trim['min']} -> {trim['max']} is empty")
     if "boolean" in program:
         indices = [int(cylinder.get("index", position)) for position, cylinder in enumerate(cylinders)]
         if len(set(indices)) != len(indices):
@@ -255,6 +269,7 @@ class BuiltSolid:
     failures: list[CylinderFailure] = field(default_factory=list)
     valid: bool = False
     problems: list[str] = field(default_factory=list)  # what BRepCheck says about the union, if invalid
+    trim_failure: str | None = None  # why the program's trim box was not applied (the solid is untrimmed)
 
     def volume(self) -> float:
         from secad.cad import brep
@@ -316,6 +331,11 @@ def build_solid(program: dict[str, Any]) -> BuiltSolid:
             continue
         built_shapes[index] = shape
     built.shape, parts = _evaluate(boolean_tree(program), built_shapes, built)
+    if built.shape is not None and "trim" in program:
+        lower, upper = program["trim"]["min"], program["trim"]["max"]
+        built.shape, built.trim_failure = brep.trimmed(built.shape, lower, upper)
+        if built.trim_failure is None:  # the per-cylinder parts (the GLB's) are shown trimmed as well
+            parts = {index: brep.trimmed(part, lower, upper)[0] for index, part in parts.items()}
     built.cylinder_shapes = parts
     if built.shape is not None:
         built.problems = brep.problems(built.shape)
@@ -433,7 +453,7 @@ def render_script(program: dict[str, Any], title: str = "") -> str:
         ),
         "# Each cylinder: a sketch on a plane (origin; rows of `rotation` = sketch x axis, sketch y",
         "# axis, extrusion direction), extruded from -half_height to +half_height. Even-depth loops add,",
-        "# odd-depth loops cut holes; the model is the union of the cylinders.",
+        "# odd-depth loops cut holes; the model is the union of the cylinders, trimmed to TRIM if set.",
         '"""A sketch-extrude CAD model; rebuild it with `python program.py [OUT.step]`."""',
         "",
         brep_body,
@@ -482,6 +502,11 @@ def render_script(program: dict[str, Any], title: str = "") -> str:
         lines.append("# how the cylinders combine: (\"union\", [...]) fuses them,")
         lines.append("# (\"difference\", [a, b, ...]) cuts b, ... from a")
         lines.append(f"MODEL = {_tree_source(program['boolean'])}")
+    if "trim" in program:
+        lines.append("# the box the model is trimmed to, (lower corner, upper corner): the input's bounding box")
+        lines.append(f"TRIM = ({_point(program['trim']['min'])}, {_point(program['trim']['max'])})")
+    else:
+        lines.append("TRIM = None  # or ((x0, y0, z0), (x1, y1, z1)): keep only what lies inside that box")
     lines.append("")
     lines.append(_SCRIPT_MAIN)
     return "\n".join(lines) + "\n"
@@ -531,10 +556,14 @@ def evaluate(node) -> TopoDS_Shape | None:
 
 
 def build_model() -> TopoDS_Shape:
-    """Build the cylinders and combine them as MODEL says; fail unless that is a valid solid."""
+    """Build the cylinders, combine them as MODEL says and trim to TRIM; fail unless that is a valid solid."""
     model = evaluate(MODEL)
     if model is None:
         raise SystemExit("no cylinder could be built")
+    if TRIM is not None:
+        model, reason = trimmed(model, *TRIM)
+        if reason is not None:
+            print(f"not trimmed: {reason}", file=sys.stderr)
     found = problems(model)
     if found:
         raise SystemExit("the model is not a valid solid: " + "; ".join(found))
@@ -592,11 +621,16 @@ def as_build123d(shape: Any) -> Any:
 
 
 def program_from_arrays(
-    cylinders: list[dict[str, Any]], center: np.ndarray, scale: float, normalized: bool
+    cylinders: list[dict[str, Any]],
+    center: np.ndarray,
+    scale: float,
+    normalized: bool,
+    trim: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """Assemble a program from cylinders in normalized units (origin, rotation, quaternion,
-    half_height, loops with curves in normalized sketch coordinates), mapped to input units unless
-    `normalized`, with rounded numbers."""
+    half_height, loops with curves in normalized sketch coordinates) and an optional (2, 3) trim box
+    (lower and upper corner, normalized), mapped to input units unless `normalized`, with rounded
+    numbers."""
     entries = []
     for cylinder in cylinders:
         factor = 1.0 if normalized else float(scale)
@@ -627,4 +661,9 @@ def program_from_arrays(
         "cylinders": entries,
         "boolean": "union",
     }
+    if trim is not None:
+        factor = 1.0 if normalized else float(scale)
+        shift = np.zeros(3) if normalized else np.asarray(center, dtype=np.float64)
+        corners = np.asarray(trim, dtype=np.float64) * factor + shift
+        program["trim"] = {"min": corners[0].tolist(), "max": corners[1].tolist()}
     return round_program(program)

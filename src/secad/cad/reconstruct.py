@@ -44,6 +44,7 @@ def reconstruct(
     name: str | None = None,
     mc_resolution: int = 256,
     grid: int = 256,
+    trim: bool = True,
     progress: bool = False,
 ) -> dict[str, Any]:
     """Reconstruct one mesh (or one entry of a prepared .h5 file, by `index` or `name`) as a CAD
@@ -66,7 +67,7 @@ def reconstruct(
     from secad.train.config import FinetuneConfig
     from secad.train.finetune import finetune_shape, shape_field
 
-    config = ConvertConfig(grid=grid, curves=curves, normalized=normalized, mc_resolution=mc_resolution)
+    config = ConvertConfig(grid=grid, curves=curves, normalized=normalized, mc_resolution=mc_resolution, trim=trim)
     timings: dict[str, float] = {}
     total_started = time.perf_counter()
 

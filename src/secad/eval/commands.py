@@ -55,6 +55,9 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     quality.add_argument("--workers", type=int, default=1, help="shapes reconstructed in parallel (default 1)")
     quality.add_argument("--curves", default="lines-arcs", help="sketch curve fitting (default lines-arcs)")
     quality.add_argument("--mc-resolution", type=int, default=256, help="marching-cubes resolution (default 256)")
+    quality.add_argument(
+        "--no-trim", dest="trim", action="store_false", help="do not trim the models to the inputs' bounding boxes"
+    )
     quality.set_defaults(handler=_bench_quality)
 
 
@@ -87,6 +90,7 @@ def _bench_quality(args: argparse.Namespace) -> int:
         workers=args.workers,
         curves=args.curves,
         mc_resolution=args.mc_resolution,
+        trim=args.trim,
     )
     command = "secad " + shlex.join(sys.argv[1:]) if sys.argv and Path(sys.argv[0]).name == "secad" else None
     rows = run_quality_benchmark(args.data, args.output, config, command=command)

@@ -52,6 +52,7 @@ class QualityConfig:
     workers: int = 1
     curves: str = "lines-arcs"
     mc_resolution: int = 256
+    trim: bool = True  # False: the paper's output, untrimmed (secad.cad.convert.ConvertConfig.trim)
 
 
 def collect_jobs(data: Sequence[str | os.PathLike[str]], n: int | None) -> list[ShapeJob]:
@@ -80,6 +81,7 @@ def run_shape(job: ShapeJob, out_dir: Path, config: QualityConfig) -> dict[str, 
         index=job.index,
         name=None,
         mc_resolution=config.mc_resolution,
+        trim=config.trim,
     )
     if not report.get("metrics") and job.is_mesh and (folder / "model.step").is_file():
         # reconstruct evaluates against the input itself; this covers a report written without it.

@@ -16,6 +16,7 @@ from typing import Any
 
 import torch
 
+from secad.allocator import configure_allocator
 from secad.model.config import ModelConfig
 from secad.model.network import SECADNet, flush_denormals
 from secad.train.losses import secad_loss
@@ -26,17 +27,28 @@ PRETRAIN_BATCH = 24
 PRETRAIN_POINTS = 8192
 
 
-def bf16_matmul_peak(size: int = 4096, repeats: int = 6) -> float:
-    """FLOP/s of the fastest of several bf16 (size x size) @ (size x size) products."""
-    a = torch.randn(size, size, dtype=torch.bfloat16)
-    b = torch.randn(size, size, dtype=torch.bfloat16)
-    a @ b  # warm-up: oneDNN picks and JITs its kernel on first use
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        a @ b
-        best = min(best, time.perf_counter() - start)
-    return 2.0 * size**3 / best
+# Shapes for the bf16 peak: the classic large square product, a mid-size one, and the sketch heads'
+# own (4 heads, 4,096 points, 512 wide). On this project's CPU the last is the fastest, so a peak taken
+# from 4096^3 alone sits below what the heads' own products reach and overstates the roofline fraction.
+PEAK_SHAPES = ((1, 4096, 4096, 4096), (1, 2048, 2048, 2048), (4, 4096, 512, 512))
+
+
+def bf16_matmul_peak(repeats: int = 6) -> tuple[float, str]:
+    """(FLOP/s, shape) of the fastest bf16 (batch, m x k) @ (batch, k x n) product over `PEAK_SHAPES`."""
+    best_flops, best_shape = 0.0, ""
+    for batch, m, k, n in PEAK_SHAPES:
+        a = torch.randn(batch, m, k, dtype=torch.bfloat16)
+        b = torch.randn(batch, k, n, dtype=torch.bfloat16)
+        torch.bmm(a, b)  # warm-up: oneDNN picks and JITs its kernel on first use
+        fastest = float("inf")
+        for _ in range(repeats):
+            start = time.perf_counter()
+            torch.bmm(a, b)
+            fastest = min(fastest, time.perf_counter() - start)
+        flops = 2.0 * batch * m * k * n / fastest
+        if flops > best_flops:
+            best_flops, best_shape = flops, f"{batch} x {m}x{k} @ {k}x{n}"
+    return best_flops, best_shape
 
 
 def sketch_head_flops(config: ModelConfig, points: int) -> float:
@@ -83,6 +95,7 @@ def time_finetune_step(impl: str, steps: int, warmup: int = 2) -> float:
 
 
 def _pretrain_worker(impl: str, steps: int, warmup: int, batch: int, points: int, queue: Any) -> None:
+    configure_allocator()  # as the `secad` command does (a spawned process starts with malloc untuned)
     config = ModelConfig()
     torch.manual_seed(0)
     network = SECADNet(config, impl=impl, precision="bf16" if impl == "fast" else "fp32")
@@ -115,12 +128,18 @@ def time_pretrain_step(
     return result
 
 
-def run_step_benchmark(include_pretrain: bool = True) -> tuple[dict[str, Any], dict[str, float]]:
+def run_step_benchmark(include_pretrain: bool = True) -> tuple[dict[str, Any], dict[str, Any]]:
     """(figures in the issue's JSON schema, details: the measured peak and pre-train peak memory)."""
     config = ModelConfig()
+    allocator = configure_allocator()  # what every `secad` command runs under
     with flush_denormals(True):
-        peak = bf16_matmul_peak()
-    details: dict[str, float] = {"bf16_peak_tflops": round(peak / 1e12, 3), "threads": torch.get_num_threads()}
+        peak, peak_shape = bf16_matmul_peak()
+    details: dict[str, Any] = {
+        "bf16_peak_tflops": round(peak / 1e12, 3),
+        "bf16_peak_shape": peak_shape,
+        "threads": torch.get_num_threads(),
+        "allocator": allocator,
+    }
     reference_ms = time_finetune_step("reference", steps=3, warmup=1)
     fast_ms = time_finetune_step("fast", steps=20)
     flops = sketch_head_flops(config, FINETUNE_POINTS)
@@ -148,8 +167,11 @@ def run_step_benchmark(include_pretrain: bool = True) -> tuple[dict[str, Any], d
     return results, details
 
 
-def format_results(results: dict[str, Any], details: dict[str, float]) -> str:
-    lines = [f"bf16 matmul peak: {details['bf16_peak_tflops']:.3f} TFLOP/s ({details['threads']:.0f} threads)"]
+def format_results(results: dict[str, Any], details: dict[str, Any]) -> str:
+    lines = [
+        f"bf16 matmul peak: {details['bf16_peak_tflops']:.3f} TFLOP/s ({details['bf16_peak_shape']}, "
+        f"{details['threads']:.0f} threads); malloc policy {details['allocator']}"
+    ]
     for name in ("finetune", "pretrain"):
         if name not in results:
             continue

@@ -55,6 +55,8 @@ class FinetunedState:
     scale: float  # normalization scale, input units per normalized unit
     steps: int = 0
     metrics: dict[str, float] = field(default_factory=dict)  # e.g. final loss and IoU on all samples
+    # (2, 3) the input's bounding box (normalized), from its surface samples: where the model was fitted
+    bounds: np.ndarray | None = None
 
     def boxes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(N, 4) quaternions, (N, 3) centres, (N,) half-heights of the fine-tuned extrusion boxes."""
@@ -219,6 +221,7 @@ def _finetune_once(
                 scale=float(shape.scale),
                 steps=done,
                 metrics=state_metrics,
+                bounds=input_bounds(shape),
             )
 
         for step in bar:
@@ -245,6 +248,19 @@ def _finetune_once(
     return final
 
 
+def input_bounds(shape: PreparedShape) -> np.ndarray | None:
+    """(2, 3) lower and upper corner of the shape's surface samples (normalized), or None without any.
+
+    The samples lie on the input's surface, so their box is the input's bounding box up to the gap
+    between samples (8,192 of them by default); the conversion grows it by a voxel anyway."""
+    points = np.asarray(shape.surface_points, dtype=np.float64).reshape(-1, 3)
+    points = points[np.isfinite(points).all(axis=1)]
+    if len(points) == 0:
+        return None
+    lower, upper = points.min(axis=0), points.max(axis=0)
+    return np.stack([lower, upper]) if (lower < upper).all() else None
+
+
 def save_finetuned(state: FinetunedState, path: str | Path) -> None:
     """Write the fine-tuned state as a small torch file, whole or not at all."""
     payload: dict[str, Any] = {
@@ -260,6 +276,8 @@ def save_finetuned(state: FinetunedState, path: str | Path) -> None:
         "steps": int(state.steps),
         "metrics": {k: float(v) for k, v in state.metrics.items()},
     }
+    if state.bounds is not None:
+        payload["bounds"] = np.asarray(state.bounds, dtype=np.float64).tolist()
     atomic_torch_save(payload, path)
 
 
@@ -277,6 +295,8 @@ def load_finetuned(path: str | Path) -> FinetunedState:
             scale=float(data["scale"]),
             steps=int(data["steps"]),
             metrics=dict(data["metrics"]),
+            # states written before the bounds were kept have none: their models are not trimmed
+            bounds=np.asarray(data["bounds"], dtype=np.float64) if "bounds" in data else None,
         )
     except KeyError as error:
         raise InputError(path, f"fine-tuned state lacks {error}") from error
@@ -288,6 +308,11 @@ def load_finetuned(path: str | Path) -> FinetunedState:
         raise InputError(path, f"normalization centre {state.center.tolist()} is not three finite numbers")
     if not (np.isfinite(state.scale) and state.scale > 0):
         raise InputError(path, f"normalization scale {state.scale} is not a positive number")
+    bounds = state.bounds
+    if bounds is not None and (
+        bounds.shape != (2, 3) or not np.isfinite(bounds).all() or not (bounds[0] < bounds[1]).all()
+    ):
+        raise InputError(path, f"input bounds {state.bounds.tolist()} are not a lower and an upper corner")
     _decoder_network(state, path)  # checks the head weights against the config
     # A NaN or infinite weight gives a NaN field, which the converter would turn into empty sketches
     # and a confusing "no valid solid" far from the cause.
@@ -350,5 +375,10 @@ def shape_field(state: FinetunedState) -> ShapeField:
         for i in range(state.model_config.num_cylinders)
     ]
     return ShapeField(
-        name=state.name, cylinders=cylinders, center=state.center.copy(), scale=state.scale, occupancy=occupancy
+        name=state.name,
+        cylinders=cylinders,
+        center=state.center.copy(),
+        scale=state.scale,
+        occupancy=occupancy,
+        bounds=None if state.bounds is None else np.array(state.bounds, dtype=np.float64),
     )
