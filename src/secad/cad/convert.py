@@ -27,6 +27,7 @@ from secad.cad.program import (
     program_from_arrays,
     program_json,
     render_script,
+    trim_report,
 )
 from secad.errors import SecadError
 from secad.shape_field import ShapeField, quaternion_to_matrix
@@ -252,12 +253,7 @@ def conversion_report(result: ConversionResult) -> dict[str, Any]:
         "dropped": [entry.as_dict() for entry in result.dropped],
         "failures": [failure.as_dict() for failure in result.built.failures],
         "problems": result.built.problems if not result.valid else [],
-        # the box the solid is trimmed to (in the program's units), and why it was not, if it was not
-        "trim": {
-            "box": result.program.get("trim"),
-            "applied": "trim" in result.program and result.built.trim_failure is None,
-            "failure": result.built.trim_failure,
-        },
+        "trim": trim_report(result.program, result.built),
         "volume": result.built.volume() if result.valid else None,
         "config": asdict(result.config),
         "timings": {},

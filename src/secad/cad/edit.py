@@ -38,6 +38,7 @@ from secad.cad.program import (
     round_program,
     scale_curve,
     tree_leaves,
+    trim_report,
     validate_program,
 )
 from secad.errors import SecadError
@@ -539,8 +540,7 @@ def write_edited(
         "normalized": data["units"] == "normalized",
         "cylinders": [int(c["index"]) for c in data["cylinders"]],
         "boolean": data.get("boolean", "union"),
-        "trim": {"box": data.get("trim"), "applied": "trim" in data and built.trim_failure is None,
-                 "failure": built.trim_failure},
+        "trim": trim_report(data, built),
         "failures": [],
         "problems": [],
         "volume": built.volume(),

@@ -277,6 +277,13 @@ class BuiltSolid:
         return brep.volume(self.shape) if self.shape is not None else 0.0
 
 
+def trim_report(program: dict[str, Any], built: BuiltSolid) -> dict[str, Any]:
+    """report.json's "trim": the box (in the program's units, None without one), whether the solid was
+    trimmed to it, and why not if it was not."""
+    box = program.get("trim")
+    return {"box": box, "applied": box is not None and built.trim_failure is None, "failure": built.trim_failure}
+
+
 def make_curve(curve: Curve) -> Any:
     from secad.cad import brep
 
