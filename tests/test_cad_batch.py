@@ -214,7 +214,11 @@ def test_workers_give_the_same_summary(tmp_path: Path) -> None:
     data = _inputs(tmp_path / "data", ["a", "b_broken", "c", "d"])
     serial = reconstruct_batch([data], tmp_path / "serial", runner=stand_in_reconstruction, echo=False)
     parallel = reconstruct_batch([data], tmp_path / "parallel", runner=stand_in_reconstruction, workers=2, echo=False)
-    assert serial.rows == parallel.rows and len(serial.rows) == 4
+    # A failed shape's total_s is the wall time it took to fail (ms, more on a loaded machine): not compared.
+    def same_in_both(rows: list[dict]) -> list[dict]:
+        return [{**row, "total_s": None} if row["status"] == "failed" else row for row in rows]
+
+    assert same_in_both(serial.rows) == same_in_both(parallel.rows) and len(serial.rows) == 4
     processes = {json.loads((tmp_path / "parallel" / n / "program.json").read_text())["process"] for n in "acd"}
     assert os.getpid() not in processes  # made by the pool's workers
 
