@@ -5,8 +5,16 @@
 Part 1: `torch.profiler` over STEPS fast fine-tune steps of `secad bench step`'s set-up (1 shape, the
 paper's 4 heads of 4 x 512, 4,096 points, bf16), self CPU time per operator and input shape.
 Part 2: one hidden layer's kernels at the same size, bf16, on the threads torch uses: the forward,
-input-gradient and weight-gradient matrix products, softplus (beta = 100) forward and backward, and
-an element-wise multiply for scale. Each kernel's time is the best of 8 calls after 2 warm-ups.
+input-gradient and weight-gradient matrix products, softplus (beta = 100) forward (eager and
+`torch.compile`d) and backward, and an element-wise multiply for scale. Each kernel's time is the
+best of 8 calls after 2 warm-ups.
+Part 3: the floor those kernels put under a step, against the 40 % roofline target of issue #3. The
+heads' forward and backward need, at the least, per hidden layer (the paper's 4 layers have 2) one
+product of each kind, and per softplus layer (3: the first and the two hidden) one softplus forward
+and one backward; the sum of their best times is a lower bound on the step that ignores everything
+else it does (first and last layers, box transform, extrusion, union, loss, casts, Adam). The budget
+is the heads' FLOPs (`secad.train.bench.sketch_head_flops`) at 40 % of the bf16 peak measured by
+`secad bench step`'s own `bf16_matmul_peak`.
 """
 
 from __future__ import annotations
@@ -21,7 +29,7 @@ from torch.profiler import ProfilerActivity, profile
 from secad.allocator import configure_allocator
 from secad.model.config import ModelConfig
 from secad.model.network import SECADNet, flush_denormals
-from secad.train.bench import FINETUNE_POINTS, _synthetic_batch
+from secad.train.bench import FINETUNE_POINTS, _synthetic_batch, bf16_matmul_peak, sketch_head_flops
 from secad.train.losses import secad_loss
 from secad.train.optim import make_adam
 
@@ -62,27 +70,40 @@ def profile_steps(steps: int) -> str:
     return averages.table(sort_by="self_cpu_time_total", row_limit=20, max_shapes_column_width=60)
 
 
-def kernel_times() -> list[tuple[str, float]]:
+def kernel_times() -> dict[str, float]:
     heads, points, width, beta = 4, FINETUNE_POINTS, ModelConfig().sketch_width, ModelConfig().softplus_beta
     hidden = torch.randn(heads, points, width, dtype=torch.bfloat16) * 0.05
     gradient = torch.randn_like(hidden)
     weight = torch.randn(heads, width, width, dtype=torch.bfloat16)
-    flops = 2.0 * heads * points * width * width
-    rows = []
+    rows: dict[str, float] = {}
     with flush_denormals(True):
         for name, function in (
             ("matmul forward", lambda: torch.bmm(hidden, weight)),
             ("matmul input gradient", lambda: torch.bmm(gradient, weight.transpose(1, 2))),
             ("matmul weight gradient", lambda: torch.bmm(hidden.transpose(1, 2), gradient)),
         ):
-            milliseconds = best_ms(function)
-            rows.append((f"{name} ({flops / milliseconds / 1e9:.2f} TFLOP/s)", milliseconds))
-        rows.append(("softplus forward", best_ms(lambda: F.softplus(hidden, beta=beta))))
-        rows.append(
-            ("softplus backward", best_ms(lambda: torch.ops.aten.softplus_backward(gradient, hidden, beta, 20.0)))
-        )
-        rows.append(("element-wise multiply", best_ms(lambda: gradient * hidden)))
+            rows[name] = best_ms(function)
+        rows["softplus forward"] = best_ms(lambda: F.softplus(hidden, beta=beta))
+        rows["softplus backward"] = best_ms(lambda: torch.ops.aten.softplus_backward(gradient, hidden, beta, 20.0))
+        # inductor's own vectorized C++ for the same function (compiled in best_ms's warm-up calls)
+        compiled = torch.compile(lambda x: F.softplus(x, beta=beta), dynamic=False)
+        rows["softplus forward, torch.compile"] = best_ms(lambda: compiled(hidden))
+        rows["element-wise multiply"] = best_ms(lambda: gradient * hidden)
     return rows
+
+
+def step_floor(kernels: dict[str, float], config: ModelConfig) -> tuple[float, float, float, float]:
+    """(floor ms, floor ms with the weight gradient as fast as the forward product, 40 % budget ms,
+    peak FLOP/s): the sum of the kernels a fine-tune step cannot skip, and the step time at which the
+    heads' FLOPs would reach 40 % of the measured bf16 peak."""
+    hidden_layers = config.sketch_layers - 2
+    softplus = (config.sketch_layers - 1) * (kernels["softplus forward"] + kernels["softplus backward"])
+    products = kernels["matmul forward"] + kernels["matmul input gradient"]
+    floor = hidden_layers * (products + kernels["matmul weight gradient"]) + softplus
+    floor_fast_gradient = hidden_layers * (products + kernels["matmul forward"]) + softplus
+    peak, _ = bf16_matmul_peak()
+    budget = sketch_head_flops(config, FINETUNE_POINTS) / (0.4 * peak) * 1000.0
+    return floor, floor_fast_gradient, budget, peak
 
 
 def main() -> None:
@@ -92,8 +113,18 @@ def main() -> None:
     policy = configure_allocator()
     print(f"threads {torch.get_num_threads()}, malloc policy {policy}")
     print(profile_steps(args.steps))
-    for name, milliseconds in kernel_times():
-        print(f"{name}: {milliseconds:.2f} ms")
+    kernels = kernel_times()
+    width = ModelConfig().sketch_width
+    flops = 2.0 * 4 * FINETUNE_POINTS * width * width
+    for name, milliseconds in kernels.items():
+        rate = f" ({flops / milliseconds / 1e9:.2f} TFLOP/s)" if name.startswith("matmul") else ""
+        print(f"{name}{rate}: {milliseconds:.2f} ms")
+    floor, floor_fast_gradient, budget, peak = step_floor(kernels, ModelConfig())
+    print(
+        f"floor of the kernels a step cannot skip: {floor:.1f} ms ({floor_fast_gradient:.1f} ms if the weight "
+        f"gradient ran as fast as the forward product); a step at 40 % of the bf16 peak "
+        f"({peak / 1e12:.3f} TFLOP/s) takes {budget:.1f} ms"
+    )
 
 
 if __name__ == "__main__":
