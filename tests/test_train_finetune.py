@@ -117,6 +117,16 @@ def test_shape_field_sketch_matches_the_network_occupancy(finetuned_box: Finetun
     np.testing.assert_allclose(union.numpy(), field.occupancy(points), atol=2e-3)
 
 
+def test_the_reported_iou_is_that_of_the_field_the_conversion_sees(finetuned_box: FinetunedState) -> None:
+    """The fit trains in bf16, but its IoU (which "guarded" compares) is taken in fp32 like the
+    conversion's field, so a fit hovering at the surface is not judged by what bf16 rounding shows."""
+    shape = box_shape()
+    occupancy = shape_field(finetuned_box).occupancy(shape.points.astype(np.float64))
+    predicted, truth = occupancy >= 0.5, shape.occupancy >= 0.5
+    expected = (predicted & truth).sum() / (predicted | truth).sum()
+    assert finetuned_box.metrics["iou"] == pytest.approx(expected, abs=2e-3)
+
+
 def test_save_and_load_round_trip(finetuned_box: FinetunedState, tmp_path: Path) -> None:
     path = tmp_path / "state.pt"
     save_finetuned(finetuned_box, path)

@@ -205,9 +205,17 @@ def _finetune_once(
         metrics: dict[str, float] = {}
 
         def sample_iou() -> float:
-            with torch.no_grad():
-                chunks = torch.split(points, EVALUATION_BATCH)
-                occupancy = torch.cat([network.decode(latent, chunk[None]).occupancy[0] for chunk in chunks])
+            # In fp32, as the CAD conversion evaluates the field: a fit that hovers at the surface can
+            # be inside at some samples in bf16 and nowhere in fp32 (val 129414_61c80644_0000 from the
+            # step-3,333 weights: IoU 0.28 in bf16, an empty model in fp32), and "guarded" must judge
+            # the model the conversion will see.
+            training_precision, network.precision = network.precision, "fp32"
+            try:
+                with torch.no_grad():
+                    chunks = torch.split(points, EVALUATION_BATCH)
+                    occupancy = torch.cat([network.decode(latent, chunk[None]).occupancy[0] for chunk in chunks])
+            finally:
+                network.precision = training_precision
             return occupancy_iou(occupancy, target)
 
         def state_now(done: int, state_metrics: dict[str, float]) -> FinetunedState:
