@@ -288,6 +288,12 @@ def checked(shape: TopoDS_Shape) -> tuple[TopoDS_Shape, list[str]]:
     found = problems(shape)
     if not found:
         return shape, []
+    # A fuse can come back inside out (seen on val 29746_74549e58_0005: "degenerate (volume -1.54)"
+    # for the union of two valid cylinders); the same faces with the orientation flipped are the union.
+    if signed_volume(shape) < 0:
+        flipped = shape.Reversed()
+        if not problems(flipped):
+            return flipped, []
     repaired = fix(shape)
     if not problems(repaired):
         return repaired, []
@@ -314,13 +320,15 @@ def volume(shape: TopoDS_Shape, relative_deflection: float = 1e-4) -> float:
 def union(shapes: Sequence[TopoDS_Shape | None]) -> tuple[TopoDS_Shape | None, dict[int, str]]:
     """Fuse shapes one at a time, skipping any that is missing or would make the union invalid.
 
-    Returns the union (None if nothing is left) and, per skipped position, the reason.
+    Returns the union (None if nothing is left) and, per skipped position, the reason. The largest
+    shapes go first, so that when OpenCascade cannot fuse two, the smaller is the one left out (val
+    29746_74549e58_0005: the body, volume 1.55, was dropped for a sliver of 0.05 fused before it).
     """
     result: TopoDS_Shape | None = None
     failures: dict[int, str] = {}
-    for position, shape in enumerate(shapes):
-        if shape is None:
-            continue
+    present = [(position, shape) for position, shape in enumerate(shapes) if shape is not None]
+    present.sort(key=lambda item: -abs(signed_volume(item[1])))
+    for position, shape in present:
         if result is None:
             result = shape
             continue
