@@ -288,12 +288,6 @@ def checked(shape: TopoDS_Shape) -> tuple[TopoDS_Shape, list[str]]:
     found = problems(shape)
     if not found:
         return shape, []
-    # A fuse can come back inside out (seen on val 29746_74549e58_0005: "degenerate (volume -1.54)"
-    # for the union of two valid cylinders); the same faces with the orientation flipped are the union.
-    if signed_volume(shape) < 0:
-        flipped = shape.Reversed()
-        if not problems(flipped):
-            return flipped, []
     repaired = fix(shape)
     if not problems(repaired):
         return repaired, []
