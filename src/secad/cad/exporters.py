@@ -49,16 +49,13 @@ def tessellate(shape: Any, tolerance: float, angular_tolerance: float = 0.2) -> 
     from secad.cad.brep import BrepError
     from secad.cad.program import as_build123d
 
-    solid = as_build123d(shape)
-    # OpenCascade's mesher can leave a face without triangles (build123d then fails on a None
-    # triangulation; seen on val 134027_a6a95d00_0004); a slightly different deflection meshes it.
-    for attempt, scale in enumerate((1.0, 0.5, 2.0, 0.25)):
-        try:
-            vertices, triangles = solid.tessellate(tolerance * scale, angular_tolerance)
-            break
-        except AttributeError as error:
-            if attempt == 3:
-                raise BrepError(f"OpenCascade could not triangulate the solid ({error})") from error
+    try:
+        vertices, triangles = as_build123d(shape).tessellate(tolerance, angular_tolerance)
+    except AttributeError as error:
+        # OpenCascade's mesher can leave a face without triangles, and build123d then fails on the
+        # None triangulation (val 134027_a6a95d00_0004 from the step-3,333 weights; other deflections,
+        # from a quarter to twice this one, did not mesh it either)
+        raise BrepError(f"OpenCascade could not triangulate the solid ({error})") from error
     points = np.array([[v.X, v.Y, v.Z] for v in vertices], dtype=np.float64)
     return trimesh.Trimesh(points, np.asarray(triangles, dtype=np.int64), process=True)
 
