@@ -426,19 +426,6 @@ def test_no_trim_reaches_every_command_that_converts() -> None:
         assert parser.parse_args([*argv, "--no-trim"]).trim is False
 
 
-def test_when_two_cylinders_cannot_be_fused_the_smaller_is_left_out(monkeypatch: pytest.MonkeyPatch) -> None:
-    small = brep.box([0.0, 0.0, 0.0], [0.1, 0.1, 0.1])
-    large = brep.box([0.0, 0.0, 0.0], [1.0, 1.0, 1.0])
-
-    def failing_fuse(first, second):  # noqa: ANN001, ANN202 - OCP shapes
-        raise brep.BrepError("the fuse failed")
-
-    monkeypatch.setattr(brep, "fuse", failing_fuse)
-    union, failures = brep.union([small, None, large])
-    assert union is large
-    assert failures == {0: "the fuse failed"}
-
-
 def test_a_solid_that_cannot_be_triangulated_gives_a_clear_error(monkeypatch: pytest.MonkeyPatch) -> None:
     from build123d import Solid
 

@@ -314,15 +314,13 @@ def volume(shape: TopoDS_Shape, relative_deflection: float = 1e-4) -> float:
 def union(shapes: Sequence[TopoDS_Shape | None]) -> tuple[TopoDS_Shape | None, dict[int, str]]:
     """Fuse shapes one at a time, skipping any that is missing or would make the union invalid.
 
-    Returns the union (None if nothing is left) and, per skipped position, the reason. The largest
-    shapes go first, so that when OpenCascade cannot fuse two, the smaller is the one left out (val
-    29746_74549e58_0005: the body, volume 1.55, was dropped for a sliver of 0.05 fused before it).
+    Returns the union (None if nothing is left) and, per skipped position, the reason.
     """
     result: TopoDS_Shape | None = None
     failures: dict[int, str] = {}
-    present = [(position, shape) for position, shape in enumerate(shapes) if shape is not None]
-    present.sort(key=lambda item: -abs(signed_volume(item[1])))
-    for position, shape in present:
+    for position, shape in enumerate(shapes):
+        if shape is None:
+            continue
         if result is None:
             result = shape
             continue
