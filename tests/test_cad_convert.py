@@ -430,10 +430,11 @@ def test_a_solid_that_cannot_be_triangulated_gives_a_clear_error(monkeypatch: py
     from build123d import Solid
 
     from secad.cad import exporters
+    from secad.errors import SecadError
 
     def no_triangulation(self, tolerance, angular_tolerance=0.1):  # noqa: ANN001, ANN202
         return None.NbNodes()  # what build123d does on a face OpenCascade left unmeshed
 
     monkeypatch.setattr(Solid, "tessellate", no_triangulation)
-    with pytest.raises(brep.BrepError, match="could not triangulate"):
+    with pytest.raises(SecadError, match="could not triangulate"):
         exporters.tessellate(brep.box([0.0, 0.0, 0.0], [1.0, 1.0, 1.0]), 1e-3)

@@ -46,8 +46,8 @@ def tessellate(shape: Any, tolerance: float, angular_tolerance: float = 0.2) -> 
     """A trimesh of the shape's triangulation."""
     import trimesh
 
-    from secad.cad.brep import BrepError
     from secad.cad.program import as_build123d
+    from secad.errors import SecadError
 
     try:
         vertices, triangles = as_build123d(shape).tessellate(tolerance, angular_tolerance)
@@ -55,7 +55,8 @@ def tessellate(shape: Any, tolerance: float, angular_tolerance: float = 0.2) -> 
         # OpenCascade's mesher can leave a face without triangles, and build123d then fails on the
         # None triangulation (val 134027_a6a95d00_0004 from the step-3,333 weights; other deflections,
         # from a quarter to twice this one, did not mesh it either)
-        raise BrepError(f"OpenCascade could not triangulate the solid ({error})") from error
+        # a SecadError so that `secad` reports it as a message and a non-zero exit, not a traceback
+        raise SecadError(f"OpenCascade could not triangulate the solid for the STL ({error})") from error
     points = np.array([[v.X, v.Y, v.Z] for v in vertices], dtype=np.float64)
     return trimesh.Trimesh(points, np.asarray(triangles, dtype=np.int64), process=True)
 
