@@ -438,3 +438,170 @@ def test_a_solid_that_cannot_be_triangulated_gives_a_clear_error(monkeypatch: py
     monkeypatch.setattr(Solid, "tessellate", no_triangulation)
     with pytest.raises(SecadError, match="could not triangulate"):
         exporters.tessellate(brep.box([0.0, 0.0, 0.0], [1.0, 1.0, 1.0]), 1e-3)
+
+
+# ------------------------------------------------------------- OpenCascade booleans that go wrong
+
+PROGRAMS = Path(__file__).parent / "data" / "programs"
+
+
+def test_a_fuse_that_comes_back_invalid_is_retried_glued(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A wall standing on a plate shares a face with it: the case OpenCascade's glue option is for.
+    When the plain fuse fails (on val 29746_74549e58_0005 it came back invalid, volume -1.49 from
+    operands of 1.55 and 0.05), the glued fuse is checked against its operands and kept."""
+    plate = brep.box([0.0, 0.0, 0.0], [3.0, 3.0, 0.2])
+    wall = brep.box([0.0, 0.0, 0.2], [0.02, 3.0, 1.7])
+    def failing(first, second):  # noqa: ANN001, ANN202
+        raise brep.BrepError("the boolean union failed")
+
+    monkeypatch.setattr(brep, "fuse", failing)
+    fused = brep.fused_checked(plate, wall)
+    assert brep.problems(fused) == []
+    assert brep.volume(fused) == pytest.approx(3.0 * 3.0 * 0.2 + 0.02 * 3.0 * 1.5, rel=1e-6)
+
+
+def test_a_trim_that_loses_part_of_the_model_is_not_applied(tmp_path: Path) -> None:
+    """Val 29746_74549e58_0005's wall (volume 0.051) and plate (1.554), from loops that cross
+    themselves (what the converter made before it kept its loops simple) and that ShapeFix repaired.
+    OpenCascade's booleans go wrong on them: the intersection with the box comes back valid but
+    without the plate. The model must keep the plate, trimmed or not, and program.py must build the
+    same solid."""
+    from secad.cad.exporters import write_step
+    from secad.cad.program import render_script, trim_report
+
+    program = load_program(PROGRAMS / "wall_on_plate.json")
+    built = build_solid(program)
+    assert built.valid
+    volume = brep.volume(built.shape)
+    assert volume > 1.5
+    report = trim_report(program, built)
+    assert report["applied"] == (built.trim_failure is None)
+    # whatever OpenCascade does with the box, the model and its trim agree where the model is
+    lower, upper = program["trim"]["min"], program["trim"]["max"]
+    trimmed, reason = brep.trimmed(built.shape, lower, upper)
+    disagree, occupied = brep.disagreement(trimmed, [built.shape], lower, upper)
+    assert occupied > 20 and disagree <= max(3, brep.DISAGREEMENT * occupied), reason
+    write_step(built.shape, tmp_path / "model.step")
+    script = tmp_path / "program.py"
+    script.write_text(render_script(program))
+    subprocess.run([sys.executable, str(script), str(tmp_path / "script.step")], check=True, capture_output=True)
+    assert brep.step_signed_volume(str(tmp_path / "script.step")) == pytest.approx(
+        brep.step_signed_volume(str(tmp_path / "model.step")), rel=1e-3
+    )
+
+
+def test_union_leaves_out_the_smaller_shape_when_a_fuse_fails(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A sliver fused first must not push the body out of the model when the two cannot be fused."""
+    def failing(first, second):  # noqa: ANN001, ANN202
+        raise brep.BrepError("the boolean union failed")
+
+    monkeypatch.setattr(brep, "fused_checked", failing)
+    sliver = brep.box([0.0, 0.0, 0.0], [1.0, 1.0, 0.01])
+    body = brep.box([0.0, 0.0, 0.0], [1.0, 1.0, 1.0])
+    corner = brep.box([2.0, 0.0, 0.0], [2.1, 0.1, 0.1])
+    result, failures = brep.union([sliver, None, body, corner])
+    assert brep.signed_volume(result) == pytest.approx(1.0)
+    assert set(failures) == {0, 3}
+    assert "larger shape at position 2" in failures[0] and "failed" in failures[3]
+
+
+def test_a_union_whose_volume_is_impossible_is_not_accepted(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A fuse that OpenCascade reports done and BRepCheck passes can still be wrong; a volume below the
+    larger operand's is caught, and the glued fuse is tried instead."""
+    first = brep.box([0.0, 0.0, 0.0], [1.0, 1.0, 1.0])
+    second = brep.box([0.5, 0.0, 0.0], [1.5, 1.0, 1.0])
+    monkeypatch.setattr(brep, "fuse", lambda a, b: brep.box([0.0, 0.0, 0.0], [0.5, 1.0, 1.0]))
+    glued: list[bool] = []
+    real_glued = brep.fuse_glued
+    monkeypatch.setattr(brep, "fuse_glued", lambda a, b: glued.append(True) or real_glued(a, b))
+    fused = brep.fused_checked(first, second)
+    assert glued and brep.signed_volume(fused) == pytest.approx(1.5, rel=1e-6)
+    monkeypatch.setattr(brep, "fuse_glued", lambda a, b: brep.box([0.0, 0.0, 0.0], [3.0, 1.0, 1.0]))
+    with pytest.raises(brep.BrepError, match="outside"):
+        brep.fused_checked(first, second)
+
+
+def test_a_solid_with_faces_the_mesher_cannot_fill_is_not_valid() -> None:
+    """Val 134027_a6a95d00_0004's cylinder 0 (step-3,333 weights, before the converter kept fitted
+    loops simple): ShapeFix repairs its crossing arcs into cap faces that BRepCheck passes but no
+    mesher fills. The solid has no STL, so it is not valid, and the cylinder is named for the
+    converter to refit."""
+    built = build_solid(load_program(PROGRAMS / "unmeshable_caps.json"))
+    assert not built.valid
+    assert any("cannot triangulate" in problem for problem in built.problems)
+    assert built.unmeshable == [0]
+
+
+def test_cylinders_the_mesher_cannot_fill_are_refitted_as_polygons(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The converter refits a cylinder that build_solid names as unmeshable, as it does one that
+    fails its check."""
+    import secad.cad.convert as convert
+
+    real_build = convert.build_solid
+    calls: list[list[str]] = []
+
+    def build_unmeshable_arcs(program: dict):  # noqa: ANN202
+        kinds = sorted({curve["type"] for c in program["cylinders"] for loop in c["loops"] for curve in loop["curves"]})
+        calls.append(kinds)
+        built = real_build(program)
+        if kinds != ["line"]:
+            built.valid, built.problems, built.unmeshable = False, ["OpenCascade cannot triangulate 2 faces"], [0]
+        return built
+
+    monkeypatch.setattr(convert, "build_solid", build_unmeshable_arcs)
+    field = field_of(ExtrusionField(IDENTITY, np.zeros(3), 0.1, lambda p: disc_sdf(p, (0.0, 0.0), 0.3)))
+    result = convert_field(field, ConvertConfig(normalized=True, **FAST))
+    assert len(calls) == 2 and calls[0] != ["line"] and calls[1] == ["line"]
+    assert result.valid and [c["index"] for c in result.program["cylinders"]] == [0]
+
+
+# ------------------------------------------------------------------ loops that cross themselves
+
+
+def test_crosses_itself_finds_a_bow_tie_and_passes_repeated_corners() -> None:
+    from secad.cad.contours import crosses_itself
+
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    assert not crosses_itself(square)
+    assert not crosses_itself(np.repeat(square, 2, axis=0))  # each curve's end is the next one's start
+    assert crosses_itself(square[[0, 2, 1, 3]])
+    sides = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 1e-3], [1.0, 0.0], [0.0, 1e-3]])  # a side touches the other
+    assert crosses_itself(sides)
+
+
+def test_a_projection_that_pulls_the_sides_of_a_thin_part_together_is_not_taken() -> None:
+    """Onto the zero level of s(x, y) = y, the loop around a thin strip collapses onto one line, its
+    two sides on top of each other: the pixel contour is kept instead."""
+    from secad.cad.contours import _projected_if_simple, crosses_itself, resample_closed
+
+    strip = resample_closed(np.array([[-0.5, -0.004], [0.5, -0.004], [0.5, 0.004], [-0.5, 0.004]]), 0.002)
+    kept = _projected_if_simple(lambda points: points[:, 1].copy(), strip, 0.004, iterations=6)
+    assert not crosses_itself(kept)
+    np.testing.assert_array_equal(kept, strip)
+    # where the projection keeps the loop simple it is taken: a disc's contour moves onto the circle
+    angles = np.linspace(0.0, 2 * np.pi, 200, endpoint=False)
+    rough = 0.3 * np.c_[np.cos(angles), np.sin(angles)] * (1 + 0.01 * np.cos(7 * angles))[:, None]
+    moved = _projected_if_simple(lambda points: disc_sdf(points, (0.0, 0.0), 0.3), rough, 0.004, iterations=6)
+    np.testing.assert_allclose(np.linalg.norm(moved, axis=1), 0.3, atol=1e-6)
+
+
+def test_fitted_curves_that_cross_themselves_become_a_polygon(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Curves fitted to a simple contour that cross (as on the thin parts of val 134027_a6a95d00_0004)
+    are replaced by the contour's polygon before any B-rep is built."""
+    import secad.cad.convert as convert
+    from secad.cad.contours import crosses_itself
+
+    angles = np.linspace(0.0, 2 * np.pi, 120, endpoint=False)
+    contour = 0.3 * np.c_[np.cos(angles), np.sin(angles)]
+    bow_tie = [
+        {"type": "line", "start": [-0.3, -0.3], "end": [0.3, 0.3]},
+        {"type": "line", "start": [0.3, 0.3], "end": [0.3, -0.3]},
+        {"type": "line", "start": [0.3, -0.3], "end": [-0.3, 0.3]},
+        {"type": "line", "start": [-0.3, 0.3], "end": [-0.3, -0.3]},
+    ]
+    monkeypatch.setattr(convert.curves, "fit_lines_arcs", lambda points, pixel, config=None: bow_tie)
+    fitted = convert.fit_loop(contour, 0.004, ConvertConfig())
+    assert fitted != bow_tie and all(curve["type"] == "line" for curve in fitted)
+    corners = np.array([curve["start"] for curve in fitted])
+    assert not crosses_itself(corners)
+    assert np.abs(np.linalg.norm(corners, axis=1) - 0.3).max() < 0.005

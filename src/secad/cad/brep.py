@@ -15,6 +15,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from OCP.Bnd import Bnd_Box
+from OCP.BOPAlgo import BOPAlgo_GlueEnum
+from OCP.BRep import BRep_Tool
 from OCP.BRepAlgoAPI import BRepAlgoAPI_Common, BRepAlgoAPI_Cut, BRepAlgoAPI_Fuse
 from OCP.BRepBndLib import BRepBndLib
 from OCP.BRepBuilderAPI import (
@@ -24,10 +26,12 @@ from OCP.BRepBuilderAPI import (
     BRepBuilderAPI_Transform,
 )
 from OCP.BRepCheck import BRepCheck_Analyzer
+from OCP.BRepClass3d import BRepClass3d_SolidClassifier
 from OCP.BRepGProp import BRepGProp
 from OCP.BRepMesh import BRepMesh_IncrementalMesh
 from OCP.BRepPrimAPI import BRepPrimAPI_MakeBox, BRepPrimAPI_MakePrism
-from OCP.collections import Array1_double, Array1_gp_Pnt, Array1_int
+from OCP.BRepTools import BRepTools
+from OCP.collections import Array1_double, Array1_gp_Pnt, Array1_int, List_TopoDS_Shape
 from OCP.GC import GC_MakeArcOfCircle, GC_MakeSegment
 from OCP.Geom import Geom_BSplineCurve
 from OCP.gp import gp_Ax2, gp_Ax3, gp_Circ, gp_Dir, gp_Pln, gp_Pnt, gp_Trsf, gp_Vec
@@ -35,8 +39,9 @@ from OCP.GProp import GProp_GProps
 from OCP.IFSelect import IFSelect_ReturnStatus
 from OCP.ShapeFix import ShapeFix_Shape
 from OCP.STEPControl import STEPControl_Reader
-from OCP.TopAbs import TopAbs_SOLID
+from OCP.TopAbs import TopAbs_FACE, TopAbs_SOLID, TopAbs_State
 from OCP.TopExp import TopExp_Explorer
+from OCP.TopLoc import TopLoc_Location
 from OCP.TopoDS import TopoDS, TopoDS_Edge, TopoDS_Face, TopoDS_Shape, TopoDS_Wire
 
 Point2 = Sequence[float]
@@ -214,9 +219,12 @@ def box(lower: Sequence[float], upper: Sequence[float]) -> TopoDS_Shape:
     return BRepPrimAPI_MakeBox(gp_Pnt(*map(float, lower)), gp_Pnt(*map(float, upper))).Shape()
 
 
-def trimmed(model: TopoDS_Shape, lower: Sequence[float], upper: Sequence[float]) -> tuple[TopoDS_Shape, str | None]:
+def trimmed(
+    model: TopoDS_Shape, lower: Sequence[float], upper: Sequence[float], check: bool = True
+) -> tuple[TopoDS_Shape, str | None]:
     """The part of `model` inside the axis-aligned box [lower, upper], or `model` itself and the reason
-    when the intersection fails, is invalid, or leaves nothing."""
+    when the intersection fails, is invalid, leaves nothing or (with `check`) disagrees with the
+    model at sample points in the box."""
     try:
         inside = common(model, box(lower, upper))
     except BrepError as error:
@@ -226,7 +234,59 @@ def trimmed(model: TopoDS_Shape, lower: Sequence[float], upper: Sequence[float])
     inside, found = checked(inside)
     if found:
         return model, "the trimmed solid is invalid: " + "; ".join(found)
+    if not check:
+        return inside, None
+    disagree, occupied = disagreement(inside, [model], lower, upper)
+    if disagree > max(3, DISAGREEMENT * occupied):
+        return model, (
+            f"the trimmed solid and the model disagree at {disagree} sample points in the box"
+            f" (the model holds {occupied})"
+        )
     return inside, None
+
+
+# Share of the points in a solid at which the result of a boolean on it may classify otherwise
+# (points on a face can fall either way) before the boolean counts as wrong.
+DISAGREEMENT = 0.02
+
+
+def disagreement(
+    shape: TopoDS_Shape,
+    reference: Sequence[TopoDS_Shape],
+    lower: Sequence[float],
+    upper: Sequence[float],
+    count: int = 8,
+) -> tuple[int, int]:
+    """At a count^3 grid of points in the box [lower, upper], how many `shape` classifies otherwise
+    than the union of the `reference` solids would, and how many lie in that union.
+
+    OpenCascade's booleans can come back valid but wrong, and its point classifier, which works on
+    each operand alone, is the check: val 29746_74549e58_0005's plate was dropped from its trimmed
+    solid (volume 1.61 -> 0.05) while the classifier still found it inside the box.
+    """
+    classifiers = [BRepClass3d_SolidClassifier(solid) for solid in (shape, *reference)]
+    disagree = occupied = 0
+    steps = [(index + 0.5) / count for index in range(count)]
+    for u in steps:
+        for v in steps:
+            for w in steps:
+                point = gp_Pnt(*(low + (high - low) * t for low, high, t in zip(lower, upper, (u, v, w), strict=True)))
+                states = []
+                for classifier in classifiers:
+                    classifier.Perform(point, 1e-7)
+                    states.append(classifier.State() != TopAbs_State.TopAbs_OUT)
+                inside = any(states[1:])
+                occupied += inside
+                disagree += states[0] != inside
+    return disagree, occupied
+
+
+def bounds(shape: TopoDS_Shape) -> tuple[list[float], list[float]]:
+    """The lower and upper corner of the shape's bounding box."""
+    box = Bnd_Box()
+    BRepBndLib.Add_s(shape, box)
+    low, high = box.CornerMin(), box.CornerMax()
+    return [low.X(), low.Y(), low.Z()], [high.X(), high.Y(), high.Z()]
 
 
 def problems(shape: TopoDS_Shape) -> list[str]:
@@ -244,12 +304,34 @@ def problems(shape: TopoDS_Shape) -> list[str]:
         # the exact integration is imprecise (see volume) but its sign is right, and it is fast
         properties = GProp_GProps()
         BRepGProp.VolumeProperties_s(shape, properties)
-        box = Bnd_Box()
-        BRepBndLib.Add_s(shape, box)
-        size = 0.0 if box.IsVoid() else box.CornerMin().Distance(box.CornerMax())
+        size = diagonal(shape)
         if properties.Mass() <= 1e-9 * size**3:
             found.append(f"the solid is degenerate (volume {properties.Mass():.3g})")
     return found
+
+
+def diagonal(shape: TopoDS_Shape) -> float:
+    """The length of the diagonal of the shape's bounding box (0 for an empty shape)."""
+    box = Bnd_Box()
+    BRepBndLib.Add_s(shape, box)
+    return 0.0 if box.IsVoid() else box.CornerMin().Distance(box.CornerMax())
+
+
+def untriangulated_faces(shape: TopoDS_Shape, size: float) -> int:
+    """How many faces OpenCascade's mesher leaves without triangles at a coarse deflection.
+
+    BRepCheck passes some faces that no mesher can fill, e.g. a lens-shaped sliver where two fitted
+    loops of one sketch cross, whose wire runs back over itself; a STEP with such a face opens, but
+    its STL has a hole and some CAD programs reject the face, so it counts as a defect.
+    """
+    BRepMesh_IncrementalMesh(shape, max(size * 1e-3, 1e-9), False, 0.5, True)
+    count = 0
+    explorer = TopExp_Explorer(shape, TopAbs_FACE)
+    while explorer.More():
+        count += BRep_Tool.Triangulation_s(TopoDS.Face(explorer.Current()), TopLoc_Location()) is None
+        explorer.Next()
+    BRepTools.Clean_s(shape)  # so the export meshes afresh at its own tolerance
+    return count
 
 
 def _defects(analyzer: BRepCheck_Analyzer, shape: TopoDS_Shape) -> list[str]:
@@ -300,37 +382,100 @@ def volume(shape: TopoDS_Shape, relative_deflection: float = 1e-4) -> float:
     OpenCascade's exact integration (BRepGProp without triangulation) comes out percent-level wrong
     on extruded B-spline faces, while a triangulation this fine is good to a few 1e-4.
     """
-    box = Bnd_Box()
-    BRepBndLib.Add_s(shape, box)
-    if box.IsVoid():
+    size = diagonal(shape)
+    if size == 0.0:
         return 0.0
-    diagonal = box.CornerMin().Distance(box.CornerMax())
-    BRepMesh_IncrementalMesh(shape, max(diagonal * relative_deflection, 1e-9), False, 0.05, True)
+    BRepMesh_IncrementalMesh(shape, max(size * relative_deflection, 1e-9), False, 0.05, True)
     properties = GProp_GProps()
     BRepGProp.VolumeProperties_s(shape, properties, False, False, True)
     return float(properties.Mass())
 
 
-def union(shapes: Sequence[TopoDS_Shape | None]) -> tuple[TopoDS_Shape | None, dict[int, str]]:
-    """Fuse shapes one at a time, skipping any that is missing or would make the union invalid.
+def fuse_glued(first: TopoDS_Shape, second: TopoDS_Shape) -> TopoDS_Shape:
+    """Boolean union with OpenCascade's "glue" option, meant for shapes that touch on coincident
+    faces; raises BrepError when OpenCascade reports a failure."""
+    operation = BRepAlgoAPI_Fuse()
+    arguments, tools = List_TopoDS_Shape(), List_TopoDS_Shape()
+    arguments.Append(first)
+    tools.Append(second)
+    operation.SetArguments(arguments)
+    operation.SetTools(tools)
+    operation.SetGlue(BOPAlgo_GlueEnum.BOPAlgo_GlueShift)
+    operation.Build()
+    if not operation.IsDone():
+        raise BrepError("the glued boolean union failed")
+    return operation.Shape()
 
-    Returns the union (None if nothing is left) and, per skipped position, the reason.
+
+# How far a union's volume may stray outside [larger operand, sum of both] before it counts as wrong;
+# the exact integration behind signed_volume is percent-level off on extruded B-spline faces.
+UNION_VOLUME_SLACK = 0.05
+
+
+def fused_checked(first: TopoDS_Shape, second: TopoDS_Shape) -> TopoDS_Shape:
+    """The union of two valid solids, checked; raises BrepError with the reason when none is valid.
+
+    Extrusions that share a face or an edge (a wall standing on a plate) can make OpenCascade's
+    fuse return a solid that is inside out in part (val 29746_74549e58_0005: volume -1.49 from
+    operands of 1.55 and 0.05). The fuse is then retried with the glue option, which treats such
+    coincident faces. Either result counts only if it is valid and its volume lies between the
+    larger operand's and the sum of both; the glued one must also classify sample points as its
+    operands do, since gluing shapes that cross can go wrong quietly.
+    """
+    volumes = (signed_volume(first), signed_volume(second))
+    slack = UNION_VOLUME_SLACK * sum(volumes)
+    reasons = []
+    for name, operation in (("union", fuse), ("glued union", fuse_glued)):
+        try:
+            fused, found = checked(operation(first, second))
+        except BrepError as error:
+            reasons.append(str(error))
+            continue
+        if found:
+            reasons.append(f"the {name} with it is invalid: " + "; ".join(found))
+            continue
+        united = signed_volume(fused)
+        if not max(volumes) - slack <= united <= sum(volumes) + slack:
+            reasons.append(
+                f"the {name} has volume {united:.4g}, outside {volumes[0]:.4g} and {volumes[1]:.4g} combined"
+            )
+            continue
+        if operation is fuse_glued:
+            # Glued, shapes that cross can come back wrong but valid (val 27682_04277f62_0011 from the
+            # step-3,333 weights: a union whose STEP read back at volume -3.8 for 50.0), so the points
+            # of the result must be those of the operands.
+            disagree, occupied = disagreement(fused, [first, second], *bounds(fused))
+            if disagree > max(3, DISAGREEMENT * occupied):
+                reasons.append(f"the {name} disagrees with its operands at {disagree} of {occupied} sample points")
+                continue
+        return fused
+    raise BrepError("; ".join(reasons))
+
+
+def union(shapes: Sequence[TopoDS_Shape | None]) -> tuple[TopoDS_Shape | None, dict[int, str]]:
+    """Fuse shapes one at a time, leaving out what cannot be fused into a valid solid.
+
+    When a shape does not fuse with the union so far, the smaller of the two (by volume) is left out,
+    so that a sliver fused early cannot push the body of the part out of the model.
+    Returns the union (None if nothing is left) and, per position left out, the reason.
     """
     result: TopoDS_Shape | None = None
+    included: list[int] = []
     failures: dict[int, str] = {}
     for position, shape in enumerate(shapes):
         if shape is None:
             continue
         if result is None:
-            result = shape
+            result, included = shape, [position]
             continue
         try:
-            fused, found = checked(fuse(result, shape))
+            result = fused_checked(result, shape)
+            included.append(position)
         except BrepError as error:
-            failures[position] = str(error)
-            continue
-        if found:
-            failures[position] = "the union with it is invalid: " + "; ".join(found)
-            continue
-        result = fused
+            if signed_volume(shape) <= signed_volume(result):
+                failures[position] = str(error)
+                continue
+            for earlier in included:
+                failures[earlier] = f"left out for the larger shape at position {position}, as {error}"
+            result, included = shape, [position]
     return result, failures

@@ -88,6 +88,42 @@ def signed_area(points: np.ndarray) -> float:
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
 
 
+def crosses_itself(points: np.ndarray) -> bool:
+    """Whether the closed polyline through `points` has two non-adjacent edges that cross or touch."""
+    corners = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    # repeated corners (one curve's end is the next one's start) would make neighbours look apart
+    step = np.linalg.norm(corners - np.roll(corners, 1, axis=0), axis=1)
+    corners = corners[step > 1e-12 * max(1.0, float(np.abs(corners).max(initial=0.0)))]
+    count = len(corners)
+    if count < 4:
+        return False
+    starts, ends = corners, np.roll(corners, -1, axis=0)
+
+    def side(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+        # the sign of the cross product (b - a) x (c - a), broadcast over pairs of edges
+        cross = (b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0])
+        return np.sign(cross)
+
+    everything = np.arange(count)
+    for first in range(0, count, 256):  # blocks of edges keep the arrays of pairs small
+        rows = everything[first : first + 256]
+        a, b = starts[rows][:, None], ends[rows][:, None]
+        c, d = starts[None], ends[None]
+        crossing = (side(a, b, c) * side(a, b, d) <= 0) & (side(c, d, a) * side(c, d, b) <= 0)
+        # collinear edges give zero signs wherever they are, so their boxes must overlap as well
+        crossing &= (np.minimum(a[..., 0], b[..., 0]) <= np.maximum(c[..., 0], d[..., 0])) & (
+            np.minimum(c[..., 0], d[..., 0]) <= np.maximum(a[..., 0], b[..., 0])
+        )
+        crossing &= (np.minimum(a[..., 1], b[..., 1]) <= np.maximum(c[..., 1], d[..., 1])) & (
+            np.minimum(c[..., 1], d[..., 1]) <= np.maximum(a[..., 1], b[..., 1])
+        )
+        gap = (everything[None] - rows[:, None]) % count
+        crossing &= (gap > 1) & (gap < count - 1)  # an edge meets its two neighbours at shared corners
+        if crossing.any():
+            return True
+    return False
+
+
 def resample_closed(points: np.ndarray, spacing: float) -> np.ndarray:
     """Points at equal arc-length steps of about `spacing` along a closed polyline."""
     closed = np.vstack([points, points[:1]])
@@ -125,6 +161,19 @@ def project_to_zero_level(sketch_sdf: SketchSDF, points: np.ndarray, pixel: floa
         if np.all(length[usable] < 1e-4 * pixel) if usable.any() else True:
             break
     return points
+
+
+def _projected_if_simple(sketch_sdf: SketchSDF, points: np.ndarray, pixel: float, iterations: int) -> np.ndarray:
+    """The loop projected onto s = 0, unless the projection makes it cross itself where it did not.
+
+    Across a part thinner than a pixel or two the projection can pull the two sides of the loop
+    past each other (val 29746_74549e58_0005, a thin wall). OpenCascade rejects such a wire, or
+    ShapeFix repairs it into a solid its booleans and mesher then get wrong, so the pixel contour,
+    simple but up to a pixel off, is kept instead."""
+    projected = project_to_zero_level(sketch_sdf, points, pixel, iterations=iterations)
+    if crosses_itself(projected) and not crosses_itself(points):
+        return points
+    return projected
 
 
 def _drop_close_points(points: np.ndarray, minimum: float) -> np.ndarray:
@@ -173,10 +222,10 @@ def extract_loops(
             continue
         if refine:
             points = resample_closed(points, 0.5 * grid.pixel)
-            points = project_to_zero_level(sketch_sdf, points, grid.pixel)
+            points = _projected_if_simple(sketch_sdf, points, grid.pixel, iterations=6)
             points = _drop_close_points(points, 0.25 * grid.pixel)
             points = resample_closed(points, 0.75 * grid.pixel)
-            points = project_to_zero_level(sketch_sdf, points, grid.pixel, iterations=3)
+            points = _projected_if_simple(sketch_sdf, points, grid.pixel, iterations=3)
         if len(points) < 3:
             continue
         area = signed_area(points)

@@ -103,14 +103,24 @@ class ConversionResult:
 
 
 def fit_loop(points: np.ndarray, pixel: float, config: ConvertConfig) -> list[curves.Curve]:
-    """Curves of one loop in the chosen mode; a polygon when no spline fit converges."""
+    """Curves of one loop in the chosen mode; a polygon when no fit converges or the fit crosses itself."""
     try:
         if config.curves == "bspline":
-            return [curves.fit_periodic_bspline(points, config.bspline_smoothing * pixel)]
-        return curves.fit_lines_arcs(points, pixel, curves.LinesArcsConfig(tolerance=config.fit_tolerance))
+            fitted = [curves.fit_periodic_bspline(points, config.bspline_smoothing * pixel)]
+        else:
+            fitted = curves.fit_lines_arcs(points, pixel, curves.LinesArcsConfig(tolerance=config.fit_tolerance))
     except (ValueError, np.linalg.LinAlgError) as error:
         log.warning("curve fit failed (%s); using a polygon", error)
         return curves.polygon_curves(points, max(config.fit_tolerance, pixel))
+    if not fitted:  # every piece shrank to a point (a loop a few pixels across)
+        return curves.polygon_curves(points, max(config.fit_tolerance, pixel))
+    # Fitted to the two sides of a thin part, curves can cross where the contour does not; BRepCheck
+    # rejects that wire, or ShapeFix repairs it into faces that no mesher fills (val
+    # 134027_a6a95d00_0004), so such a loop is a polygon from the start.
+    if contours.crosses_itself(curves.sample_loop(fitted, 16)) and not contours.crosses_itself(points):
+        log.info("fitted curves cross themselves; using a polygon")
+        return curves.polygon_curves(points, max(config.fit_tolerance, pixel))
+    return fitted
 
 
 def convert_field(field: ShapeField, config: ConvertConfig | None = None) -> ConversionResult:
@@ -202,7 +212,11 @@ def convert_field(field: ShapeField, config: ConvertConfig | None = None) -> Con
     # Fitted lines and arcs can make a wire that OpenCascade cannot face or that BRepCheck rejects (a
     # tiny self-intersection where two fits meet); the contour's polygon within the fit tolerance is
     # then tried before the cylinder is given up.
-    refit = sorted({f.index for f in built.failures if f.stage in ("build", "check") and f.index in sketches})
+    # A cylinder whose faces the mesher cannot fill (ShapeFix can leave such a face where fitted curves
+    # cross: val 134027_a6a95d00_0004) makes the whole solid fail its STL, so it is refitted too.
+    refit = sorted(
+        ({f.index for f in built.failures if f.stage in ("build", "check")} | set(built.unmeshable)) & set(sketches)
+    )
     if refit:
         for index in refit:
             tolerance = max(config.fit_tolerance, sketches[index].grid.pixel)

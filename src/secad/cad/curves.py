@@ -20,6 +20,8 @@ import numpy as np
 from scipy.interpolate import BSpline, splprep
 from scipy.optimize import least_squares
 
+from secad.cad.contours import crosses_itself
+
 Curve = dict[str, Any]
 
 
@@ -392,9 +394,20 @@ def _merge_pieces(pieces: list[_Piece], points: np.ndarray) -> list[_Piece]:
 
 
 def polygon_curves(points: np.ndarray, tolerance: float) -> list[Curve]:
-    """A closed polygon within `tolerance` of the contour: the fallback when no spline fits."""
-    simplified = cv2.approxPolyDP(points.astype(np.float32).reshape(-1, 1, 2), tolerance, True)[:, 0, :]
-    corners = simplified.astype(np.float64) if len(simplified) >= 3 else points[:: max(1, len(points) // 8)]
+    """A closed polygon within `tolerance` of the contour: the fallback when no spline fits.
+
+    Simplifying a thin part can make its two sides cross, which OpenCascade rejects, so the tolerance
+    is halved until the polygon is simple (if the contour is), down to a sixteenth."""
+    contour = np.asarray(points, dtype=np.float64)
+    corners = contour[:: max(1, len(contour) // 8)]
+    contour_is_simple = not crosses_itself(contour)
+    for shrink in (1, 2, 4, 8, 16):
+        simplified = cv2.approxPolyDP(contour.astype(np.float32).reshape(-1, 1, 2), tolerance / shrink, True)[:, 0, :]
+        if len(simplified) < 3:
+            break
+        corners = simplified.astype(np.float64)
+        if not (contour_is_simple and crosses_itself(corners)):
+            break
     return [
         {"type": "line", "start": corners[i].tolist(), "end": corners[(i + 1) % len(corners)].tolist()}
         for i in range(len(corners))

@@ -23,11 +23,16 @@ def primitive_colour(index: int) -> tuple[int, int, int, int]:
     return int(red * 255), int(green * 255), int(blue * 255), 255
 
 
+# How far the volume of a written STEP file may differ from the solid's before the file counts as broken
+# (both by OpenCascade's exact integration, which agrees with itself far closer than this).
+STEP_VOLUME_TOLERANCE = 0.05
+
+
 def write_step(shape: Any, path: str | os.PathLike[str]) -> None:
     """The TopoDS shape as STEP (AP214 through build123d)."""
     import build123d
 
-    from secad.cad.brep import step_needs_reversing
+    from secad.cad.brep import signed_volume, step_needs_reversing, step_signed_volume
     from secad.cad.program import as_build123d
 
     with atomic_path(path, suffix=".step") as temporary:
@@ -40,6 +45,14 @@ def write_step(shape: Any, path: str | os.PathLike[str]) -> None:
                 raise OutputError(path, "could not write the STEP file (OpenCascade's writer failed)")
             if not step_needs_reversing(shape, str(temporary)):
                 break
+        # OpenCascade's writer can also turn a solid that BRepCheck passes into one that reads back as
+        # another (val 27682_04277f62_0011 from a wrongly glued union: 50.0 written, -3.8 read back);
+        # such a file must not be handed out as the model.
+        expected, read_back = signed_volume(shape), step_signed_volume(str(temporary))
+        if abs(abs(read_back) - abs(expected)) > STEP_VOLUME_TOLERANCE * abs(expected):
+            raise OutputError(
+                path, f"the STEP file reads back as a different solid (volume {read_back:.4g}, written {expected:.4g})"
+            )
 
 
 def tessellate(shape: Any, tolerance: float, angular_tolerance: float = 0.2) -> Any:

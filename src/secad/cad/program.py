@@ -270,6 +270,7 @@ class BuiltSolid:
     valid: bool = False
     problems: list[str] = field(default_factory=list)  # what BRepCheck says about the union, if invalid
     trim_failure: str | None = None  # why the program's trim box was not applied (the solid is untrimmed)
+    unmeshable: list[int] = field(default_factory=list)  # cylinders with faces the mesher cannot fill
 
     def volume(self) -> float:
         from secad.cad import brep
@@ -342,10 +343,19 @@ def build_solid(program: dict[str, Any]) -> BuiltSolid:
         lower, upper = program["trim"]["min"], program["trim"]["max"]
         built.shape, built.trim_failure = brep.trimmed(built.shape, lower, upper)
         if built.trim_failure is None:  # the per-cylinder parts (the GLB's) are shown trimmed as well
-            parts = {index: brep.trimmed(part, lower, upper)[0] for index, part in parts.items()}
+            # (unchecked: they are only shown, and the check costs a second per part on large models)
+            parts = {index: brep.trimmed(part, lower, upper, check=False)[0] for index, part in parts.items()}
     built.cylinder_shapes = parts
     if built.shape is not None:
         built.problems = brep.problems(built.shape)
+        if not built.problems:
+            # a face the mesher cannot fill leaves no STL (and a hole in any viewer's mesh); then say
+            # which cylinders hold such faces of their own, so the converter can refit their curves
+            size = brep.diagonal(built.shape)
+            unmeshed = brep.untriangulated_faces(built.shape, size)
+            if unmeshed:
+                built.problems = [f"OpenCascade cannot triangulate {unmeshed} face{'s' if unmeshed > 1 else ''}"]
+                built.unmeshable = [i for i, shape in built_shapes.items() if brep.untriangulated_faces(shape, size)]
         built.valid = not built.problems
     else:
         built.problems = ["no cylinder could be built"]
