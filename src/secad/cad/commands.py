@@ -35,7 +35,7 @@ def _add_conversion_options(parser: argparse.ArgumentParser) -> None:
         dest="trim",
         action="store_false",
         help="keep what the cylinders extrude past the input's bounding box (the paper's output; by default "
-        "the model is trimmed to that box grown by a voxel, where the network saw samples)",
+        "the model is trimmed to that box grown by a quarter voxel, where the network saw samples)",
     )
 
 

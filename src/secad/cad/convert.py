@@ -55,10 +55,15 @@ class ConvertConfig:
     mc_max_deviation: float = 0.05  # largest tolerated gap between the grid-based and the exact field
     mc_exact_resolution: int = 64  # marching cubes of the exact field when the grid-based one deviates
     # Trim the model to the input's bounding box (when the field knows it), grown on every side by
-    # trim_margin of the largest extent: one voxel of the network's 64^3 input. The network never saw a
-    # sample outside that box, so an extrusion running on past it is unconstrained, not learned.
+    # trim_margin of the largest extent. The network never saw a sample outside that box, so an
+    # extrusion running on past it is unconstrained, not learned; the part itself cannot reach past
+    # its own box. The margin keeps the box's faces off the part's (coincident faces trouble the
+    # booleans; no margin lost most of a thin sheet, val 21908_385686ec_0000) and covers the gap
+    # between surface samples. A quarter voxel of the 64^3 input: on the 50 benchmark shapes, trimming
+    # session 6's models further after the fact gave mean CD 2.093 (one voxel) -> 2.039 (half) ->
+    # 2.022 (a quarter) (BENCHMARKS.md, "The trim margin again").
     trim: bool = True
-    trim_margin: float = 1.0 / 64.0
+    trim_margin: float = 1.0 / 256.0
 
     def __post_init__(self) -> None:
         if self.curves not in CURVE_MODES:
