@@ -330,24 +330,35 @@ def test_a_model_that_the_step_writer_turns_inside_out_is_written_outward(tmp_pa
     assert brep.step_signed_volume(str(tmp_path / "script.step")) == pytest.approx(volume, rel=1e-4)
 
 
-def test_curves_that_fail_the_brep_are_refitted_as_polygons(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The first build of a cylinder whose fit holds arcs fails (as OpenCascade does on a tiny
-    self-intersection where two fits meet); the converter retries with the contour's polygon."""
-    import secad.cad.convert as convert
+def _fails_its_check(built) -> None:  # noqa: ANN001 - a BuiltSolid
     from secad.cad.program import CylinderFailure
+
+    built.failures.append(CylinderFailure(0, "check", "BRepCheck found defects: 1 invalid wire"))
+
+
+def _cannot_be_meshed(built) -> None:  # noqa: ANN001 - a BuiltSolid
+    built.valid, built.problems, built.unmeshable = False, ["OpenCascade cannot triangulate 2 faces"], [0]
+
+
+@pytest.mark.parametrize("spoil", [_fails_its_check, _cannot_be_meshed], ids=["check", "mesher"])
+def test_curves_that_fail_the_brep_are_refitted_as_polygons(monkeypatch: pytest.MonkeyPatch, spoil) -> None:
+    """The first build of a cylinder whose fit holds arcs fails its check (as OpenCascade does on a
+    tiny self-intersection where two fits meet) or leaves faces the mesher cannot fill (val
+    134027_a6a95d00_0004); the converter retries with the contour's polygon."""
+    import secad.cad.convert as convert
 
     real_build = convert.build_solid
     calls: list[list[str]] = []
 
-    def build_failing_arcs(program: dict):  # noqa: ANN202
+    def build_spoiling_arcs(program: dict):  # noqa: ANN202
         kinds = sorted({curve["type"] for c in program["cylinders"] for loop in c["loops"] for curve in loop["curves"]})
         calls.append(kinds)
         built = real_build(program)
         if kinds != ["line"]:
-            built.failures.append(CylinderFailure(0, "check", "BRepCheck found defects: 1 invalid wire"))
+            spoil(built)
         return built
 
-    monkeypatch.setattr(convert, "build_solid", build_failing_arcs)
+    monkeypatch.setattr(convert, "build_solid", build_spoiling_arcs)
     field = field_of(ExtrusionField(IDENTITY, np.zeros(3), 0.1, lambda p: disc_sdf(p, (0.0, 0.0), 0.3)))
     result = convert_field(field, ConvertConfig(normalized=True, **FAST))
     assert len(calls) == 2 and calls[0] != ["line"] and calls[1] == ["line"]
@@ -530,29 +541,6 @@ def test_a_solid_with_faces_the_mesher_cannot_fill_is_not_valid() -> None:
     assert not built.valid
     assert any("cannot triangulate" in problem for problem in built.problems)
     assert built.unmeshable == [0]
-
-
-def test_cylinders_the_mesher_cannot_fill_are_refitted_as_polygons(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The converter refits a cylinder that build_solid names as unmeshable, as it does one that
-    fails its check."""
-    import secad.cad.convert as convert
-
-    real_build = convert.build_solid
-    calls: list[list[str]] = []
-
-    def build_unmeshable_arcs(program: dict):  # noqa: ANN202
-        kinds = sorted({curve["type"] for c in program["cylinders"] for loop in c["loops"] for curve in loop["curves"]})
-        calls.append(kinds)
-        built = real_build(program)
-        if kinds != ["line"]:
-            built.valid, built.problems, built.unmeshable = False, ["OpenCascade cannot triangulate 2 faces"], [0]
-        return built
-
-    monkeypatch.setattr(convert, "build_solid", build_unmeshable_arcs)
-    field = field_of(ExtrusionField(IDENTITY, np.zeros(3), 0.1, lambda p: disc_sdf(p, (0.0, 0.0), 0.3)))
-    result = convert_field(field, ConvertConfig(normalized=True, **FAST))
-    assert len(calls) == 2 and calls[0] != ["line"] and calls[1] == ["line"]
-    assert result.valid and [c["index"] for c in result.program["cylinders"]] == [0]
 
 
 # ------------------------------------------------------------------ loops that cross themselves
