@@ -37,9 +37,7 @@ METRICS = ("cd", "ecd", "nc", "num_primitives", "iou")
 
 def evaluate_state(state: FinetunedState, mesh: Path, grid: int) -> dict[str, object]:
     """Convert a fine-tuned state as `secad reconstruct` does (without mc.obj) and evaluate its STEP."""
-    field = shape_field(state)
-    config = ConvertConfig(grid=grid, mc_resolution=0, eta=state.model_config.eta, phi=state.model_config.phi)
-    result = convert_field(field, config)
+    result = convert_field(shape_field(state), ConvertConfig(grid=grid))
     record: dict[str, object] = {"valid": bool(result.valid)}
     if result.valid:
         with tempfile.TemporaryDirectory() as scratch:

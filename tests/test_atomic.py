@@ -6,8 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from secad.atomic import atomic_directory, atomic_open, atomic_path, atomic_torch_save
+from secad.atomic import atomic_directory, atomic_open, atomic_path
 from secad.errors import SecadError
+from secad.train.checkpoints import atomic_torch_save
 
 
 def test_atomic_open_replaces_only_on_success(tmp_path: Path) -> None:

@@ -35,9 +35,9 @@ def test_schedule_benchmark_evaluates_every_mark_and_resumes(tmp_path: Path) -> 
         ("reweighted", 4),
     ]
     for row in records:
-        assert 0.0 <= row["sample_iou"] <= 1.0 and row["finetune_s"] > 0
-        if row["valid"]:
-            assert row["cd"] >= 0 and row["num_primitives"] >= 1
+        # four steps from the shipped weights already give this part, valid and close to its input
+        assert row["valid"] is True and row["num_primitives"] >= 1
+        assert row["sample_iou"] > 0.5 and row["cd"] < 5.0
     summary = (out / "summary.md").read_text()
     assert "| guarded | 4 |" in summary and "| balanced | 2 |" in summary
     # A second run finds the shape done and only rewrites the summary.

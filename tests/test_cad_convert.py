@@ -13,7 +13,8 @@ import pytest
 
 from secad.cad import brep
 from secad.cad.convert import ConvertConfig, convert_field, write_outputs
-from secad.cad.program import build_solid, count_primitives, load_program
+from secad.cad.program import count_primitives, load_program
+from secad.cad.solid import build_solid
 from secad.shape_field import ExtrusionField, ShapeField
 
 
@@ -56,7 +57,7 @@ def rotation_quaternion(axis: tuple[float, float, float], angle: float) -> np.nd
 
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 TILTED = rotation_quaternion((1.0, 1.0, 0.3), 0.5)
-FAST = {"mc_resolution": 32, "overlap_resolution": 32}
+FAST = {"overlap_resolution": 32}
 
 
 def field_of(
@@ -150,32 +151,27 @@ def test_output_folder_contents(tmp_path: Path) -> None:
     import ezdxf
     import trimesh
 
-    occupancy_center = np.zeros(3)
-
-    def ball_occupancy(points: np.ndarray) -> np.ndarray:
-        return 1.0 / (1.0 + np.exp(150.0 * (np.linalg.norm(points - occupancy_center, axis=1) - 0.3)))
-
     field = field_of(
         ExtrusionField(IDENTITY, np.zeros(3), 0.1, rectangle_with_hole),
         ExtrusionField(rotation_quaternion((1, 0, 0), np.pi / 2), np.array([0.0, 0.1, 0.0]), 0.05, l_profile),
     )
-    field.occupancy = ball_occupancy
     out = tmp_path / "out"
     report = write_outputs(convert_field(field, ConvertConfig(**FAST)), out)
-    for name in ("model.step", "model.stl", "model.glb", "mc.obj", "program.json", "program.py", "report.json"):
+    for name in ("model.step", "model.stl", "model.glb", "program.json", "program.py", "report.json"):
         assert (out / name).is_file(), name
     on_disk = json.loads((out / "report.json").read_text())
     assert on_disk["num_primitives"] == report["num_primitives"] == 3 and on_disk["valid"] is True
-    # the sketch grids do not reproduce this (unrelated) occupancy, so mc.obj comes from the field itself
-    assert on_disk["marching_cubes"]["source"] == "network"
+    assert sorted(on_disk["files"]) == sorted(
+        ["model.step", "model.stl", "model.glb", "program.json", "program.py"]
+        + [f"sketches/cylinder_{i}.{suffix}" for i in (0, 1) for suffix in ("png", "svg", "dxf")]
+    )
     scene = trimesh.load(out / "model.glb")
     assert sorted(scene.graph.nodes_geometry) == ["cylinder_0", "cylinder_1"]
     colours = {tuple(scene.geometry[name].visual.face_colors[0]) for name in scene.geometry}
     assert len(colours) == 2
     stl = trimesh.load(out / "model.stl")
     assert stl.is_watertight
-    mc = trimesh.load(out / "mc.obj")
-    assert mc.volume == pytest.approx(4 / 3 * np.pi * 0.3**3, rel=0.1)
+    assert stl.volume == pytest.approx(report["volume"], rel=0.01)
     document = ezdxf.readfile(out / "sketches" / "cylinder_0.dxf")
     assert sorted(entity.dxftype() for entity in document.modelspace()) == ["CIRCLE"] + ["LINE"] * 4
     assert (out / "sketches" / "cylinder_1.png").stat().st_size > 0
@@ -312,10 +308,10 @@ def test_a_clockwise_profile_extrudes_to_an_outward_solid(tmp_path: Path) -> Non
 
 
 def test_a_model_that_the_step_writer_turns_inside_out_is_written_outward(tmp_path: Path) -> None:
-    """A fine-tuned val shape (27682_04277f62_0011) whose valid solid read back from OpenCascade's STEP
-    writer with its volume negated; the evaluator (rightly) called it no valid solid."""
+    """A fine-tuned model (a real fixture) whose valid solid reads back from OpenCascade's STEP writer
+    with its volume negated, which the evaluator (rightly) calls no valid solid."""
     from secad.cad.exporters import write_step
-    from secad.cad.program import render_script
+    from secad.cad.script import render_script
 
     program = load_program(Path(__file__).parent / "data" / "programs" / "step_writer_inverts.json")
     built = build_solid(program)
@@ -331,7 +327,7 @@ def test_a_model_that_the_step_writer_turns_inside_out_is_written_outward(tmp_pa
 
 
 def _fails_its_check(built) -> None:  # noqa: ANN001 - a BuiltSolid
-    from secad.cad.program import CylinderFailure
+    from secad.cad.solid import CylinderFailure
 
     built.failures.append(CylinderFailure(0, "check", "BRepCheck found defects: 1 invalid wire"))
 
@@ -343,8 +339,8 @@ def _cannot_be_meshed(built) -> None:  # noqa: ANN001 - a BuiltSolid
 @pytest.mark.parametrize("spoil", [_fails_its_check, _cannot_be_meshed], ids=["check", "mesher"])
 def test_curves_that_fail_the_brep_are_refitted_as_polygons(monkeypatch: pytest.MonkeyPatch, spoil) -> None:
     """The first build of a cylinder whose fit holds arcs fails its check (as OpenCascade does on a
-    tiny self-intersection where two fits meet) or leaves faces the mesher cannot fill (val
-    134027_a6a95d00_0004); the converter retries with the contour's polygon."""
+    tiny self-intersection where two fits meet) or leaves faces the mesher cannot fill; the converter
+    retries with the contour's polygon."""
     import secad.cad.convert as convert
 
     real_build = convert.build_solid
@@ -458,8 +454,7 @@ PROGRAMS = Path(__file__).parent / "data" / "programs"
 
 def test_a_fuse_that_comes_back_invalid_is_retried_glued(monkeypatch: pytest.MonkeyPatch) -> None:
     """A wall standing on a plate shares a face with it: the case OpenCascade's glue option is for.
-    When the plain fuse fails (on val 29746_74549e58_0005 it came back invalid, volume -1.49 from
-    operands of 1.55 and 0.05), the glued fuse is checked against its operands and kept."""
+    When the plain fuse fails, the glued fuse is checked against its operands and kept."""
     plate = brep.box([0.0, 0.0, 0.0], [3.0, 3.0, 0.2])
     wall = brep.box([0.0, 0.0, 0.2], [0.02, 3.0, 1.7])
     def failing(first, second):  # noqa: ANN001, ANN202
@@ -472,13 +467,13 @@ def test_a_fuse_that_comes_back_invalid_is_retried_glued(monkeypatch: pytest.Mon
 
 
 def test_a_trim_that_loses_part_of_the_model_is_not_applied(tmp_path: Path) -> None:
-    """Val 29746_74549e58_0005's wall (volume 0.051) and plate (1.554), from loops that cross
-    themselves (what the converter made before it kept its loops simple) and that ShapeFix repaired.
-    OpenCascade's booleans go wrong on them: the intersection with the box comes back valid but
-    without the plate. The model must keep the plate, trimmed or not, and program.py must build the
-    same solid."""
+    """A real fixture: a wall (volume 0.051) on a plate (1.554), from loops that cross themselves and
+    that ShapeFix repaired. OpenCascade's booleans go wrong on them: the intersection with the box can
+    come back valid but without the plate. The model must keep the plate, trimmed or not, and
+    program.py must build the same solid."""
     from secad.cad.exporters import write_step
-    from secad.cad.program import render_script, trim_report
+    from secad.cad.script import render_script
+    from secad.cad.solid import trim_report
 
     program = load_program(PROGRAMS / "wall_on_plate.json")
     built = build_solid(program)
@@ -499,6 +494,40 @@ def test_a_trim_that_loses_part_of_the_model_is_not_applied(tmp_path: Path) -> N
     assert brep.step_signed_volume(str(tmp_path / "script.step")) == pytest.approx(
         brep.step_signed_volume(str(tmp_path / "model.step")), rel=1e-3
     )
+
+
+def test_the_real_fuse_that_goes_wrong_is_retried_glued_and_then_leaves_out_the_wall() -> None:
+    """The wall and plate of the fixture, unpatched: OpenCascade's plain fuse comes back inside out,
+    the glued retry disagrees with the operands at sample points, so the union keeps the plate and
+    reports the wall as left out (rather than a wrong solid)."""
+    from secad.cad.solid import build_cylinder
+
+    program = load_program(PROGRAMS / "wall_on_plate.json")
+    wall, plate = (brep.checked(build_cylinder(cylinder))[0] for cylinder in program["cylinders"])
+    assert brep.problems(brep.fuse(wall, plate)) != []  # the failure the retry is for
+    with pytest.raises(brep.BrepError, match="glued union disagrees with its operands"):
+        brep.fused_checked(wall, plate)
+    union, left_out = brep.union([wall, plate])
+    assert brep.signed_volume(union) == pytest.approx(brep.volume(plate), rel=1e-6)
+    assert list(left_out) == [0] and "larger shape at position 1" in left_out[0]
+
+
+def test_the_real_unmeshable_cylinder_builds_once_its_loops_are_polygons() -> None:
+    """The fixture's cylinder 0 has cap faces no mesher fills; the converter's remedy, the loops as
+    polygons within the fit tolerance (`fitting.polygon_curves`), makes it a valid, meshable solid of
+    nearly the same volume."""
+    from secad.cad.curves import sample_loop
+    from secad.cad.fitting import polygon_curves
+
+    program = load_program(PROGRAMS / "unmeshable_caps.json")
+    built = build_solid(program)
+    assert not built.valid and built.unmeshable == [0]
+    tolerance = 0.002 * program["normalization"]["scale"]
+    for loop in program["cylinders"][0]["loops"]:
+        loop["curves"] = polygon_curves(sample_loop(loop["curves"], 32), tolerance)
+    refitted = build_solid(program)
+    assert refitted.valid and refitted.unmeshable == [] and not refitted.failures
+    assert refitted.volume() == pytest.approx(built.volume(), rel=0.03)
 
 
 def test_union_leaves_out_the_smaller_shape_when_a_fuse_fails(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -533,10 +562,9 @@ def test_a_union_whose_volume_is_impossible_is_not_accepted(monkeypatch: pytest.
 
 
 def test_a_solid_with_faces_the_mesher_cannot_fill_is_not_valid() -> None:
-    """Val 134027_a6a95d00_0004's cylinder 0 (step-3,333 weights, before the converter kept fitted
-    loops simple): ShapeFix repairs its crossing arcs into cap faces that BRepCheck passes but no
-    mesher fills. The solid has no STL, so it is not valid, and the cylinder is named for the
-    converter to refit."""
+    """A real fixture whose cylinder 0 has crossing arcs that ShapeFix repairs into cap faces that
+    BRepCheck passes but no mesher fills. The solid has no STL, so it is not valid, and the cylinder is
+    named for the converter to refit."""
     built = build_solid(load_program(PROGRAMS / "unmeshable_caps.json"))
     assert not built.valid
     assert any("cannot triangulate" in problem for problem in built.problems)
@@ -574,8 +602,8 @@ def test_a_projection_that_pulls_the_sides_of_a_thin_part_together_is_not_taken(
 
 
 def test_fitted_curves_that_cross_themselves_become_a_polygon(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Curves fitted to a simple contour that cross (as on the thin parts of val 134027_a6a95d00_0004)
-    are replaced by the contour's polygon before any B-rep is built."""
+    """Curves fitted to a simple contour that cross (as they can on thin parts) are replaced by the
+    contour's polygon before any B-rep is built."""
     import secad.cad.convert as convert
     from secad.cad.contours import crosses_itself
 
@@ -587,7 +615,7 @@ def test_fitted_curves_that_cross_themselves_become_a_polygon(monkeypatch: pytes
         {"type": "line", "start": [0.3, -0.3], "end": [-0.3, 0.3]},
         {"type": "line", "start": [-0.3, 0.3], "end": [-0.3, -0.3]},
     ]
-    monkeypatch.setattr(convert.curves, "fit_lines_arcs", lambda points, pixel, config=None: bow_tie)
+    monkeypatch.setattr(convert.fitting, "fit_lines_arcs", lambda points, pixel, config=None: bow_tie)
     fitted = convert.fit_loop(contour, 0.004, ConvertConfig())
     assert fitted != bow_tie and all(curve["type"] == "line" for curve in fitted)
     corners = np.array([curve["start"] for curve in fitted])

@@ -6,9 +6,7 @@ import numpy as np
 import pytest
 from scipy.interpolate import BSpline
 
-from secad.cad import brep, contours, curves
-from secad.cad.exporters import checked_occupancy_grid, sketch_grid_occupancy
-from secad.shape_field import world_to_box
+from secad.cad import brep, contours, curves, fitting
 
 
 def stadium(points: np.ndarray) -> np.ndarray:
@@ -44,7 +42,7 @@ def test_tangent_lines_and_arcs_are_recovered(sketch, kinds: list[str], deviatio
     """Tangent junctions: the greedy cover finds the structure; on short fillets it lets a piece run
     past the tangent point, so the deviation there is up to twice the fit tolerance (known weakness)."""
     (loop,), grid = loops_of(sketch)
-    fitted = curves.fit_lines_arcs(loop.points, grid.pixel)
+    fitted = fitting.fit_lines_arcs(loop.points, grid.pixel)
     types = [curve["type"] for curve in fitted]
     shift = types.index("line")
     assert types[shift:] + types[:shift] == kinds
@@ -55,7 +53,7 @@ def test_tangent_lines_and_arcs_are_recovered(sketch, kinds: list[str], deviatio
 def test_periodic_bspline_matches_scipy_and_opencascade() -> None:
     t = np.linspace(0, 2 * np.pi, 300, endpoint=False)
     points = np.stack([0.3 * np.cos(t) + 0.05 * np.cos(3 * t), 0.2 * np.sin(t)], axis=1)
-    curve = curves.fit_periodic_bspline(points, 1e-4)
+    curve = fitting.fit_periodic_bspline(points, 1e-4)
     knots, control, degree = curves.bspline_to_scipy(curve)
     spline = BSpline(knots, control, degree)
     edge = brep.bspline(curve["degree"], curve["knots"], curve["multiplicities"], curve["control_points"], True)
@@ -75,24 +73,3 @@ def test_arc_orientation_round_trip() -> None:
     assert np.allclose(center, 0) and radius == pytest.approx(1.0)
     assert sweep == pytest.approx(-np.pi)
     assert curves.sample_curve(arc, 4)[2] == pytest.approx([0.0, -1.0], abs=1e-12)
-
-
-def test_sketch_grid_occupancy_reproduces_the_union_formula() -> None:
-    """The fast marching-cubes field equals the paper's union of extrusion occupancies."""
-    eta, phi = 150.0, 25.0
-    quaternion = np.array([np.cos(0.3), np.sin(0.3), 0.0, 0.0])
-    center, half_height = np.array([0.05, 0.0, 0.0]), 0.2
-    origin, side = contours.projected_square(quaternion, center)
-    grid = contours.sample_sketch(stadium, origin, side, 256)
-
-    def exact(points: np.ndarray) -> np.ndarray:
-        local = world_to_box(points, quaternion, center)
-        sketch, height = stadium(local[:, :2]), np.abs(local[:, 2]) - half_height
-        sdf = np.minimum(np.maximum(sketch, height), 0) + np.hypot(np.maximum(sketch, 0), np.maximum(height, 0))
-        occupancy = 1 / (1 + np.exp(eta * sdf))
-        return occupancy  # one cylinder: the softmax union is the identity
-
-    fast = sketch_grid_occupancy([(quaternion, center, half_height, grid)], eta, phi)
-    values, deviation = checked_occupancy_grid(fast, exact, 48)
-    assert values.shape == (48, 48, 48)
-    assert deviation < 0.02

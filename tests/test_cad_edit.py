@@ -14,10 +14,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from secad.cad.edit import Program, apply_edit, offset_curves
+from secad.cad.curves import offset_curves
+from secad.cad.edit import Program
 from secad.cad.program import PROGRAM_FORMAT, PROGRAM_VERSION, load_program
 from secad.cli import main
 from secad.errors import SecadError
+from secad.pipeline.edit import apply_edit
 from secad.shape_field import quaternion_to_matrix
 
 IDENTITY = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]

@@ -11,14 +11,18 @@ import pytest
 import torch
 
 from secad.cad.convert import ConvertConfig, convert_field
-from secad.cad.interpolate import PANEL_PIXELS, interpolate
-from secad.cad.program import build_solid
+from secad.cad.solid import build_solid
 from secad.cli import main
 from secad.model.config import tiny_config
 from secad.model.network import SECADNet
+from secad.pipeline.field_mesh import FieldMeshConfig
+from secad.pipeline.interpolate import PANEL_PIXELS, interpolate, load_or_finetune
+from secad.pipeline.options import RunOptions
+from secad.train.config import FinetuneConfig
 from secad.train.finetune import FinetunedState, load_finetuned, save_finetuned, shape_field
 
-FAST = ConvertConfig(grid=64, mc_resolution=0, overlap_resolution=32)
+FAST = ConvertConfig(grid=64, overlap_resolution=32)
+FAST_OPTIONS = RunOptions(convert=FAST, field_mesh=FieldMeshConfig(resolution=0))
 
 
 def state(centers: list[tuple[float, float, float]], half_heights: list[float], name: str) -> FinetunedState:
@@ -48,7 +52,7 @@ def test_interpolation_ends_reproduce_a_and_b(tmp_path: Path) -> None:
     save_finetuned(a, tmp_path / "a.pt")
     save_finetuned(b, tmp_path / "b.pt")
     out = tmp_path / "strip"
-    summary = interpolate(tmp_path / "a.pt", tmp_path / "b.pt", out, steps=3, config=FAST)
+    summary = interpolate(tmp_path / "a.pt", tmp_path / "b.pt", out, steps=3, options=FAST_OPTIONS)
     assert [step["t"] for step in summary["steps"]] == [0.0, 0.5, 1.0]
     for k, path in ((0, "a.pt"), (2, "b.pt")):
         own = convert_field(shape_field(load_finetuned(tmp_path / path)), FAST)
@@ -77,12 +81,10 @@ def test_interpolate_command_refuses_one_step(tmp_path: Path, capsys: pytest.Cap
 def test_mesh_inputs_are_fine_tuned_first(tmp_path: Path) -> None:
     import trimesh
 
-    from secad.cad.interpolate import load_or_finetune
-
     mesh_path = tmp_path / "block.stl"
     trimesh.creation.box(extents=(2.0, 1.0, 0.5)).export(mesh_path)
-    fine_tuned = load_or_finetune(mesh_path, finetune_steps=2)
+    fine_tuned = load_or_finetune(mesh_path, RunOptions(finetune=FinetuneConfig(steps=2)))
     assert fine_tuned.name == "block" and fine_tuned.steps == 2
     assert fine_tuned.scale == pytest.approx(2.0)
     save_finetuned(fine_tuned, tmp_path / "block.pt")
-    assert torch.equal(load_or_finetune(tmp_path / "block.pt").latent, fine_tuned.latent)
+    assert torch.equal(load_or_finetune(tmp_path / "block.pt", RunOptions()).latent, fine_tuned.latent)

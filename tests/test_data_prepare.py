@@ -14,7 +14,7 @@ from secad.cli import main
 from secad.data.dataset import OccupancyDataset, ShapeFile, read_failed, read_shape
 from secad.data.mesh import load_mesh
 from secad.data.prepare import PrepareConfig, _part_stem, _prepare_to_part, prepare_dataset, prepare_shape
-from secad.errors import InputError
+from secad.errors import InputError, SecadError
 
 SMALL = PrepareConfig(resolution=16, points=512, surface_points=256)
 
@@ -102,7 +102,7 @@ def test_resume_refuses_other_settings(tmp_path: Path, mesh_files: list[Path]) -
     parts = tmp_path / "out.h5.parts"
     parts.mkdir()
     (parts / "config.json").write_text(json.dumps({"resolution": 64}))
-    with pytest.raises(Exception, match="other settings"):
+    with pytest.raises(SecadError, match="other settings"):
         prepare_dataset(mesh_files, tmp_path / "out.h5", SMALL, resume=True, progress=False)
 
 

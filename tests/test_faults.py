@@ -26,8 +26,7 @@ from typing import Any
 
 import pytest
 
-from secad.atomic import OutputError
-from secad.errors import SecadError
+from secad.errors import OutputError, SecadError
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 MODEL = {"latent_dim": 16, "sketch_width": 32, "encoder_channels": [4, 4, 8, 8, 16]}
@@ -50,10 +49,11 @@ def _leftovers(root: Path) -> list[Path]:
 # Kills
 
 
-def test_kill_train_twice_loses_at_most_one_checkpoint_interval(tmp_path: Path) -> None:
-    result = _benchmark("kill_train").run_kill_test(tmp_path, kills=2, checkpoint_every=5, compare=False)
+def test_kill_train_twice_resumes_to_the_uninterrupted_run(tmp_path: Path) -> None:
+    result = _benchmark("kill_train").run_kill_test(tmp_path, kills=2, checkpoint_every=5, compare=True)
     print(result.table())
     assert result.passed, result.problems
+    assert result.identical is True  # the resumed run's parameters equal an uninterrupted run's, bit for bit
     assert len(result.rounds) == 2 and result.final_step == result.total_steps
     assert all(round_.lost <= 5 and round_.last_step >= round_.start_step for round_ in result.rounds)
 
@@ -78,8 +78,9 @@ import secad.cli
 if len(sys.argv) > 2:  # the limits apply: import what the commands need before they do
     import build123d, cv2, ezdxf, h5py, matplotlib.font_manager, skimage.measure, torch, trimesh
     import torch.utils.tensorboard
-    import secad.cad.convert, secad.cad.exporters, secad.cad.reconstruct, secad.cad.sketches
-    import secad.data.prepare, secad.eval.metrics, secad.eval.quality, secad.eval.report, secad.train.pretrain
+    import secad.cad.convert, secad.cad.exporters, secad.cad.outputs, secad.cad.sketches
+    import secad.data.prepare, secad.eval.metrics, secad.eval.report, secad.train.pretrain
+    import secad.pipeline.field_mesh, secad.pipeline.quality, secad.pipeline.reconstruct
 soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
 results = {}
 for name, (limit, argv) in json.loads(sys.argv[1]).items():
@@ -250,9 +251,9 @@ def _stand_in_inputs(folder: Path, names: list[str]) -> Path:
 
 
 def test_full_disk_stops_a_batch_and_keeps_what_was_done(tmp_path: Path, disk_full_for: Any) -> None:
-    from tests.test_cad_batch import stand_in_reconstruction
+    from tests.test_pipeline_batch import stand_in_reconstruction
 
-    from secad.cad.batch import reconstruct_batch
+    from secad.pipeline.batch import reconstruct_batch
 
     data = _stand_in_inputs(tmp_path / "data", ["a", "b", "c"])
     out = tmp_path / "out"
@@ -275,7 +276,7 @@ def test_full_disk_stops_a_batch_and_keeps_what_was_done(tmp_path: Path, disk_fu
 
 
 def test_full_disk_quality_results(tmp_path: Path, disk_full_for: Any) -> None:
-    from secad.eval.quality import QualityConfig, ShapeJob, run_quality_benchmark, shape_dir
+    from secad.pipeline.quality import QualityConfig, ShapeJob, run_quality_benchmark, shape_dir
 
     def stand_in(job: ShapeJob, out_dir: Path, config: QualityConfig) -> dict[str, Any]:
         folder = shape_dir(out_dir, job.name)

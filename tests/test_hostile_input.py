@@ -62,7 +62,6 @@ class Case:
         return self.error if self.cli_error == "same" else self.cli_error
 
 
-_VALIDATE = "secad.cad.program.validate_program assumes the types of cylinders and loops (src/secad/cad/, not ours)"
 CASES: dict[str, Case] = {
     # Meshes
     "stl_truncated.stl": Case("truncated binary STL"),
@@ -139,30 +138,30 @@ CASES: dict[str, Case] = {
     # program.json: the reader is load_program + build_solid; the command line reads it for #P only.
     "program_ok_square.json": Case(OK),
     "program_200_curves.json": Case(OK),
-    "program_missing_cylinders.json": Case("'cylinders' is missing", cli_error="no 'cylinders' list"),
-    "program_cylinder_missing_origin.json": Case("has no 'origin'", cli_error=OK),
-    "program_wrong_format.json": Case("not a secad-program", cli_error=OK),
-    "program_cylinders_not_list.json": Case("'cylinders' is missing", cli_error="no 'cylinders' list"),
-    "program_cylinder_not_object.json": Case("cylinder 0", cli_error="cylinder 0 has no 'loops'"),
-    "program_loops_not_list.json": Case("cylinder 0", cli_error="cylinder 0 has no 'loops'"),
-    "program_loop_not_object.json": Case("cylinder 0 loop 0", cli_error=OK),
-    "program_depth_is_text.json": Case("cylinder 0 loop 0", cli_error=OK),
-    "program_origin_is_text.json": Case("'origin' is not a number array", cli_error=OK),
+    "program_missing_cylinders.json": Case("'cylinders' is missing"),
+    "program_cylinder_missing_origin.json": Case("has no 'origin'"),
+    "program_wrong_format.json": Case("not a secad-program"),
+    "program_cylinders_not_list.json": Case("'cylinders' is missing"),
+    "program_cylinder_not_object.json": Case("cylinder 0"),
+    "program_loops_not_list.json": Case("cylinder 0"),
+    "program_loop_not_object.json": Case("cylinder 0 loop 0"),
+    "program_depth_is_text.json": Case("cylinder 0 loop 0"),
+    "program_origin_is_text.json": Case("'origin' is not a number array"),
     "program_curve_points_missing.json": Case(OK),
     "program_absurd_1e300.json": Case(OK),
-    "program_nan.json": Case("holds NaN or infinite", cli_error=OK),
+    "program_nan.json": Case("holds NaN or infinite"),
     "program_negative_radius.json": Case(OK),
     "program_bspline_huge_degree.json": Case(OK),
-    "program_hole_without_parent.json": Case("a hole needs its parent", cli_error=OK),
-    "program_truncated.json": Case("not a readable JSON", cli_error="not a readable program.json"),
-    "program_not_utf8.json": Case("not a readable JSON", cli_error="not a readable program.json"),
-    "program_empty.json": Case("not a readable JSON", cli_error="not a readable program.json"),
-    "program_is_a_list.json": Case("not a secad-program", cli_error="no 'cylinders' list"),
+    "program_hole_without_parent.json": Case("a hole needs its parent"),
+    "program_truncated.json": Case("not a readable JSON"),
+    "program_not_utf8.json": Case("not a readable JSON"),
+    "program_empty.json": Case("not a readable JSON"),
+    "program_is_a_list.json": Case("not a secad-program"),
 }
-# Non-finite placements once crashed (NaN) or hung (inf) OpenCascade; the program check now refuses them.
-CASES["program_origin_nan.json"] = Case("'origin' holds NaN or infinite", cli_error=OK)
-CASES["program_origin_inf.json"] = Case("'origin' holds NaN or infinite", cli_error=OK)
-CASES["program_rotation_inf.json"] = Case("'rotation' holds NaN or infinite", cli_error=OK)
+# Non-finite placements crash (NaN) or hang (inf) OpenCascade; the program check refuses them.
+CASES["program_origin_nan.json"] = Case("'origin' holds NaN or infinite")
+CASES["program_origin_inf.json"] = Case("'origin' holds NaN or infinite")
+CASES["program_rotation_inf.json"] = Case("'rotation' holds NaN or infinite")
 # Programs that load but do not build: build_solid reports the cylinder instead of raising.
 UNBUILDABLE = {"program_curve_points_missing.json", "program_absurd_1e300.json", "program_negative_radius.json",
                "program_bspline_huge_degree.json"}
@@ -215,7 +214,8 @@ BUILD_TIMEOUT_S = 4  # a program of the corpus builds in well under a second; on
 # pool here, a forked child gets the pool without its threads and waits on them for ever.
 _BUILDER = """
 import json, sys
-from secad.cad.program import build_solid, load_program
+from secad.cad.program import load_program
+from secad.cad.solid import build_solid
 from secad.errors import InputError
 print("ready", flush=True)
 for line in sys.stdin:
@@ -597,6 +597,8 @@ def test_primitive_count_of_mutated_programs_is_a_count_or_a_clear_error(program
         path = Path(folder) / "program.json"
         path.write_text(json.dumps(program, allow_nan=True), encoding="utf-8")
         try:
-            assert count_primitives(path) >= 0
+            counted = count_primitives(path)
         except SecadError as error:
             assert str(path) in str(error)
+        else:  # a program that passes the schema check: its loops, counted
+            assert counted == sum(len(cylinder["loops"]) for cylinder in program["cylinders"])

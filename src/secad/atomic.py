@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import errno
-import io
 import os
 import re
 import shutil
@@ -25,7 +24,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
-from secad.errors import SecadError
+from secad.errors import OutputError
 
 # errno values that only a write gives (disk full, quota, read-only file system, file size limit): when
 # they occur the next write fails the same way, so a run over many shapes stops instead of going on.
@@ -36,23 +35,6 @@ OUTPUT_ERRNOS = frozenset(
 
 # tempfile's random part: 8 characters of this alphabet (tempfile._RandomNameSequence).
 _TEMPORARY_NAME = re.compile(r"^\.(?P<name>.+)\.[a-z0-9_]{8}\.tmp(\..+)?$")
-
-
-class OutputError(SecadError):
-    """An output file or folder could not be written; nothing partial was left in its place.
-
-    `errno` is the operating system's error code when there was one.
-    """
-
-    def __init__(self, path: object, problem: str, errno: int | None = None) -> None:
-        self.path = str(path)
-        self.problem = problem
-        self.errno = errno
-        super().__init__(f"{self.path}: {problem}")
-
-    def __reduce__(self) -> tuple[type[OutputError], tuple[str, str, int | None]]:
-        # Raised in worker processes too: pickle the arguments, not the formatted message.
-        return (OutputError, (self.path, self.problem, self.errno))
 
 
 def is_output_failure(error: BaseException) -> bool:
@@ -121,20 +103,6 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w", **kwargs: Any) ->
         yield handle
         handle.flush()
         os.fsync(handle.fileno())
-
-
-def atomic_torch_save(obj: object, path: str | os.PathLike[str]) -> None:
-    """`torch.save` through a temporary file, so a killed process never leaves a truncated checkpoint.
-
-    The checkpoint is serialized in memory first: torch's file writer reports a full disk as a bare
-    RuntimeError, a plain write reports it as the OSError it is.
-    """
-    import torch
-
-    buffer = io.BytesIO()
-    torch.save(obj, buffer)
-    with atomic_open(path, "wb") as handle:
-        handle.write(buffer.getbuffer())
 
 
 @contextlib.contextmanager

@@ -1,6 +1,6 @@
-"""The single `secad` command. Each stage registers its own sub-commands.
+"""The single `secad` command: the list of command modules.
 
-A stage module `secad.<stage>.commands` exposes ``register(subparsers)`` and may expose
+Each module in COMMAND_MODULES exposes ``register(subparsers)`` and may expose
 ``register_bench(bench_subparsers)`` for `secad bench <name>`. Handlers import their heavy
 dependencies (torch, OpenCascade) lazily so that `secad --help` stays fast.
 """
@@ -17,10 +17,10 @@ from secad import __version__
 from secad.allocator import configure_allocator
 from secad.errors import SecadError
 
-STAGE_COMMAND_MODULES = (
+COMMAND_MODULES = (
     "secad.data.commands",
     "secad.train.commands",
-    "secad.cad.commands",
+    "secad.pipeline.commands",
     "secad.eval.commands",
 )
 
@@ -36,13 +36,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench = subparsers.add_parser("bench", help="speed and quality benchmarks")
     bench_subparsers = bench.add_subparsers(dest="bench_command", metavar="BENCHMARK")
     bench.set_defaults(handler=lambda args: _missing_subcommand(bench))
-    for module_name in STAGE_COMMAND_MODULES:
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as error:
-            if error.name == module_name:  # the stage is not built yet
-                continue
-            raise
+    for module_name in COMMAND_MODULES:
+        module = importlib.import_module(module_name)
         module.register(subparsers)
         if hasattr(module, "register_bench"):
             module.register_bench(bench_subparsers)
@@ -66,7 +61,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return 2
     try:
-        configure_allocator()  # malloc reuses freed activations (secad/allocator.py); $SECAD_MALLOC overrides
+        configure_allocator()  # malloc reuses freed activations (secad.allocator); $SECAD_MALLOC overrides
         return int(handler(args) or 0)
     except SecadError as error:
         print(f"secad: error: {error}", file=sys.stderr)

@@ -3,7 +3,7 @@
 The model stage turns a fine-tuned state into a `ShapeField`; the CAD stage reads only this, so it can
 be tested with analytic sketches and run without torch.
 
-Conventions (DESIGN.md): coordinates are normalized (the input's bounding-box centre at the origin,
+Conventions: coordinates are normalized (the input's bounding-box centre at the origin,
 its largest extent 1, so the shape fits [-0.5, 0.5]^3). A point `x` in that space maps into the box
 frame of a cylinder by x_box = q * (x - c) * q^-1 with the quaternion q = (w, x, y, z) (unit) and the
 centre c; the cylinder is the sketch region {(u, v): s(u, v) < 0} of the box-frame xy-plane extruded

@@ -261,8 +261,8 @@ def disagreement(
     than the union of the `reference` solids would, and how many lie in that union.
 
     OpenCascade's booleans can come back valid but wrong, and its point classifier, which works on
-    each operand alone, is the check: val 29746_74549e58_0005's plate was dropped from its trimmed
-    solid (volume 1.61 -> 0.05) while the classifier still found it inside the box.
+    each operand alone, is the check: a trim can drop most of a plate from the solid while the
+    classifier still finds the plate inside the box.
     """
     classifiers = [BRepClass3d_SolidClassifier(solid) for solid in (shape, *reference)]
     disagree = occupied = 0
@@ -416,8 +416,8 @@ def fused_checked(first: TopoDS_Shape, second: TopoDS_Shape) -> TopoDS_Shape:
     """The union of two valid solids, checked; raises BrepError with the reason when none is valid.
 
     Extrusions that share a face or an edge (a wall standing on a plate) can make OpenCascade's
-    fuse return a solid that is inside out in part (val 29746_74549e58_0005: volume -1.49 from
-    operands of 1.55 and 0.05). The fuse is then retried with the glue option, which treats such
+    fuse return a solid that is inside out in part (a negative volume from operands of positive
+    volume). The fuse is then retried with the glue option, which treats such
     coincident faces. Either result counts only if it is valid and its volume lies between the
     larger operand's and the sum of both; the glued one must also classify sample points as its
     operands do, since gluing shapes that cross can go wrong quietly.
@@ -441,9 +441,8 @@ def fused_checked(first: TopoDS_Shape, second: TopoDS_Shape) -> TopoDS_Shape:
             )
             continue
         if operation is fuse_glued:
-            # Glued, shapes that cross can come back wrong but valid (val 27682_04277f62_0011 from the
-            # step-3,333 weights: a union whose STEP read back at volume -3.8 for 50.0), so the points
-            # of the result must be those of the operands.
+            # Glued, shapes that cross can come back wrong but valid (a union whose STEP reads back with
+            # a volume of the other sign), so the points of the result must be those of the operands.
             disagree, occupied = disagreement(fused, [first, second], *bounds(fused))
             if disagree > max(3, DISAGREEMENT * occupied):
                 reasons.append(f"the {name} disagrees with its operands at {disagree} of {occupied} sample points")

@@ -167,7 +167,7 @@ def _projected_if_simple(sketch_sdf: SketchSDF, points: np.ndarray, pixel: float
     """The loop projected onto s = 0, unless the projection makes it cross itself where it did not.
 
     Across a part thinner than a pixel or two the projection can pull the two sides of the loop
-    past each other (val 29746_74549e58_0005, a thin wall). OpenCascade rejects such a wire, or
+    past each other (a thin wall). OpenCascade rejects such a wire, or
     ShapeFix repairs it into a solid its booleans and mesher then get wrong, so the pixel contour,
     simple but up to a pixel off, is kept instead."""
     projected = project_to_zero_level(sketch_sdf, points, pixel, iterations=iterations)

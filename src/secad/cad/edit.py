@@ -1,5 +1,4 @@
-"""Editing a reconstruction: a Python API over program.json (`Program`) and the folder writer that
-`secad edit` uses.
+"""Editing a reconstruction: a Python API over program.json (`Program`).
 
 Every `Program` method returns a new Program and leaves the one it is called on unchanged, so a script
 can derive a family of variants from one reconstruction:
@@ -11,13 +10,13 @@ can derive a family of variants from one reconstruction:
 Cylinders are named by their "index" in program.json; lengths are in the program's units. A method
 checks its arguments (unknown cylinder, non-positive height or factor, ...) and raises SecadError;
 whether the edited solid is valid is known only once it is built, so `build()` (and `save()`)
-refuse a program whose solid is invalid or leaves a cylinder out, with the reason.
+refuse a program whose solid is invalid or leaves a cylinder out, with the reason. `save()` writes a
+whole model folder through the writer that `secad edit` uses (secad.pipeline.edit).
 """
 
 from __future__ import annotations
 
 import copy
-import json
 import math
 import shutil
 import time
@@ -26,21 +25,19 @@ from typing import Any
 
 import numpy as np
 
-from secad.atomic import atomic_directory, atomic_open
-from secad.cad.curves import Curve, arc_angles, sample_loop
+from secad import layout
+from secad.cad.curves import loop_centroid, offset_curves, scale_about, scale_curve
+from secad.cad.outputs import write_model_folder
 from secad.cad.program import (
     BOOLEAN_OPERATIONS,
-    BuiltSolid,
     boolean_tree,
-    build_solid,
     count_primitives,
     load_program,
     round_program,
-    scale_curve,
     tree_leaves,
-    trim_report,
     validate_program,
 )
+from secad.cad.solid import BuiltSolid, build_solid, trim_report
 from secad.errors import SecadError
 
 AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
@@ -90,140 +87,6 @@ def _positive(value: float, what: str) -> float:
 
 
 # ------------------------------------------------------------------------------------ loop geometry
-
-
-def _signed_area(points: np.ndarray) -> float:
-    x, y = points[:, 0], points[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
-
-
-def _loop_centroid(curves: list[Curve]) -> np.ndarray:
-    """Area centroid of the region a loop encloses (from a fine polygon of it)."""
-    points = sample_loop(curves, 64)
-    x, y = points[:, 0], points[:, 1]
-    x_next, y_next = np.roll(x, -1), np.roll(y, -1)
-    cross = x * y_next - x_next * y
-    area = 0.5 * cross.sum()
-    if abs(area) < 1e-15:
-        return points.mean(axis=0)
-    return np.array([((x + x_next) * cross).sum(), ((y + y_next) * cross).sum()]) / (6 * area)
-
-
-def _line_intersection(p: np.ndarray, d: np.ndarray, q: np.ndarray, e: np.ndarray) -> np.ndarray | None:
-    denominator = d[0] * e[1] - d[1] * e[0]
-    if abs(denominator) < 1e-12 * np.linalg.norm(d) * np.linalg.norm(e):
-        return None
-    t = ((q[0] - p[0]) * e[1] - (q[1] - p[1]) * e[0]) / denominator
-    return p + t * d
-
-
-def _line_circle(p: np.ndarray, d: np.ndarray, center: np.ndarray, radius: float) -> list[np.ndarray]:
-    d = d / np.linalg.norm(d)
-    foot = p + np.dot(center - p, d) * d
-    gap = radius**2 - float(np.dot(foot - center, foot - center))
-    if gap < 0:
-        return []
-    reach = math.sqrt(gap)
-    return [foot - reach * d, foot + reach * d]
-
-
-def _circle_circle(c1: np.ndarray, r1: float, c2: np.ndarray, r2: float) -> list[np.ndarray]:
-    distance = float(np.linalg.norm(c2 - c1))
-    if distance < 1e-12 or distance > r1 + r2 or distance < abs(r1 - r2):
-        return []
-    along = (r1**2 - r2**2 + distance**2) / (2 * distance)
-    across = math.sqrt(max(r1**2 - along**2, 0.0))
-    unit = (c2 - c1) / distance
-    base = c1 + along * unit
-    normal = np.array([-unit[1], unit[0]])
-    return [base - across * normal, base + across * normal]
-
-
-def _offset_curve(curve: Curve, distance: float, orientation: float) -> dict[str, Any]:
-    """The carrier of one offset curve: ("line", point, direction) or ("circle", centre, radius), and
-    its offset end points. `orientation` is +1 for a counter-clockwise loop: the outward normal of a
-    curve with tangent t is then (t_y, -t_x)."""
-    if curve["type"] == "line":
-        start, end = np.asarray(curve["start"], float), np.asarray(curve["end"], float)
-        direction = end - start
-        normal = orientation * np.array([direction[1], -direction[0]]) / np.linalg.norm(direction)
-        return {"kind": "line", "point": start + distance * normal, "direction": direction,
-                "start": start + distance * normal, "end": end + distance * normal}
-    center, radius, angle_start, sweep = arc_angles(curve)
-    # for a counter-clockwise arc in a counter-clockwise loop the outward normal is radial
-    new_radius = radius + orientation * math.copysign(1.0, sweep) * distance
-    if new_radius <= 0:
-        raise SecadError(f"offset {distance:g} collapses an arc of radius {radius:.4g}")
-    angle_end = angle_start + sweep
-    return {"kind": "circle", "center": center, "radius": new_radius, "sweep": sweep, "angle_start": angle_start,
-            "start": center + new_radius * np.array([math.cos(angle_start), math.sin(angle_start)]),
-            "end": center + new_radius * np.array([math.cos(angle_end), math.sin(angle_end)])}
-
-
-def _corner(before: dict[str, Any], after: dict[str, Any]) -> np.ndarray:
-    """Where two consecutive offset curves meet: their intersection nearest the offset corner, or (for
-    tangent or parallel neighbours, whose offset ends coincide) the mean of the two offset ends."""
-    guess = 0.5 * (before["end"] + after["start"])
-    if before["kind"] == "line" and after["kind"] == "line":
-        point = _line_intersection(before["point"], before["direction"], after["point"], after["direction"])
-        candidates = [] if point is None else [point]
-    elif before["kind"] == "line" or after["kind"] == "line":
-        line, circle = (before, after) if before["kind"] == "line" else (after, before)
-        candidates = _line_circle(line["point"], line["direction"], circle["center"], circle["radius"])
-    else:
-        candidates = _circle_circle(before["center"], before["radius"], after["center"], after["radius"])
-    if not candidates:
-        return guess
-    return min(candidates, key=lambda point: float(np.linalg.norm(point - guess)))
-
-
-def offset_curves(curves: list[Curve], distance: float) -> list[Curve]:
-    """A loop of lines, arcs or one circle moved `distance` outward from the region it encloses (inward
-    when negative); corners are re-intersected so the loop stays closed."""
-    if len(curves) == 1 and curves[0]["type"] == "circle":
-        radius = curves[0]["radius"] + distance
-        if radius <= 0:
-            raise SecadError(f"offset {distance:g} collapses a circle of radius {curves[0]['radius']:.4g}")
-        return [{**curves[0], "radius": radius}]
-    kinds = {curve["type"] for curve in curves}
-    if not kinds <= {"line", "arc"}:
-        raise SecadError(f"offset works on loops of lines and arcs or one circle, not {', '.join(sorted(kinds))}")
-    orientation = 1.0 if _signed_area(sample_loop(curves, 16)) > 0 else -1.0
-    carriers = [_offset_curve(curve, distance, orientation) for curve in curves]
-    count = len(carriers)
-    corners = [_corner(carriers[k - 1], carriers[k]) for k in range(count)]  # corners[k]: start of curve k
-    result: list[Curve] = []
-    for k, (curve, carrier) in enumerate(zip(curves, carriers, strict=True)):
-        start, end = corners[k], corners[(k + 1) % count]
-        if curve["type"] == "line":
-            result.append({**curve, "start": start.tolist(), "end": end.tolist()})
-            continue
-        # the mid point: on the offset circle, halfway in angle between the new end points, on the
-        # same side as the old arc's sweep
-        center = carrier["center"]
-        a0 = math.atan2(*(start - center)[::-1])
-        a1 = math.atan2(*(end - center)[::-1])
-        sweep = (a1 - a0) % (2 * math.pi) if carrier["sweep"] > 0 else -((a0 - a1) % (2 * math.pi))
-        middle = a0 + sweep / 2
-        mid = center + carrier["radius"] * np.array([math.cos(middle), math.sin(middle)])
-        result.append({**curve, "start": start.tolist(), "mid": mid.tolist(), "end": end.tolist()})
-    return result
-
-
-def _scale_about(curve: Curve, factor: float, center: np.ndarray) -> Curve:
-    """A curve scaled by `factor` about a sketch point."""
-    shifted = _translate_curve(curve, -center)
-    return _translate_curve(scale_curve(shifted, factor), center)
-
-
-def _translate_curve(curve: Curve, shift: np.ndarray) -> Curve:
-    moved = dict(curve)
-    for key in ("start", "mid", "end", "center"):
-        if key in curve:
-            moved[key] = (np.asarray(curve[key], float) + shift).tolist()
-    if "control_points" in curve:
-        moved["control_points"] = (np.asarray(curve["control_points"], float) + shift).tolist()
-    return moved
 
 
 # ---------------------------------------------------------------------------------------- Program
@@ -360,10 +223,10 @@ class Program:
         together with the loops nested in it (so holes stay inside)."""
         factor = _positive(factor, "a loop scale factor")
         data, cylinder = self._edited(index)
-        center = _loop_centroid(self._loop(cylinder, loop)["curves"])
+        center = loop_centroid(self._loop(cylinder, loop)["curves"])
         for position in _nested(cylinder["loops"], loop):
             target = cylinder["loops"][position]
-            target["curves"] = [_scale_about(curve, factor, center) for curve in target["curves"]]
+            target["curves"] = [scale_about(curve, factor, center) for curve in target["curves"]]
         return Program(data)
 
     def offset_loop(self, index: int, loop: int, distance: float) -> Program:
@@ -411,10 +274,59 @@ class Program:
         return built
 
     def save(
-        self, out_dir: str | Path, *, source: str | Path | None = None, edits: list[str] | None = None
+        self,
+        out_dir: str | Path,
+        *,
+        source: str | Path | None = None,
+        edits: list[str] | None = None,
+        mesh_tolerance: float = 1e-3,
     ) -> dict[str, Any]:
-        """Write a complete model folder (see `write_edited`); returns its report."""
-        return write_edited(self, out_dir, source=source, edits=edits)
+        """Build the program and write a complete model folder at `out_dir`, as a reconstruction's:
+        program.json, program.py, model.step/.stl/.glb, sketches/ (PNG, SVG, DXF per cylinder) and
+        report.json (`secad edit` adds report.html; `secad report` writes it for any folder). The
+        solid is built first, so a refused edit (SecadError) writes nothing; the folder appears whole
+        or not at all. `source` (the folder edited) is only read: its report gives the model's name
+        and its input.glb, if any, is copied so the edit shows beside what was reconstructed.
+        `mesh_tolerance` is the STL/GLB chordal tolerance relative to the part's size. Returns the
+        report."""
+        started = time.perf_counter()
+        target = Path(out_dir).resolve()
+        source_dir = Path(source).resolve() if source is not None else None
+        if source_dir is not None and (target == source_dir or source_dir in target.parents):
+            raise SecadError(f"{out_dir}: the edited model must go outside the input folder {source}")
+        # build what program.json will say, rounded numbers included, so the two cannot disagree
+        program = Program(self.to_dict())
+        built = program.build()
+        data = program.to_dict()
+        source_report = (layout.read_report(source_dir) or {}) if source_dir is not None else {}
+        name = str(source_report.get("name") or (source_dir.name if source_dir is not None else "model"))
+        report: dict[str, Any] = {
+            "name": name,
+            "edited_from": str(source_dir) if source_dir is not None else None,
+            "edits": list(edits or []),
+            "num_primitives": count_primitives(data),
+            "valid": built.valid,
+            "units": data["units"],
+            "normalized": data["units"] == "normalized",
+            "cylinders": [int(c["index"]) for c in data["cylinders"]],
+            "boolean": data.get("boolean", "union"),
+            "trim": trim_report(data, built),
+            "failures": [],
+            "problems": [],
+            "volume": built.volume(),
+            "metrics": None,
+            "metrics_note": "not evaluated: an edited model has no ground truth",
+        }
+
+        def copy_input(folder: Path, report: dict[str, Any]) -> None:
+            if source_dir is not None and (source_dir / layout.INPUT_GLB).is_file():
+                shutil.copyfile(source_dir / layout.INPUT_GLB, folder / layout.INPUT_GLB)
+                report["files"].append(layout.INPUT_GLB)
+            report["timings"] = {"edit": round(time.perf_counter() - started, 3)}
+
+        return write_model_folder(
+            target, data, built, report, name=name, mesh_tolerance=mesh_tolerance, before_commit=copy_input
+        )
 
 
 def _nested(loops: list[dict[str, Any]], root: int) -> list[int]:
@@ -455,155 +367,3 @@ def _remove_from_tree(tree: dict[str, Any], index: int) -> list[int]:
         return [], False
 
     return remove(tree)[0]
-
-
-# ------------------------------------------------------------------------------------ the folder
-
-
-def sketch_sdf(loops: list[dict[str, Any]], size: int = 160) -> tuple[np.ndarray, tuple[float, float, float, float]]:
-    """A signed distance image of a sketch computed from its curves (negative in material), and its
-    extent (x0, x1, y0, y1): an edited program has no learned SDF to show under its curves."""
-    from matplotlib.path import Path as PolygonPath
-
-    polygons = [sample_loop(loop["curves"], 48) for loop in loops]
-    points = np.vstack(polygons)
-    low, high = points.min(axis=0), points.max(axis=0)
-    margin = 0.1 * float((high - low).max() or 1.0)
-    low, side = low - margin, float((high - low).max()) + 2 * margin
-    pixel = side / size
-    steps = (np.arange(size) + 0.5) * pixel
-    grid_x, grid_y = np.meshgrid(low[0] + steps, low[1] + steps)  # [row, col] = (y, x)
-    queries = np.stack([grid_x.ravel(), grid_y.ravel()], axis=1)
-    distance = np.full(len(queries), np.inf)
-    containing = np.zeros(len(queries), dtype=np.int64)
-    for polygon in polygons:
-        starts, ends = polygon, np.roll(polygon, -1, axis=0)
-        for begin in range(0, len(starts), 64):  # bounded memory: 64 segments at a time
-            a, b = starts[begin : begin + 64], ends[begin : begin + 64]
-            edge = b - a
-            length2 = np.maximum((edge**2).sum(axis=1), 1e-30)
-            t = np.clip(((queries[:, None, :] - a) * edge).sum(axis=2) / length2, 0.0, 1.0)
-            nearest = a + t[..., None] * edge
-            distance = np.minimum(distance, np.linalg.norm(queries[:, None, :] - nearest, axis=2).min(axis=1))
-        containing += PolygonPath(polygon).contains_points(queries)
-    # nested loops alternate material and hole, so a point is in material inside an odd number of loops
-    sign = np.where(containing % 2 == 1, -1.0, 1.0)
-    values = (sign * distance).reshape(size, size)
-    return values, (float(low[0]), float(low[0] + side), float(low[1]), float(low[1] + side))
-
-
-def _read_json(path: Path) -> dict[str, Any]:
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return {}
-    return data if isinstance(data, dict) else {}
-
-
-def write_edited(
-    program: Program,
-    out_dir: str | Path,
-    *,
-    source: str | Path | None = None,
-    edits: list[str] | None = None,
-    mesh_tolerance: float = 1e-3,
-) -> dict[str, Any]:
-    """Build the program and write a complete model folder at `out_dir`, as `secad convert` does:
-    program.json, program.py, model.step/.stl/.glb, sketches/ (PNG, SVG, DXF per cylinder),
-    report.json and report.html. The solid is built first, so a refused edit (SecadError) writes
-    nothing; the folder appears whole or not at all. `source` (the folder edited) is only read:
-    its report gives the model's name and its input.glb, if any, is shown beside the model.
-    `mesh_tolerance` is the STL/GLB chordal tolerance relative to the shape's size."""
-    from secad.cad import sketches
-    from secad.cad.convert import write_model_files
-    from secad.eval.report import INPUT_GLB, write_report
-
-    started = time.perf_counter()
-    target = Path(out_dir).resolve()
-    source_dir = Path(source).resolve() if source is not None else None
-    if source_dir is not None and (target == source_dir or source_dir in target.parents):
-        raise SecadError(f"{out_dir}: the edited model must go outside the input folder {source}")
-    # build what program.json will say, rounded numbers included, so the two cannot disagree
-    program = Program(program.to_dict())
-    built = program.build()
-    data = program.to_dict()
-    source_report = _read_json(source_dir / "report.json") if source_dir is not None else {}
-    name = str(source_report.get("name") or (source_dir.name if source_dir is not None else "model"))
-    size = float(data["normalization"]["scale"]) if data["units"] == "input" else 1.0
-    report: dict[str, Any] = {
-        "name": name,
-        "edited_from": str(source_dir) if source_dir is not None else None,
-        "edits": list(edits or []),
-        "num_primitives": count_primitives(data),
-        "valid": built.valid,
-        "units": data["units"],
-        "normalized": data["units"] == "normalized",
-        "cylinders": [int(c["index"]) for c in data["cylinders"]],
-        "boolean": data.get("boolean", "union"),
-        "trim": trim_report(data, built),
-        "failures": [],
-        "problems": [],
-        "volume": built.volume(),
-        "metrics": None,
-        "metrics_note": "not evaluated: an edited model has no ground truth",
-    }
-    with atomic_directory(target) as folder:
-        files = write_model_files(folder, data, built, name, mesh_tolerance * size)
-        sketch_folder = folder / "sketches"
-        sketch_folder.mkdir()
-        for cylinder in data["cylinders"]:
-            stem = f"cylinder_{int(cylinder['index'])}"
-            loops = cylinder["loops"]
-            values, extent = sketch_sdf(loops)
-            title = f"{name} (edited): cylinder {cylinder['index']}, {len(loops)} loops ({data['units']} units)"
-            sketches.write_png(sketch_folder / f"{stem}.png", values, extent, loops, title)
-            sketches.write_svg(sketch_folder / f"{stem}.svg", loops)
-            sketches.write_dxf(sketch_folder / f"{stem}.dxf", loops)
-            files += [f"sketches/{stem}.{suffix}" for suffix in ("png", "svg", "dxf")]
-        if source_dir is not None and (source_dir / INPUT_GLB).is_file():
-            # the same input in the same frame: the report shows the edit beside what was reconstructed
-            shutil.copyfile(source_dir / INPUT_GLB, folder / INPUT_GLB)
-            files.append(INPUT_GLB)
-        report["files"] = files + ["report.json", "report.html"]
-        report["timings"] = {"edit": round(time.perf_counter() - started, 3)}
-        with atomic_open(folder / "report.json", "w", encoding="utf-8") as handle:
-            json.dump(report, handle, indent=1)
-            handle.write("\n")
-        write_report(folder)
-    return report
-
-
-def apply_edit(program: Program, operation: str, values: list[str]) -> Program:
-    """One `secad edit` option (its name without dashes and its words) applied to a program."""
-
-    def cylinder(word: str) -> int:
-        try:
-            return int(word)
-        except ValueError:
-            raise SecadError(f"--{operation}: cylinder index must be an integer, not {word!r}") from None
-
-    def number(word: str) -> float:
-        try:
-            return float(word)
-        except ValueError:
-            raise SecadError(f"--{operation}: {word!r} is not a number") from None
-
-    if operation == "move":
-        return program.move(cylinder(values[0]), *(number(v) for v in values[1:4]))
-    if operation == "rotate":
-        return program.rotate(cylinder(values[0]), values[1].lower(), number(values[2]))
-    if operation == "scale":
-        return program.scale(cylinder(values[0]), number(values[1]))
-    if operation == "height":
-        return program.set_height(cylinder(values[0]), number(values[1]))
-    if operation == "delete":
-        return program.delete(cylinder(values[0]))
-    if operation in ("union", "difference"):
-        return program.combine(cylinder(values[0]), cylinder(values[1]), operation)
-    if operation == "scale-loop":
-        return program.scale_loop(cylinder(values[0]), cylinder(values[1]), number(values[2]))
-    if operation == "offset-loop":
-        return program.offset_loop(cylinder(values[0]), cylinder(values[1]), number(values[2]))
-    if operation == "untrim":
-        return program.untrimmed()
-    raise SecadError(f"unknown edit --{operation}")

@@ -127,3 +127,38 @@ def write_dxf(path: str | os.PathLike[str], loops: list[dict[str, Any]]) -> None
                 )
     with atomic_path(path, suffix=".dxf") as temporary:
         document.saveas(temporary)
+
+
+def curves_distance_image(
+    loops: list[dict[str, Any]], size: int = 160
+) -> tuple[np.ndarray, tuple[float, float, float, float]]:
+    """A signed distance image of a sketch computed from its curves (negative in material), and its
+    extent (x0, x1, y0, y1): what a sketch's PNG shows when there is no learned SDF that matches its
+    curves (an edited or refined sketch)."""
+    from matplotlib.path import Path as PolygonPath
+
+    polygons = [sample_loop(loop["curves"], 48) for loop in loops]
+    points = np.vstack(polygons)
+    low, high = points.min(axis=0), points.max(axis=0)
+    margin = 0.1 * float((high - low).max() or 1.0)
+    low, side = low - margin, float((high - low).max()) + 2 * margin
+    pixel = side / size
+    steps = (np.arange(size) + 0.5) * pixel
+    grid_x, grid_y = np.meshgrid(low[0] + steps, low[1] + steps)  # [row, col] = (y, x)
+    queries = np.stack([grid_x.ravel(), grid_y.ravel()], axis=1)
+    distance = np.full(len(queries), np.inf)
+    containing = np.zeros(len(queries), dtype=np.int64)
+    for polygon in polygons:
+        starts, ends = polygon, np.roll(polygon, -1, axis=0)
+        for begin in range(0, len(starts), 64):  # bounded memory: 64 segments at a time
+            a, b = starts[begin : begin + 64], ends[begin : begin + 64]
+            edge = b - a
+            length2 = np.maximum((edge**2).sum(axis=1), 1e-30)
+            t = np.clip(((queries[:, None, :] - a) * edge).sum(axis=2) / length2, 0.0, 1.0)
+            nearest = a + t[..., None] * edge
+            distance = np.minimum(distance, np.linalg.norm(queries[:, None, :] - nearest, axis=2).min(axis=1))
+        containing += PolygonPath(polygon).contains_points(queries)
+    # nested loops alternate material and hole, so a point is in material inside an odd number of loops
+    sign = np.where(containing % 2 == 1, -1.0, 1.0)
+    values = (sign * distance).reshape(size, size)
+    return values, (float(low[0]), float(low[0] + side), float(low[1]), float(low[1] + side))

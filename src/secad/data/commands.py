@@ -8,9 +8,6 @@ import tempfile
 import time
 from pathlib import Path
 
-# The repository checkout sits beside the shared data folder (../shared from the repository root).
-DEFAULT_VAL_FOLDER = Path(__file__).resolve().parents[3].parent / "shared" / "data" / "f360" / "val"
-
 
 def _add_sampling_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resolution", type=int, default=64, help="voxel grid size per axis (default 64)")
@@ -41,8 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def register_bench(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("prepare", help="meshes per second of `secad prepare`")
-    parser.add_argument("inputs", nargs="*", metavar="INPUT",
-                        help="meshes or folders (default: the shared f360 val split)")
+    parser.add_argument("inputs", nargs="+", metavar="INPUT", help="meshes or folders of them to prepare")
     _add_sampling_options(parser)
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
     parser.set_defaults(handler=run_bench_prepare)
@@ -72,14 +68,10 @@ def run_prepare(args: argparse.Namespace) -> int:
 
 def run_bench_prepare(args: argparse.Namespace) -> int:
     from secad.data.prepare import prepare_dataset
-    from secad.errors import SecadError
 
-    inputs = args.inputs or [str(DEFAULT_VAL_FOLDER)]
-    if not args.inputs and not Path(inputs[0]).is_dir():
-        raise SecadError(f"{inputs[0]}: the shared val split is not there; name the meshes to time")
     with tempfile.TemporaryDirectory() as folder:
         start = time.perf_counter()
-        summary = prepare_dataset(inputs, Path(folder) / "bench.h5", _config(args),
+        summary = prepare_dataset(args.inputs, Path(folder) / "bench.h5", _config(args),
                                   workers=args.workers, progress=False)
         seconds = time.perf_counter() - start
     shapes = summary.done + len(summary.failed)

@@ -34,7 +34,7 @@ def winding_numbers(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
     """Generalized winding number of each point (libigl).
 
     About 1 inside a closed surface and 0 outside; on meshes with small holes it degrades gracefully,
-    which is why inside/outside is decided by it (DESIGN.md) rather than by ray parity.
+    which is why inside/outside is decided by it rather than by ray parity.
     """
     import igl
 

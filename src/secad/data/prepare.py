@@ -23,10 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from secad.atomic import OutputError, atomic_open, atomic_path, remove_stale_temporaries
+from secad.atomic import atomic_open, atomic_path, remove_stale_temporaries
 from secad.data import geometry
 from secad.data.mesh import find_shape_files, load_mesh
-from secad.errors import InputError, SecadError
+from secad.errors import InputError, OutputError, SecadError
 
 FORMAT_VERSION = 1
 log = logging.getLogger(__name__)
@@ -34,7 +34,7 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class PrepareConfig:
-    """How shapes are sampled (DESIGN.md conventions; the paper's 64^3 voxels)."""
+    """How shapes are sampled: 64^3 conservative voxels as the paper's encoder takes, occupancy and surface samples."""
 
     resolution: int = 64
     points: int = 16384

@@ -1,14 +1,10 @@
-"""`secad evaluate`, `secad report` and `secad bench quality`."""
+"""`secad evaluate` and `secad report`."""
 
 from __future__ import annotations
 
 import argparse
 import json
-import shlex
-import sys
 from pathlib import Path
-
-from secad.train.config import WEIGHTINGS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -40,27 +36,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     report.set_defaults(handler=_report)
 
 
-def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
-    quality = bench_subparsers.add_parser(
-        "quality",
-        help="reconstruct and evaluate a set of shapes; results.csv, summary.md, plots, report.html",
-        description="Resumable: a shape whose DIR/shapes/<name>/report.json exists is not redone.",
-    )
-    quality.add_argument("data", nargs="+", help="mesh/STEP files, folders of them, or prepared HDF5 files")
-    quality.add_argument("--n", type=int, default=50, help="number of shapes, the first N (default 50, the paper's)")
-    quality.add_argument("--steps", type=int, help="fine-tuning steps per shape (default: reconstruct's)")
-    quality.add_argument("--weights", help="pre-trained checkpoint (default: reconstruct's)")
-    quality.add_argument("--weighting", choices=WEIGHTINGS, help="fine-tune loss weighting (default: reconstruct's)")
-    quality.add_argument("-o", "--output", type=Path, required=True, help="output folder")
-    quality.add_argument("--workers", type=int, default=1, help="shapes reconstructed in parallel (default 1)")
-    quality.add_argument("--curves", default="lines-arcs", help="sketch curve fitting (default lines-arcs)")
-    quality.add_argument("--mc-resolution", type=int, default=256, help="marching-cubes resolution (default 256)")
-    quality.add_argument(
-        "--no-trim", dest="trim", action="store_false", help="do not trim the models to the inputs' bounding boxes"
-    )
-    quality.set_defaults(handler=_bench_quality)
-
-
 def _evaluate(args: argparse.Namespace) -> int:
     from secad.eval.metrics import evaluate, format_metrics
 
@@ -74,28 +49,3 @@ def _report(args: argparse.Namespace) -> int:
 
     print(write_report(args.folder, input_mesh=args.input))
     return 0
-
-
-def _bench_quality(args: argparse.Namespace) -> int:
-    from secad.errors import SecadError
-    from secad.eval.quality import QualityConfig, run_quality_benchmark
-
-    if args.n < 1 or args.workers < 1:
-        raise SecadError("--n and --workers must be at least 1")
-    config = QualityConfig(
-        n=args.n,
-        steps=args.steps,
-        weighting=args.weighting,
-        weights=args.weights,
-        workers=args.workers,
-        curves=args.curves,
-        mc_resolution=args.mc_resolution,
-        trim=args.trim,
-    )
-    command = "secad " + shlex.join(sys.argv[1:]) if sys.argv and Path(sys.argv[0]).name == "secad" else None
-    rows = run_quality_benchmark(args.data, args.output, config, command=command)
-    failed = [row for row in rows if row.get("error")]
-    print((args.output / "summary.md").read_text(encoding="utf-8"))
-    for row in failed:
-        print(f"secad: {row['name']} failed: {row['error']}", file=sys.stderr)
-    return 1 if len(failed) == len(rows) else 0

@@ -15,7 +15,6 @@ moves to the origin and its largest extent becomes 1, and the prediction gets th
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +24,9 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from secad import layout
+from secad.cad.program import count_primitives as count_loops
+from secad.cad.program import load_program, validate_program
 from secad.data import geometry
 from secad.data.geometry import EXACT_WINDING_PAIRS  # noqa: F401 (re-exported for tests)
 from secad.errors import InputError
@@ -49,8 +51,6 @@ class EvaluationConfig:
 
 
 STEP_SUFFIXES = (".step", ".stp")
-RECONSTRUCT_MODEL = "model.step"
-RECONSTRUCT_PROGRAM = "program.json"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -121,36 +121,10 @@ def occupancy_iou(inside_a: np.ndarray, inside_b: np.ndarray) -> float:
 
 
 def count_primitives(program: dict[str, Any] | str | os.PathLike[str]) -> int:
-    """#P: the number of extruded loops, summed over the program's cylinders."""
-    source = "program"
-    if not isinstance(program, dict):
-        source = str(program)
-        path = Path(program)
-        if not path.is_file():
-            raise InputError(path, "program file does not exist")
-        try:
-            program = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-            raise InputError(path, f"not a readable program.json ({error})") from error
-    cylinders = program.get("cylinders") if isinstance(program, dict) else None
-    if not isinstance(cylinders, list):
-        raise InputError(source, "program has no 'cylinders' list")
-    total = 0
-    for index, cylinder in enumerate(cylinders):
-        loops = cylinder.get("loops") if isinstance(cylinder, dict) else None
-        if not isinstance(loops, list):
-            raise InputError(source, f"cylinder {index} has no 'loops' list")
-        total += len(loops)
-    return total
-
-
-def _folder_is_normalized(folder: Path) -> bool:
-    """Whether a reconstruct folder's model is in normalized coordinates (its report.json says so)."""
-    try:
-        report = json.loads((folder / "report.json").read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return False
-    return bool(isinstance(report, dict) and report.get("normalized", False))
+    """#P of a program (a dict or a program.json file), checked against the program schema."""
+    if isinstance(program, dict):
+        return count_loops(validate_program(program))
+    return count_loops(load_program(program))
 
 
 def resolve_prediction(pred: str | os.PathLike[str]) -> tuple[Path, Path | None]:
@@ -159,10 +133,10 @@ def resolve_prediction(pred: str | os.PathLike[str]) -> tuple[Path, Path | None]
     if not path.exists():
         raise InputError(path, "prediction does not exist")
     if path.is_dir():
-        model = path / RECONSTRUCT_MODEL
+        model = path / layout.MODEL_STEP
         if not model.is_file():
-            raise InputError(path, f"folder has no {RECONSTRUCT_MODEL} (is it a `secad reconstruct` output?)")
-        program = path / RECONSTRUCT_PROGRAM
+            raise InputError(path, f"folder has no {layout.MODEL_STEP} (is it a `secad reconstruct` output?)")
+        program = path / layout.PROGRAM_JSON
         return model, program if program.is_file() else None
     return path, None
 
@@ -213,7 +187,8 @@ def step_is_valid_solid(path: str | os.PathLike[str]) -> bool:
 
 
 def inside_by_winding_number(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
-    """Generalized winding number >= 0.5 (DESIGN.md's inside test) of each point."""
+    """Generalized winding number >= 0.5 of each point: robust to the small gaps and overlaps of real
+    tessellations."""
     return geometry.inside(mesh, points)
 
 
@@ -255,7 +230,7 @@ def evaluate(
         if program is None:
             program = folder_program
         if pred_normalized is None and Path(pred).is_dir():
-            pred_normalized = _folder_is_normalized(Path(pred))
+            pred_normalized = bool((layout.read_report(pred) or {}).get("normalized", False))
         pred_mesh = _load(pred_path, "prediction")
         if pred_path.suffix.lower() in STEP_SUFFIXES:
             pred_step = pred_path

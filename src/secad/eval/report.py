@@ -17,12 +17,10 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from secad import layout
 from secad.atomic import atomic_open, atomic_path
 from secad.errors import InputError
-
-REPORT_NAME = "report.html"
-INPUT_GLB = "input.glb"
-MODEL_GLB = "model.glb"
+from secad.eval.metrics import METRIC_KEYS
 
 # Labels and scales of the metrics, in the paper's order.
 METRIC_LABELS = {
@@ -151,15 +149,13 @@ def _timing_table(timings: dict[str, Any]) -> str:
     )
 
 
-def _read_report_json(path: Path) -> dict[str, Any]:
+def _read_report_json(folder: Path) -> dict[str, Any]:
+    path = folder / layout.REPORT_JSON
     if not path.is_file():
-        raise InputError(path.parent, f"no {path.name} (is it a `secad reconstruct` output folder?)")
-    try:
-        report = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise InputError(path, f"not a readable report ({error})") from error
-    if not isinstance(report, dict):
-        raise InputError(path, "report is not a JSON object")
+        raise InputError(folder, f"no {layout.REPORT_JSON} (is it a `secad reconstruct` output folder?)")
+    report = layout.read_json_object(path)
+    if report is None:
+        raise InputError(path, "not a readable report (not a JSON object)")
     return report
 
 
@@ -174,7 +170,7 @@ def write_input_glb(input_mesh: str | os.PathLike[str], out_dir: Path, *, normal
     mesh = load_mesh(input_mesh)
     if normalized:
         mesh, _, _ = normalized_copy(mesh)
-    target = out_dir / INPUT_GLB
+    target = out_dir / layout.INPUT_GLB
     with atomic_path(target, suffix=".glb") as temporary:
         trimesh.Scene(geometry={"input": mesh}).export(temporary, file_type="glb")
     return target
@@ -205,12 +201,12 @@ def write_report(out_dir: str | os.PathLike[str], *, input_mesh: str | os.PathLi
     out_dir = Path(out_dir)
     if not out_dir.is_dir():
         raise InputError(out_dir, "not a folder")
-    report = _read_report_json(out_dir / "report.json")
+    report = _read_report_json(out_dir)
     source = _input_path(report, out_dir, input_mesh)
     if source is not None:
         write_input_glb(source, out_dir, normalized=bool(report.get("normalized", False)))
-    model_glb = out_dir / MODEL_GLB
-    input_glb = out_dir / INPUT_GLB
+    model_glb = out_dir / layout.MODEL_GLB
+    input_glb = out_dir / layout.INPUT_GLB
     viewer_data: dict[str, Any] | None = None
     if model_glb.is_file() or input_glb.is_file():
         viewer_data = {
@@ -241,7 +237,7 @@ def write_report(out_dir: str | os.PathLike[str], *, input_mesh: str | os.PathLi
     if isinstance(timings, dict) and timings:
         parts.append("<h2>Time</h2>")
         parts.append(_timing_table(timings))
-    sketches = sorted((out_dir / "sketches").glob("*.png")) if (out_dir / "sketches").is_dir() else []
+    sketches = sorted((out_dir / layout.SKETCHES).glob("*.png")) if (out_dir / layout.SKETCHES).is_dir() else []
     if sketches:
         parts.append('<h2>Sketches</h2><div class="sketches">')
         for sketch in sketches:
@@ -250,7 +246,7 @@ def write_report(out_dir: str | os.PathLike[str], *, input_mesh: str | os.PathLi
                 f"<figcaption>{html.escape(sketch.stem)}</figcaption></figure>"
             )
         parts.append("</div>")
-    target = out_dir / REPORT_NAME
+    target = out_dir / layout.REPORT_HTML
     with atomic_open(target, "w", encoding="utf-8") as handle:
         handle.write(_page(f"SECAD: {name}", "\n".join(parts), viewer_data=viewer_data))
     return target
@@ -272,7 +268,7 @@ def write_bench_report(
     """
     bench_dir = Path(bench_dir)
     shape_reports = shape_reports or {}
-    metric_keys = ("cd", "ecd", "nc", "num_primitives", "iou", "valid")
+    metric_keys = METRIC_KEYS
     parts = [f"<h1>{html.escape(title)}</h1>", f'<p class="muted">{len(rows)} shapes.</p>', "<h2>Summary</h2>"]
     header = "".join(f"<th>{html.escape(METRIC_LABELS[key])}</th>" for key in metric_keys)
     body = []
@@ -302,7 +298,7 @@ def write_bench_report(
             cells.append(f"<td>{text}</td>")
         lines.append(f"<tr>{''.join(cells)}</tr>")
     parts.append(f'<table id="shapes"><thead><tr>{head}</tr></thead><tbody>{"".join(lines)}</tbody></table>')
-    target = bench_dir / REPORT_NAME
+    target = bench_dir / layout.REPORT_HTML
     with atomic_open(target, "w", encoding="utf-8") as handle:
         handle.write(_page(title, "\n".join(parts), viewer_data=None))
     return target

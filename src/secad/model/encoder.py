@@ -1,4 +1,4 @@
-"""3D CNN encoder: a voxel grid to the shape code z (paper section 4.1, DESIGN.md)."""
+"""3D CNN encoder: a voxel grid to the shape code z (paper section 4.1)."""
 
 from __future__ import annotations
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import io
 import math
 import pickle
 import zipfile
@@ -12,13 +13,25 @@ from typing import Any
 import torch
 from torch import nn
 
-from secad.atomic import atomic_torch_save, remove_stale_temporaries
+from secad.atomic import atomic_open, remove_stale_temporaries
 from secad.errors import InputError
 from secad.model.config import ModelConfig
 
 CHECKPOINT_FORMAT = "secad-checkpoint"
 FINETUNED_FORMAT = "secad-finetuned"
 FORMAT_VERSION = 1
+
+
+def atomic_torch_save(obj: object, path: str | Path) -> None:
+    """`torch.save` through a temporary file, so a killed process never leaves a truncated checkpoint.
+
+    The checkpoint is serialized in memory first: torch's file writer reports a full disk as a bare
+    RuntimeError, a plain write reports it as the OSError it is.
+    """
+    buffer = io.BytesIO()
+    torch.save(obj, buffer)
+    with atomic_open(path, "wb") as handle:
+        handle.write(buffer.getbuffer())
 
 
 def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> None:

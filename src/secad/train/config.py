@@ -8,13 +8,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
-from secad.errors import InputError, SecadError
+from secad.errors import ConfigError, InputError, SecadError
 
 ConfigT = TypeVar("ConfigT")
 
 
 @dataclass
 class TrainConfig:
+    """Pre-training: schedule, batch, optimizer, precision and implementation, logging."""
+
     epochs: int = 1000
     steps: int | None = None  # when set, train this many optimizer steps instead of `epochs`
     batch_size: int = 24
@@ -34,15 +36,14 @@ class TrainConfig:
 
 
 # Fine-tune steps when none are asked for (benchmarks/results/model.md, "Fine-tune steps"): from the
-# shipped weights the IoU on a shape's samples is as high after STEPS_FROM_WEIGHTS steps as after 1,500;
-# from initialization it still rose between 1,000 and 1,500 steps on real val shapes.
+# shipped weights the IoU on a shape's samples no longer rises after STEPS_FROM_WEIGHTS steps; from
+# initialization it rises for longer.
 STEPS_FROM_WEIGHTS = 300
 STEPS_FROM_INIT = 2000
 
 # Loss weighting when none is asked for (FinetuneConfig.weighting; benchmarks/results/model.md, "Fine-tune
 # loss weighting"): from the weights "guarded", since the importance weights fix the outgrown parts of
-# most shapes (CD better on 37 of 46 val shapes) but lose the thinnest plates; from initialization the
-# balanced draw as measured before (the reweighted one is a config choice there).
+# most shapes but lose the thinnest plates; from initialization the balanced draw.
 WEIGHTINGS = ("balanced", "reweighted", "guarded")
 WEIGHTING_FROM_WEIGHTS = "guarded"
 WEIGHTING_FROM_INIT = "balanced"
@@ -50,6 +51,9 @@ WEIGHTING_FROM_INIT = "balanced"
 
 @dataclass
 class FinetuneConfig:
+    """The per-shape test-time optimization (paper section 4.2): steps, points, optimizer, precision,
+    implementation and how the loss weights the balanced point draws."""
+
     # None: STEPS_FROM_WEIGHTS from pre-trained weights, STEPS_FROM_INIT from initialization. The
     # authors run 12,000 from pre-trained weights (their schedule, compared in BENCHMARKS.md).
     steps: int | None = None
@@ -68,6 +72,16 @@ class FinetuneConfig:
     # WEIGHTING_FROM_WEIGHTS or WEIGHTING_FROM_INIT.
     weighting: str | None = None
     record_iou_at: tuple[int, ...] = ()  # steps after which the IoU on all samples goes into the metrics
+
+    def __post_init__(self) -> None:
+        if self.steps is not None and self.steps < 0:
+            raise ConfigError("FinetuneConfig", "steps", f"{self.steps} is negative")
+        if self.points_per_step < 1:
+            raise ConfigError("FinetuneConfig", "points_per_step", f"{self.points_per_step} is not positive")
+        if self.weighting is not None and self.weighting not in WEIGHTINGS:
+            raise ConfigError(
+                "FinetuneConfig", "weighting", f"one of {', '.join(WEIGHTINGS)}, not {self.weighting!r}"
+            )
 
     def weighting_for(self, pretrained: bool) -> str:
         """The weighting to run: `weighting`, or the default for a start from weights or initialization."""
@@ -88,11 +102,13 @@ class FinetuneConfig:
 
 
 def config_to_dict(config: object) -> dict[str, Any]:
+    """A config dataclass as JSON-ready plain data."""
     data = dataclasses.asdict(config)  # type: ignore[call-overload]
     return {key: list(value) if isinstance(value, tuple) else value for key, value in data.items()}
 
 
 def config_from_dict(cls: type[ConfigT], data: dict[str, Any], source: str = "config") -> ConfigT:
+    """A config dataclass from plain data; unknown keys and bad values name `source`."""
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = set(data) - set(fields)
     if unknown:
@@ -100,7 +116,7 @@ def config_from_dict(cls: type[ConfigT], data: dict[str, Any], source: str = "co
     values = {key: tuple(value) if isinstance(value, list) else value for key, value in data.items()}
     try:
         return cls(**values)
-    except TypeError as error:
+    except (TypeError, ConfigError) as error:
         raise SecadError(f"{source}: {error}") from error
 
 

@@ -18,7 +18,6 @@ import numpy as np
 import torch
 from torch import nn
 
-from secad.atomic import atomic_torch_save
 from secad.errors import InputError, SecadError
 from secad.model.config import ModelConfig
 from secad.model.network import SECADNet, flush_denormals, select_device
@@ -26,6 +25,7 @@ from secad.shape_field import ExtrusionField, ShapeField
 from secad.train.checkpoints import (
     FINETUNED_FORMAT,
     FORMAT_VERSION,
+    atomic_torch_save,
     checkpoint_model_config,
     load_module_state,
     read_checkpoint,
@@ -136,8 +136,8 @@ def finetune_shape(
 
 
 # The reweighted fit has collapsed when its IoU on the shape's samples is under this share of the
-# balanced fit's: on the thinnest plates (a part under a voxel thick) the unbiased objective lets the
-# part vanish (val 100877_ac1e5a17_0017: IoU 0.096 against 0.353, CD 116 against 0.70).
+# balanced fit's: on the thinnest plates (a part under a voxel thick) the unbiased objective can let
+# the part vanish, to a small fraction of the balanced fit's IoU.
 COLLAPSE_RATIO = 0.5
 
 
@@ -206,9 +206,9 @@ def _finetune_once(
 
         def sample_iou() -> float:
             # In fp32, as the CAD conversion evaluates the field: a fit that hovers at the surface can
-            # be inside at some samples in bf16 and nowhere in fp32 (val 129414_61c80644_0000 from the
-            # step-3,333 weights: IoU 0.28 in bf16, an empty model in fp32), and "guarded" must judge
-            # the model the conversion will see.
+            # be inside at some samples in bf16 and nowhere in fp32 (a thin part can score a fair IoU
+            # in bf16 and convert to an empty model), and "guarded" must judge the model the
+            # conversion will see.
             training_precision, network.precision = network.precision, "fp32"
             try:
                 with torch.no_grad():

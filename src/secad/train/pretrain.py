@@ -25,8 +25,8 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
-from secad.atomic import OutputError, check_writable
-from secad.errors import InputError, SecadError
+from secad.atomic import check_writable
+from secad.errors import InputError, OutputError, SecadError
 from secad.model.config import ModelConfig
 from secad.model.network import SECADNet, flush_denormals, select_device
 from secad.train.checkpoints import checkpoint_model_config, load_module_state, read_checkpoint, save_checkpoint

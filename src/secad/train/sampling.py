@@ -3,9 +3,9 @@
 `secad prepare` writes half near-surface and half uniform samples, so on Fusion 360 parts only about
 5-25 % of them are inside. Drawn uniformly, "empty everywhere" is then a cheap local minimum, and one
 the model cannot leave: once every sketch head's output reaches the clamp at +1 its gradient is exactly
-zero (measured on val shape 129414_61c80644_0000 from initialization: IoU 0.23 at step 100, 0.0 from
-step 200 on, and a pre-training probe whose every head sat at +1 by step 200). Drawing a fixed fraction
-of each step's points from the inside samples keeps the inside worth as much as the outside.
+zero, and a thin part fine-tuned from initialization with uniform draws ends with every head there.
+Drawing a fixed fraction of each step's points from the inside samples keeps the inside worth as much
+as the outside.
 
 That draw also moves the optimum: an inside sample is drawn `inside_fraction / inside share` times as
 often as uniformly (3.3 times at a share of 0.15), so the fit grows past the true surface, which on thin

@@ -15,22 +15,16 @@ import os
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
 import pytest
 
 from secad.atomic import atomic_directory, atomic_open
-from secad.cad.batch import (
-    SUMMARY_COLUMNS,
-    BatchOptions,
-    ShapeJob,
-    collect_jobs,
-    reconstruct_batch,
-)
 from secad.cli import main
 from secad.errors import InputError, SecadError
+from secad.pipeline.batch import SUMMARY_COLUMNS, ShapeJob, collect_jobs, reconstruct_batch
+from secad.pipeline.commands import run_options
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 FAST = ["--steps", "2", "--grid", "32", "--mc-resolution", "0"]
@@ -87,15 +81,13 @@ def test_torchrun_splits_the_shapes_and_rank_zero_writes_one_summary(torchrun_ba
     assert [row["shape"] for row in rows] == ["a_plate", "b_broken"]
     plate, broken = rows
     report = json.loads((out / "a_plate" / "report.json").read_text())
-    assert plate["status"] == ("ok" if report["valid"] else "failed")
+    assert report["valid"] is True and plate["status"] == "ok" and plate["reason"] == ""
     assert float(plate["total_s"]) == report["timings"]["total"] and float(plate["finetune_s"]) > 0
-    if report["valid"]:
-        assert float(plate["cd"]) == report["metrics"]["cd"] and plate["reason"] == ""
+    assert float(plate["cd"]) == report["metrics"]["cd"] and float(plate["iou"]) == report["metrics"]["iou"]
     assert (out / "a_plate" / "program.json").is_file() and (out / "a_plate" / "report.html").is_file()
     assert broken["status"] == "failed" and "b_broken.stl" in broken["reason"] and broken["cd"] == ""
     assert json.loads((out / "b_broken.failed.json").read_text())["reason"] == broken["reason"]
-    ok = int(plate["status"] == "ok")
-    assert f"{out}: 2 shapes: {ok} ok, {2 - ok} failed" in stdout.splitlines()
+    assert f"{out}: 2 shapes: 1 ok, 1 failed" in stdout.splitlines()
     assert _hidden(out) == []
 
 
@@ -114,17 +106,48 @@ def test_a_rerun_skips_finished_shapes(torchrun_batch: tuple[Path, str], meshes:
     ]
 
     # Other settings would mix two kinds of results in one folder: refused, nothing changed.
-    with pytest.raises(SecadError, match=r"other settings \(steps 2 here, 3 now\)"):
-        reconstruct_batch([meshes], out, BatchOptions(steps=3, grid=32, mc_resolution=0))
+    with pytest.raises(SecadError, match=r"other settings \(finetune.steps 2 here, 3 now\)"):
+        reconstruct_batch([meshes], out, options_from(["--steps", "3", "--grid", "32", "--mc-resolution", "0"]))
     # The weighting is recorded as resolved (the default from the shipped weights is "guarded"), so a
     # folder made with the default refuses a run that asks for another one.
-    assert json.loads((out / "batch.json").read_text())["weighting"] == "guarded"
+    settings = json.loads((out / "batch.json").read_text())
+    assert settings["finetune"]["weighting"] == "guarded"
     assert json.loads((out / "a_plate" / "report.json").read_text())["finetune"]["weighting"] == "guarded"
     # trimmed by default, which a resumed run must share too (an untrimmed run is another experiment)
-    assert json.loads((out / "batch.json").read_text())["trim"] is True
+    assert settings["convert"]["trim"] is True
     assert json.loads((out / "a_plate" / "report.json").read_text())["trim"]["applied"] is True
-    with pytest.raises(SecadError, match=r"other settings \(weighting 'guarded' here, 'balanced' now\)"):
-        reconstruct_batch([meshes], out, BatchOptions(steps=2, weighting="balanced", grid=32, mc_resolution=0))
+
+
+def options_from(flags: list[str]) -> Any:
+    """The RunOptions that `secad reconstruct` builds from these flags."""
+    from secad.cli import build_parser
+
+    return run_options(build_parser().parse_args(["reconstruct", "in.ply", "-o", "out", *flags]))
+
+
+@pytest.mark.parametrize(
+    ("flag", "setting"),
+    [
+        (["--steps", "7"], "finetune.steps"),
+        (["--weighting", "balanced"], "finetune.weighting"),
+        (["--weights", "none"], "weights"),
+        (["--curves", "bspline"], "convert.curves"),
+        (["--normalized"], "convert.normalized"),
+        (["--grid", "48"], "convert.grid"),
+        (["--no-trim"], "convert.trim"),
+        (["--mc-resolution", "16"], "field_mesh.resolution"),
+    ],
+)
+def test_a_rerun_with_any_other_setting_is_refused(tmp_path: Path, flag: list[str], setting: str) -> None:
+    data = _inputs(tmp_path / "data", ["a"])
+    out = tmp_path / "out"
+    reconstruct_batch([data], out, options_from([]), runner=stand_in_reconstruction, echo=False)
+    before = (out / "batch.json").read_text()
+    with pytest.raises(SecadError, match=rf"other settings \({setting} "):
+        reconstruct_batch([data], out, options_from(flag), runner=stand_in_reconstruction, echo=False)
+    assert (out / "batch.json").read_text() == before
+    # the same settings resume
+    assert reconstruct_batch([data], out, options_from([]), runner=stand_in_reconstruction, echo=False).ok == 1
 
 
 def test_a_killed_batch_resumes_to_the_outputs_of_an_uninterrupted_one(
@@ -138,15 +161,13 @@ def test_a_killed_batch_resumes_to_the_outputs_of_an_uninterrupted_one(
     kill_resume = _load_benchmark("kill_resume")
     out = tmp_path / "killed"
     watched = kill_common.Watched(["reconstruct", str(meshes), "-o", str(out), *FAST])
-    # batch.json is written just before the first shape starts, which takes seconds.
-    assert watched.wait_until(lambda: (out / "batch.json").is_file(), timeout=300), watched.stderr
-    time.sleep(0.5)
+    # Killed while the shape's folder is being written: what that leaves is its half-built folder under
+    # a temporary name, which the resumed run must remove and redo.
+    building = lambda: any(path.is_dir() for path in out.glob(".a_plate.*.tmp"))  # noqa: E731 (not the write probe)
+    assert watched.wait_until(building, timeout=300), watched.stderr
     watched.kill()
     assert not (out / "a_plate").exists(), "the kill came too late to interrupt anything"
-    # What a kill during the shape's write leaves: its half-built folder under a temporary name.
-    half_written = out / ".a_plate.abcd1234.tmp"
-    half_written.mkdir()
-    (half_written / "program.json").write_text("{")
+    (half_written,) = out.glob(".a_plate.*.tmp")
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -162,7 +183,7 @@ def test_a_killed_batch_resumes_to_the_outputs_of_an_uninterrupted_one(
 # The bookkeeping, with a stand-in for reconstruct
 
 
-def stand_in_reconstruction(job: ShapeJob, out_dir: Path, options: BatchOptions) -> dict[str, Any]:
+def stand_in_reconstruction(job: ShapeJob, out_dir: Path, options: Any) -> dict[str, Any]:
     """Writes the shape's folder as reconstruct does (atomically, report.json last); fails on "broken"."""
     if "broken" in job.name:
         raise InputError(job.input_path, "not a mesh")
@@ -175,7 +196,7 @@ def stand_in_reconstruction(job: ShapeJob, out_dir: Path, options: BatchOptions)
         "timings": {"prepare": 0.1, "finetune": 1.0, "convert": 0.2, "evaluate": 0.3, "total": 1.6},
     }
     with atomic_directory(out_dir / job.name) as folder:
-        written = {"name": job.name, "steps": options.steps, "process": os.getpid()}
+        written = {"name": job.name, "steps": options.finetune.steps, "process": os.getpid()}
         for name, text in (("program.json", json.dumps(written)), ("report.html", "<html></html>")):
             with atomic_open(folder / name, "w") as handle:
                 handle.write(text)
@@ -194,7 +215,7 @@ def _inputs(folder: Path, names: list[str]) -> Path:
 def test_failures_are_recorded_and_retried_and_the_others_go_on(tmp_path: Path) -> None:
     data = _inputs(tmp_path / "data", ["a", "b_broken", "c_flat", "d"])
     out = tmp_path / "out"
-    result = reconstruct_batch([data], out, BatchOptions(steps=1), runner=stand_in_reconstruction, echo=False)
+    result = reconstruct_batch([data], out, options_from(["--steps", "1"]), runner=stand_in_reconstruction, echo=False)
     assert (result.ok, result.failed) == (2, 2)
     rows = {row["shape"]: row for row in _read_csv(out / "summary.csv")}
     assert rows["a"]["status"] == "ok" and rows["a"]["cd"] == "1.5" and rows["a"]["total_s"] == "1.6"
@@ -205,7 +226,7 @@ def test_failures_are_recorded_and_retried_and_the_others_go_on(tmp_path: Path) 
     # The next run retries the shape that raised (its cause may be gone) and skips the rest.
     (data / "b_broken.ply").rename(data / "b.ply")
     stamp = (out / "a" / "report.json").stat().st_mtime_ns
-    again = reconstruct_batch([data], out, BatchOptions(steps=1), runner=stand_in_reconstruction, echo=False)
+    again = reconstruct_batch([data], out, options_from(["--steps", "1"]), runner=stand_in_reconstruction, echo=False)
     assert [row["shape"] for row in again.rows] == ["a", "b", "c_flat", "d"] and again.done_before == 3
     assert (out / "a" / "report.json").stat().st_mtime_ns == stamp
 
@@ -233,13 +254,6 @@ def test_every_shape_failing_exits_1(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert "2 shapes: 0 ok, 2 failed" in captured.out and "no shape was reconstructed" in captured.err
     assert main(["reconstruct", str(tmp_path / "none"), str(data), "-o", str(tmp_path / "x")]) == 1
     assert "none: no such file or folder" in capsys.readouterr().err
-
-
-def test_summary_columns_hold_the_metrics_of_evaluate() -> None:
-    from secad.cad.batch import METRIC_COLUMNS
-    from secad.eval.metrics import METRIC_KEYS
-
-    assert METRIC_COLUMNS == METRIC_KEYS
 
 
 def test_job_names_are_unique_safe_folder_names(tmp_path: Path) -> None:

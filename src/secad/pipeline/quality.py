@@ -14,25 +14,21 @@ import math
 import os
 import statistics
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from secad import layout
 from secad.atomic import atomic_open, atomic_path, remove_stale_temporaries
-from secad.cad.batch import (
-    ShapeJob,
-    ShapeOutcome,
-    make_output_folder,
-    read_report,
-    run_jobs,
-)
-from secad.cad.batch import collect_jobs as collect_shape_jobs
 from secad.eval.metrics import METRIC_KEYS
+from secad.pipeline.batch import ShapeJob, ShapeOutcome, make_output_folder, reconstruct_job, run_jobs
+from secad.pipeline.batch import collect_jobs as collect_shape_jobs
+from secad.pipeline.options import RunOptions
+from secad.pipeline.reconstruct import TIMED_STAGES
 
 log = logging.getLogger(__name__)
 
-STAGES = ("prepare", "finetune", "convert", "evaluate", "total")
-CSV_COLUMNS = ("name", *METRIC_KEYS, *(f"{stage}_s" for stage in STAGES), "error")
+CSV_COLUMNS = ("name", *METRIC_KEYS, *(f"{stage}_s" for stage in TIMED_STAGES), "error")
 
 # Paper, table 2 (Fusion 360 Gallery): CD x1000, ECD x100, NC, #P.
 PAPER_FUSION360 = (
@@ -43,54 +39,27 @@ PAPER_FUSION360 = (
 
 @dataclass(frozen=True)
 class QualityConfig:
-    """Options of one benchmark run; None leaves reconstruct's own default (the paper's)."""
+    """A benchmark run: which shapes (the first `n`), how many in parallel, and the reconstruction's
+    options, the same as `secad reconstruct` takes."""
 
     n: int = 50
-    steps: int | None = None
-    weighting: str | None = None
-    weights: str | None = None
     workers: int = 1
-    curves: str = "lines-arcs"
-    mc_resolution: int = 256
-    trim: bool = True  # False: the paper's output, untrimmed (secad.cad.convert.ConvertConfig.trim)
+    options: RunOptions = field(default_factory=RunOptions)
 
 
 def collect_jobs(data: Sequence[str | os.PathLike[str]], n: int | None) -> list[ShapeJob]:
-    """The benchmark's shapes (see `secad.cad.batch.collect_jobs`): the first `n`, with unique names."""
+    """The benchmark's shapes (see `secad.pipeline.batch.collect_jobs`): the first `n`, with unique names."""
     return collect_shape_jobs(data, n, nothing="no shapes to benchmark")
 
 
 def shape_dir(out_dir: Path, name: str) -> Path:
-    return out_dir / "shapes" / name
+    """Where the benchmark reconstructs shape `name`."""
+    return out_dir / layout.BENCH_SHAPES / name
 
 
 def run_shape(job: ShapeJob, out_dir: Path, config: QualityConfig) -> dict[str, Any]:
-    """Reconstruct one shape into its folder and return its report dict (with metrics)."""
-    from secad.cad.reconstruct import reconstruct
-    from secad.eval.report import write_report
-
-    folder = shape_dir(out_dir, job.name)
-    report = reconstruct(
-        job.input_path,
-        folder,
-        weights=config.weights,
-        steps=config.steps,
-        weighting=config.weighting,
-        curves=config.curves,
-        # index and name pick an entry of a prepared file; a mesh file is one shape.
-        index=job.index,
-        name=None,
-        mc_resolution=config.mc_resolution,
-        trim=config.trim,
-    )
-    if not report.get("metrics") and job.is_mesh and (folder / "model.step").is_file():
-        # reconstruct evaluates against the input itself; this covers a report written without it.
-        from secad.eval.metrics import evaluate
-
-        report = {**report, "metrics": evaluate(folder, job.input_path)}
-    if not (folder / "report.html").is_file():
-        write_report(folder, input_mesh=job.input_path if job.is_mesh else None)
-    return report
+    """Reconstruct one shape into its benchmark folder and return its report (with metrics)."""
+    return reconstruct_job(job, out_dir / layout.BENCH_SHAPES, config.options)
 
 
 def row_from_report(name: str, report: dict[str, Any] | None, error: str | None = None) -> dict[str, Any]:
@@ -102,7 +71,7 @@ def row_from_report(name: str, report: dict[str, Any] | None, error: str | None 
         for key in METRIC_KEYS:
             row[key] = metrics.get(key, report.get(key))
         timings = report.get("timings") or {}
-        for stage in STAGES:
+        for stage in TIMED_STAGES:
             row[f"{stage}_s"] = timings.get(stage)
     row["error"] = error
     return row
@@ -122,14 +91,14 @@ def run_quality_benchmark(
     """
     config = config or QualityConfig()
     out_dir = Path(out_dir)
-    make_output_folder(out_dir, probe="results.csv")
+    make_output_folder(out_dir, probe=layout.BENCH_RESULTS)
     jobs = collect_jobs(data, config.n)
     # Shape folders are built under temporary names; a run that was killed leaves its half-built ones.
-    remove_stale_temporaries(out_dir / "shapes")
+    remove_stale_temporaries(out_dir / layout.BENCH_SHAPES)
     results: dict[str, tuple[dict[str, Any] | None, str | None]] = {}
     pending = []
     for job in jobs:
-        report = read_report(shape_dir(out_dir, job.name) / "report.json")
+        report = layout.read_report(shape_dir(out_dir, job.name))
         if report is not None:
             results[job.name] = (report, None)
         else:
@@ -178,7 +147,7 @@ def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             entry[key] = reduce(values) if values else None
         valid = [bool(row["valid"]) for row in finished if row.get("valid") is not None]
         entry["valid"] = (sum(valid) / len(valid)) if valid else None
-        for stage in STAGES:
+        for stage in TIMED_STAGES:
             values = _numbers(finished, f"{stage}_s")
             entry[f"{stage}_s"] = reduce(values) if values else None
         summary.append(entry)
@@ -214,9 +183,10 @@ def summary_markdown(rows: Sequence[dict[str, Any]], summary: Sequence[dict[str,
         cells.append(_cell(entry.get("num_primitives"), 2))
         cells += [_cell(entry.get("iou")), _cell(entry.get("valid"), 2)]
         lines.append(f"| {entry['method']} | " + " | ".join(cells) + " |")
-    lines += ["", "Seconds per shape:", "", "| | " + " | ".join(STAGES) + " |", "|---|" + "---|" * len(STAGES)]
+    stage_header = "| | " + " | ".join(TIMED_STAGES) + " |"
+    lines += ["", "Seconds per shape:", "", stage_header, "|---|" + "---|" * len(TIMED_STAGES)]
     for entry in summary:
-        lines.append(f"| {entry['method']} | " + " | ".join(_cell(entry.get(f"{s}_s"), 1) for s in STAGES) + " |")
+        lines.append(f"| {entry['method']} | " + " | ".join(_cell(entry.get(f"{s}_s"), 1) for s in TIMED_STAGES) + " |")
     if failed:
         lines += ["", "Failed shapes:", ""]
         lines += [f"- {row['name']}: {row['error']}" for row in failed]
@@ -253,7 +223,7 @@ def write_plots(out_dir: Path, rows: Sequence[dict[str, Any]]) -> list[Path]:
     axes = figure.add_subplot()
     names = [row["name"] for row in finished]
     bottom = [0.0] * len(finished)
-    for stage, colour in zip(STAGES[:-1], ("#76b7b2", "#4e79a7", "#f28e2b", "#59a14f"), strict=True):
+    for stage, colour in zip(TIMED_STAGES[:-1], ("#76b7b2", "#4e79a7", "#f28e2b", "#59a14f"), strict=True):
         heights = [float(row.get(f"{stage}_s") or 0.0) for row in finished]
         axes.bar(range(len(finished)), heights, bottom=bottom, color=colour, label=stage)
         bottom = [b + h for b, h in zip(bottom, heights, strict=True)]
@@ -293,18 +263,18 @@ def write_aggregates(out_dir: Path, rows: Sequence[dict[str, Any]], *, command: 
     """results.csv, summary.md, the plots and report.html, from the rows of all shapes."""
     from secad.eval.report import write_bench_report
 
-    with atomic_open(out_dir / "results.csv", "w", newline="", encoding="utf-8") as handle:
+    with atomic_open(out_dir / layout.BENCH_RESULTS, "w", newline="", encoding="utf-8") as handle:
         writer = csv.DictWriter(handle, fieldnames=CSV_COLUMNS)
         writer.writeheader()
         for row in rows:
             writer.writerow({key: "" if row.get(key) is None else row[key] for key in CSV_COLUMNS})
     summary = summarize(rows)
-    with atomic_open(out_dir / "summary.md", "w", encoding="utf-8") as handle:
+    with atomic_open(out_dir / layout.BENCH_SUMMARY, "w", encoding="utf-8") as handle:
         handle.write(summary_markdown(rows, summary, command))
     plots = write_plots(out_dir, rows)
     links = {
-        row["name"]: f"shapes/{row['name']}/report.html"
+        row["name"]: f"{layout.BENCH_SHAPES}/{row['name']}/{layout.REPORT_HTML}"
         for row in rows
-        if (shape_dir(out_dir, row["name"]) / "report.html").is_file()
+        if (shape_dir(out_dir, row["name"]) / layout.REPORT_HTML).is_file()
     }
     write_bench_report(out_dir, rows, [*summary, *PAPER_FUSION360], plots, shape_reports=links)

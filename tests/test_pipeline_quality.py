@@ -18,8 +18,9 @@ import pytest
 import trimesh
 from PIL import Image
 
+from secad.errors import InputError
 from secad.eval.metrics import evaluate
-from secad.eval.quality import (
+from secad.pipeline.quality import (
     CSV_COLUMNS,
     QualityConfig,
     ShapeJob,
@@ -36,7 +37,23 @@ def convex_hull_reconstruction(job: ShapeJob, out_dir: Path, config: QualityConf
     mesh = trimesh.load(job.input_path, force="mesh")
     hull = mesh.convex_hull
     trimesh.Scene(geometry={"cylinder_0": hull}).export(folder / "model.glb")
-    program = {"cylinders": [{"loops": [{"curves": []}]}]}
+    program = {
+        "format": "secad-program",
+        "version": 1,
+        "units": "input",
+        "normalization": {"center": [0.0, 0.0, 0.0], "scale": 1.0},
+        "cylinders": [
+            {
+                "index": 0,
+                "origin": [0.0, 0.0, 0.0],
+                "rotation": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+                "half_height": 0.5,
+                "loops": [{"depth": 0, "operation": "add", "parent": None, "curves": [
+                    {"type": "circle", "center": [0.0, 0.0], "radius": 0.5}
+                ]}],
+            }
+        ],
+    }
     report = {
         "name": job.name,
         "num_primitives": 1,
@@ -160,13 +177,12 @@ def test_missing_data_is_a_clear_error(tmp_path: Path) -> None:
     assert main(["bench", "quality", str(tmp_path / "nothing"), "-o", str(tmp_path / "out")]) == 1
     bad = tmp_path / "bad.h5"
     bad.write_bytes(b"garbage")
-    with pytest.raises(Exception, match="bad.h5"):
+    with pytest.raises(InputError, match="bad.h5"):
         collect_jobs([bad], n=None)
 
 
 @pytest.mark.slow
 def test_benchmark_with_the_real_reconstruction(tmp_path: Path) -> None:
-    pytest.importorskip("secad.cad.reconstruct", reason="the reconstruct stage is not built")
     from secad.cli import main
 
     data = tmp_path / "data"
@@ -178,8 +194,9 @@ def test_benchmark_with_the_real_reconstruction(tmp_path: Path) -> None:
     (row,) = _read_csv(out / "results.csv")
     assert row["name"] == "plate" and not row["error"]
     report = json.loads((shape_dir(out, "plate") / "report.json").read_text())
-    assert row["valid"] == str(report["metrics"]["valid"] if report.get("metrics") else report["valid"])
-    assert float(row["total_s"]) > 0
+    assert report["valid"] is True and row["valid"] == "True"
+    assert float(row["iou"]) == report["metrics"]["iou"] and float(row["cd"]) == report["metrics"]["cd"]
+    assert float(row["total_s"]) == report["timings"]["total"]
     assert (shape_dir(out, "plate") / "report.html").is_file()
     assert 'href="shapes/plate/report.html"' in (out / "report.html").read_text()
     stamp = (shape_dir(out, "plate") / "report.json").stat().st_mtime_ns

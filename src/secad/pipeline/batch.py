@@ -1,7 +1,7 @@
 """Many shapes, each reconstructed into its own folder: resumable, in a process pool, under torchrun.
 
 Shared by `secad reconstruct` over several inputs (a folder, a prepared .h5 file, a list) and by
-`secad bench quality`:
+the benchmarks (`secad bench quality`, `secad bench scan`):
 
 - `collect_jobs`: the shapes of mesh/STEP files, folders of them and prepared HDF5 files, each with a
   name that is unique in the run and safe as a folder name.
@@ -13,7 +13,7 @@ Shared by `secad reconstruct` over several inputs (a folder, a prepared .h5 file
 
 State on disk, so that a killed run (or a dead rank) loses only the shapes in flight:
 
-- OUT_DIR/<name>/ is written whole or not at all (`secad.atomic.atomic_directory`); it holds
+- OUT_DIR/<name>/ is written whole or not at all (`secad.cad.outputs.write_model_folder`); it holds
   report.json when complete, and a shape with a readable report.json is not redone.
 - OUT_DIR/<name>.failed.json records a shape that raised (a bad mesh, an exception), with the reason;
   such a shape is tried again by the next run, as its cause (a file, memory) may be gone by then.
@@ -32,13 +32,13 @@ import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from secad import layout
 from secad.allocator import configure_allocator
 from secad.atomic import (
-    OutputError,
     atomic_open,
     check_writable,
     is_output_failure,
@@ -46,18 +46,14 @@ from secad.atomic import (
     stale_temporaries,
     temporary_target,
 )
-from secad.errors import InputError, SecadError
+from secad.errors import InputError, OutputError, SecadError
+from secad.eval.metrics import METRIC_KEYS
+from secad.pipeline.options import RunOptions
+from secad.pipeline.reconstruct import HDF5_SUFFIXES, TIMED_STAGES
 
 log = logging.getLogger(__name__)
 
-HDF5_SUFFIXES = (".h5", ".hdf5")
-SUMMARY_NAME = "summary.csv"
-SETTINGS_NAME = "batch.json"
-FAILED_SUFFIX = ".failed.json"
-STAGES = ("prepare", "finetune", "convert", "evaluate", "total")
-METRIC_COLUMNS = ("cd", "ecd", "nc", "num_primitives", "iou", "valid")  # secad.eval.metrics.METRIC_KEYS
-SUMMARY_COLUMNS = ("shape", "status", "reason", *METRIC_COLUMNS, *(f"{stage}_s" for stage in STAGES))
-SETTINGS_FORMAT = "secad-batch"
+SUMMARY_COLUMNS = ("shape", "status", "reason", *METRIC_KEYS, *(f"{stage}_s" for stage in TIMED_STAGES))
 # The gloo group only synchronizes the end of a run; ranks may finish hours apart on uneven shapes, and a
 # rank that dies is ended by torchrun, so the barrier's wait may be long.
 BARRIER_TIMEOUT = datetime.timedelta(days=7)
@@ -69,6 +65,8 @@ BARRIER_TIMEOUT = datetime.timedelta(days=7)
 
 @dataclass(frozen=True)
 class ShapeJob:
+    """One shape of a run: where it comes from and the name of its output folder."""
+
     name: str  # unique in the run: the name of the shape's output folder
     input_path: Path
     index: int | None  # shape index inside an HDF5 file; None for a mesh file
@@ -147,16 +145,7 @@ def collect_jobs(
     return unique
 
 
-def read_report(path: Path) -> dict[str, Any] | None:
-    """A JSON object from `path`, or None when it is missing, unreadable or not an object."""
-    try:
-        report = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return None
-    return report if isinstance(report, dict) else None
-
-
-def make_output_folder(folder: Path, probe: str = SUMMARY_NAME) -> None:
+def make_output_folder(folder: Path, probe: str = layout.BATCH_SUMMARY) -> None:
     """Create `folder` (and its parents) and check that the file `probe` could be written in it, before
     any work that would be lost, with a clear error if not."""
     try:
@@ -194,6 +183,8 @@ ShapeRunner = Callable[[ShapeJob, Path, Any], dict[str, Any]]
 
 @dataclass(frozen=True)
 class ShapeOutcome:
+    """How one shape's run ended: its report, or why it failed."""
+
     job: ShapeJob
     report: dict[str, Any] | None  # the runner's report; None when the shape failed
     error: str | None  # why the shape failed
@@ -285,61 +276,22 @@ def run_jobs(
 # `secad reconstruct` over many shapes
 
 
-@dataclass(frozen=True)
-class BatchOptions:
-    """reconstruct's options, the same for every shape; None leaves reconstruct's default."""
+def reconstruct_job(job: ShapeJob, base: Path, options: RunOptions) -> dict[str, Any]:
+    """The runner of a batch and of the benchmarks: `secad reconstruct` of one shape into base/<name>/."""
+    from secad.pipeline.reconstruct import reconstruct
 
-    weights: str | None = None
-    steps: int | None = None
-    weighting: str | None = None
-    curves: str = "lines-arcs"
-    normalized: bool = False
-    grid: int = 256
-    mc_resolution: int = 256
-    trim: bool = True
-
-    def settings(self) -> dict[str, Any]:
-        """What a resumed run must share with the run that made the folder."""
-        from secad.train.weights import resolve_weights
-
-        values = asdict(self)
-        # The weights actually used (the shipped default, $SECAD_WEIGHTS, or initialization as None).
-        weights = resolve_weights(self.weights)
-        values["weights"] = None if weights is None else str(weights.resolve())
-        # And the weighting actually used: the default changed once, and runs of both must not mix.
-        from secad.train.config import FinetuneConfig
-
-        values["weighting"] = FinetuneConfig(weighting=self.weighting).weighting_for(pretrained=weights is not None)
-        return {"format": SETTINGS_FORMAT, **values}
-
-
-def reconstruct_shape(job: ShapeJob, out_dir: Path, options: BatchOptions) -> dict[str, Any]:
-    """The batch's runner: `secad reconstruct` of one shape into OUT_DIR/<name>/."""
-    from secad.cad.reconstruct import reconstruct
-
-    return reconstruct(
-        job.input_path,
-        out_dir / job.name,
-        weights=options.weights,
-        steps=options.steps,
-        weighting=options.weighting,
-        curves=options.curves,
-        normalized=options.normalized,
-        index=job.index,  # an entry of a prepared file; a mesh file is one shape
-        mc_resolution=options.mc_resolution,
-        grid=options.grid,
-        trim=options.trim,
-        progress=False,
-    )
+    # index picks an entry of a prepared file; a mesh file is one shape
+    return reconstruct(job.input_path, base / job.name, options, index=job.index, progress=False)
 
 
 def failure_path(out_dir: Path, name: str) -> Path:
-    return out_dir / f"{name}{FAILED_SUFFIX}"
+    """Where a batch records why a shape failed."""
+    return out_dir / f"{name}{layout.FAILED_SUFFIX}"
 
 
 def summary_row(job: ShapeJob, out_dir: Path) -> dict[str, Any] | None:
     """The shape's summary.csv row, from what is on disk; None while it has not finished."""
-    report = read_report(out_dir / job.name / "report.json")
+    report = layout.read_report(out_dir / job.name)
     row: dict[str, Any] = dict.fromkeys(SUMMARY_COLUMNS)
     row["shape"] = job.name
     if report is not None:
@@ -348,13 +300,13 @@ def summary_row(job: ShapeJob, out_dir: Path) -> dict[str, Any] | None:
         problems = "; ".join(str(problem) for problem in report.get("problems") or [])
         row["reason"] = None if valid else "no valid solid" + (f" ({problems})" if problems else "")
         metrics = report.get("metrics") or {}
-        for key in METRIC_COLUMNS:
+        for key in METRIC_KEYS:
             row[key] = metrics.get(key, report.get(key) if key in ("num_primitives", "valid") else None)
         timings = report.get("timings") or {}
-        for stage in STAGES:
+        for stage in TIMED_STAGES:
             row[f"{stage}_s"] = timings.get(stage)
         return row
-    failure = read_report(failure_path(out_dir, job.name))
+    failure = layout.read_json_object(failure_path(out_dir, job.name))
     if failure is not None:
         row["status"] = "failed"
         row["reason"] = str(failure.get("reason") or "failed")
@@ -364,7 +316,8 @@ def summary_row(job: ShapeJob, out_dir: Path) -> dict[str, Any] | None:
 
 
 def write_summary(out_dir: Path, rows: Sequence[dict[str, Any]]) -> None:
-    with atomic_open(out_dir / SUMMARY_NAME, "w", newline="", encoding="utf-8") as handle:
+    """summary.csv: one row per finished shape."""
+    with atomic_open(out_dir / layout.BATCH_SUMMARY, "w", newline="", encoding="utf-8") as handle:
         writer = csv.DictWriter(handle, fieldnames=SUMMARY_COLUMNS)
         writer.writeheader()
         for row in rows:
@@ -384,7 +337,7 @@ def finished_rows(
         row = known.get(job.name) if known is not None else None
         if row is None:
             row = summary_row(job, out_dir)
-            if row is not None and known is not None and (out_dir / job.name / "report.json").is_file():
+            if row is not None and known is not None and (out_dir / job.name / layout.REPORT_JSON).is_file():
                 known[job.name] = row
         if row is not None:
             rows.append(row)
@@ -393,6 +346,8 @@ def finished_rows(
 
 @dataclass
 class BatchResult:
+    """A batch run's rows (every shape finished so far, over all ranks) and where it ran."""
+
     out_dir: Path
     rows: list[dict[str, Any]]  # summary.csv: every shape of the run, over all ranks
     done_before: int  # shapes of this rank finished by an earlier run
@@ -459,21 +414,23 @@ def _barrier(ranks: Ranks) -> None:
         dist.barrier()
 
 
-def _prepare_folder(out_dir: Path, jobs: Sequence[ShapeJob], options: BatchOptions) -> None:
+def _prepare_folder(out_dir: Path, jobs: Sequence[ShapeJob], options: RunOptions) -> None:
     """Rank 0, before any shape runs: the folder, its settings, and what killed writers left in it."""
     make_output_folder(out_dir)
-    settings_path = out_dir / SETTINGS_NAME
+    settings_path = out_dir / layout.BATCH_SETTINGS
     wanted = options.settings()
-    found = read_report(settings_path)
+    found = layout.read_json_object(settings_path)
     if found is not None and found != wanted:
-        differences = ", ".join(
-            f"{key} {found.get(key)!r} here, {value!r} now" for key, value in wanted.items() if found.get(key) != value
-        )
+        differences = ", ".join(setting_differences(found, wanted))
         raise SecadError(
             f"{out_dir}: holds a batch made with other settings ({differences}); "
             "rerun with the same settings or choose another output folder"
         )
-    ours = {SUMMARY_NAME, SETTINGS_NAME} | {job.name for job in jobs} | {f"{job.name}{FAILED_SUFFIX}" for job in jobs}
+    ours = (
+        {layout.BATCH_SUMMARY, layout.BATCH_SETTINGS}
+        | {job.name for job in jobs}
+        | {f"{job.name}{layout.FAILED_SUFFIX}" for job in jobs}
+    )
     for entry in stale_temporaries(out_dir):
         if temporary_target(entry.name) in ours:
             log.info("removing %s, left by a run that was stopped", entry)
@@ -483,11 +440,24 @@ def _prepare_folder(out_dir: Path, jobs: Sequence[ShapeJob], options: BatchOptio
             json.dump(wanted, handle, indent=1)
 
 
+def setting_differences(found: dict[str, Any], wanted: dict[str, Any], prefix: str = "") -> list[str]:
+    """Each setting in which two runs' settings differ, as "name X here, Y now" (nested configs as
+    config.field)."""
+    differences = []
+    for key in sorted(set(found) | set(wanted)):
+        here, now = found.get(key), wanted.get(key)
+        if isinstance(here, dict) and isinstance(now, dict):
+            differences += setting_differences(here, now, f"{prefix}{key}.")
+        elif here != now:
+            differences.append(f"{prefix}{key} {here!r} here, {now!r} now")
+    return differences
+
+
 def _finish_report_page(job: ShapeJob, out_dir: Path) -> None:
     """A complete folder without report.html (the run was stopped between the two): write the page
     rather than redo the shape."""
     folder = out_dir / job.name
-    if (folder / "report.html").is_file():
+    if (folder / layout.REPORT_HTML).is_file():
         return
     from secad.eval.report import write_report
 
@@ -513,7 +483,7 @@ def _result_line(outcome: ShapeOutcome, row: dict[str, Any] | None) -> str:
 def reconstruct_batch(
     data: Sequence[str | os.PathLike[str]],
     out_dir: str | os.PathLike[str],
-    options: BatchOptions | None = None,
+    options: RunOptions | None = None,
     *,
     workers: int = 1,
     progress: bool = False,
@@ -526,15 +496,15 @@ def reconstruct_batch(
     Under torchrun (WORLD_SIZE > 1) rank r takes the shapes i with i % WORLD_SIZE == r and rank 0 writes
     summary.csv, after each of its shapes and, over all shapes, once every rank is done. `progress`
     shows a progress bar with the time left; `echo` prints a line per finished shape (and, without the
-    bar, the time left). `runner` replaces `reconstruct_shape` (tests, other methods).
+    bar, the time left). `runner` replaces `reconstruct_job` (tests, other methods).
     """
-    options = options or BatchOptions()
+    options = options or RunOptions()
     out_dir = Path(out_dir)
-    runner = runner or reconstruct_shape
+    runner = runner or reconstruct_job
     ranks = Ranks.from_environment()
     started_group = _start_group(ranks)
     try:
-        jobs = collect_jobs(data, reserved={SUMMARY_NAME, SETTINGS_NAME})
+        jobs = collect_jobs(data, reserved={layout.BATCH_SUMMARY, layout.BATCH_SETTINGS, layout.REPORT_ASSETS})
         problem = None
         if ranks.rank == 0:
             try:
@@ -550,7 +520,7 @@ def reconstruct_batch(
         mine = list(jobs[ranks.rank :: ranks.world_size])
         pending = []
         for job in mine:
-            if read_report(out_dir / job.name / "report.json") is not None:
+            if layout.read_report(out_dir / job.name) is not None:
                 _finish_report_page(job, out_dir)
             else:
                 pending.append(job)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -9,9 +10,11 @@ from pathlib import Path
 
 import pytest
 
-finetune = pytest.importorskip(
-    "secad.train.finetune", reason="the fine-tune stage (secad.train.finetune) is not built yet"
-)
+from secad.pipeline.field_mesh import FieldMeshConfig
+from secad.pipeline.options import RunOptions
+from secad.pipeline.reconstruct import reconstruct
+from secad.train import finetune
+from secad.train.config import FinetuneConfig
 
 
 @pytest.fixture(scope="module")
@@ -24,29 +27,31 @@ def box_mesh(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.mark.slow
-def test_reconstruct_end_to_end(tmp_path: Path, box_mesh: Path) -> None:
+def test_reconstruct_with_the_shipped_weights_gives_the_plate(tmp_path: Path, box_mesh: Path) -> None:
+    """A plate, from the shipped weights with a short fine-tune: a valid solid close to the input."""
     from secad.cli import main
 
     out = tmp_path / "out"
-    code = main(
-        ["reconstruct", str(box_mesh), "-o", str(out), "--steps", "30", "--mc-resolution", "32", "--grid", "96"]
-    )
+    code = main(["reconstruct", str(box_mesh), "-o", str(out), "--steps", "40", "--mc-resolution", "32"])
     report = json.loads((out / "report.json").read_text())
-    assert code == (0 if report["valid"] else 1)
+    assert code == 0 and report["valid"] is True
     assert report["name"] == "plate"
     assert set(report["timings"]) >= {"prepare", "finetune", "convert", "evaluate", "total"}
+    metrics = report["metrics"]
+    assert metrics["valid"] is True and metrics["iou"] > 0.8 and metrics["cd"] < 2.0
     program = json.loads((out / "program.json").read_text())
-    assert report["num_primitives"] == sum(len(c["loops"]) for c in program["cylinders"])
-    assert isinstance(report["failures"], list)
-    if report["valid"]:
-        assert (out / "model.step").is_file() and (out / "program.py").is_file()
-        assert report["metrics"] is not None and report["metrics"]["num_primitives"] == report["num_primitives"]
+    assert report["num_primitives"] == metrics["num_primitives"] == sum(len(c["loops"]) for c in program["cylinders"])
+    for name in ("model.step", "program.py", "state.pt", "mc.obj", "report.html"):
+        assert (out / name).is_file(), name
+    # the folder keeps its fine-tuned state: converting it again gives the same program
+    again = tmp_path / "again"
+    assert main(["convert", str(out), "-o", str(again), "--mc-resolution", "0"]) == 0
+    assert json.loads((again / "program.json").read_text()) == program
 
 
 @pytest.mark.slow
 def test_convert_command_on_a_saved_state(tmp_path: Path, box_mesh: Path) -> None:
     from secad.data.prepare import prepare_shape
-    from secad.train.config import FinetuneConfig
 
     state = finetune.finetune_shape(prepare_shape(box_mesh), None, FinetuneConfig(steps=5), progress=False)
     state_path = tmp_path / "state.pt"
@@ -90,7 +95,6 @@ def test_convert_command_on_a_saved_state(tmp_path: Path, box_mesh: Path) -> Non
 def test_reconstruct_uses_the_default_weights_unless_told_none(
     tmp_path: Path, box_mesh: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from secad.cad.reconstruct import reconstruct
     from secad.model.config import tiny_config
     from secad.model.network import SECADNet
     from secad.train.checkpoints import save_checkpoint
@@ -101,8 +105,23 @@ def test_reconstruct_uses_the_default_weights_unless_told_none(
     save_checkpoint(tmp_path / "last.pt", checkpoint)
     export_weights(tmp_path / "last.pt", tmp_path / "tiny.pt")
     monkeypatch.setenv(WEIGHTS_ENV, str(tmp_path / "tiny.pt"))
-    options = dict(steps=3, mc_resolution=24, grid=64)
-    with_default = reconstruct(box_mesh, tmp_path / "default", **options)
+    options = RunOptions(finetune=FinetuneConfig(steps=3), field_mesh=FieldMeshConfig(resolution=24))
+    with_default = reconstruct(box_mesh, tmp_path / "default", options)
     assert with_default["finetune"]["weights"] == str(tmp_path / "tiny.pt")
-    without = reconstruct(box_mesh, tmp_path / "init", weights="none", **options)
+    without = reconstruct(box_mesh, tmp_path / "init", dataclasses.replace(options, weights="none"))
     assert without["finetune"]["weights"] is None
+
+
+@pytest.mark.slow
+def test_normalized_output_is_evaluated_in_the_normalized_frame(tmp_path: Path, box_mesh: Path) -> None:
+    """The same fit written in normalized units scores as in the input's units."""
+    options = RunOptions(finetune=FinetuneConfig(steps=20), field_mesh=FieldMeshConfig(resolution=0))
+    in_units = reconstruct(box_mesh, tmp_path / "units", options)
+    normalized = reconstruct(
+        box_mesh,
+        tmp_path / "normalized",
+        dataclasses.replace(options, convert=dataclasses.replace(options.convert, normalized=True)),
+    )
+    assert normalized["units"] == "normalized" and in_units["units"] == "input"
+    for key in ("cd", "iou"):
+        assert normalized["metrics"][key] == pytest.approx(in_units["metrics"][key], rel=0.05, abs=1e-3)

@@ -1,0 +1,201 @@
+"""The solid a program describes: each cylinder built and checked, combined by the program's boolean
+tree and trimmed to its box, through OpenCascade (secad.cad.brep).
+
+A cylinder that cannot be built, or that is invalid after one ShapeFix pass, is left out and reported,
+as is an operand whose union or difference with the others fails; building never raises for bad
+geometry, so a caller always learns which cylinders made it into the solid.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from secad.cad import brep
+from secad.cad.curves import Curve
+from secad.cad.program import boolean_tree
+
+
+@dataclass
+class CylinderFailure:
+    """A cylinder left out of the solid: where it failed ("build", "check", "union" or "difference")
+    and OpenCascade's reason."""
+
+    index: int  # the cylinder's "index" in the program (its position among the network's cylinders)
+    stage: str  # "build", "check", "union" or "difference"
+    reason: str
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"index": self.index, "stage": self.stage, "reason": self.reason}
+
+
+@dataclass
+class BuiltSolid:
+    """The union of the cylinders that built, and what happened to the others."""
+
+    shape: Any  # TopoDS_Shape of the union, or None when no cylinder built
+    cylinder_shapes: dict[int, Any] = field(default_factory=dict)  # cylinder index -> its TopoDS_Shape
+    failures: list[CylinderFailure] = field(default_factory=list)
+    valid: bool = False
+    problems: list[str] = field(default_factory=list)  # what BRepCheck says about the union, if invalid
+    trim_failure: str | None = None  # why the program's trim box was not applied (the solid is untrimmed)
+    unmeshable: list[int] = field(default_factory=list)  # cylinders with faces the mesher cannot fill
+
+    def volume(self) -> float:
+        return brep.volume(self.shape) if self.shape is not None else 0.0
+
+
+def trim_report(program: dict[str, Any], built: BuiltSolid) -> dict[str, Any]:
+    """report.json's "trim": the box (in the program's units, None without one), whether the solid was
+    trimmed to it, and why not if it was not."""
+    box = program.get("trim")
+    return {"box": box, "applied": box is not None and built.trim_failure is None, "failure": built.trim_failure}
+
+
+def make_curve(curve: Curve) -> Any:
+    kind = curve["type"]
+    if kind == "line":
+        return brep.line(curve["start"], curve["end"])
+    if kind == "arc":
+        return brep.arc(curve["start"], curve["mid"], curve["end"])
+    if kind == "circle":
+        return brep.circle(curve["center"], curve["radius"])
+    if kind == "bspline":
+        return brep.bspline(
+            curve["degree"], curve["knots"], curve["multiplicities"], curve["control_points"], curve["periodic"]
+        )
+    raise brep.BrepError(f"unknown curve type {kind!r}")
+
+
+def build_cylinder(cylinder: dict[str, Any]) -> Any:
+    """The TopoDS_Shape of one cylinder: each even-depth loop a face with its odd-depth children as
+    holes, extruded from -h to +h and placed on the cylinder's plane."""
+    loops = cylinder["loops"]
+    wires = [brep.loop([make_curve(curve) for curve in loop["curves"]]) for loop in loops]
+    faces = []
+    for position, loop in enumerate(loops):
+        if loop["depth"] % 2 == 0:
+            holes = [wires[j] for j, other in enumerate(loops) if other.get("parent") == position]
+            faces.append(brep.profile(wires[position], holes))
+    return brep.cylinder(cylinder["origin"], cylinder["rotation"], cylinder["half_height"], faces)
+
+
+def build_solid(program: dict[str, Any]) -> BuiltSolid:
+    """Build a program's solid: its cylinders combined by its boolean tree (by default their union).
+    A cylinder that cannot be built, is invalid after one ShapeFix pass, or whose union (or, as a
+    tool, difference) with the others fails, is left out and reported; this never raises for bad
+    geometry."""
+    built = BuiltSolid(shape=None)
+    built_shapes: dict[int, Any] = {}
+    for position, cylinder in enumerate(program["cylinders"]):
+        index = int(cylinder.get("index", position))
+        try:
+            shape = build_cylinder(cylinder)
+        except Exception as error:  # OpenCascade raises its own exception types for bad geometry
+            built.failures.append(CylinderFailure(index, "build", _describe(error)))
+            continue
+        shape, found = brep.checked(shape)
+        if found:
+            built.failures.append(CylinderFailure(index, "check", "; ".join(found)))
+            continue
+        built_shapes[index] = shape
+    built.shape, parts = _evaluate(boolean_tree(program), built_shapes, built)
+    if built.shape is not None and "trim" in program:
+        lower, upper = program["trim"]["min"], program["trim"]["max"]
+        built.shape, built.trim_failure = brep.trimmed(built.shape, lower, upper)
+        if built.trim_failure is None:  # the per-cylinder parts (the GLB's) are shown trimmed as well
+            # (unchecked: they are only shown, and the check costs a second per part on large models)
+            parts = {index: brep.trimmed(part, lower, upper, check=False)[0] for index, part in parts.items()}
+    built.cylinder_shapes = parts
+    if built.shape is not None:
+        built.problems = brep.problems(built.shape)
+        if not built.problems:
+            # a face the mesher cannot fill leaves no STL (and a hole in any viewer's mesh); then say
+            # which cylinders hold such faces of their own, so the converter can refit their curves
+            size = brep.diagonal(built.shape)
+            unmeshed = brep.untriangulated_faces(built.shape, size)
+            if unmeshed:
+                built.problems = [f"OpenCascade cannot triangulate {unmeshed} face{'s' if unmeshed > 1 else ''}"]
+                built.unmeshable = [i for i, shape in built_shapes.items() if brep.untriangulated_faces(shape, size)]
+        built.valid = not built.problems
+    else:
+        built.problems = ["no cylinder could be built"]
+    return built
+
+
+def _evaluate(
+    node: int | dict[str, Any], shapes: dict[int, Any], built: BuiltSolid
+) -> tuple[Any, dict[int, Any]]:
+    """The shape of a boolean (sub)tree and, per cylinder in it, the part of the cylinder that the
+    result keeps (the GLB shows those, so a cut cylinder shows cut and a tool does not show)."""
+    if isinstance(node, int):
+        shape = shapes.get(node)
+        return shape, ({node: shape} if shape is not None else {})
+    results = [_evaluate(operand, shapes, built) for operand in node["operands"]]
+    if node["operation"] == "union":
+        try:
+            union, skipped = brep.union([shape for shape, _ in results])
+        except Exception as error:  # OpenCascade's own exception types
+            first = next((position for position, (shape, _) in enumerate(results) if shape is not None), 0)
+            union = results[first][0] if results else None
+            skipped = {position: _describe(error) for position in range(first + 1, len(results))}
+        parts: dict[int, Any] = {}
+        for position, (_, operand_parts) in enumerate(results):
+            if position in skipped:
+                built.failures += [CylinderFailure(index, "union", skipped[position]) for index in operand_parts]
+            else:
+                parts.update(operand_parts)
+        return union, parts
+    model, parts = results[0]
+    for tool, tool_parts in results[1:]:
+        if model is None or tool is None:
+            continue  # a missing base or tool is already reported as a failure of its cylinder
+        try:
+            difference, found = brep.checked(brep.cut(model, tool))
+        except Exception as error:
+            found = [_describe(error)]
+        if found:
+            built.failures += [
+                CylinderFailure(index, "difference", "; ".join(found)) for index in tool_parts
+            ]
+            continue
+        model = difference
+        kept = {}
+        for index, part in parts.items():
+            try:
+                remainder = brep.cut(part, tool)
+            except Exception:  # only the per-cylinder display suffers: show the part uncut
+                remainder = part
+            if solids_of(remainder):  # a part wholly inside the tool is gone from the model
+                kept[index] = remainder
+        parts = kept
+    return model, parts
+
+
+def _describe(error: BaseException) -> str:
+    message = str(error).strip()
+    return f"{type(error).__name__}: {message}" if message else type(error).__name__
+
+
+def solids_of(shape: Any) -> list[Any]:
+    """The TopoDS_Solids in a shape."""
+    from OCP.TopAbs import TopAbs_SOLID
+    from OCP.TopExp import TopExp_Explorer
+    from OCP.TopoDS import TopoDS
+
+    found = []
+    explorer = TopExp_Explorer(shape, TopAbs_SOLID)
+    while explorer.More():
+        found.append(TopoDS.Solid(explorer.Current()))
+        explorer.Next()
+    return found
+
+
+def as_build123d(shape: Any) -> Any:
+    """A build123d Solid (or Compound of Solids) for a TopoDS shape, for the exporters."""
+    import build123d
+
+    solids = [build123d.Solid(solid) for solid in solids_of(shape)]
+    return solids[0] if len(solids) == 1 else build123d.Compound(solids)
+
+

@@ -1,0 +1,369 @@
+"""`secad convert`, `reconstruct`, `edit`, `interpolate` and `secad bench quality`: the commands that
+compose stages. Every option's default is read from its config dataclass, and a config's complaint
+about a field is reported under the flag that set it."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import shlex
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from secad.cad.convert import CURVE_MODES, ConvertConfig
+from secad.errors import ConfigError, SecadError
+from secad.pipeline.field_mesh import FieldMeshConfig
+from secad.pipeline.options import RunOptions
+from secad.train.config import WEIGHTINGS
+
+# (config class, field) -> the flag that sets it, so that a config's error names what the user typed.
+FLAGS = {
+    ("ConvertConfig", "curves"): "--curves",
+    ("ConvertConfig", "grid"): "--grid",
+    ("FieldMeshConfig", "resolution"): "--mc-resolution",
+    ("FinetuneConfig", "steps"): "--steps / --finetune-steps",
+    ("FinetuneConfig", "weighting"): "--weighting",
+}
+
+
+@contextmanager
+def flag_errors(flags: dict[tuple[str, str], str] = FLAGS) -> Iterator[None]:
+    """Re-raise a ConfigError raised inside as a SecadError that names the command-line flag."""
+    try:
+        yield
+    except ConfigError as error:
+        flag = flags.get((error.config, error.field))
+        if flag is None:
+            raise
+        raise SecadError(f"{flag}: {error.problem}") from error
+
+
+def add_output_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("-o", "--output", required=True, metavar="OUT_DIR", help="output folder (replaced whole)")
+
+
+def add_conversion_options(parser: argparse.ArgumentParser) -> None:
+    """The CAD conversion's flags (ConvertConfig) and the field mesh's (FieldMeshConfig)."""
+    convert, field_mesh = ConvertConfig(), FieldMeshConfig()
+    parser.add_argument(
+        "--curves",
+        choices=CURVE_MODES,
+        default=convert.curves,
+        help=f"sketch curves: lines and arcs with sharp corners, or the paper's periodic B-splines ({convert.curves})",
+    )
+    parser.add_argument(
+        "--normalized",
+        action="store_true",
+        default=convert.normalized,
+        help="write in normalized units (the input's bounding box centred, largest extent 1), not the input's",
+    )
+    parser.add_argument(
+        "--grid", type=int, default=convert.grid, metavar="N", help=f"sketch SDF samples per side ({convert.grid})"
+    )
+    parser.add_argument(
+        "--mc-resolution",
+        type=int,
+        default=field_mesh.resolution,
+        metavar="N",
+        help=f"marching-cubes grid of the learned field for mc.obj ({field_mesh.resolution}; 0 skips it)",
+    )
+    parser.add_argument(
+        "--no-trim",
+        dest="trim",
+        action="store_false",
+        default=convert.trim,
+        help="keep what the cylinders extrude past the input's bounding box (the paper's output; by default "
+        "the model is trimmed to that box grown by a quarter of a 64^3 voxel, where the network saw samples)",
+    )
+
+
+def add_finetune_options(parser: argparse.ArgumentParser, steps_flag: str = "--steps") -> None:
+    """The pre-trained weights and the fine-tune's flags (FinetuneConfig)."""
+    parser.add_argument(
+        "--weights",
+        metavar="CKPT",
+        help="pre-trained weights (default: the shipped weights/secad-f360.pt, or $SECAD_WEIGHTS; "
+        "'none': fine-tune from the initialization)",
+    )
+    parser.add_argument(
+        steps_flag, dest="finetune_steps", type=int, metavar="S", help="fine-tune steps (default: the fine-tune's)"
+    )
+    parser.add_argument(
+        "--weighting",
+        choices=WEIGHTINGS,
+        help="fine-tune loss weighting (default: guarded from weights, balanced from initialization)",
+    )
+
+
+def run_options(args: argparse.Namespace) -> RunOptions:
+    """The RunOptions that the parsed flags of `add_conversion_options` (and, where the command has
+    them, `add_finetune_options`) describe."""
+    defaults = RunOptions()
+    with flag_errors():
+        convert = dataclasses.replace(
+            defaults.convert, curves=args.curves, normalized=args.normalized, grid=args.grid, trim=args.trim
+        )
+        field_mesh = dataclasses.replace(defaults.field_mesh, resolution=args.mc_resolution)
+        finetune = defaults.finetune
+        if hasattr(args, "finetune_steps"):
+            finetune = dataclasses.replace(finetune, steps=args.finetune_steps, weighting=args.weighting)
+    return RunOptions(
+        weights=getattr(args, "weights", None), finetune=finetune, convert=convert, field_mesh=field_mesh
+    )
+
+
+def register(subparsers: Any) -> None:
+    convert = subparsers.add_parser(
+        "convert",
+        help="turn a fine-tuned shape state into STEP, STL, GLB, program.json/.py and sketches",
+        description="Convert a fine-tuned shape (a state from `secad finetune`, or a `secad reconstruct` "
+        "folder, which keeps its state) into a CAD model and its files.",
+    )
+    convert.add_argument("state", metavar="STATE", help="fine-tuned state file, or a reconstruction folder")
+    add_output_option(convert)
+    add_conversion_options(convert)
+    convert.set_defaults(handler=run_convert)
+
+    reconstruct = subparsers.add_parser(
+        "reconstruct",
+        help="meshes end to end: prepare, fine-tune, convert, evaluate",
+        description=(
+            "Reconstruct a mesh (or an entry of a prepared .h5 file) as an editable CAD model in OUT_DIR. "
+            "Given a folder, a .h5 file without --index/--name, or several inputs, reconstruct every shape "
+            "into OUT_DIR/<name>/ with OUT_DIR/summary.csv: resumable (a rerun skips finished shapes), "
+            "--workers K in parallel, and split over the processes of `torchrun --nproc-per-node K -m "
+            "secad reconstruct ...`. A shape that fails is listed and the others go on; the exit status "
+            "is 1 only when no shape succeeded."
+        ),
+    )
+    reconstruct.add_argument(
+        "input", nargs="+", metavar="INPUT", help="mesh or STEP file, prepared .h5 file, or folder of meshes"
+    )
+    add_output_option(reconstruct)
+    add_conversion_options(reconstruct)
+    add_finetune_options(reconstruct)
+    selection = reconstruct.add_mutually_exclusive_group()
+    selection.add_argument("--index", type=int, metavar="I", help="entry of the .h5 file by position")
+    selection.add_argument("--name", metavar="N", help="entry of the .h5 file by name")
+    reconstruct.add_argument(
+        "--workers", type=int, default=1, metavar="K", help="shapes reconstructed in parallel (many shapes; 1)"
+    )
+    reconstruct.set_defaults(handler=run_reconstruct)
+
+    edit = subparsers.add_parser(
+        "edit",
+        help="edit a reconstruction (move, rotate, scale, set heights, delete, combine cylinders)",
+        description=(
+            "Apply edits to the program.json of a `secad reconstruct`/`convert` folder, in command-line "
+            "order, and write the rebuilt model (STEP, STL, GLB, program.json/.py, sketches, report) to a "
+            "new folder. I is a cylinder's index in program.json; lengths are in the program's units. "
+            "The input folder is never changed; an edit that makes an invalid solid is refused."
+        ),
+    )
+    edit.add_argument("folder", metavar="OUT_DIR", help="the folder to edit (holds program.json)")
+    edit.add_argument("-o", "--output", required=True, metavar="NEW_DIR", help="the edited model's folder")
+    for flag, words, text in EDIT_OPTIONS:
+        edit.add_argument(
+            f"--{flag}", nargs=len(words), metavar=words, action=_EditAction, dest="edits", default=[], help=text
+        )
+    edit.set_defaults(handler=run_edit)
+
+    interpolate = subparsers.add_parser(
+        "interpolate",
+        help="CAD models between two fine-tuned shapes, and a strip image of them",
+        description=(
+            "Interpolate two fine-tuned states (from `secad finetune`, or `secad reconstruct` folders): the "
+            "latent codes and the fine-tuned head weights, linearly, converting every step like `secad "
+            "convert` into OUT_DIR/step_<k>/, with OUT_DIR/strip.png showing the steps and their sketches."
+        ),
+    )
+    interpolate.add_argument("a", metavar="A", help="state, reconstruction folder or mesh (fine-tuned first) at t = 0")
+    interpolate.add_argument("b", metavar="B", help="state, reconstruction folder or mesh (fine-tuned first) at t = 1")
+    interpolate.add_argument("--steps", type=int, default=5, metavar="K", help="states from A to B, both included (5)")
+    add_output_option(interpolate)
+    add_conversion_options(interpolate)
+    add_finetune_options(interpolate, steps_flag="--finetune-steps")
+    interpolate.set_defaults(handler=run_interpolate)
+
+
+def register_bench(bench_subparsers: Any) -> None:
+    from secad.pipeline.quality import QualityConfig
+
+    defaults = QualityConfig()
+    quality = bench_subparsers.add_parser(
+        "quality",
+        help="reconstruct and evaluate a set of shapes; results.csv, summary.md, plots, report.html",
+        description="Reconstruct the first N shapes as `secad reconstruct` does (with the same options) "
+        "and compare the metrics with the paper's. Resumable: a shape whose DIR/shapes/<name>/report.json "
+        "exists is not redone.",
+    )
+    quality.add_argument("data", nargs="+", help="mesh/STEP files, folders of them, or prepared HDF5 files")
+    quality.add_argument(
+        "--n", type=int, default=defaults.n, help=f"number of shapes, the first N ({defaults.n}, the paper's)"
+    )
+    quality.add_argument(
+        "--workers", type=int, default=defaults.workers, help=f"shapes reconstructed in parallel ({defaults.workers})"
+    )
+    quality.add_argument("-o", "--output", type=Path, required=True, help="output folder")
+    add_conversion_options(quality)
+    add_finetune_options(quality)
+    quality.set_defaults(handler=run_bench_quality)
+
+
+EDIT_OPTIONS = (
+    ("move", ("I", "DX", "DY", "DZ"), "translate cylinder I"),
+    ("rotate", ("I", "AXIS", "DEG"), "rotate cylinder I about the world x, y or z axis through its origin"),
+    ("scale", ("I", "F"), "scale cylinder I (sketch and height) by F about its origin"),
+    ("height", ("I", "H"), "set cylinder I's full extrusion height to H (half_height = H/2)"),
+    ("delete", ("I",), "remove cylinder I"),
+    ("union", ("I", "J"), "group cylinders I and J (and what they are combined with) into one union"),
+    ("difference", ("I", "J"), "cut cylinder J (and what it is combined with) from cylinder I"),
+    ("scale-loop", ("I", "LOOP", "F"), "scale loop LOOP of cylinder I (with its holes) about its centroid"),
+    ("offset-loop", ("I", "LOOP", "D"), "move loop LOOP of cylinder I outward by D (inward if negative)"),
+    ("untrim", (), "drop the trim box: keep what the cylinders extrude past the input's bounding box"),
+)
+
+
+class _EditAction(argparse.Action):
+    """Collects every edit option into one list, so the edits apply in command-line order."""
+
+    def __call__(
+        self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any, option: Any = None
+    ) -> None:
+        edits = list(getattr(namespace, self.dest) or [])
+        edits.append((str(option).lstrip("-"), [str(value) for value in values]))
+        setattr(namespace, self.dest, edits)
+
+
+def run_edit(args: argparse.Namespace) -> int:
+    from secad.pipeline.edit import edit_folder
+
+    report = edit_folder(args.folder, args.edits, args.output)
+    print(f"{args.output}: {report['num_primitives']} primitives, valid solid, volume {report['volume']:.6g}")
+    return 0
+
+
+def run_interpolate(args: argparse.Namespace) -> int:
+    from secad.pipeline.interpolate import interpolate
+
+    summary = interpolate(args.a, args.b, args.output, steps=args.steps, options=run_options(args))
+    for step in summary["steps"]:
+        state = "valid" if step["valid"] else "NO VALID SOLID"
+        print(f"{args.output}/{step['folder']}: t = {step['t']:.3g}, {step['num_primitives']} primitives, {state}")
+    return 0
+
+
+def _summary(report: dict[str, Any], out_dir: str) -> int:
+    for failure in report["failures"]:
+        print(
+            f"secad: warning: cylinder {failure['index']} left out ({failure['stage']}): {failure['reason']}",
+            file=sys.stderr,
+        )
+    if not report["valid"]:
+        problems = "; ".join(report["problems"]) or "no valid solid"
+        print(f"secad: error: {out_dir}: no valid solid, so no model.step ({problems})", file=sys.stderr)
+        return 1
+    print(f"{out_dir}: {report['num_primitives']} primitives, valid solid, units {report['units']}")
+    return 0
+
+
+def run_convert(args: argparse.Namespace) -> int:
+    from secad import layout
+    from secad.pipeline.reconstruct import convert_state, write_conversion
+    from secad.train.finetune import load_finetuned
+
+    source = Path(args.state)
+    state = load_finetuned(source / layout.STATE if source.is_dir() else source)
+    options = run_options(args)
+    report = write_conversion(convert_state(state, options), args.output, options, state=state,
+                              report_extra={"state": str(args.state)})
+    return _summary(report, args.output)
+
+
+def _is_batch(args: argparse.Namespace) -> bool:
+    """Many shapes: several inputs, a folder, or a whole prepared dataset (no entry picked)."""
+    from secad.pipeline.reconstruct import HDF5_SUFFIXES
+
+    if len(args.input) > 1 or Path(args.input[0]).is_dir():
+        return True
+    return Path(args.input[0]).suffix.lower() in HDF5_SUFFIXES and args.index is None and args.name is None
+
+
+def run_reconstruct(args: argparse.Namespace) -> int:
+    from secad.pipeline.reconstruct import reconstruct
+
+    options = run_options(args)
+    if _is_batch(args):
+        return run_reconstruct_batch(args, options)
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        raise SecadError(
+            f"{args.input[0]}: one shape cannot be split over torchrun's processes; "
+            "give a folder, a prepared .h5 file or several inputs"
+        )
+    (input_path,) = args.input
+    if not sys.stderr.isatty():  # no progress bar then; say what the next minutes are spent on
+        print(f"secad: reconstructing {input_path} ...", file=sys.stderr, flush=True)
+    report = reconstruct(
+        input_path, args.output, options, index=args.index, name=args.name, progress=sys.stderr.isatty()
+    )
+    return _reconstruct_summary(report, args.output)
+
+
+def run_reconstruct_batch(args: argparse.Namespace, options: RunOptions) -> int:
+    """Every shape of the inputs into OUT_DIR/<name>/. Like `secad prepare`, the run succeeds when at
+    least one shape does: the failures are listed (and in summary.csv), and only a run in which every
+    shape failed exits 1."""
+    from secad import layout
+    from secad.pipeline.batch import reconstruct_batch
+
+    if args.index is not None or args.name is not None:
+        raise SecadError("--index and --name pick one entry of one .h5 file; leave them out for every shape")
+    if args.workers < 1:
+        raise SecadError(f"--workers must be at least 1, not {args.workers}")
+    result = reconstruct_batch(args.input, args.output, options, workers=args.workers, progress=sys.stderr.isatty())
+    if result.rank != 0:  # under torchrun, rank 0 alone reports; every rank exits with the same status
+        return 0 if result.ok else 1
+    before = f", {result.done_before} of them done before" if result.done_before else ""
+    print(f"{args.output}: {len(result.rows)} shapes{before}: {result.ok} ok, {result.failed} failed")
+    for row in result.rows:
+        if row["status"] != "ok":
+            print(f"  failed {row['shape']}: {row['reason']}")
+    print(f"summary: {result.out_dir / layout.BATCH_SUMMARY}")
+    if not result.ok:
+        print(f"secad: error: {args.output}: no shape was reconstructed", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _reconstruct_summary(report: dict[str, Any], out_dir: str) -> int:
+    """One line per shape: the metrics a user judges a reconstruction by, the validity and the time."""
+    code = _summary(report, out_dir)
+    metrics = report.get("metrics") or {}
+    parts = [f"{key.upper()} {metrics[key]:.4g}" for key in ("cd", "ecd", "nc", "iou") if metrics.get(key) is not None]
+    parts += [
+        f"#P {report['num_primitives']}",
+        "valid" if report["valid"] else "INVALID",
+        f"{report['timings']['total']:.0f} s",
+    ]
+    print(f"{report['name']}: " + ", ".join(parts))
+    return code
+
+
+def run_bench_quality(args: argparse.Namespace) -> int:
+    from secad import layout
+    from secad.pipeline.quality import QualityConfig, run_quality_benchmark
+
+    if args.n < 1 or args.workers < 1:
+        raise SecadError("--n and --workers must be at least 1")
+    config = QualityConfig(n=args.n, workers=args.workers, options=run_options(args))
+    command = "secad " + shlex.join(sys.argv[1:]) if sys.argv and Path(sys.argv[0]).name == "secad" else None
+    rows = run_quality_benchmark(args.data, args.output, config, command=command)
+    failed = [row for row in rows if row.get("error")]
+    print((args.output / layout.BENCH_SUMMARY).read_text(encoding="utf-8"))
+    for row in failed:
+        print(f"secad: {row['name']} failed: {row['error']}", file=sys.stderr)
+    return 1 if len(failed) == len(rows) else 0

@@ -1,0 +1,51 @@
+"""One run's settings, passed whole from the command line to reconstruct, batch and the benchmarks."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+from secad.cad.convert import ConvertConfig
+from secad.pipeline.field_mesh import FieldMeshConfig
+from secad.train.config import FinetuneConfig
+
+SETTINGS_FORMAT = "secad-run"
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """Everything a reconstruction's result depends on, one config per stage.
+
+    `weights`: the pre-trained weights to fine-tune from; None takes the shipped weights (or
+    $SECAD_WEIGHTS), "none" the initialization.
+    """
+
+    weights: str | None = None
+    finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
+    convert: ConvertConfig = field(default_factory=ConvertConfig)
+    field_mesh: FieldMeshConfig = field(default_factory=FieldMeshConfig)
+
+    def settings(self) -> dict[str, Any]:
+        """The settings as plain data with the defaults resolved (the weights file actually used, the
+        fine-tune weighting and steps actually run): what a resumed batch must share with the run that
+        made its folder."""
+        from secad.train.weights import resolve_weights
+
+        weights = resolve_weights(self.weights)
+        pretrained = weights is not None
+        finetune = dataclasses.asdict(self.finetune)
+        finetune["weighting"] = self.finetune.weighting_for(pretrained)
+        finetune["steps"] = self.finetune.steps_for(pretrained)
+        return {
+            "format": SETTINGS_FORMAT,
+            "weights": None if weights is None else str(weights.resolve()),
+            "finetune": _json_ready(finetune),
+            "convert": _json_ready(dataclasses.asdict(self.convert)),
+            "field_mesh": _json_ready(dataclasses.asdict(self.field_mesh)),
+        }
+
+
+def _json_ready(values: dict[str, Any]) -> dict[str, Any]:
+    """Tuples as lists, so that settings read back from JSON compare equal to fresh ones."""
+    return {key: list(value) if isinstance(value, tuple) else value for key, value in values.items()}

@@ -1,0 +1,144 @@
+"""The package's layers, read from the source: which sub-package may import which.
+
+Imports anywhere in a module count (also those inside functions, which are how heavy dependencies are
+deferred); only imports under `if TYPE_CHECKING:` are left out, since they never run.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+SOURCE = Path(__file__).resolve().parents[1] / "src" / "secad"
+BASE = {"errors", "atomic", "allocator", "shape_field", "layout", "__init__", "__main__"}
+# What each layer may import from the package; the base files may be imported by every layer.
+ALLOWED = {
+    "base": set(),
+    "model": set(),
+    "data": set(),
+    "train": {"model", "data"},
+    "cad": set(),
+    "eval": {"cad", "data"},
+    "pipeline": {"model", "data", "train", "cad", "eval"},
+    "cli": {"data", "train", "pipeline", "eval"},
+}
+# Libraries a layer must not use: the CAD library runs without torch.
+FORBIDDEN_LIBRARIES = {"cad": {"torch"}, "base": {"torch"}}
+
+
+def layer_of(module: str) -> str:
+    parts = module.split(".")
+    if len(parts) < 2:
+        return "base"
+    if parts[1] == "__main__":
+        return "cli"
+    if parts[1] in BASE:
+        return "base"
+    return parts[1]
+
+
+def _is_type_checking(node: ast.If) -> bool:
+    test = node.test
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING"
+    )
+
+
+def imports_of(path: Path, package: str) -> set[str]:
+    """The absolute module names a source file of `package` imports, outside `if TYPE_CHECKING:`."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    found: set[str] = set()
+
+    def visit(node: ast.AST) -> None:
+        if isinstance(node, ast.If) and _is_type_checking(node):
+            for child in node.orelse:
+                visit(child)
+            return
+        if isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                module = ".".join([*base, node.module] if node.module else base)
+            else:
+                module = node.module or ""
+            found.add(module)
+            found.update(f"{module}.{alias.name}" for alias in node.names)
+        for child in ast.iter_child_nodes(node):
+            visit(child)
+
+    visit(tree)
+    return found
+
+
+def modules() -> dict[str, set[str]]:
+    result = {}
+    for path in sorted(SOURCE.rglob("*.py")):
+        parts = path.relative_to(SOURCE).with_suffix("").parts
+        result[".".join(("secad", *parts))] = imports_of(path, ".".join(("secad", *parts[:-1])))
+    return result
+
+
+MODULES = modules()
+
+
+def test_the_source_tree_is_read() -> None:
+    assert "secad.cad.solid" in MODULES and "secad.pipeline.reconstruct" in MODULES
+    assert "secad.cad.brep" in MODULES["secad.cad.solid"] or "secad.cad" in MODULES["secad.cad.solid"]
+
+
+def violations(module: str, imported: set[str]) -> list[str]:
+    """What `module` imports against the layer rules."""
+    layer = layer_of(module)
+    allowed = ALLOWED[layer] | {layer, "base"}
+    wrong = [
+        name
+        for name in imported
+        if name.split(".")[0] == "secad"
+        and name != "secad"
+        # `from secad import layout` names a base module through the package
+        and not (name.count(".") == 1 and (name.split(".")[1] in BASE or name.split(".")[1].startswith("__")))
+        and layer_of(name) not in allowed
+    ]
+    wrong += [name for name in imported if name.split(".")[0] in FORBIDDEN_LIBRARIES.get(layer, set())]
+    return sorted(wrong)
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_a_module_imports_only_from_the_layers_below(module: str) -> None:
+    assert violations(module, MODULES[module]) == []
+
+
+def test_the_layers_form_no_cycle() -> None:
+    """No two sub-packages import each other, directly or through a third."""
+    graph = {layer: set(allowed) for layer, allowed in ALLOWED.items()}
+
+    def reaches(start: str, target: str, seen: set[str]) -> bool:
+        return any(
+            step == target or (step not in seen and reaches(step, target, seen | {step})) for step in graph[start]
+        )
+
+    assert [layer for layer in graph if reaches(layer, layer, set())] == []
+
+
+def test_the_rule_catches_a_forbidden_import(tmp_path: Path) -> None:
+    """The checker itself: a CAD module that imports torch, or the pipeline in a function, or the
+    evaluation relatively, is reported; one that imports only under TYPE_CHECKING is not."""
+    source = tmp_path / "bad.py"
+    source.write_text(
+        "from typing import TYPE_CHECKING\n"
+        "from . import curves\n"
+        "from ..eval import metrics\n"
+        "if TYPE_CHECKING:\n"
+        "    from secad.train.finetune import FinetunedState\n"
+        "def f():\n"
+        "    import torch\n"
+        "    from secad.pipeline import batch\n",
+        encoding="utf-8",
+    )
+    found = imports_of(source, "secad.cad")
+    assert violations("secad.cad.bad", found) == ["secad.eval", "secad.eval.metrics", "secad.pipeline",
+                                                  "secad.pipeline.batch", "torch"]
+    assert "secad.cad.curves" in found and not any(name.startswith("secad.train") for name in found)
