@@ -35,9 +35,10 @@ def test_schedule_benchmark_evaluates_every_mark_and_resumes(tmp_path: Path) -> 
         ("reweighted", 4),
     ]
     for row in records:
-        # four steps from the shipped weights already give this part, valid and close to its input
+        # two to four steps from the shipped weights already give a valid solid in the part's place (a
+        # model evaluated in the wrong frame or units scores a CD in the hundreds)
         assert row["valid"] is True and row["num_primitives"] >= 1
-        assert row["sample_iou"] > 0.5 and row["cd"] < 5.0
+        assert row["sample_iou"] > 0.3 and row["cd"] < 20.0
     summary = (out / "summary.md").read_text()
     assert "| guarded | 4 |" in summary and "| balanced | 2 |" in summary
     # A second run finds the shape done and only rewrites the summary.

@@ -142,6 +142,8 @@ def test_input_units_and_program_script(tmp_path: Path) -> None:
     rebuilt = reimported(target)
     assert brep.problems(rebuilt) == []
     assert brep.volume(rebuilt) == pytest.approx(report["volume"], rel=1e-3)
+    # where the solid is, not only how large: the two solids coincide
+    assert brep.symmetric_difference_volume(rebuilt, reimported(out / "model.step")) < 1e-3 * report["volume"]
 
     default = subprocess.run([sys.executable, str(out / "program.py")], capture_output=True, text=True, timeout=120)
     assert default.returncode == 0 and (out / "program.step").is_file()

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from secad.cad import brep
 from secad.cad.curves import offset_curves
 from secad.cad.edit import Program
 from secad.cad.program import PROGRAM_FORMAT, PROGRAM_VERSION, load_program
@@ -100,7 +101,11 @@ def snapshot(folder: Path) -> dict[str, bytes]:
 def test_whole_cylinder_edits_change_the_volume_as_geometry_says() -> None:
     base = Program(analytic_program())
     assert_volume(base, TOTAL)
-    assert_volume(base.move(1, 0.0, 0.1, 0.2), TOTAL)  # still disjoint from the others
+    moved = base.move(1, 0.0, 0.1, 0.2)
+    assert_volume(moved, TOTAL)  # still disjoint from the others
+    # the cylinder itself, not only the volume, moved by (0, 0.1, 0.2)
+    before, after = (brep.bounds(program.build().cylinder_shapes[1]) for program in (base, moved))
+    assert np.allclose(np.subtract(after, before), [[0.0, 0.1, 0.2], [0.0, 0.1, 0.2]], atol=1e-6)
     assert_volume(base.delete(1), TOTAL - VOLUME_1)
     assert_volume(base.set_height(2, 0.4), TOTAL + VOLUME_2)  # full height 0.2 -> 0.4
     assert_volume(base.scale(1, 1.5), TOTAL + VOLUME_1 * (1.5**3 - 1))
@@ -215,7 +220,11 @@ def test_edit_command_writes_a_complete_folder_that_rebuilds(
     assert run.returncode == 0, run.stderr
     rebuilt = float(re.search(r"volume (\S+)", run.stdout).group(1))
     assert rebuilt == pytest.approx(expected, rel=2e-3)
-    assert step.is_file()
+    # the same solid, not just the same volume: their symmetric difference is (nearly) empty
+    from build123d import import_step
+
+    difference = brep.symmetric_difference_volume(import_step(str(step)).wrapped, Program(program).build().shape)
+    assert difference < 1e-3 * expected
     # an edited folder edits again (order matters: the height applies after the scale)
     again = tmp_path / "again"
     assert main(["edit", str(out), "-o", str(again), "--scale", "2", "0.5", "--height", "2", "0.2"]) == 0

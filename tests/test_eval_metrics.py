@@ -22,7 +22,34 @@ from secad.eval.metrics import (
     step_is_valid_solid,
 )
 
-PROGRAM = {"cylinders": [{"loops": [{"curves": []}, {"curves": []}]}, {"loops": [{"curves": []}]}, {"loops": []}]}
+
+def _square(half: float) -> list[dict]:
+    corners = [(-half, -half), (half, -half), (half, half), (-half, half)]
+    return [{"type": "line", "start": list(corners[k]), "end": list(corners[(k + 1) % 4])} for k in range(4)]
+
+
+def _cylinder(index: int, loops: list[dict]) -> dict:
+    identity = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    return {"index": index, "origin": [0.0, 0.0, 0.0], "rotation": identity, "half_height": 0.1, "loops": loops}
+
+
+# Three cylinders of 2, 1 and 0 loops (a square with a round hole, a square, an empty sketch): #P = 3.
+PROGRAM = {
+    "format": "secad-program",
+    "version": 1,
+    "units": "input",
+    "normalization": {"center": [0.0, 0.0, 0.0], "scale": 1.0},
+    "cylinders": [
+        _cylinder(0, [
+            {"depth": 0, "operation": "add", "parent": None, "curves": _square(0.4)},
+            {"depth": 1, "operation": "cut", "parent": 0, "curves": [
+                {"type": "circle", "center": [0.0, 0.0], "radius": 0.1}
+            ]},
+        ]),
+        _cylinder(1, [{"depth": 0, "operation": "add", "parent": None, "curves": _square(0.2)}]),
+        _cylinder(2, []),
+    ],
+}
 
 
 def _bevelled_cube(bevel: float) -> trimesh.Trimesh:
@@ -107,11 +134,13 @@ def test_known_program_gives_its_primitive_count(tmp_path: Path) -> None:
     assert count_primitives(program_path) == 3
     mesh = trimesh.creation.box()
     assert evaluate(mesh, mesh, PROGRAM)["num_primitives"] == 3
-    assert count_primitives({"cylinders": []}) == 0
+    assert count_primitives({**PROGRAM, "cylinders": []}) == 0
     with pytest.raises(InputError, match="cylinders"):
-        count_primitives({"sketches": []})
+        count_primitives({**PROGRAM, "cylinders": None})
     with pytest.raises(InputError, match="cylinder 0"):
-        count_primitives({"cylinders": [{"profile": []}]})
+        count_primitives({**PROGRAM, "cylinders": [{"profile": []}]})
+    with pytest.raises(InputError, match="not a secad-program"):
+        count_primitives({"cylinders": []})
     broken = tmp_path / "broken.json"
     broken.write_text("{not json")
     with pytest.raises(InputError, match="broken.json"):

@@ -98,7 +98,7 @@ class DevTools:
         targets = self.call("Target.getTargets")["targetInfos"]
         page = next(t for t in targets if t["type"] == "page")
         self.session = self.call("Target.attachToTarget", targetId=page["targetId"], flatten=True)["sessionId"]
-        for domain in ("Runtime", "Log", "Page"):
+        for domain in ("Runtime", "Log", "Page", "Network"):
             self.call(f"{domain}.enable", session=True)
 
     def _read(self) -> None:
@@ -151,6 +151,19 @@ class DevTools:
             elif method == "Log.entryAdded" and params["entry"].get("level") == "error":
                 found.append(params["entry"].get("text", "")[:500])
         return found
+
+    def requested(self) -> list[str]:
+        """Every URL the page has asked for (documents, scripts, modules, images, fetches)."""
+        self.drain()
+        return [
+            event["params"]["request"]["url"]
+            for event in self.events
+            if event.get("method") == "Network.requestWillBeSent"
+        ]
+
+    def fetched_from_elsewhere(self) -> list[str]:
+        """The URLs asked for that are not the page's own files or inline data."""
+        return [url for url in self.requested() if url.split(":", 1)[0] not in ("file", "data", "blob")]
 
     def screenshot(self) -> Image.Image:
         data = self.call("Page.captureScreenshot", session=True, format="png")["data"]
@@ -224,13 +237,16 @@ def test_reconstruct_report_renders_in_chromium(tmp_path: Path, browser: DevTool
     page = write_report(folder)
     assert page == folder / "report.html"
     assert (folder / "input.glb").is_file()
+    # self-contained: the import map's modules are inline data, not links to a server
     text = page.read_text()
-    assert "http://" not in text.replace("http://www.w3.org", "") and "https://" not in text.split("<script", 1)[0]
+    import_map = json.loads(text.split('<script type="importmap">', 1)[1].split("</script>", 1)[0])
+    assert import_map["imports"] and all(url.startswith("data:") for url in import_map["imports"].values())
 
     _open(browser, page, "document.body.dataset.viewerStatus !== 'loading'")
     assert browser.evaluate("document.body.dataset.viewerStatus") == "ready"
     time.sleep(0.5)
     assert browser.errors() == []
+    assert browser.fetched_from_elsewhere() == []
 
     shown = browser.evaluate(
         "Object.fromEntries([...document.querySelectorAll('#metrics tr[data-key]')]"
@@ -271,6 +287,25 @@ def test_reconstruct_report_renders_in_chromium(tmp_path: Path, browser: DevTool
     assert np.abs(after[:, half:] - before[:, half:]).mean() > 0.5
     assert np.abs(after[:, :half] - before[:, :half]).mean() < 0.05
     assert browser.errors() == []
+
+
+def test_the_pages_of_a_batch_share_one_copy_of_the_viewer(tmp_path: Path, browser: DevTools) -> None:
+    """Two model folders of one batch: each page refers to the shared script instead of holding
+    three.js, is a fraction of a self-contained page's size, and still draws offline from disk."""
+    first, _ = _reconstruct_folder(tmp_path / "a")
+    second, _ = _reconstruct_folder(tmp_path / "b")
+    single = write_report(first).stat().st_size
+    assets = tmp_path / "report-assets"
+    pages = [write_report(folder, shared_assets=assets) for folder in (first, second)]
+    assert sorted(path.name for path in assets.iterdir()) == ["three-importmap.js"]
+    for page in pages:
+        text = page.read_text()
+        assert '<script type="importmap">' not in text and "../../report-assets/three-importmap.js" in text
+        assert page.stat().st_size < single - 600_000
+    _open(browser, pages[1], "document.body.dataset.viewerStatus !== 'loading'")
+    assert browser.evaluate("document.body.dataset.viewerStatus") == "ready"
+    assert browser.errors() == [] and browser.fetched_from_elsewhere() == []
+    assert any(url.endswith("report-assets/three-importmap.js") for url in browser.requested())
 
 
 def test_bench_report_renders_in_chromium(tmp_path: Path, browser: DevTools) -> None:

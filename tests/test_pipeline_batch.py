@@ -143,7 +143,7 @@ def test_a_rerun_with_any_other_setting_is_refused(tmp_path: Path, flag: list[st
     out = tmp_path / "out"
     reconstruct_batch([data], out, options_from([]), runner=stand_in_reconstruction, echo=False)
     before = (out / "batch.json").read_text()
-    with pytest.raises(SecadError, match=rf"other settings \({setting} "):
+    with pytest.raises(SecadError, match=rf"other settings \((.*, )?{setting} "):
         reconstruct_batch([data], out, options_from(flag), runner=stand_in_reconstruction, echo=False)
     assert (out / "batch.json").read_text() == before
     # the same settings resume

@@ -26,6 +26,7 @@ COMMAND_MODULES = (
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The `secad` argument parser with every command module's sub-commands."""
     parser = argparse.ArgumentParser(
         prog="secad",
         description="Reverse-engineer a mesh or voxel model into an editable sketch-extrude CAD model.",
@@ -50,6 +51,7 @@ def _missing_subcommand(parser: argparse.ArgumentParser) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run `secad` with `argv`; returns the exit status (errors as one line, not a traceback)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(

@@ -214,6 +214,12 @@ def common(first: TopoDS_Shape, second: TopoDS_Shape) -> TopoDS_Shape:
     return operation.Shape()
 
 
+def symmetric_difference_volume(first: TopoDS_Shape, second: TopoDS_Shape) -> float:
+    """The volume of the material in one solid but not the other: vol(A) + vol(B) - 2 vol(A and B).
+    Zero (to the mesh tolerance of `volume`) exactly when the two are the same solid, wherever they are."""
+    return volume(first) + volume(second) - 2 * volume(common(first, second))
+
+
 def box(lower: Sequence[float], upper: Sequence[float]) -> TopoDS_Shape:
     """The axis-aligned box between two opposite corners."""
     return BRepPrimAPI_MakeBox(gp_Pnt(*map(float, lower)), gp_Pnt(*map(float, upper))).Shape()

@@ -31,6 +31,7 @@ class SketchGrid:
 
     @property
     def size(self) -> int:
+        """Samples per side."""
         return int(self.values.shape[0])
 
     @property
@@ -40,6 +41,7 @@ class SketchGrid:
         return (self.origin[0], self.origin[0] + side, self.origin[1], self.origin[1] + side)
 
     def pixel_to_sketch(self, cols_rows: np.ndarray) -> np.ndarray:
+        """(col, row) pixel coordinates (M, 2) -> sketch-plane points."""
         return self.origin + (np.asarray(cols_rows, dtype=np.float64) + 0.5) * self.pixel
 
     def inside(self, points: np.ndarray) -> np.ndarray:
@@ -73,6 +75,8 @@ def projected_square(quaternion: np.ndarray, center: np.ndarray, margin: float =
 
 
 def sample_sketch(sketch_sdf: SketchSDF, origin: np.ndarray, side: float, resolution: int) -> SketchGrid:
+    """The sketch SDF sampled at the pixel centres of a resolution^2 grid over the square at `origin` with side `side`.
+"""
     pixel = side / resolution
     steps = np.asarray(origin)[None, :] + (np.arange(resolution)[:, None] + 0.5) * pixel
     xs, ys = np.meshgrid(steps[:, 0], steps[:, 1])  # rows follow y, columns follow x
@@ -84,6 +88,7 @@ def sample_sketch(sketch_sdf: SketchSDF, origin: np.ndarray, side: float, resolu
 
 
 def signed_area(points: np.ndarray) -> float:
+    """Shoelace area of a closed polygon (M, 2): positive when it runs counter-clockwise."""
     x, y = points[:, 0], points[:, 1]
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
 

@@ -90,10 +90,12 @@ class ConversionResult:
 
     @property
     def num_primitives(self) -> int:
+        """#P of the program: its extruded loops."""
         return count_primitives(self.program)
 
     @property
     def valid(self) -> bool:
+        """Whether the solid is valid (closed, BRepCheck passes, meshable)."""
         return self.built.valid
 
 

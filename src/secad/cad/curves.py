@@ -234,6 +234,7 @@ def scale_about(curve: Curve, factor: float, center: np.ndarray) -> Curve:
 
 
 def translate_curve(curve: Curve, shift: np.ndarray) -> Curve:
+    """The curve moved by `shift` in the sketch plane."""
     moved = dict(curve)
     for key in ("start", "mid", "end", "center"):
         if key in curve:

@@ -112,6 +112,7 @@ class Program:
 
     @property
     def indices(self) -> list[int]:
+        """The cylinders' indices, in program order."""
         return [int(cylinder["index"]) for cylinder in self._data["cylinders"]]
 
     def cylinder(self, index: int) -> dict[str, Any]:

@@ -18,10 +18,13 @@ from secad.shape_field import world_to_box
 
 @dataclass
 class Dropped:
+    """A cylinder the conversion left out, and why."""
+
     index: int
     reason: str
 
     def as_dict(self) -> dict[str, object]:
+        """As report.json lists it."""
         return {"index": self.index, "reason": self.reason}
 
 
@@ -42,6 +45,7 @@ def cylinder_inside(
 
 
 def overlap_coefficient(a: np.ndarray, b: np.ndarray) -> float:
+    """|A and B| / min(|A|, |B|) of two inside masks (the paper's duplicate test)."""
     smaller = min(int(a.sum()), int(b.sum()))
     return float(np.logical_and(a, b).sum()) / smaller if smaller else 0.0
 

@@ -256,6 +256,7 @@ def program_json(program: dict[str, Any]) -> str:
 
 
 def load_program(path: str | Path) -> dict[str, Any]:
+    """A program.json file, read and validated; InputError naming the file when it is not one."""
     try:
         program = json.loads(Path(path).read_text())
     except FileNotFoundError as error:

@@ -26,6 +26,7 @@ class CylinderFailure:
     reason: str
 
     def as_dict(self) -> dict[str, Any]:
+        """As report.json lists it."""
         return {"index": self.index, "stage": self.stage, "reason": self.reason}
 
 
@@ -42,6 +43,7 @@ class BuiltSolid:
     unmeshable: list[int] = field(default_factory=list)  # cylinders with faces the mesher cannot fill
 
     def volume(self) -> float:
+        """The solid's volume (0 without one)."""
         return brep.volume(self.shape) if self.shape is not None else 0.0
 
 
@@ -53,6 +55,7 @@ def trim_report(program: dict[str, Any], built: BuiltSolid) -> dict[str, Any]:
 
 
 def make_curve(curve: Curve) -> Any:
+    """The OpenCascade edge of a curve dict."""
     kind = curve["type"]
     if kind == "line":
         return brep.line(curve["start"], curve["end"])

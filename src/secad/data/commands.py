@@ -19,6 +19,7 @@ def _add_sampling_options(parser: argparse.ArgumentParser) -> None:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add `secad prepare`."""
     parser = subparsers.add_parser(
         "prepare",
         help="turn meshes or STEP files into the HDF5 dataset the network trains on",
@@ -37,6 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def register_bench(subparsers: argparse._SubParsersAction) -> None:
+    """Add `secad bench prepare`."""
     parser = subparsers.add_parser("prepare", help="meshes per second of `secad prepare`")
     parser.add_argument("inputs", nargs="+", metavar="INPUT", help="meshes or folders of them to prepare")
     _add_sampling_options(parser)
@@ -52,6 +54,7 @@ def _config(args: argparse.Namespace):  # noqa: ANN202
 
 
 def run_prepare(args: argparse.Namespace) -> int:
+    """`secad prepare`: meshes into one HDF5 dataset."""
     from secad.data.prepare import prepare_dataset
 
     summary = prepare_dataset(
@@ -67,6 +70,7 @@ def run_prepare(args: argparse.Namespace) -> int:
 
 
 def run_bench_prepare(args: argparse.Namespace) -> int:
+    """`secad bench prepare`: meshes per second of preparation."""
     from secad.data.prepare import prepare_dataset
 
     with tempfile.TemporaryDirectory() as folder:

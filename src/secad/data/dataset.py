@@ -29,6 +29,8 @@ MAX_POINTS_PER_SHAPE = 1 << 24
 
 @dataclass(frozen=True)
 class Layout:
+    """Where a dataset file keeps its arrays: SECAD's own layout or the IM-NET one."""
+
     kind: str  # "secad" or "imnet"
     count: int
     resolution: int
@@ -141,6 +143,7 @@ class ShapeFile:
 
     @property
     def file(self):  # noqa: ANN201
+        """The open HDF5 file."""
         if self._file is None or self._pid != os.getpid():
             self._file = _open(self.path)
             self._pid = os.getpid()
@@ -152,12 +155,14 @@ class ShapeFile:
         return state
 
     def index_of(self, name: str) -> int:
+        """The position of the entry named `name`."""
         try:
             return self.names.index(name)
         except ValueError:
             raise InputError(self.path, f"no shape named '{name}'") from None
 
     def voxels(self, index: int) -> np.ndarray:
+        """Entry `index`'s voxel grid."""
         grid = self.file["voxels"][index]
         if grid.ndim == 4:
             grid = grid[..., 0]
@@ -178,6 +183,7 @@ class ShapeFile:
         return points.astype(np.float32), (values > 0.5).astype(np.float32)
 
     def shape(self, index: int) -> PreparedShape:
+        """Entry `index` as a PreparedShape."""
         if not 0 <= index < len(self):
             raise InputError(self.path, f"index {index} is out of range (the file holds {len(self)} shapes)")
         points, occupancy = self.samples(index)

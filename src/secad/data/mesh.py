@@ -27,6 +27,7 @@ _MIN_RELATIVE_VOLUME = 1e-9
 
 
 def is_shape_file(path: Path) -> bool:
+    """Whether the file's suffix is one `load_mesh` reads."""
     return path.is_file() and path.suffix.lower() in SUPPORTED_SUFFIXES
 
 

@@ -50,6 +50,7 @@ class PrepareConfig:
 
     @property
     def surface_noise(self) -> float:
+        """The standard deviation of the near-surface samples' offsets: about a voxel."""
         return self.noise if self.noise is not None else 1.0 / self.resolution
 
 
@@ -151,6 +152,8 @@ def select_by_manifest(files: list[Path], manifest: str | os.PathLike[str], spli
 
 @dataclass
 class PrepareSummary:
+    """What a `secad prepare` run did: the file, the shapes done, skipped and failed."""
+
     output: Path
     done: int
     failed: list[tuple[str, str]]

@@ -8,6 +8,7 @@ from pathlib import Path
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add `secad evaluate` and `secad report`."""
     evaluate = subparsers.add_parser(
         "evaluate",
         help="compare a reconstruction with the ground truth (CD, ECD, NC, #P, IoU, validity)",

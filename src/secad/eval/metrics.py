@@ -110,6 +110,7 @@ def edge_chamfer_distance(edges_a: np.ndarray, edges_b: np.ndarray) -> float:
 
 
 def occupancy_iou(inside_a: np.ndarray, inside_b: np.ndarray) -> float:
+    """Intersection over union of two inside masks."""
     union = np.count_nonzero(inside_a | inside_b)
     if union == 0:
         return 1.0  # both empty: they agree everywhere

@@ -1,7 +1,12 @@
-"""Self-contained HTML reports: one per `secad reconstruct` folder and one per `secad bench quality` run.
+"""HTML reports that open offline: one per model folder and one per `secad bench quality` run.
 
-A report is a single file that opens offline: three.js (bundled under `static/`, MIT licence beside
-it) is inlined as data: URLs behind an import map, the GLB models and the PNG images as base64.
+The 3D viewer runs on three.js (its minified build and four addons, under `static/` with the MIT
+licence beside them), loaded through an import map of data: URLs, so nothing is fetched: no network,
+and no module file for a browser's file:// rules to refuse. A single report holds that import map
+inline and is one self-contained file. The reports of a batch share one copy instead: a classic
+script beside them (`report-assets/three-importmap.js`, which file:// pages may load) inserts the
+same import map before the viewer's module runs. The GLB models and the PNG images are inlined as
+base64 either way.
 """
 
 from __future__ import annotations
@@ -35,15 +40,15 @@ METRIC_LABELS = {
 # three.js modules and the bare specifier each is imported by. The relative imports inside the
 # published files cannot resolve against a data: URL, so they are rewritten to these specifiers.
 _THREE_MODULES = {
-    "three/core": "three.core.js",
-    "three": "three.module.js",
+    "three/core": "three.core.min.js",
+    "three": "three.module.min.js",
     "three/addons/utils/BufferGeometryUtils.js": "BufferGeometryUtils.js",
     "three/addons/utils/SkeletonUtils.js": "SkeletonUtils.js",
     "three/addons/controls/OrbitControls.js": "OrbitControls.js",
     "three/addons/loaders/GLTFLoader.js": "GLTFLoader.js",
 }
 _RELATIVE_IMPORTS = {
-    "'./three.core.js'": "'three/core'",
+    '"./three.core.min.js"': '"three/core"',
     "'../utils/BufferGeometryUtils.js'": "'three/addons/utils/BufferGeometryUtils.js'",
     "'../utils/SkeletonUtils.js'": "'three/addons/utils/SkeletonUtils.js'",
 }
@@ -63,6 +68,29 @@ def _import_map() -> str:
         encoded = base64.b64encode(source.encode("utf-8")).decode("ascii")
         imports[specifier] = f"data:text/javascript;base64,{encoded}"
     return json.dumps({"imports": imports})
+
+
+IMPORT_MAP_SCRIPT = "three-importmap.js"
+
+
+def write_shared_assets(folder: str | os.PathLike[str]) -> Path:
+    """The classic script that gives a page the viewer's import map, written into `folder` unless it is
+    there already with this content; returns its path."""
+    target = Path(folder) / IMPORT_MAP_SCRIPT
+    map_text = json.dumps(_import_map())
+    source = (
+        "// Inserts the import map of the SECAD report viewer (three.js as data: URLs) before the\n"
+        "// viewer's module runs; loaded as a classic script, which pages opened from disk may load.\n"
+        "const secadImportMap = document.createElement('script');\n"
+        "secadImportMap.type = 'importmap';\n"
+        f"secadImportMap.textContent = {map_text};\n"
+        "document.currentScript.after(secadImportMap);\n"
+    )
+    if not target.is_file() or target.read_text(encoding="utf-8") != source:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_open(target, "w", encoding="utf-8") as handle:
+            handle.write(source)
+    return target
 
 
 def _script_json(data: object) -> str:
@@ -91,11 +119,18 @@ def _data_value(value: Any) -> str:
     return html.escape(json.dumps(value), quote=True)
 
 
-def _page(title: str, body: str, *, viewer_data: dict[str, Any] | None) -> str:
+def _page(
+    title: str, body: str, *, viewer_data: dict[str, Any] | None, assets: str | None = None
+) -> str:
+    """The page; with `viewer_data`, the 3D viewer and its three.js import map, inline or (`assets`, a
+    relative URL of the folder holding `write_shared_assets`' script) from the shared copy."""
     head_scripts = ""
     tail_scripts = ""
     if viewer_data is not None:
-        head_scripts = f'<script type="importmap">{_import_map()}</script>'
+        if assets is None:
+            head_scripts = f'<script type="importmap">{_import_map()}</script>'
+        else:
+            head_scripts = f'<script src="{html.escape(assets, quote=True)}/{IMPORT_MAP_SCRIPT}"></script>'
         tail_scripts = (
             f'<script type="application/json" id="secad-data">{_script_json(viewer_data)}</script>\n'
             f'<script type="module">{_static_text("viewer.js")}</script>'
@@ -191,16 +226,27 @@ def _input_path(report: dict[str, Any], out_dir: Path, input_mesh: str | os.Path
     return None
 
 
-def write_report(out_dir: str | os.PathLike[str], *, input_mesh: str | os.PathLike[str] | None = None) -> Path:
-    """Write out_dir/report.html for a `secad reconstruct` output folder and return its path.
+def write_report(
+    out_dir: str | os.PathLike[str],
+    *,
+    input_mesh: str | os.PathLike[str] | None = None,
+    shared_assets: str | os.PathLike[str] | None = None,
+) -> Path:
+    """Write out_dir/report.html for a model folder and return its path.
 
     Reads report.json, model.glb and sketches/*.png there. The input is shown beside the model when
     `input_mesh` is given, or report.json names an existing mesh/STEP file under "input", or the
-    folder already holds input.glb (it is written there from the input mesh otherwise).
+    folder already holds input.glb (it is written there from the input mesh otherwise). With
+    `shared_assets` (a folder, for a batch's many pages) the viewer's three.js is written there once
+    and the page refers to it instead of holding its own copy.
     """
     out_dir = Path(out_dir)
     if not out_dir.is_dir():
         raise InputError(out_dir, "not a folder")
+    assets = None
+    if shared_assets is not None:
+        script = write_shared_assets(shared_assets)
+        assets = Path(os.path.relpath(script.parent, out_dir)).as_posix()
     report = _read_report_json(out_dir)
     source = _input_path(report, out_dir, input_mesh)
     if source is not None:
@@ -248,7 +294,7 @@ def write_report(out_dir: str | os.PathLike[str], *, input_mesh: str | os.PathLi
         parts.append("</div>")
     target = out_dir / layout.REPORT_HTML
     with atomic_open(target, "w", encoding="utf-8") as handle:
-        handle.write(_page(f"SECAD: {name}", "\n".join(parts), viewer_data=viewer_data))
+        handle.write(_page(f"SECAD: {name}", "\n".join(parts), viewer_data=viewer_data, assets=assets))
     return target
 
 

@@ -16,6 +16,7 @@ OCCUPANCY_STREAM = 3
 
 
 def generator(seed: int, stream: int) -> np.random.Generator:
+    """The random generator of one sample stream of a seeded evaluation."""
     return np.random.default_rng([int(seed), int(stream)])
 
 

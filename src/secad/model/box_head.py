@@ -15,12 +15,16 @@ BOX_PARAMETERS = 8  # quaternion (4) + centre (3) + half-height (1)
 
 @dataclass
 class Boxes:
+    """Each cylinder's extrusion box: rotation, centre and half-height, per shape."""
+
     quaternion: torch.Tensor  # (B, N, 4) unit, (w, x, y, z)
     center: torch.Tensor  # (B, N, 3)
     half_height: torch.Tensor  # (B, N) positive
 
 
 class BoxHead(nn.Module):
+    """One linear layer from the shape code z to every cylinder's box (paper section 4.1)."""
+
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         self.num_cylinders = config.num_cylinders

@@ -13,6 +13,8 @@ IMPLEMENTATIONS = ("fast", "reference")
 
 @dataclass(frozen=True)
 class ModelConfig:
+    """SECAD-Net's architecture and the constants of its occupancy (the paper's by default)."""
+
     num_cylinders: int = 4  # N: extrusion cylinders, one sketch head each
     latent_dim: int = 256  # size of the shape code z
     sketch_layers: int = 4  # linear layers per sketch head, the last one giving the distance
@@ -42,12 +44,14 @@ class ModelConfig:
             )
 
     def to_dict(self) -> dict[str, Any]:
+        """As plain data, for checkpoints."""
         data = dataclasses.asdict(self)
         data["encoder_channels"] = list(self.encoder_channels)
         return data
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
+        """From a checkpoint's plain data; unknown keys are an error."""
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(data) - known
         if unknown:

@@ -21,6 +21,9 @@ PRECISIONS = ("bf16", "fp32")
 
 @dataclass
 class NetworkOutput:
+    """What one decoding gives: the union occupancy and, per cylinder, its occupancy, sketch SDF, box-frame heights and
+    boxes."""
+
     occupancy: torch.Tensor  # (B, P) union occupancy
     cylinder_occupancy: torch.Tensor  # (B, N, P)
     sketch_sdf: torch.Tensor  # (B, N, P) 2D sketch distance at each point's box-frame (x, y)
@@ -29,6 +32,8 @@ class NetworkOutput:
 
 
 class SECADNet(nn.Module):
+    """SECAD-Net: voxel encoder, box head and sketch heads, decoded into extrusion occupancies and their union."""
+
     def __init__(self, config: ModelConfig, impl: str = "fast", precision: str = "bf16") -> None:
         super().__init__()
         self.config = config
@@ -40,6 +45,7 @@ class SECADNet(nn.Module):
 
     @property
     def impl(self) -> str:
+        """The sketch heads' implementation: "fast" or the authors' "reference"."""
         return self._impl
 
     @impl.setter
@@ -50,6 +56,7 @@ class SECADNet(nn.Module):
 
     @property
     def precision(self) -> str:
+        """The arithmetic: "bf16" (autocast on the fast path) or "fp32"."""
         return self._precision
 
     @precision.setter

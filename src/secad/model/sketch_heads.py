@@ -26,6 +26,8 @@ from secad.model.config import ModelConfig
 
 
 class SketchHeads(nn.Module):
+    """The N sketch heads, their weights stacked over the head axis (see the module docstring)."""
+
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         heads, width, latent = config.num_cylinders, config.sketch_width, config.latent_dim

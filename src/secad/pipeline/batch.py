@@ -73,6 +73,7 @@ class ShapeJob:
 
     @property
     def is_mesh(self) -> bool:
+        """A mesh (or STEP) file rather than an entry of a prepared dataset."""
         return self.index is None
 
 
@@ -193,6 +194,7 @@ class ShapeOutcome:
     output_failure: tuple[str, str, int | None] | None = None
 
     def raise_output_failure(self) -> None:
+        """Raise the OutputError of a write that failed, if one did."""
         if self.output_failure is not None:
             raise OutputError(*self.output_failure)
 
@@ -281,7 +283,14 @@ def reconstruct_job(job: ShapeJob, base: Path, options: RunOptions) -> dict[str,
     from secad.pipeline.reconstruct import reconstruct
 
     # index picks an entry of a prepared file; a mesh file is one shape
-    return reconstruct(job.input_path, base / job.name, options, index=job.index, progress=False)
+    return reconstruct(
+        job.input_path,
+        base / job.name,
+        options,
+        index=job.index,
+        progress=False,
+        report_assets=base / layout.REPORT_ASSETS,
+    )
 
 
 def failure_path(out_dir: Path, name: str) -> Path:
@@ -356,10 +365,12 @@ class BatchResult:
 
     @property
     def ok(self) -> int:
+        """Shapes reconstructed into a valid solid."""
         return sum(row["status"] == "ok" for row in self.rows)
 
     @property
     def failed(self) -> int:
+        """Shapes that failed or gave no valid solid."""
         return sum(row["status"] != "ok" for row in self.rows)
 
 
@@ -373,6 +384,7 @@ class Ranks:
 
     @classmethod
     def from_environment(cls) -> Ranks:
+        """From torchrun's variables; a lone process without them."""
         world_size = int(os.environ.get("WORLD_SIZE", "1"))
         if world_size <= 1:
             return cls()
@@ -463,7 +475,9 @@ def _finish_report_page(job: ShapeJob, out_dir: Path) -> None:
 
     remove_stale_temporaries(folder)
     try:
-        write_report(folder, input_mesh=job.input_path if job.is_mesh else None)
+        write_report(
+            folder, input_mesh=job.input_path if job.is_mesh else None, shared_assets=out_dir / layout.REPORT_ASSETS
+        )
     except OutputError:
         raise
     except Exception as error:  # the page is a view of the results, which are complete without it

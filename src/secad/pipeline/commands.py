@@ -43,6 +43,7 @@ def flag_errors(flags: dict[tuple[str, str], str] = FLAGS) -> Iterator[None]:
 
 
 def add_output_option(parser: argparse.ArgumentParser) -> None:
+    """The -o/--output folder."""
     parser.add_argument("-o", "--output", required=True, metavar="OUT_DIR", help="output folder (replaced whole)")
 
 
@@ -117,6 +118,7 @@ def run_options(args: argparse.Namespace) -> RunOptions:
 
 
 def register(subparsers: Any) -> None:
+    """Add `secad convert`, `reconstruct`, `edit` and `interpolate`."""
     convert = subparsers.add_parser(
         "convert",
         help="turn a fine-tuned shape state into STEP, STL, GLB, program.json/.py and sketches",
@@ -191,6 +193,7 @@ def register(subparsers: Any) -> None:
 
 
 def register_bench(bench_subparsers: Any) -> None:
+    """Add `secad bench quality`."""
     from secad.pipeline.quality import QualityConfig
 
     defaults = QualityConfig()
@@ -240,6 +243,7 @@ class _EditAction(argparse.Action):
 
 
 def run_edit(args: argparse.Namespace) -> int:
+    """`secad edit`."""
     from secad.pipeline.edit import edit_folder
 
     report = edit_folder(args.folder, args.edits, args.output)
@@ -248,6 +252,7 @@ def run_edit(args: argparse.Namespace) -> int:
 
 
 def run_interpolate(args: argparse.Namespace) -> int:
+    """`secad interpolate`."""
     from secad.pipeline.interpolate import interpolate
 
     summary = interpolate(args.a, args.b, args.output, steps=args.steps, options=run_options(args))
@@ -272,6 +277,7 @@ def _summary(report: dict[str, Any], out_dir: str) -> int:
 
 
 def run_convert(args: argparse.Namespace) -> int:
+    """`secad convert`: a state (or a reconstruction folder's) to a model folder."""
     from secad import layout
     from secad.pipeline.reconstruct import convert_state, write_conversion
     from secad.train.finetune import load_finetuned
@@ -294,6 +300,7 @@ def _is_batch(args: argparse.Namespace) -> bool:
 
 
 def run_reconstruct(args: argparse.Namespace) -> int:
+    """`secad reconstruct`: one shape, or many (a batch)."""
     from secad.pipeline.reconstruct import reconstruct
 
     options = run_options(args)
@@ -354,6 +361,7 @@ def _reconstruct_summary(report: dict[str, Any], out_dir: str) -> int:
 
 
 def run_bench_quality(args: argparse.Namespace) -> int:
+    """`secad bench quality`."""
     from secad import layout
     from secad.pipeline.quality import QualityConfig, run_quality_benchmark
 

@@ -49,7 +49,7 @@ class QualityConfig:
 
 def collect_jobs(data: Sequence[str | os.PathLike[str]], n: int | None) -> list[ShapeJob]:
     """The benchmark's shapes (see `secad.pipeline.batch.collect_jobs`): the first `n`, with unique names."""
-    return collect_shape_jobs(data, n, nothing="no shapes to benchmark")
+    return collect_shape_jobs(data, n, reserved={layout.REPORT_ASSETS}, nothing="no shapes to benchmark")
 
 
 def shape_dir(out_dir: Path, name: str) -> Path:
@@ -163,6 +163,7 @@ def _cell(value: Any, digits: int = 3) -> str:
 
 
 def summary_markdown(rows: Sequence[dict[str, Any]], summary: Sequence[dict[str, Any]], command: str | None) -> str:
+    """summary.md: the means and medians beside the paper's table, seconds per stage, the failures."""
     failed = [row for row in rows if row.get("error")]
     evaluated = sum(1 for row in rows if not row.get("error") and row.get("cd") not in (None, ""))
     lines = ["# SECAD quality benchmark", ""]

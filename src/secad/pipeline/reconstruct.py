@@ -111,9 +111,12 @@ def reconstruct(
     index: int | None = None,
     name: str | None = None,
     progress: bool = False,
+    report_assets: Path | None = None,
 ) -> dict[str, Any]:
     """Reconstruct one mesh (or one entry of a prepared .h5 file, by `index` or `name`) as a CAD
-    model in `out_dir`, with report.html; returns the report, which is also out_dir/report.json."""
+    model in `out_dir`, with report.html; returns the report, which is also out_dir/report.json.
+    `report_assets`: a folder whose copy of the viewer's scripts the page shares (a batch's) instead
+    of holding its own."""
     from secad.atomic import check_writable
     from secad.eval.metrics import evaluate
     from secad.eval.report import write_report
@@ -149,7 +152,12 @@ def reconstruct(
         report["metrics"] = None
         if result.valid:
             ground_truth = voxel_surface(shape, options.convert.normalized) if is_dataset else input_path
-            report["metrics"] = evaluate(folder / layout.MODEL_STEP, ground_truth, program=result.program)
+            report["metrics"] = evaluate(
+                folder / layout.MODEL_STEP,
+                ground_truth,
+                program=result.program,
+                pred_normalized=options.convert.normalized,
+            )
             if is_dataset:
                 report["metrics_note"] = "ground truth: the surface of the entry's voxels"
         else:
@@ -172,5 +180,5 @@ def reconstruct(
     report = write_conversion(
         result, out_dir, options, state=state, report_extra=report_extra, before_commit=evaluate_and_time
     )
-    write_report(out_dir, input_mesh=None if is_dataset else input_path)
+    write_report(out_dir, input_mesh=None if is_dataset else input_path, shared_assets=report_assets)
     return report

@@ -168,6 +168,7 @@ def run_step_benchmark(include_pretrain: bool = True) -> tuple[dict[str, Any], d
 
 
 def format_results(results: dict[str, Any], details: dict[str, Any]) -> str:
+    """The step benchmark's figures as lines for the terminal."""
     lines = [
         f"bf16 matmul peak: {details['bf16_peak_tflops']:.3f} TFLOP/s ({details['bf16_peak_shape']}, "
         f"{details['threads']:.0f} threads); malloc policy {details['allocator']}"

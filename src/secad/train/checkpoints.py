@@ -66,6 +66,7 @@ def read_torch_file(path: str | Path, expected_format: str) -> dict[str, Any]:
 
 
 def read_checkpoint(path: str | Path) -> dict[str, Any]:
+    """A training checkpoint, read with weights_only=True and checked; InputError naming the file otherwise."""
     data = read_torch_file(path, CHECKPOINT_FORMAT)
     for key in ("model_config", "model", "step"):
         if key not in data:

@@ -14,6 +14,7 @@ from secad.train.config import WEIGHTINGS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add `secad train`, `finetune` and `export-weights`."""
     train = subparsers.add_parser("train", help="pre-train SECAD-Net on a prepared dataset (torchrun for DDP)")
     train.add_argument("--data", required=True, help="training dataset (HDF5 from `secad prepare`)")
     train.add_argument("--val", help="validation dataset; best.pt follows its loss")
@@ -62,6 +63,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
+    """Add `secad bench step`."""
     step = bench_subparsers.add_parser("step", help="ms per training step: reference vs fast implementation")
     step.add_argument("--json", action="store_true", help="print the figures as JSON")
     step.add_argument("--skip-pretrain", action="store_true", help="only the fine-tune step")
@@ -73,6 +75,7 @@ def _overrides(args: argparse.Namespace, names: dict[str, str]) -> dict[str, Any
 
 
 def run_train(args: argparse.Namespace) -> int:
+    """`secad train`."""
     from secad.model.config import ModelConfig
     from secad.train.config import TrainConfig, config_from_dict, load_config_file
     from secad.train.pretrain import train
@@ -111,6 +114,7 @@ def run_train(args: argparse.Namespace) -> int:
 
 
 def run_finetune(args: argparse.Namespace) -> int:
+    """`secad finetune`."""
     from secad.data.dataset import read_shape
     from secad.model.config import ModelConfig
     from secad.train.config import FinetuneConfig, config_from_dict, load_config_file
@@ -146,6 +150,7 @@ def run_finetune(args: argparse.Namespace) -> int:
 
 
 def run_export_weights(args: argparse.Namespace) -> int:
+    """`secad export-weights`."""
     from secad.train.weights import export_weights
 
     summary = export_weights(args.checkpoint, args.output, args.dtype, notes={"source": Path(args.checkpoint).name})
@@ -157,6 +162,7 @@ def run_export_weights(args: argparse.Namespace) -> int:
 
 
 def run_bench_step(args: argparse.Namespace) -> int:
+    """`secad bench step`."""
     from secad.train.bench import format_results, run_step_benchmark
 
     results, details = run_step_benchmark(include_pretrain=not args.skip_pretrain)

@@ -46,6 +46,9 @@ EVALUATION_BATCH = 65536  # points per forward pass when evaluating a fine-tuned
 
 @dataclass
 class FinetunedState:
+    """A shape's fine-tuned network, as plain tensors: its latent code, box and sketch head weights, normalization and
+    input bounds, and the fit's metrics."""
+
     model_config: ModelConfig
     latent: torch.Tensor  # (Z,) the optimized shape code
     box_head: dict[str, torch.Tensor]
@@ -290,6 +293,7 @@ def save_finetuned(state: FinetunedState, path: str | Path) -> None:
 
 
 def load_finetuned(path: str | Path) -> FinetunedState:
+    """A fine-tuned state file, read with weights_only=True and checked; InputError naming the file otherwise."""
     data = read_torch_file(path, FINETUNED_FORMAT)
     try:
         config = checkpoint_model_config(path, data)

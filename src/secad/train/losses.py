@@ -12,6 +12,8 @@ from secad.model.network import NetworkOutput
 
 @dataclass
 class Losses:
+    """The loss terms of a step: total, reconstruction and sketch."""
+
     total: torch.Tensor
     reconstruction: torch.Tensor
     sketch: torch.Tensor

@@ -43,6 +43,8 @@ BEST_CHECKPOINT = "best.pt"
 
 @dataclass
 class TrainOutcome:
+    """Where a pre-training run ended: its last checkpoint and step."""
+
     last_checkpoint: Path
     network: SECADNet  # the trained network (unwrapped from DDP), on its device
     step: int
@@ -50,6 +52,8 @@ class TrainOutcome:
 
 @dataclass
 class ProcessGroup:
+    """This process's place in a torch.distributed run (or a lone process)."""
+
     rank: int
     world_size: int
     local_rank: int
@@ -57,6 +61,7 @@ class ProcessGroup:
 
     @property
     def is_main(self) -> bool:
+        """Rank 0, which writes checkpoints and logs."""
         return self.rank == 0
 
 
@@ -103,6 +108,7 @@ class ShardedBatches:
         self.steps_per_epoch = per_rank_shapes // self.per_rank_batch
 
     def shapes(self, step: int) -> list[int]:
+        """The shape indices of this rank's batches in one epoch."""
         epoch, position = divmod(step, self.steps_per_epoch)
         order = torch.randperm(self.count, generator=torch.Generator().manual_seed(_mix_seed(self.seed, epoch)))
         shard = order[self.group.rank :: self.group.world_size]
@@ -126,6 +132,7 @@ def load_batch(
     device: torch.device,
     inside_fraction: float | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The voxels, points and occupancies of a batch of shapes, on the device."""
     voxels, points, targets = [], [], []
     for index in indices:
         shape_points, occupancy = shapes.samples(index)

@@ -23,6 +23,7 @@ from secad.errors import SecadError
 
 
 def check_inside_fraction(inside_fraction: float | None) -> None:
+    """Raise SecadError unless the fraction is None or in (0, 1)."""
     if inside_fraction is not None and not 0.0 < inside_fraction < 1.0:
         raise SecadError(f"inside_fraction must lie strictly between 0 and 1 (or be null), not {inside_fraction}")
 

@@ -5,7 +5,6 @@ import {
 	InstancedBufferAttribute,
 	InterleavedBuffer,
 	InterleavedBufferAttribute,
-	MathUtils,
 	TriangleFanDrawMode,
 	TriangleStripDrawMode,
 	TrianglesDrawMode,
@@ -28,11 +27,10 @@ import {
  * custom material, and may be faster than MikkTSpace.
  *
  * Returns the original BufferGeometry. Indexed geometries will be de-indexed. Requires position, normal, and uv attributes.
- * Tangents are stored like the normals: normalized Int8 or Int16 when the normals are, Float32 otherwise.
  *
  * @param {BufferGeometry} geometry - The geometry to compute tangents for.
  * @param {Object} MikkTSpace - Instance of `examples/jsm/libs/mikktspace.module.js`, or `mikktspace` npm package.
- * The bundled JavaScript implementation is ready immediately. Await `MikkTSpace.ready` before using a WebAssembly implementation.
+ * Await `MikkTSpace.ready` before use.
  * @param {boolean} [negateSign=true] - Whether to negate the sign component (.w) of each tangent.
  * Required for normal map conventions in some formats, including glTF.
  * @return {BufferGeometry} The updated geometry.
@@ -113,28 +111,7 @@ function computeMikkTSpaceTangents( geometry, MikkTSpace, negateSign = true ) {
 
 	//
 
-	// Quantized normals get tangents of the same precision.
-
-	const normal = _geometry.attributes.normal;
-	const normalArray = normal.array;
-
-	if ( normal.normalized && ( normalArray instanceof Int8Array || normalArray instanceof Int16Array ) ) {
-
-		const quantized = new normalArray.constructor( tangents.length );
-
-		for ( let i = 0; i < tangents.length; i ++ ) {
-
-			quantized[ i ] = MathUtils.normalize( tangents[ i ], quantized );
-
-		}
-
-		_geometry.setAttribute( 'tangent', new BufferAttribute( quantized, 4, true ) );
-
-	} else {
-
-		_geometry.setAttribute( 'tangent', new BufferAttribute( tangents, 4 ) );
-
-	}
+	_geometry.setAttribute( 'tangent', new BufferAttribute( tangents, 4 ) );
 
 	if ( geometry !== _geometry ) {
 
@@ -166,7 +143,6 @@ function mergeGeometries( geometries, useGroups = false ) {
 	const morphTargetsRelative = geometries[ 0 ].morphTargetsRelative;
 
 	const mergedGeometry = new BufferGeometry();
-	mergedGeometry.morphTargetsRelative = morphTargetsRelative;
 
 	let offset = 0;
 
@@ -174,7 +150,6 @@ function mergeGeometries( geometries, useGroups = false ) {
 
 		const geometry = geometries[ i ];
 		let attributesCount = 0;
-		let morphAttributesCount = 0;
 
 		// ensure that all geometries are indexed, or none
 
@@ -231,27 +206,9 @@ function mergeGeometries( geometries, useGroups = false ) {
 
 			}
 
-			if ( geometry.morphAttributes[ name ].length !== geometries[ 0 ].morphAttributes[ name ].length ) {
-
-				console.error( 'THREE.BufferGeometryUtils: .mergeGeometries() failed with geometry at index ' + i + '. All geometries must have the same number of morph targets for the "' + name + '" morph attribute.' );
-				return null;
-
-			}
-
 			if ( morphAttributes[ name ] === undefined ) morphAttributes[ name ] = [];
 
 			morphAttributes[ name ].push( geometry.morphAttributes[ name ] );
-
-			morphAttributesCount ++;
-
-		}
-
-		// ensure geometries have the same number of morph attributes
-
-		if ( morphAttributesCount !== morphAttributesUsed.size ) {
-
-			console.error( 'THREE.BufferGeometryUtils: .mergeGeometries() failed with geometry at index ' + i + '. Make sure all geometries have the same number of morph attributes.' );
-			return null;
 
 		}
 
@@ -612,7 +569,7 @@ function deinterleaveAttribute( attribute ) {
 function deinterleaveGeometry( geometry ) {
 
 	const attributes = geometry.attributes;
-	const morphAttributes = geometry.morphAttributes;
+	const morphTargets = geometry.morphTargets;
 	const attrMap = new Map();
 
 	for ( const key in attributes ) {
@@ -632,24 +589,18 @@ function deinterleaveGeometry( geometry ) {
 
 	}
 
-	for ( const key in morphAttributes ) {
+	for ( const key in morphTargets ) {
 
-		const morphAttribute = morphAttributes[ key ];
+		const attr = morphTargets[ key ];
+		if ( attr.isInterleavedBufferAttribute ) {
 
-		for ( let i = 0, l = morphAttribute.length; i < l; i ++ ) {
+			if ( ! attrMap.has( attr ) ) {
 
-			const attr = morphAttribute[ i ];
-			if ( attr.isInterleavedBufferAttribute ) {
-
-				if ( ! attrMap.has( attr ) ) {
-
-					attrMap.set( attr, deinterleaveAttribute( attr ) );
-
-				}
-
-				morphAttribute[ i ] = attrMap.get( attr );
+				attrMap.set( attr, deinterleaveAttribute( attr ) );
 
 			}
+
+			morphTargets[ key ] = attrMap.get( attr );
 
 		}
 
@@ -705,10 +656,39 @@ function mergeVertices( geometry, tolerance = 1e-4 ) {
 
 	// attributes and new attribute arrays
 	const attributeNames = Object.keys( geometry.attributes );
-	const sourceIndices = [];
-	const buffers = new Map();
+	const tmpAttributes = {};
+	const tmpMorphAttributes = {};
 	const newIndices = [];
 	const getters = [ 'getX', 'getY', 'getZ', 'getW' ];
+	const setters = [ 'setX', 'setY', 'setZ', 'setW' ];
+
+	// Initialize the arrays, allocating space conservatively. Extra
+	// space will be trimmed in the last step.
+	for ( let i = 0, l = attributeNames.length; i < l; i ++ ) {
+
+		const name = attributeNames[ i ];
+		const attr = geometry.attributes[ name ];
+
+		tmpAttributes[ name ] = new attr.constructor(
+			new attr.array.constructor( attr.count * attr.itemSize ),
+			attr.itemSize,
+			attr.normalized
+		);
+
+		const morphAttributes = geometry.morphAttributes[ name ];
+		if ( morphAttributes ) {
+
+			if ( ! tmpMorphAttributes[ name ] ) tmpMorphAttributes[ name ] = [];
+			morphAttributes.forEach( ( morphAttr, i ) => {
+
+				const array = new morphAttr.array.constructor( morphAttr.count * morphAttr.itemSize );
+				tmpMorphAttributes[ name ][ i ] = new morphAttr.constructor( array, morphAttr.itemSize, morphAttr.normalized );
+
+			} );
+
+		}
+
+	}
 
 	// convert the error tolerance to an amount of decimal places to truncate to
 	const halfTolerance = tolerance * 0.5;
@@ -729,8 +709,8 @@ function mergeVertices( geometry, tolerance = 1e-4 ) {
 
 			for ( let k = 0; k < itemSize; k ++ ) {
 
-				// Math.trunc() preserves the full Number range, ~~ would wrap to int32
-				hash += `${ Math.trunc( attribute[ getters[ k ] ]( index ) * hashMultiplier + hashAdditive ) },`;
+				// double tilde truncates the decimal value
+				hash += `${ ~ ~ ( attribute[ getters[ k ] ]( index ) * hashMultiplier + hashAdditive ) },`;
 
 			}
 
@@ -744,7 +724,35 @@ function mergeVertices( geometry, tolerance = 1e-4 ) {
 
 		} else {
 
-			sourceIndices.push( index );
+			// copy data to the new index in the temporary attributes
+			for ( let j = 0, l = attributeNames.length; j < l; j ++ ) {
+
+				const name = attributeNames[ j ];
+				const attribute = geometry.getAttribute( name );
+				const morphAttributes = geometry.morphAttributes[ name ];
+				const itemSize = attribute.itemSize;
+				const newArray = tmpAttributes[ name ];
+				const newMorphArrays = tmpMorphAttributes[ name ];
+
+				for ( let k = 0; k < itemSize; k ++ ) {
+
+					const getterFunc = getters[ k ];
+					const setterFunc = setters[ k ];
+					newArray[ setterFunc ]( nextIndex, attribute[ getterFunc ]( index ) );
+
+					if ( morphAttributes ) {
+
+						for ( let m = 0, ml = morphAttributes.length; m < ml; m ++ ) {
+
+							newMorphArrays[ m ][ setterFunc ]( nextIndex, morphAttributes[ m ][ getterFunc ]( index ) );
+
+						}
+
+					}
+
+				}
+
+			}
 
 			hashToIndex[ hash ] = nextIndex;
 			newIndices.push( nextIndex );
@@ -758,13 +766,27 @@ function mergeVertices( geometry, tolerance = 1e-4 ) {
 	const result = geometry.clone();
 	for ( const name in geometry.attributes ) {
 
-		result.setAttribute( name, remapAttribute( geometry.attributes[ name ], sourceIndices, buffers ) );
+		const tmpAttribute = tmpAttributes[ name ];
 
-	}
+		result.setAttribute( name, new tmpAttribute.constructor(
+			tmpAttribute.array.slice( 0, nextIndex * tmpAttribute.itemSize ),
+			tmpAttribute.itemSize,
+			tmpAttribute.normalized,
+		) );
 
-	for ( const name in geometry.morphAttributes ) {
+		if ( ! ( name in tmpMorphAttributes ) ) continue;
 
-		result.morphAttributes[ name ] = geometry.morphAttributes[ name ].map( attribute => remapAttribute( attribute, sourceIndices, buffers ) );
+		for ( let j = 0; j < tmpMorphAttributes[ name ].length; j ++ ) {
+
+			const tmpMorphAttribute = tmpMorphAttributes[ name ][ j ];
+
+			result.morphAttributes[ name ][ j ] = new tmpMorphAttribute.constructor(
+				tmpMorphAttribute.array.slice( 0, nextIndex * tmpMorphAttribute.itemSize ),
+				tmpMorphAttribute.itemSize,
+				tmpMorphAttribute.normalized,
+			);
+
+		}
 
 	}
 
@@ -777,13 +799,12 @@ function mergeVertices( geometry, tolerance = 1e-4 ) {
 }
 
 /**
- * Converts the given geometry to the `TrianglesDrawMode` draw mode, which
- * corresponds to the `gl.TRIANGLES` primitive in WebGL. The conversion only
- * rewrites the index, so the geometry is modified in place and returned.
+ * Returns a new indexed geometry based on `TrianglesDrawMode` draw mode.
+ * This mode corresponds to the `gl.TRIANGLES` primitive in WebGL.
  *
  * @param {BufferGeometry} geometry - The geometry to convert.
  * @param {number} drawMode - The current draw mode.
- * @return {BufferGeometry} The converted geometry using `TrianglesDrawMode`.
+ * @return {BufferGeometry} The new geometry using `TrianglesDrawMode`.
  */
 function toTrianglesDrawMode( geometry, drawMode ) {
 
@@ -873,12 +894,13 @@ function toTrianglesDrawMode( geometry, drawMode ) {
 
 		}
 
-		// updated indices
+		// build final geometry
 
-		geometry.setIndex( newIndices );
-		geometry.clearGroups();
+		const newGeometry = geometry.clone();
+		newGeometry.setIndex( newIndices );
+		newGeometry.clearGroups();
 
-		return geometry;
+		return newGeometry;
 
 	} else {
 
@@ -1227,8 +1249,6 @@ function mergeGroups( geometry ) {
 
 		const group = groups[ i ];
 
-		if ( group.count === Infinity ) group.count = index.count - group.start;
-
 		const groupStart = group.start;
 		const groupLength = groupStart + group.count;
 
@@ -1351,7 +1371,7 @@ function toCreasedNormals( geometry, creaseAngle = Math.PI / 3 /* 60 degrees */ 
 	// assign an id to each vertex, sharing the id between vertices with the same
 	// quantized position via an open-addressed hash table (slots hold id + 1, 0 means empty)
 	const vertexIds = new Int32Array( vertexCount );
-	const quantized = new Float64Array( vertexCount * 3 );
+	const quantized = new Int32Array( vertexCount * 3 );
 
 	let tableSize = 1;
 	while ( tableSize < vertexCount * 2 ) tableSize <<= 1;
@@ -1362,9 +1382,9 @@ function toCreasedNormals( geometry, creaseAngle = Math.PI / 3 /* 60 degrees */ 
 	for ( let i = 0; i < vertexCount; i ++ ) {
 
 		const i3 = 3 * i;
-		const qx = Math.trunc( positions[ i3 + 0 ] * hashMultiplier );
-		const qy = Math.trunc( positions[ i3 + 1 ] * hashMultiplier );
-		const qz = Math.trunc( positions[ i3 + 2 ] * hashMultiplier );
+		const qx = ~ ~ ( positions[ i3 + 0 ] * hashMultiplier );
+		const qy = ~ ~ ( positions[ i3 + 1 ] * hashMultiplier );
+		const qz = ~ ~ ( positions[ i3 + 2 ] * hashMultiplier );
 
 		let slot = ( Math.imul( qx, 73856093 ) ^ Math.imul( qy, 19349663 ) ^ Math.imul( qz, 83492791 ) ) & tableMask;
 
@@ -1464,47 +1484,6 @@ function toCreasedNormals( geometry, creaseAngle = Math.PI / 3 /* 60 degrees */ 
 
 }
 
-/**
- * Copies attribute entries in the order specified by the source vertex indices.
- * Preserves raw values, attribute type and metadata. Reuse the same buffer map
- * across calls to preserve shared interleaved buffers for the same mapping.
- *
- * @param {BufferAttribute|InterleavedBufferAttribute} attribute - The source attribute.
- * @param {Array<number>|TypedArray} sourceIndices - The source index for each output vertex.
- * @param {Map<InterleavedBuffer, InterleavedBuffer>} [buffers] - Shared interleaved buffer copies.
- * @return {BufferAttribute|InterleavedBufferAttribute} The remapped attribute.
- */
-function remapAttribute( attribute, sourceIndices, buffers = new Map() ) {
-
-	const interleaved = attribute.isInterleavedBufferAttribute;
-	const source = interleaved ? attribute.data : attribute;
-	const stride = interleaved ? source.stride : attribute.itemSize;
-	let data = interleaved ? buffers.get( source ) : undefined;
-
-	if ( data === undefined ) {
-
-		const array = new source.array.constructor( sourceIndices.length * stride );
-		for ( let i = 0; i < sourceIndices.length; i ++ ) {
-
-			for ( let j = 0; j < stride; j ++ ) array[ i * stride + j ] = source.array[ sourceIndices[ i ] * stride + j ];
-
-		}
-
-		data = interleaved
-			? new source.constructor( array, stride, source.meshPerAttribute )
-			: new attribute.constructor( array, attribute.itemSize, attribute.normalized, attribute.meshPerAttribute );
-		data.setUsage( source.usage );
-		if ( interleaved ) buffers.set( source, data );
-
-	}
-
-	const result = interleaved ? new attribute.constructor( data, attribute.itemSize, attribute.offset, attribute.normalized ) : data;
-	result.name = attribute.name;
-	if ( ! interleaved ) result.gpuType = attribute.gpuType;
-	return result;
-
-}
-
 export {
 	computeMikkTSpaceTangents,
 	mergeGeometries,
@@ -1515,7 +1494,6 @@ export {
 	interleaveAttributes,
 	estimateBytesUsed,
 	mergeVertices,
-	remapAttribute,
 	toTrianglesDrawMode,
 	computeMorphedAttributes,
 	mergeGroups,

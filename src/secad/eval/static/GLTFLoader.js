@@ -86,7 +86,6 @@ import { clone } from '../utils/SkeletonUtils.js';
  * - KHR_lights_punctual
  * - KHR_materials_anisotropy
  * - KHR_materials_clearcoat
- * - KHR_materials_diffuse_roughness
  * - KHR_materials_dispersion
  * - KHR_materials_emissive_strength
  * - KHR_materials_ior
@@ -105,8 +104,7 @@ import { clone } from '../utils/SkeletonUtils.js';
  * - EXT_texture_avif
  * - EXT_texture_webp
  *
- * The following glTF 2.0 extensions are supported by separately registered plugins:
- * - KHR_gaussian_splatting
+ * The following glTF 2.0 extension is supported by an external user plugin:
  * - [KHR_materials_variants](https://github.com/takahirox/three-gltf-extensions)
  * - [MSFT_texture_dds](https://github.com/takahirox/three-gltf-extensions)
  * - [KHR_animation_pointer](https://github.com/needle-tools/three-animation-pointer)
@@ -147,12 +145,6 @@ class GLTFLoader extends Loader {
 		this.register( function ( parser ) {
 
 			return new GLTFMaterialsClearcoatExtension( parser );
-
-		} );
-
-		this.register( function ( parser ) {
-
-			return new GLTFMaterialsDiffuseRoughnessExtension( parser );
 
 		} );
 
@@ -318,8 +310,6 @@ class GLTFLoader extends Loader {
 		};
 
 		const loader = new FileLoader( this.manager );
-		loader.setPriority( this.priority );
-		loader.setCache( this.cache );
 
 		loader.setPath( this.path );
 		loader.setResponseType( 'arraybuffer' );
@@ -489,9 +479,6 @@ class GLTFLoader extends Loader {
 
 			path: path || this.resourcePath || '',
 			crossOrigin: this.crossOrigin,
-			priority: this.priority,
-			cache: this.cache,
-			withCredentials: this.withCredentials,
 			requestHeader: this.requestHeader,
 			manager: this.manager,
 			ktx2Loader: this.ktx2Loader,
@@ -643,7 +630,6 @@ const EXTENSIONS = {
 	KHR_DRACO_MESH_COMPRESSION: 'KHR_draco_mesh_compression',
 	KHR_LIGHTS_PUNCTUAL: 'KHR_lights_punctual',
 	KHR_MATERIALS_CLEARCOAT: 'KHR_materials_clearcoat',
-	KHR_MATERIALS_DIFFUSE_ROUGHNESS: 'KHR_materials_diffuse_roughness',
 	KHR_MATERIALS_DISPERSION: 'KHR_materials_dispersion',
 	KHR_MATERIALS_IOR: 'KHR_materials_ior',
 	KHR_MATERIALS_SHEEN: 'KHR_materials_sheen',
@@ -969,52 +955,6 @@ class GLTFMaterialsClearcoatExtension {
 }
 
 /**
- * Diffuse Roughness Materials Extension
- *
- * Specification: https://github.com/MiiBond/glTF/tree/mbond/EXT_materials_diffuse_roughness/extensions/2.0/Khronos/KHR_materials_diffuse_roughness
- *
- * @private
- */
-class GLTFMaterialsDiffuseRoughnessExtension {
-
-	constructor( parser ) {
-
-		this.parser = parser;
-		this.name = EXTENSIONS.KHR_MATERIALS_DIFFUSE_ROUGHNESS;
-
-	}
-
-	getMaterialType( materialIndex ) {
-
-		const extension = getMaterialExtension( this.parser, materialIndex, this.name );
-
-		return extension !== null ? MeshPhysicalMaterial : null;
-
-	}
-
-	extendMaterialParams( materialIndex, materialParams ) {
-
-		const extension = getMaterialExtension( this.parser, materialIndex, this.name );
-
-		if ( extension === null ) return Promise.resolve();
-
-		const pending = [];
-
-		materialParams.diffuseRoughness = extension.diffuseRoughnessFactor !== undefined ? extension.diffuseRoughnessFactor : 0;
-
-		if ( extension.diffuseRoughnessTexture !== undefined ) {
-
-			pending.push( this.parser.assignTexture( materialParams, 'diffuseRoughnessMap', extension.diffuseRoughnessTexture ) );
-
-		}
-
-		return Promise.all( pending );
-
-	}
-
-}
-
-/**
  * Materials dispersion Extension
  *
  * Specification: https://github.com/KhronosGroup/glTF/tree/main/extensions/2.0/Khronos/KHR_materials_dispersion
@@ -1102,15 +1042,21 @@ class GLTFMaterialsIridescenceExtension {
 
 		}
 
+		if ( materialParams.iridescenceThicknessRange === undefined ) {
+
+			materialParams.iridescenceThicknessRange = [ 100, 400 ];
+
+		}
+
 		if ( extension.iridescenceThicknessMinimum !== undefined ) {
 
-			materialParams.iridescenceThicknessMinimum = extension.iridescenceThicknessMinimum;
+			materialParams.iridescenceThicknessRange[ 0 ] = extension.iridescenceThicknessMinimum;
 
 		}
 
 		if ( extension.iridescenceThicknessMaximum !== undefined ) {
 
-			materialParams.iridescenceThicknessMaximum = extension.iridescenceThicknessMaximum;
+			materialParams.iridescenceThicknessRange[ 1 ] = extension.iridescenceThicknessMaximum;
 
 		}
 
@@ -1840,9 +1786,6 @@ class GLTFMeshGpuInstancing {
 				}
 
 				// Add instance attributes to the geometry, excluding TRS.
-
-				let instanceGeometry = null;
-
 				for ( const attributeName in attributes ) {
 
 					if ( attributeName === '_COLOR_0' ) {
@@ -1854,36 +1797,7 @@ class GLTFMeshGpuInstancing {
 						 attributeName !== 'ROTATION' &&
 						 attributeName !== 'SCALE' ) {
 
-						if ( instanceGeometry === null ) {
-
-							// do a shallow clone of the goemetry so per-instance data are not shared
-
-							const source = instancedMesh.geometry;
-							instanceGeometry = new BufferGeometry();
-							instanceGeometry.name = source.name;
-
-							for ( const name in source.attributes ) instanceGeometry.setAttribute( name, source.attributes[ name ] );
-							for ( const name in source.morphAttributes ) instanceGeometry.morphAttributes[ name ] = source.morphAttributes[ name ];
-							if ( source.index !== null ) instanceGeometry.setIndex( source.index );
-
-							instanceGeometry.morphTargetsRelative = source.morphTargetsRelative;
-
-							for ( const group of source.groups ) instanceGeometry.addGroup( group.start, group.count, group.materialIndex );
-
-							if ( source.boundingBox !== null ) instanceGeometry.boundingBox = source.boundingBox.clone();
-							if ( source.boundingSphere !== null ) instanceGeometry.boundingSphere = source.boundingSphere.clone();
-
-							instanceGeometry.drawRange.start = source.drawRange.start;
-							instanceGeometry.drawRange.count = source.drawRange.count;
-
-							instanceGeometry.userData = Object.assign( {}, source.userData );
-
-							instancedMesh.geometry = instanceGeometry;
-
-						}
-
-						const attr = attributes[ attributeName ];
-						instanceGeometry.setAttribute( attributeName, new InstancedBufferAttribute( attr.array, attr.itemSize, attr.normalized ) );
+						mesh.geometry.setAttribute( attributeName, attributes[ attributeName ] );
 
 					}
 
@@ -2123,27 +2037,6 @@ class GLTFTextureTransformExtension {
 		if ( transform.scale !== undefined ) {
 
 			texture.repeat.fromArray( transform.scale );
-
-		}
-
-		if ( transform.rotation !== undefined ) {
-
-			// glTF's KHR_texture_transform order differs from three.js:
-			// glTF defines the UV transform as T * R * S
-			// three.js defines the UV transform as T * S * R
-			//
-			// To fix this, we need to override the matrix with the value computed per glTF spec
-			// We still set the other fields so that you can inspect/export the resulting object.
-
-			const c = Math.cos( texture.rotation );
-			const s = Math.sin( texture.rotation );
-
-			texture.matrix.set(
-				texture.repeat.x * c, texture.repeat.y * s, texture.offset.x,
-				- texture.repeat.x * s, texture.repeat.y * c, texture.offset.y,
-				0, 0, 1
-			);
-			texture.matrixAutoUpdate = false;
 
 		}
 
@@ -2707,27 +2600,20 @@ class GLTFParser {
 		if ( typeof createImageBitmap === 'undefined' || ( isSafari && safariVersion < 17 ) || ( isFirefox && firefoxVersion < 98 ) ) {
 
 			this.textureLoader = new TextureLoader( this.options.manager );
-			this.textureLoader.setPriority( this.options.priority );
-			this.textureLoader.setCache( this.options.cache );
 
 		} else {
 
 			this.textureLoader = new ImageBitmapLoader( this.options.manager );
-			this.textureLoader.setPriority( this.options.priority );
-			this.textureLoader.setCache( this.options.cache );
 
 		}
 
 		this.textureLoader.setCrossOrigin( this.options.crossOrigin );
-		this.textureLoader.setWithCredentials( this.options.withCredentials );
 		this.textureLoader.setRequestHeader( this.options.requestHeader );
 
 		this.fileLoader = new FileLoader( this.options.manager );
-		this.fileLoader.setPriority( this.options.priority );
-		this.fileLoader.setCache( this.options.cache );
 		this.fileLoader.setResponseType( 'arraybuffer' );
 
-		if ( this.options.withCredentials || this.options.crossOrigin === 'use-credentials' ) {
+		if ( this.options.crossOrigin === 'use-credentials' ) {
 
 			this.fileLoader.setWithCredentials( true );
 
@@ -3416,71 +3302,50 @@ class GLTFParser {
 
 		let sourceURI = sourceDef.uri || '';
 		let isObjectURL = false;
-		let pending;
 
-		if ( loader.isKTX2Loader === true && sourceDef.bufferView !== undefined ) {
+		if ( sourceDef.bufferView !== undefined ) {
 
-			// KTX2Loader parses the binary image data from bufferView directly (see #35193).
+			// Load binary image data from bufferView, if provided.
 
-			pending = parser.getDependency( 'bufferView', sourceDef.bufferView ).then( function ( bufferView ) {
+			sourceURI = parser.getDependency( 'bufferView', sourceDef.bufferView ).then( function ( bufferView ) {
 
-				return new Promise( function ( resolve, reject ) {
-
-					loader.parse( bufferView, resolve, reject );
-
-				} );
+				isObjectURL = true;
+				const blob = new Blob( [ bufferView ], { type: sourceDef.mimeType } );
+				sourceURI = URL.createObjectURL( blob );
+				return sourceURI;
 
 			} );
 
-		} else {
+		} else if ( sourceDef.uri === undefined ) {
 
-			if ( sourceDef.bufferView !== undefined ) {
-
-				// Load binary image data from bufferView, if provided.
-
-				sourceURI = parser.getDependency( 'bufferView', sourceDef.bufferView ).then( function ( bufferView ) {
-
-					isObjectURL = true;
-					const blob = new Blob( [ bufferView ], { type: sourceDef.mimeType } );
-					sourceURI = URL.createObjectURL( blob );
-					return sourceURI;
-
-				} );
-
-			} else if ( sourceDef.uri === undefined ) {
-
-				throw new Error( 'THREE.GLTFLoader: Image ' + sourceIndex + ' is missing URI and bufferView' );
-
-			}
-
-			pending = Promise.resolve( sourceURI ).then( function ( sourceURI ) {
-
-				return new Promise( function ( resolve, reject ) {
-
-					let onLoad = resolve;
-
-					if ( loader.isImageBitmapLoader === true ) {
-
-						onLoad = function ( imageBitmap ) {
-
-							const texture = new Texture( imageBitmap );
-							texture.needsUpdate = true;
-
-							resolve( texture );
-
-						};
-
-					}
-
-					loader.load( LoaderUtils.resolveURL( sourceURI, options.path ), onLoad, undefined, reject );
-
-				} );
-
-			} );
+			throw new Error( 'THREE.GLTFLoader: Image ' + sourceIndex + ' is missing URI and bufferView' );
 
 		}
 
-		const promise = pending.then( function ( texture ) {
+		const promise = Promise.resolve( sourceURI ).then( function ( sourceURI ) {
+
+			return new Promise( function ( resolve, reject ) {
+
+				let onLoad = resolve;
+
+				if ( loader.isImageBitmapLoader === true ) {
+
+					onLoad = function ( imageBitmap ) {
+
+						const texture = new Texture( imageBitmap );
+						texture.needsUpdate = true;
+
+						resolve( texture );
+
+					};
+
+				}
+
+				loader.load( LoaderUtils.resolveURL( sourceURI, options.path ), onLoad, undefined, reject );
+
+			} );
+
+		} ).then( function ( texture ) {
 
 			// Clean up resources and configure Texture.
 
@@ -3911,18 +3776,6 @@ class GLTFParser {
 
 				}
 
-				// Convert strip/fan primitives to triangles
-
-				if ( primitive.mode === WEBGL_CONSTANTS.TRIANGLE_STRIP ) {
-
-					geometryPromise = geometryPromise.then( geometry => toTrianglesDrawMode( geometry, TriangleStripDrawMode ) );
-
-				} else if ( primitive.mode === WEBGL_CONSTANTS.TRIANGLE_FAN ) {
-
-					geometryPromise = geometryPromise.then( geometry => toTrianglesDrawMode( geometry, TriangleFanDrawMode ) );
-
-				}
-
 				// Cache this geometry
 				cache[ cacheKey ] = { primitive: primitive, promise: geometryPromise };
 
@@ -3966,7 +3819,7 @@ class GLTFParser {
 
 		pending.push( parser.loadGeometries( primitives ) );
 
-		return Promise.all( pending ).then( async function ( results ) {
+		return Promise.all( pending ).then( function ( results ) {
 
 			const materials = results.slice( 0, results.length - 1 );
 			const geometries = results[ results.length - 1 ];
@@ -3989,17 +3842,8 @@ class GLTFParser {
 						primitive.mode === WEBGL_CONSTANTS.TRIANGLE_FAN ||
 						primitive.mode === undefined ) {
 
-					const needsSkinning = meshDef.isSkinnedMesh === true;
-					const hasSkinningAttributes = geometry.hasAttribute( 'skinIndex' ) && geometry.hasAttribute( 'skinWeight' );
-
-					if ( needsSkinning && hasSkinningAttributes === false ) {
-
-						console.warn( 'THREE.GLTFLoader: Missing skinIndex or skinWeight attributes. Skinning disabled.' );
-
-					}
-
 					// .isSkinnedMesh isn't in glTF spec. See ._markDefs()
-					mesh = ( needsSkinning && hasSkinningAttributes )
+					mesh = meshDef.isSkinnedMesh === true
 						? new SkinnedMesh( geometry, material )
 						: new Mesh( geometry, material );
 
@@ -4007,6 +3851,16 @@ class GLTFParser {
 
 						// normalize skin weights to fix malformed assets (see #15319)
 						mesh.normalizeSkinWeights();
+
+					}
+
+					if ( primitive.mode === WEBGL_CONSTANTS.TRIANGLE_STRIP ) {
+
+						mesh.geometry = toTrianglesDrawMode( mesh.geometry, TriangleStripDrawMode );
+
+					} else if ( primitive.mode === WEBGL_CONSTANTS.TRIANGLE_FAN ) {
+
+						mesh.geometry = toTrianglesDrawMode( mesh.geometry, TriangleFanDrawMode );
 
 					}
 
