@@ -38,6 +38,7 @@ from OCP.gp import gp_Ax2, gp_Ax3, gp_Circ, gp_Dir, gp_Pln, gp_Pnt, gp_Trsf, gp_
 from OCP.GProp import GProp_GProps
 from OCP.IFSelect import IFSelect_ReturnStatus
 from OCP.ShapeFix import ShapeFix_Shape
+from OCP.ShapeUpgrade import ShapeUpgrade_UnifySameDomain
 from OCP.STEPControl import STEPControl_Reader
 from OCP.TopAbs import TopAbs_FACE, TopAbs_SOLID, TopAbs_State
 from OCP.TopExp import TopExp_Explorer
@@ -374,6 +375,18 @@ def checked(shape: TopoDS_Shape) -> tuple[TopoDS_Shape, list[str]]:
     if not problems(repaired):
         return repaired, []
     return shape, found
+
+
+def unified(shape: TopoDS_Shape) -> TopoDS_Shape:
+    """The shape with the faces and edges that lie on one surface or curve merged, as build123d
+    leaves the result of every boolean (the shape itself if OpenCascade fails at it)."""
+    upgrader = ShapeUpgrade_UnifySameDomain(shape, True, True, True)
+    upgrader.AllowInternalEdges(False)
+    try:
+        upgrader.Build()
+    except Exception:  # OCP raises OpenCascade's own exception types
+        return shape
+    return upgrader.Shape()
 
 
 def volume(shape: TopoDS_Shape, relative_deflection: float = 1e-4) -> float:

@@ -271,6 +271,9 @@ class BuiltSolid:
     problems: list[str] = field(default_factory=list)  # what BRepCheck says about the union, if invalid
     trim_failure: str | None = None  # why the program's trim box was not applied (the solid is untrimmed)
     unmeshable: list[int] = field(default_factory=list)  # cylinders with faces the mesher cannot fill
+    # cylinders valid only after ShapeFix (e.g. loops that cross themselves): program.py, which draws the
+    # loops as they are, cannot build them
+    repaired: list[int] = field(default_factory=list)
 
     def volume(self) -> float:
         from secad.cad import brep
@@ -333,11 +336,13 @@ def build_solid(program: dict[str, Any]) -> BuiltSolid:
         except Exception as error:  # OpenCascade raises its own exception types for bad geometry
             built.failures.append(CylinderFailure(index, "build", _describe(error)))
             continue
-        shape, found = brep.checked(shape)
+        checked, found = brep.checked(shape)
         if found:
             built.failures.append(CylinderFailure(index, "check", "; ".join(found)))
             continue
-        built_shapes[index] = shape
+        if checked is not shape:
+            built.repaired.append(index)
+        built_shapes[index] = checked
     built.shape, parts = _evaluate(boolean_tree(program), built_shapes, built)
     if built.shape is not None and "trim" in program:
         lower, upper = program["trim"]["min"], program["trim"]["max"]
@@ -347,7 +352,14 @@ def build_solid(program: dict[str, Any]) -> BuiltSolid:
             parts = {index: brep.trimmed(part, lower, upper, check=False)[0] for index, part in parts.items()}
     built.cylinder_shapes = parts
     if built.shape is not None:
-        built.problems = brep.problems(built.shape)
+        # faces on one surface merged, as build123d does after every boolean, so that program.py
+        # rebuilds this solid face for face (kept unmerged should merging break it)
+        merged = brep.unified(built.shape)
+        built.problems = brep.problems(merged)
+        if built.problems and merged is not built.shape:
+            built.problems = brep.problems(built.shape)
+        else:
+            built.shape = merged
         if not built.problems:
             # a face the mesher cannot fill leaves no STL (and a hole in any viewer's mesh); then say
             # which cylinders hold such faces of their own, so the converter can refit their curves
