@@ -5,12 +5,29 @@ volume each should have where that is simple to say."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from secad.cad.curves import fit_open_bspline, fit_periodic_bspline
-from secad.cad.program import round_program
+from secad.cad.program import BuiltSolid, build_solid, load_program, round_program
+
+PROGRAMS = Path(__file__).parent / "data" / "programs"
+# programs that the current converter wrote for the parts in examples/ (their loops are simple)
+CONVERTED = sorted(PROGRAMS.glob("converted_*.json"))
+# older programs whose loops cross themselves, valid only after ShapeFix
+CROSSING = ["step_writer_inverts.json", "unmeshable_caps.json", "wall_on_plate.json"]
+
+_BUILT: dict[str, BuiltSolid] = {}
+
+
+def built_solid(name: str, program: dict[str, Any]) -> BuiltSolid:
+    """build_solid(program), once per name and test session (a B-spline part's trim check takes
+    seconds)."""
+    if name not in _BUILT:
+        _BUILT[name] = build_solid(program)
+    return _BUILT[name]
 
 
 def polyline(points: list[tuple[float, float]]) -> list[dict[str, Any]]:
@@ -180,3 +197,10 @@ PARTS = {
     "difference-tree": difference_tree,
     "trimmed": trimmed_plate,
 }
+
+
+def all_programs() -> dict[str, dict[str, Any]]:
+    """The hand-made parts and the converted programs, by name."""
+    made = {name: make() for name, make in PARTS.items()}
+    made.update({path.stem: load_program(path) for path in CONVERTED})
+    return made

@@ -15,25 +15,12 @@ from typing import Any
 
 import pytest
 
-from cad_programs import L_PLATE_AREA, PARTS, l_plate
+from cad_programs import CROSSING, L_PLATE_AREA, PROGRAMS, all_programs, built_solid, l_plate
 from secad.cad import brep
 from secad.cad.program import build_solid, load_program
 from secad.cad.script import render_script
 
-PROGRAMS = Path(__file__).parent / "data" / "programs"
-# programs that the current converter wrote for real shapes (examples/), whose loops are simple
-CONVERTED = sorted(PROGRAMS.glob("converted_*.json"))
-# older programs whose loops cross themselves, valid only after ShapeFix
-CROSSING = ["step_writer_inverts.json", "unmeshable_caps.json", "wall_on_plate.json"]
-
-
-def _programs() -> dict[str, dict[str, Any]]:
-    made = {name: make() for name, make in PARTS.items()}
-    made.update({path.stem: load_program(path) for path in CONVERTED})
-    return made
-
-
-ALL = _programs()
+ALL = all_programs()
 
 
 def _module(path: Path) -> Any:
@@ -79,7 +66,7 @@ def _curve_count(program: dict[str, Any]) -> int:
 @pytest.mark.parametrize("name", sorted(ALL))
 def test_imported_script_builds_the_package_solid(tmp_path: Path, name: str) -> None:
     program = ALL[name]
-    built = build_solid(program)
+    built = built_solid(name, program)
     assert built.valid and not built.failures and not built.repaired
     script = tmp_path / "program.py"
     script.write_text(render_script(program, title=name))

@@ -1,0 +1,553 @@
+"""A parametric FreeCAD document of a program: model.FCMacro, and model.FCStd where FreeCAD is installed.
+
+The macro builds, per cylinder, a Sketcher sketch on the cylinder's plane holding its loops (the
+holes of a loop in the same sketch) and extrudes it symmetrically by the cylinder's height: a
+PartDesign Body with a Pad (Midplane) when the sketch is one region, a Part Extrusion (Symmetric)
+when it holds several (PartDesign keeps one solid per Body). The cylinders combine as the program's
+boolean tree says (Part MultiFuse and Cut, refined) and the trim is a Part Common with a Part Box.
+
+Each sketch carries the constraints a designer would set: Coincident where consecutive curves of a
+loop meet, Horizontal and Vertical for lines that are exactly so, the program's optional
+per-cylinder "relations" ({"type": T, "curves": [[loop, curve], ...]} with T one of RELATIONS), and
+dimensions a person edits: each loop's first vertex (a circle's centre) from the sketch origin,
+line lengths, arc radii and circle diameters. A constraint is kept only if the solver still reports
+no redundant, conflicting or malformed constraints with it and meets it without moving the sketch
+by more than 0.1 % of its size (else it is taken back and the geometry restored: the solver can
+"meet" perpendicularity of two parallel lines by collapsing one). The degrees of freedom left per sketch
+are counted by locking every point and radius in turn and counting the locks the solver accepts
+(FreeCAD 0.20 does not expose its own count to Python).
+
+FreeCAD is never imported here: the macro runs in `freecadcmd` (or a Python that imports FreeCAD's
+module) in a subprocess, so secad works without it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pprint
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from secad.atomic import atomic_open, atomic_path
+from secad.cad.program import boolean_tree
+from secad.errors import SecadError
+
+RELATIONS = (
+    "horizontal",
+    "vertical",
+    "parallel",
+    "perpendicular",
+    "equal_length",
+    "tangent",
+    "equal_radius",
+    "concentric",
+)
+# where Debian's and Ubuntu's packages keep FreeCAD's Python module
+MODULE_FOLDERS = ("/usr/lib/freecad-python3/lib", "/usr/lib/freecad/lib")
+EXECUTABLES = ("freecadcmd", "FreeCADCmd")
+REPORT_MARK = "SECAD-FREECAD-REPORT "
+DEFAULT_TIMEOUT = 600.0
+
+
+class FreeCADError(SecadError):
+    """FreeCAD is missing, failed, or built a document that does not hold the model."""
+
+
+def find_freecad() -> Path | None:
+    """FreeCAD's headless executable on PATH (freecadcmd, FreeCADCmd), else a folder holding its
+    Python module FreeCAD.so for this Python's version to import, else None."""
+    for name in EXECUTABLES:
+        found = shutil.which(name)
+        if found:
+            return Path(found)
+    for folder in MODULE_FOLDERS:
+        if (Path(folder) / "FreeCAD.so").is_file():
+            return Path(folder)
+    return None
+
+
+# Imported from its lib folder, FreeCAD leaves out of sys.path what freecadcmd puts there: the folder
+# of its Python workbenches (PartDesign is a package there) and each workbench's own folder.
+_BOOTSTRAP = """
+import os, runpy, sys
+sys.path.append(sys.argv[1])
+import FreeCAD
+mods = os.path.join(FreeCAD.getResourceDir(), "Mod")
+sys.path += [mods] + [os.path.join(mods, name) for name in sorted(os.listdir(mods))]
+runpy.run_path(sys.argv[2], run_name="__main__")
+"""
+
+
+def _command(freecad: Path, macro: Path) -> list[str]:
+    if freecad.is_dir():  # the bare module: run the macro in a Python that imports it
+        return [sys.executable, "-c", _BOOTSTRAP, str(freecad), str(macro)]
+    return [str(freecad), str(macro)]
+
+
+def _literal(value: Any) -> str:
+    return pprint.pformat(value, width=110, sort_dicts=False, compact=True)
+
+
+def _cylinder_data(cylinder: dict[str, Any]) -> dict[str, Any]:
+    data = {
+        "index": int(cylinder["index"]),
+        "origin": [float(v) for v in cylinder["origin"]],
+        "rotation": [[float(v) for v in row] for row in cylinder["rotation"]],
+        "height": 2.0 * float(cylinder["half_height"]),
+        "loops": [
+            {"depth": int(loop["depth"]), "parent": loop.get("parent"), "curves": loop["curves"]}
+            for loop in cylinder["loops"]
+        ],
+    }
+    data["relations"] = [_relation(relation, data["index"]) for relation in cylinder.get("relations", [])]
+    return data
+
+
+def _relation(relation: Any, index: int) -> dict[str, Any]:
+    """A relation of the program checked: a known type and [loop, curve] positions."""
+    where = f"cylinder {index}: relation {relation!r}"
+    if not isinstance(relation, dict) or relation.get("type") not in RELATIONS:
+        kind = relation.get("type") if isinstance(relation, dict) else None
+        raise FreeCADError(f"{where}: unknown relation {kind!r} (known: {', '.join(RELATIONS)})")
+    curves = relation.get("curves")
+    if not isinstance(curves, list) or not curves or not all(
+        isinstance(pair, list) and len(pair) == 2 and all(isinstance(v, int) and not isinstance(v, bool) for v in pair)
+        for pair in curves
+    ):
+        raise FreeCADError(f"{where}: 'curves' must be a list of [loop, curve] positions")
+    return {"type": relation["type"], "curves": curves}
+
+
+def freecad_macro(program: dict[str, Any], fcstd_path: str | os.PathLike[str] = "model.FCStd") -> str:
+    """The source of model.FCMacro for a (validated) program: run in FreeCAD, it builds the document,
+    saves it to `fcstd_path` (a relative path is taken beside the macro) and prints a line
+    `SECAD-FREECAD-REPORT {json}` (see `write_freecad` for the fields)."""
+    cylinders = [_cylinder_data(c) for c in program["cylinders"]]
+    trim = program.get("trim")
+    header = [
+        "# model.FCMacro: the parametric FreeCAD model of a secad program (FreeCAD 0.20 or later).",
+        "# Run it with `freecadcmd model.FCMacro` or from FreeCAD's Macro menu: it builds the document and",
+        f"# saves it as {Path(fcstd_path).name}. Lengths in the program's {program['units']} units.",
+        "import json",
+        "import os",
+        "",
+        "import FreeCAD as App",
+        "import Part",
+        "import Sketcher",
+        "",
+        f"FCSTD = {str(fcstd_path)!r}",
+        "# per cylinder: its sketch plane (origin; rows: sketch x axis, y axis, normal), the height it is",
+        "# extruded to (half to each side of the plane), its loops (even depth adds, odd depth cuts) and",
+        "# the relations between its curves ([loop, curve] positions)",
+        f"CYLINDERS = {_literal(cylinders)}",
+        "# how the cylinders combine: a cylinder index, or a union / difference (the first minus the rest)",
+        f"TREE = {_literal(boolean_tree(program))}",
+        "# the box (lower and upper corner) the model is trimmed to, or None",
+        f"TRIM = {_literal([trim['min'], trim['max']] if trim is not None else None)}",
+    ]
+    return "\n".join(header) + "\n" + _MACRO_BODY
+
+
+_MACRO_BODY = r'''
+
+V = App.Vector
+DIMENSIONED = ("DistanceX", "DistanceY", "Distance", "Radius", "Diameter")
+# the vertices of each kind of sketch geometry: 1 start, 2 end, 3 centre
+VERTICES = {"Part::GeomLineSegment": (1, 2), "Part::GeomArcOfCircle": (1, 2, 3), "Part::GeomCircle": (3,)}
+
+
+# why a constraint was taken back: the status of sketch.solve() (0 when solved), or MOVED
+REFUSED = {-1: "the solver failed", -2: "redundant", -3: "conflicting", -4: "over-constrained",
+           -5: "malformed", -10: "it moves the sketch"}
+MOVED = -10
+# how far (a share of the sketch's size) a constraint may move the geometry to meet it: a relation
+# that nearly holds moves it a little, one that does not (perpendicular lines that are parallel)
+# would move or collapse it, which the solver can report as solved
+MOVE_TOLERANCE = 1e-3
+
+
+def vertices(sketch):
+    """Every vertex of the sketch's geometry (ends, centres, B-spline control points)."""
+    found = []
+    for index, geometry in enumerate(sketch.Geometry):
+        kind = geometry.TypeId
+        numbers = VERTICES.get(kind, (1, 2) if kind == "Part::GeomBSplineCurve" and not geometry.isPeriodic() else ())
+        found += [(index, vertex) for vertex in numbers]
+    return found
+
+
+def positions(sketch, points):
+    return [sketch.getPoint(index, vertex) for index, vertex in points]
+
+
+def attempt(sketch, constraint, size, name=None):
+    """Add a constraint and keep it only if the sketch still solves cleanly without moving by more
+    than MOVE_TOLERANCE of its `size`; its index, or why it was taken back (a key of REFUSED)."""
+    saved, points = sketch.Geometry, vertices(sketch)
+    before = positions(sketch, points)
+    index = sketch.addConstraint(constraint)
+    status = sketch.solve()
+    if status == 0 and any((a - b).Length > MOVE_TOLERANCE * size for a, b in zip(before, positions(sketch, points))):
+        status = MOVED
+    if status != 0:
+        sketch.delConstraint(index)
+        sketch.Geometry = saved  # a failed solve can leave the geometry moved
+        sketch.solve()
+        return status
+    if name is not None:
+        sketch.renameConstraint(index, name)
+    return index
+
+
+def add_curve(sketch, curve):
+    """Add one curve; its geometry index and the vertex numbers of the curve's start and end
+    (None for a closed curve). FreeCAD keeps arcs counter-clockwise, so a clockwise arc starts at
+    FreeCAD's end vertex."""
+    kind = curve["type"]
+    if kind == "line":
+        geometry = Part.LineSegment(V(*curve["start"], 0), V(*curve["end"], 0))
+    elif kind == "arc":
+        geometry = Part.ArcOfCircle(V(*curve["start"], 0), V(*curve["mid"], 0), V(*curve["end"], 0))
+    elif kind == "circle":
+        geometry = Part.Circle(V(*curve["center"], 0), V(0, 0, 1), curve["radius"])
+    else:
+        geometry = Part.BSplineCurve()
+        poles = [V(x, y, 0) for x, y in curve["control_points"]]
+        geometry.buildFromPolesMultsKnots(
+            poles, curve["multiplicities"], curve["knots"], curve["periodic"], curve["degree"]
+        )
+    index = sketch.addGeometry(geometry, False)
+    if kind == "bspline":
+        # its control points (construction circles), as FreeCAD's own B-spline tool shows them;
+        # not its knots, points that would be part of the sketch's shape, which Part Extrusion refuses
+        count = len(sketch.Geometry)
+        sketch.exposeInternalGeometry(index)
+        knots = [i for i in range(count, len(sketch.Geometry)) if sketch.Geometry[i].TypeId == "Part::GeomPoint"]
+        sketch.delGeometries(knots)
+    if kind == "circle" or (kind == "bspline" and curve["periodic"]):
+        return index, None, None
+    start = V(*curve["start"], 0) if kind != "bspline" else V(*curve["control_points"][0], 0)
+    first = 1 if (sketch.getPoint(index, 1) - start).Length <= (sketch.getPoint(index, 2) - start).Length else 2
+    return index, first, 3 - first
+
+
+def placement(cylinder):
+    x, y, z = cylinder["rotation"]  # the columns of the placement's rotation
+    matrix = App.Matrix(x[0], y[0], z[0], 0, x[1], y[1], z[1], 0, x[2], y[2], z[2], 0, 0, 0, 0, 1)
+    return App.Placement(V(*cylinder["origin"]), App.Rotation(matrix))
+
+
+def constrain(sketch, cylinder, curves, size, report):
+    """The constraints a designer would set (see secad.cad.freecad); what the solver refused goes to
+    the report."""
+    loops = cylinder["loops"]
+    joints = []  # (curve, next curve) for consecutive curves of each loop
+    for l, loop in enumerate(loops):
+        count = len(loop["curves"])
+        joints += [((l, c), (l, (c + 1) % count)) for c in range(count if count > 1 else 0)]
+    meeting = {frozenset(joint) for joint in joints}
+    tangent_joints = set()
+    for relation in cylinder["relations"]:
+        pairs = [frozenset((tuple(relation["curves"][0]), tuple(other))) for other in relation["curves"][1:]]
+        if relation["type"] == "tangent":
+            tangent_joints |= {pair for pair in pairs if pair in meeting}
+    # where consecutive curves of a loop meet; a tangency named there says coincidence too
+    for a, b in joints:
+        kind = "Tangent" if frozenset((a, b)) in tangent_joints else "Coincident"
+        first, second = curves[a], curves[b]
+        status = attempt(sketch, Sketcher.Constraint(kind, first[0], first[2], second[0], second[1]), size)
+        if status < 0:
+            report["skipped"].append(f"{kind} of curves {a} and {b}: {REFUSED[status]}")
+    # lines that are exactly horizontal or vertical
+    for (l, c), (index, _, _) in curves.items():
+        curve = loops[l]["curves"][c]
+        for kind, axis in (("Horizontal", 1), ("Vertical", 0)):
+            if curve["type"] == "line" and curve["start"][axis] == curve["end"][axis]:
+                status = attempt(sketch, Sketcher.Constraint(kind, index), size)
+                if status < 0:
+                    report["skipped"].append(f"{kind} of curve {(l, c)}: {REFUSED[status]}")
+    # the program's relations
+    for relation in cylinder["relations"]:
+        named = [tuple(pair) for pair in relation["curves"]]
+        if any(pair not in curves for pair in named):
+            report["skipped"].append(f"{relation['type']} {relation['curves']}: no such curve")
+            continue
+        for constraint in relation_constraints(relation["type"], named, curves, tangent_joints):
+            status = attempt(sketch, constraint, size)
+            if status < 0:
+                report["skipped"].append(f"{relation['type']} {relation['curves']}: {REFUSED[status]}")
+    # dimensions, from the solved geometry
+    for l, loop in enumerate(loops):
+        index, start, _ = curves[l, 0]
+        vertex = start if start is not None else (3 if loop["curves"][0]["type"] == "circle" else None)
+        if vertex is not None:
+            where = sketch.getPoint(index, vertex)
+            attempt(sketch, Sketcher.Constraint("DistanceX", index, vertex, where.x), size, f"x_{l}")
+            attempt(sketch, Sketcher.Constraint("DistanceY", index, vertex, where.y), size, f"y_{l}")
+        for c, curve in enumerate(loop["curves"]):
+            dimension = curve_dimension(sketch, curve, curves[l, c])
+            if dimension is not None:
+                attempt(sketch, dimension[1], size, f"{dimension[0]}_{l}_{c}")
+
+
+def curve_dimension(sketch, curve, placed):
+    """A curve's dimension and its name: a line's length (along x or y if it is horizontal or
+    vertical), an arc's radius, a circle's diameter; None for a B-spline."""
+    index, start, end = placed
+    kind = curve["type"]
+    if kind == "arc":
+        return "radius", Sketcher.Constraint("Radius", index, sketch.Geometry[index].Radius)
+    if kind == "circle":
+        return "diameter", Sketcher.Constraint("Diameter", index, 2 * sketch.Geometry[index].Radius)
+    if kind != "line":
+        return None
+    a, b = sketch.getPoint(index, start), sketch.getPoint(index, end)
+    for axis, kind in ((1, "DistanceX"), (0, "DistanceY")):
+        if curve["start"][axis] == curve["end"][axis]:  # horizontal (axis 1) or vertical (axis 0)
+            along = b.x - a.x if axis == 1 else b.y - a.y
+            ends = (start, end) if along >= 0 else (end, start)
+            return "length", Sketcher.Constraint(kind, index, ends[0], index, ends[1], abs(along))
+    return "length", Sketcher.Constraint("Distance", index, (b - a).Length)
+
+
+def relation_constraints(kind, named, curves, tangent_joints):
+    """Sketcher constraints for a relation: between its first curve and each other one (on each
+    curve for horizontal and vertical); tangent joints of consecutive curves are set in place of
+    their coincidence instead."""
+    if kind in ("horizontal", "vertical"):
+        return [Sketcher.Constraint(kind.capitalize(), curves[pair][0]) for pair in named]
+    first = curves[named[0]][0]
+    made = []
+    for pair in named[1:]:
+        other = curves[pair][0]
+        if kind == "tangent" and frozenset((named[0], pair)) in tangent_joints:
+            continue
+        if kind == "concentric":
+            made.append(Sketcher.Constraint("Coincident", first, 3, other, 3))
+        else:
+            sketcher_kind = {"parallel": "Parallel", "perpendicular": "Perpendicular", "equal_length": "Equal",
+                             "equal_radius": "Equal", "tangent": "Tangent"}[kind]
+            made.append(Sketcher.Constraint(sketcher_kind, first, other))
+    return made
+
+
+def degrees_of_freedom(sketch, size):
+    """The degrees of freedom the sketch has left: lock every vertex's x and y and every radius in
+    turn, count the locks that the solver takes without redundancy, then remove them all."""
+    locks = []
+    for index, vertex in vertices(sketch):
+        where = sketch.getPoint(index, vertex)
+        locks += [Sketcher.Constraint("DistanceX", index, vertex, where.x),
+                  Sketcher.Constraint("DistanceY", index, vertex, where.y)]
+    for index, geometry in enumerate(sketch.Geometry):
+        if geometry.TypeId in ("Part::GeomArcOfCircle", "Part::GeomCircle"):
+            locks.append(Sketcher.Constraint("Radius", index, geometry.Radius))
+    count = len(sketch.Constraints)
+    taken = sum(attempt(sketch, lock, size) >= 0 for lock in locks)
+    for index in reversed(range(count, len(sketch.Constraints))):
+        sketch.delConstraint(index)
+    sketch.solve()
+    return taken
+
+
+def solver_lists(sketch):
+    """The conflicting and redundant constraints (1-based) that FreeCAD's solver finds on the sketch."""
+    solver = Sketcher.Sketch()
+    for geometry in sketch.Geometry:
+        solver.addGeometry(geometry)
+    for constraint in sketch.Constraints:
+        solver.addConstraint(constraint)
+    solver.solve()
+    return list(solver.Conflicts), list(solver.Redundancies)
+
+
+def cylinder_feature(doc, cylinder, report):
+    """The sketch and its symmetric extrusion: a PartDesign Body and Pad when the sketch is one region
+    (one outer loop, no islands), else a Part Extrusion."""
+    i = cylinder["index"]
+    one_region = sum(loop["depth"] == 0 for loop in cylinder["loops"]) == 1 and all(
+        loop["depth"] <= 1 for loop in cylinder["loops"])
+    if one_region:
+        body = doc.addObject("PartDesign::Body", f"Body{i}")
+        sketch = body.newObject("Sketcher::SketchObject", f"Sketch{i}")
+    else:
+        sketch = doc.addObject("Sketcher::SketchObject", f"Sketch{i}")
+    sketch.MapMode = "Deactivated"
+    sketch.Placement = placement(cylinder)
+    curves = {}
+    for l, loop in enumerate(cylinder["loops"]):
+        for c, curve in enumerate(loop["curves"]):
+            curves[l, c] = add_curve(sketch, curve)
+    entry = {"sketch": sketch.Name, "cylinder": i, "skipped": []}
+    size = Part.Compound([sketch.Geometry[index].toShape() for index, _, _ in curves.values()]).BoundBox.DiagonalLength
+    constrain(sketch, cylinder, curves, size, entry)
+    entry["status"] = sketch.solve()
+    entry["dof"] = degrees_of_freedom(sketch, size)
+    entry["constraints"] = len(sketch.Constraints)
+    entry["dimensions"] = sum(c.Type in DIMENSIONED for c in sketch.Constraints)
+    entry["conflicting"], entry["redundant"] = solver_lists(sketch)
+    report["sketches"].append(entry)
+    if one_region:
+        pad = body.newObject("PartDesign::Pad", f"Pad{i}")
+        pad.Profile = sketch
+        pad.Midplane = True
+        pad.Length = cylinder["height"]
+        return body
+    extrusion = doc.addObject("Part::Extrusion", f"Extrusion{i}")
+    extrusion.Base = sketch
+    extrusion.DirMode = "Normal"
+    extrusion.Solid = True
+    extrusion.Symmetric = True
+    extrusion.LengthFwd = cylinder["height"]
+    extrusion.FaceMakerClass = "Part::FaceMakerBullseye"
+    return extrusion
+
+
+def combined(doc, node, features, counter):
+    """The feature of a boolean (sub)tree."""
+    if isinstance(node, int):
+        return features[node]
+    operands = [combined(doc, operand, features, counter) for operand in node["operands"]]
+    counter[0] += 1
+    if node["operation"] == "union" or len(operands) == 1:
+        if len(operands) == 1:
+            return operands[0]
+        fusion = doc.addObject("Part::MultiFuse", f"Union{counter[0]}")
+        fusion.Shapes = operands
+        fusion.Refine = True
+        return fusion
+    tool = operands[1]
+    if len(operands) > 2:
+        tool = doc.addObject("Part::MultiFuse", f"Tools{counter[0]}")
+        tool.Shapes = operands[1:]
+    cut = doc.addObject("Part::Cut", f"Difference{counter[0]}")
+    cut.Base, cut.Tool = operands[0], tool
+    cut.Refine = True
+    return cut
+
+
+def mesh_volume(shape):
+    """The volume of a fine triangulation: Shape.Volume, OpenCascade's exact integration, is
+    percent-level off on extruded B-spline faces."""
+    import Mesh
+
+    return Mesh.Mesh(shape.tessellate(1e-4 * shape.BoundBox.DiagonalLength)).Volume
+
+
+def build():
+    report = {"sketches": [], "errors": []}
+    doc = App.newDocument("model")
+    features = {cylinder["index"]: cylinder_feature(doc, cylinder, report) for cylinder in CYLINDERS}
+    model = combined(doc, TREE, features, [0])
+    if TRIM is not None:
+        box = doc.addObject("Part::Box", "TrimBox")
+        box.Length, box.Width, box.Height = (TRIM[1][k] - TRIM[0][k] for k in range(3))
+        box.Placement = App.Placement(V(*TRIM[0]), App.Rotation())
+        trim = doc.addObject("Part::Common", "Trim")
+        trim.Base, trim.Tool = model, box
+        trim.Refine = True
+        model = trim
+    model.Label = "Model"
+    doc.recompute()
+    for feature in doc.Objects:
+        if "Invalid" in feature.State or "Error" in feature.State:
+            report["errors"].append(f"{feature.Name}: {', '.join(feature.State)}")
+    shape = model.Shape
+    report["model"] = model.Name
+    report["solids"] = len(shape.Solids) if not shape.isNull() else 0
+    report["valid"] = report["solids"] > 0 and shape.isValid()
+    report["volume"] = mesh_volume(shape) if report["valid"] else 0.0
+    path = FCSTD if os.path.isabs(FCSTD) else os.path.join(os.path.dirname(os.path.abspath(__file__)), FCSTD)
+    doc.saveAs(path)
+    report["fcstd"] = path
+    print("SECAD-FREECAD-REPORT " + json.dumps(report))
+
+
+build()
+'''
+
+
+def run_macro(
+    macro_source: str, folder: Path, freecad: Path, timeout: float = DEFAULT_TIMEOUT
+) -> tuple[dict[str, Any], str]:
+    """Run a macro's source in FreeCAD (from a temporary file in `folder`, the working folder); the
+    report it printed and FreeCAD's own output. Raises FreeCADError when FreeCAD cannot be started,
+    runs past `timeout` seconds or prints no report (an exception in the macro: freecadcmd still
+    exits with status 0 then)."""
+    handle, name = tempfile.mkstemp(prefix=".model.", suffix=".FCMacro", dir=folder)
+    macro = Path(name)
+    try:
+        with os.fdopen(handle, "w", encoding="utf-8") as file:
+            file.write(macro_source)
+        run = subprocess.run(_command(freecad, macro), capture_output=True, text=True, timeout=timeout, cwd=folder)
+    except subprocess.TimeoutExpired as error:
+        raise FreeCADError(f"{folder}: FreeCAD ({freecad}) did not finish the model within {timeout:g} s") from error
+    except OSError as error:
+        raise FreeCADError(f"FreeCAD ({freecad}) could not be run: {error}") from error
+    finally:
+        macro.unlink(missing_ok=True)
+    output = run.stdout + run.stderr
+    reports = [line for line in run.stdout.splitlines() if line.startswith(REPORT_MARK)]
+    if run.returncode != 0 or not reports:
+        raise FreeCADError(f"{folder}: FreeCAD ({freecad}) failed to build the model: {_last_lines(output)}")
+    return json.loads(reports[-1][len(REPORT_MARK) :]), output
+
+
+def _last_lines(output: str, count: int = 6) -> str:
+    """FreeCAD's last few meaningful output lines (without its banner and progress bars)."""
+    lines = [line.strip() for line in output.replace("\r", "\n").splitlines()]
+    kept = [
+        line
+        for line in lines
+        if line and not line.startswith(("#", "(", REPORT_MARK.strip())) and "FreeCAD" not in line
+    ]
+    return " | ".join(kept[-count:]) or "no output"
+
+
+def write_freecad(
+    program: dict[str, Any],
+    folder: str | os.PathLike[str],
+    freecad: str | os.PathLike[str] | None = None,
+    timeout: float = DEFAULT_TIMEOUT,
+) -> dict[str, Any]:
+    """Write model.FCMacro into `folder` and, where FreeCAD is installed (`freecad`, else what
+    `find_freecad` finds), run it to save model.FCStd beside it. Returns (for report.json):
+      files: the names written; freecad: the FreeCAD used (None: not installed, only the macro);
+      seconds: FreeCAD's run time; model: the final feature's name; volume and solids of its shape;
+      sketches: per sketch {sketch, cylinder, dof, constraints, dimensions, status, conflicting,
+      redundant, skipped (constraints the solver refused)}.
+    Raises FreeCADError when FreeCAD fails or a feature of the document does not recompute."""
+    folder = Path(folder)
+    with atomic_open(folder / "model.FCMacro", "w", encoding="utf-8") as handle:
+        handle.write(freecad_macro(program, "model.FCStd"))
+    result: dict[str, Any] = {"files": ["model.FCMacro"], "freecad": None, "seconds": None, "sketches": []}
+    found = Path(freecad) if freecad is not None else find_freecad()
+    if found is None:
+        return result
+    started = time.perf_counter()
+    with atomic_path(folder / "model.FCStd", suffix=".FCStd") as fcstd:
+        fcstd.unlink()  # FreeCAD saving over a file keeps the old one as a backup (.FCStd1)
+        report, output = run_macro(freecad_macro(program, fcstd.resolve()), folder, found, timeout)
+        target = folder / "model.FCStd"
+        if report["errors"] or not report["valid"]:
+            problems = "; ".join(report["errors"]) or f"the model ({report['model']}) is no valid solid"
+            raise FreeCADError(f"{target}: FreeCAD could not rebuild the model: {problems} ({_last_lines(output)})")
+        unsolved = [s["sketch"] for s in report["sketches"] if s["status"] != 0 or s["conflicting"] or s["redundant"]]
+        if unsolved:
+            raise FreeCADError(f"{target}: FreeCAD's solver finds conflicting or redundant constraints in {unsolved}")
+    result.update(
+        files=["model.FCMacro", "model.FCStd"],
+        freecad=str(found),
+        seconds=round(time.perf_counter() - started, 3),
+        model=report["model"],
+        volume=report["volume"],
+        solids=report["solids"],
+        sketches=report["sketches"],
+    )
+    return result

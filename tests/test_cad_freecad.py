@@ -1,0 +1,234 @@
+"""The parametric FreeCAD document: model.FCStd opens and recomputes in FreeCAD to the package's solid,
+its sketches solve without conflicts or redundancies, and editing a dimension (a Pad length, a
+circle's diameter) changes the volume as it should. Skipped without FreeCAD."""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import shutil
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from cad_programs import L_PLATE_AREA, PLATE_VOLUME, PROGRAMS, all_programs, built_solid, polygon_area, z_profile
+from secad.cad import brep, freecad
+from secad.cad.freecad import FreeCADError, find_freecad, freecad_macro, write_freecad
+from secad.cad.program import build_solid, load_program
+
+needs_freecad = pytest.mark.skipif(find_freecad() is None, reason="FreeCAD (freecadcmd) is not installed")
+
+
+ALL = all_programs()
+
+# Opens each document, recomputes it, reports the states and the model's volume (of a fine
+# triangulation, and "exact": Shape.Volume, right for planes and cylinders but percent-level off on
+# B-spline faces) and exports its shape as BREP;
+# then applies each edit (an object's property, or a named sketch constraint) and reports again.
+_INSPECT = r"""
+import json
+import FreeCAD as App
+import Mesh
+
+def state(doc, model):
+    shape = model.Shape
+    return {"errors": [f"{o.Name}: {o.State}" for o in doc.Objects if "Invalid" in o.State or "Error" in o.State],
+            "valid": shape.isValid() and len(shape.Solids) > 0, "exact": shape.Volume,
+            "volume": Mesh.Mesh(shape.tessellate(1e-4 * shape.BoundBox.DiagonalLength)).Volume}
+
+jobs = json.load(open(JOBS))
+results = []
+for job in jobs:
+    doc = App.openDocument(job["fcstd"])
+    doc.recompute()
+    model = doc.getObject(job["model"])
+    entry = state(doc, model)
+    model.Shape.exportBrep(job["fcstd"] + ".brep")
+    entry["edits"] = []
+    for edit in job["edits"]:
+        target = doc.getObject(edit["object"])
+        if "constraint" in edit:
+            target.setDatum(edit["constraint"], App.Units.Quantity(edit["value"], App.Units.Length))
+        else:
+            setattr(target, edit["property"], edit["value"])
+        doc.recompute()
+        entry["edits"].append(state(doc, model))
+    App.closeDocument(doc.Name)
+    results.append(entry)
+print("INSPECTED " + json.dumps(results))
+"""
+
+
+def inspect(jobs: list[dict[str, Any]], folder: Path) -> list[dict[str, Any]]:
+    """Run _INSPECT over the jobs in one FreeCAD process."""
+    found = find_freecad()
+    assert found is not None
+    (folder / "jobs.json").write_text(json.dumps(jobs))
+    script = folder / "inspect.FCMacro"
+    script.write_text(f"JOBS = {str(folder / 'jobs.json')!r}\n" + _INSPECT)
+    run = subprocess.run(freecad._command(found, script), capture_output=True, text=True, timeout=600)
+    lines = [line for line in run.stdout.splitlines() if line.startswith("INSPECTED ")]
+    assert lines, run.stdout[-2000:] + run.stderr[-2000:]
+    return json.loads(lines[-1][len("INSPECTED ") :])
+
+
+def _read_brep(path: Path) -> Any:
+    from OCP.BRep import BRep_Builder
+    from OCP.BRepTools import BRepTools
+    from OCP.TopoDS import TopoDS_Shape
+
+    shape = TopoDS_Shape()
+    assert BRepTools.Read_s(shape, str(path), BRep_Builder())
+    return shape
+
+
+@pytest.fixture(scope="module")
+def documents(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, dict[str, Any]]]:
+    """Every program's folder (model.FCMacro, model.FCStd) and write_freecad's result."""
+    made = {}
+    for name, program in ALL.items():
+        folder = tmp_path_factory.mktemp(name)
+        made[name] = folder, write_freecad(program, folder)
+    return made
+
+
+@needs_freecad
+def test_documents_recompute_to_the_package_solid(documents: dict, tmp_path: Path) -> None:
+    names = sorted(documents)
+    jobs = [{"fcstd": str(documents[name][0] / "model.FCStd"), "model": documents[name][1]["model"], "edits": []}
+            for name in names]  # fmt: skip
+    for name, inspected in zip(names, inspect(jobs, tmp_path), strict=True):
+        folder, result = documents[name]
+        assert result["files"] == ["model.FCMacro", "model.FCStd"] and result["freecad"]
+        assert sorted(path.name for path in folder.iterdir()) == ["model.FCMacro", "model.FCStd", "model.FCStd.brep"]
+        assert inspected["errors"] == [] and inspected["valid"], name
+        built = built_solid(name, ALL[name])
+        expected = brep.volume(built.shape)
+        assert inspected["volume"] == pytest.approx(expected, rel=5e-3), name
+        assert result["volume"] == pytest.approx(inspected["volume"], rel=1e-6)
+        # the very solid, not only its volume
+        shape = _read_brep(folder / "model.FCStd.brep")
+        symmetric = brep.volume(brep.cut(shape, built.shape)) + brep.volume(brep.cut(built.shape, shape))
+        assert symmetric < 5e-3 * expected, name
+        for sketch in result["sketches"]:
+            assert sketch["status"] == 0 and not sketch["conflicting"] and not sketch["redundant"], (name, sketch)
+            assert sketch["skipped"] == [], (name, sketch)  # every coincidence, horizontal and vertical taken
+            assert sketch["dof"] >= 0 and sketch["dimensions"] > 0
+
+
+@needs_freecad
+def test_designer_constraints_fix_rectilinear_sketches(documents: dict) -> None:
+    """Lines that are horizontal or vertical, their lengths and a corner's position leave nothing free;
+    circles get a diameter and a centre."""
+    for name in ("l-plate", "z-bracket", "plate-holes-boss", "difference-tree"):
+        sketches = documents[name][1]["sketches"]
+        assert [sketch["dof"] for sketch in sketches] == [0] * len(sketches), name
+    (l_plate,) = documents["l-plate"][1]["sketches"]
+    # 6 coincidences, 6 horizontal or vertical, 2 for the corner, 4 of the 6 lengths (2 follow)
+    assert (l_plate["constraints"], l_plate["dimensions"]) == (18, 6)
+    assert l_plate["skipped"] == []
+
+
+@needs_freecad
+def test_editing_a_pad_length_and_a_diameter_changes_the_volume(documents: dict, tmp_path: Path) -> None:
+    plate, plate_result = documents["plate-holes-boss"]
+    l_plate, _ = documents["l-plate"]
+    bracket, _ = documents["z-bracket"]
+    jobs = [
+        {"fcstd": str(l_plate / "model.FCStd"), "model": documents["l-plate"][1]["model"],
+         "edits": [{"object": "Pad0", "property": "Length", "value": 10.0}]},
+        {"fcstd": str(plate / "model.FCStd"), "model": plate_result["model"],
+         "edits": [{"object": "Sketch0", "constraint": "diameter_1_0", "value": 10.0},
+                   {"object": "Sketch1", "constraint": "diameter_0_0", "value": 20.0},
+                   {"object": "Pad1", "property": "Length", "value": 4.0}]},
+        {"fcstd": str(bracket / "model.FCStd"), "model": documents["z-bracket"][1]["model"],
+         "edits": [{"object": "Pad0", "property": "Length", "value": 50.0}]},
+    ]  # fmt: skip
+    l_result, plate_inspected, bracket_result = inspect(jobs, tmp_path)
+    assert l_result["edits"][0]["exact"] == pytest.approx(L_PLATE_AREA * 10.0, rel=1e-6)
+    assert plate_inspected["exact"] == pytest.approx(PLATE_VOLUME, rel=1e-6)
+    hole, boss, shorter = (edit["exact"] for edit in plate_inspected["edits"])
+    assert hole == pytest.approx(PLATE_VOLUME - math.pi * (5**2 - 4**2) * 6, rel=1e-6)
+    # the boss (radius 8 -> 10, height 10) stands on the plate from z = 3 to 13
+    assert boss == pytest.approx(hole + math.pi * (10**2 - 8**2) * 10, rel=1e-6)
+    # a symmetric Pad of 4 about z = 8 ends at z = 6, above the plate (z <= 3): a separate solid
+    assert shorter == pytest.approx(boss - math.pi * 10**2 * (10 - 4), rel=1e-6)
+    assert bracket_result["edits"][0]["exact"] == pytest.approx(polygon_area(z_profile(2.0)) * 50.0, rel=1e-6)
+    for inspected in (l_result, plate_inspected, bracket_result):
+        assert all(edit["valid"] and not edit["errors"] for edit in inspected["edits"])
+
+
+@needs_freecad
+def test_relations_become_sketch_constraints(tmp_path: Path) -> None:
+    """The program's relations: tangent joints take the slot's freedom away; a relation that follows
+    from the others is refused as redundant, and one that does not hold (perpendicular lines that
+    are parallel, an arc and a hole that are not concentric) as moving the sketch."""
+    program = copy.deepcopy(ALL["slot-arcs"])
+    free = write_freecad(program, tmp_path / "free")["sketches"][0]["dof"]
+    tangents = [{"type": "tangent", "curves": [[0, c], [0, (c + 1) % 4]]} for c in range(4)]
+    program["cylinders"][0]["relations"] = [
+        *tangents,
+        {"type": "equal_radius", "curves": [[0, 1], [0, 3]]},
+        {"type": "parallel", "curves": [[0, 0], [0, 2]]},
+        {"type": "perpendicular", "curves": [[0, 0], [0, 2]]},
+        {"type": "concentric", "curves": [[0, 1], [1, 0]]},
+    ]
+    result = write_freecad(program, tmp_path / "related")
+    (sketch,) = result["sketches"]
+    assert free > 0 and sketch["dof"] == 0
+    assert sketch["status"] == 0 and not sketch["conflicting"] and not sketch["redundant"]
+    assert sketch["skipped"] == [
+        "equal_radius [[0, 1], [0, 3]]: redundant",
+        "parallel [[0, 0], [0, 2]]: redundant",
+        "perpendicular [[0, 0], [0, 2]]: it moves the sketch",
+        "concentric [[0, 1], [1, 0]]: it moves the sketch",
+    ]
+    assert result["volume"] == pytest.approx(build_solid(program).volume(), rel=5e-3)
+
+
+@needs_freecad
+def test_the_written_macro_rebuilds_the_document_beside_itself(documents: dict, tmp_path: Path) -> None:
+    folder, _ = documents["trimmed"]
+    copy_folder = tmp_path / "moved"
+    copy_folder.mkdir()
+    shutil.copy(folder / "model.FCMacro", copy_folder)
+    found = find_freecad()
+    assert found is not None
+    run = subprocess.run(freecad._command(found, copy_folder / "model.FCMacro"), capture_output=True, text=True,
+                         timeout=300)  # fmt: skip
+    assert freecad.REPORT_MARK in run.stdout
+    assert (copy_folder / "model.FCStd").stat().st_size > 0
+
+
+@needs_freecad
+@pytest.mark.parametrize("name", ["wall_on_plate.json", "step_writer_inverts.json"])
+def test_loops_that_cross_themselves_fail_with_a_clear_error(tmp_path: Path, name: str) -> None:
+    """Older programs whose loops cross themselves: FreeCAD's extrusion of such a sketch is no valid
+    solid, which write_freecad says instead of saving a broken document."""
+    with pytest.raises(FreeCADError, match=r"model.FCStd: FreeCAD could not rebuild the model: .*no valid solid"):
+        write_freecad(load_program(PROGRAMS / name), tmp_path)
+    assert not (tmp_path / "model.FCStd").exists()
+    assert (tmp_path / "model.FCMacro").is_file()
+
+
+def test_without_freecad_only_the_macro_is_written(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(freecad, "find_freecad", lambda: None)
+    result = write_freecad(ALL["l-plate"], tmp_path)
+    assert result["files"] == ["model.FCMacro"] and result["freecad"] is None
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["model.FCMacro"]
+    source = (tmp_path / "model.FCMacro").read_text()
+    compile(source, "model.FCMacro", "exec")
+    assert "PartDesign::Pad" in source and "'half_height'" not in source
+
+
+def test_an_unknown_relation_is_an_error() -> None:
+    program = copy.deepcopy(ALL["l-plate"])
+    program["cylinders"][0]["relations"] = [{"type": "symmetric", "curves": [[0, 0], [0, 1]]}]
+    with pytest.raises(FreeCADError, match="unknown relation 'symmetric'"):
+        freecad_macro(program)
+    program["cylinders"][0]["relations"] = [{"type": "parallel", "curves": [0, 1]}]
+    with pytest.raises(FreeCADError, match=r"\[loop, curve\] positions"):
+        freecad_macro(program)
