@@ -9,8 +9,10 @@ import json
 import math
 import shutil
 import subprocess
+import zipfile
 from pathlib import Path
 from typing import Any
+from xml.etree import ElementTree
 
 import pytest
 
@@ -75,6 +77,18 @@ def inspect(jobs: list[dict[str, Any]], folder: Path) -> list[dict[str, Any]]:
     return json.loads(lines[-1][len("INSPECTED ") :])
 
 
+def _shown(fcstd: Path) -> list[str]:
+    """The features that the document's GuiDocument.xml marks visible."""
+    with zipfile.ZipFile(fcstd) as archive:
+        root = ElementTree.fromstring(archive.read("GuiDocument.xml"))
+    return [
+        provider.get("name")
+        for provider in root.iter("ViewProvider")
+        for prop in provider.iter("Property")
+        if prop.get("name") == "Visibility" and prop.find("Bool").get("value") == "true"
+    ]
+
+
 def _read_brep(path: Path) -> Any:
     from OCP.BRep import BRep_Builder
     from OCP.BRepTools import BRepTools
@@ -104,6 +118,7 @@ def test_documents_recompute_to_the_package_solid(documents: dict, tmp_path: Pat
         folder, result = documents[name]
         assert result["files"] == ["model.FCMacro", "model.FCStd"] and result["freecad"]
         assert sorted(path.name for path in folder.iterdir()) == ["model.FCMacro", "model.FCStd", "model.FCStd.brep"]
+        assert _shown(folder / "model.FCStd") == [result["model"]]  # what FreeCAD's GUI shows on opening
         assert inspected["errors"] == [] and inspected["valid"], name
         built = built_solid(name, ALL[name])
         expected = brep.volume(built.shape)

@@ -440,6 +440,26 @@ def mesh_volume(shape):
     return Mesh.Mesh(shape.tessellate(1e-4 * shape.BoundBox.DiagonalLength)).Volume
 
 
+def show_only(path, model, features):
+    """Make the saved document open with only the model shown. Without its GUI, FreeCAD saves no
+    GuiDocument.xml (where the GUI keeps what it shows), and the GUI then shows nothing at all.
+    (FreeCAD 0.20 reads this file only with its <Expand /> element.)"""
+    import zipfile
+
+    entries = "".join(
+        f'<ViewProvider name="{feature.Name}" expanded="0"><Properties Count="1" TransientCount="0">'
+        f'<Property name="Visibility" type="App::PropertyBool" status="1">'
+        f'<Bool value="{str(feature is model).lower()}"/></Property></Properties></ViewProvider>\n'
+        for feature in features
+    )
+    xml = (f'<?xml version="1.0" encoding="utf-8"?>\n<Document SchemaVersion="1" HasExpansion="1">\n<Expand />\n'
+           f'<ViewProviderData Count="{len(features)}">\n{entries}</ViewProviderData>\n<Camera settings=""/>\n'
+           "</Document>\n")
+    with zipfile.ZipFile(path, "a") as archive:
+        if "GuiDocument.xml" not in archive.namelist():
+            archive.writestr("GuiDocument.xml", xml, compress_type=zipfile.ZIP_DEFLATED)
+
+
 def build():
     report = {"sketches": [], "errors": []}
     doc = App.newDocument("model")
@@ -464,7 +484,12 @@ def build():
     report["valid"] = report["solids"] > 0 and shape.isValid()
     report["volume"] = mesh_volume(shape) if report["valid"] else 0.0
     path = FCSTD if os.path.isabs(FCSTD) else os.path.join(os.path.dirname(os.path.abspath(__file__)), FCSTD)
+    if App.GuiUp:
+        for feature in doc.Objects:
+            feature.ViewObject.Visibility = feature is model
     doc.saveAs(path)
+    if not App.GuiUp:
+        show_only(path, model, doc.Objects)
     report["fcstd"] = path
     print("SECAD-FREECAD-REPORT " + json.dumps(report))
 
