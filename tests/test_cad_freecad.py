@@ -123,7 +123,7 @@ def test_documents_recompute_to_the_package_solid(documents: dict, tmp_path: Pat
         built = built_solid(name, ALL[name])
         expected = brep.volume(built.shape)
         assert inspected["volume"] == pytest.approx(expected, rel=5e-3), name
-        assert result["volume"] == pytest.approx(inspected["volume"], rel=1e-6)
+        assert result["volume"] == pytest.approx(expected, rel=5e-3)
         # the very solid, not only its volume
         shape = _read_brep(folder / "model.FCStd.brep")
         symmetric = brep.volume(brep.cut(shape, built.shape)) + brep.volume(brep.cut(built.shape, shape))

@@ -136,6 +136,7 @@ def freecad_macro(program: dict[str, Any], fcstd_path: str | os.PathLike[str] = 
         f"# saves it as {Path(fcstd_path).name}. Lengths in the program's {program['units']} units.",
         "import json",
         "import os",
+        "import time",
         "",
         "import FreeCAD as App",
         "import Part",
@@ -386,9 +387,13 @@ def cylinder_feature(doc, cylinder, report):
             curves[l, c] = add_curve(sketch, curve)
     entry = {"sketch": sketch.Name, "cylinder": i, "skipped": []}
     size = Part.Compound([sketch.Geometry[index].toShape() for index, _, _ in curves.values()]).BoundBox.DiagonalLength
+    started = time.perf_counter()
     constrain(sketch, cylinder, curves, size, entry)
     entry["status"] = sketch.solve()
+    counted = time.perf_counter()
     entry["dof"] = degrees_of_freedom(sketch, size)
+    report["seconds"]["constraints"] += counted - started
+    report["seconds"]["dof"] += time.perf_counter() - counted
     entry["constraints"] = len(sketch.Constraints)
     entry["dimensions"] = sum(c.Type in DIMENSIONED for c in sketch.Constraints)
     entry["conflicting"], entry["redundant"] = solver_lists(sketch)
@@ -433,11 +438,12 @@ def combined(doc, node, features, counter):
 
 
 def mesh_volume(shape):
-    """The volume of a fine triangulation: Shape.Volume, OpenCascade's exact integration, is
-    percent-level off on extruded B-spline faces."""
+    """The volume of a triangulation to 1e-3 of the shape's size, good to about 5e-4: Shape.Volume,
+    OpenCascade's exact integration, is percent-level off on extruded B-spline faces (and a finer
+    triangulation takes seconds on them)."""
     import Mesh
 
-    return Mesh.Mesh(shape.tessellate(1e-4 * shape.BoundBox.DiagonalLength)).Volume
+    return Mesh.Mesh(shape.tessellate(1e-3 * shape.BoundBox.DiagonalLength)).Volume
 
 
 def show_only(path, model, features):
@@ -461,7 +467,7 @@ def show_only(path, model, features):
 
 
 def build():
-    report = {"sketches": [], "errors": []}
+    report = {"sketches": [], "errors": [], "seconds": {"constraints": 0.0, "dof": 0.0}}
     doc = App.newDocument("model")
     features = {cylinder["index"]: cylinder_feature(doc, cylinder, report) for cylinder in CYLINDERS}
     model = combined(doc, TREE, features, [0])
@@ -474,7 +480,9 @@ def build():
         trim.Refine = True
         model = trim
     model.Label = "Model"
+    started = time.perf_counter()
     doc.recompute()
+    report["seconds"]["recompute"] = time.perf_counter() - started
     for feature in doc.Objects:
         if "Invalid" in feature.State or "Error" in feature.State:
             report["errors"].append(f"{feature.Name}: {', '.join(feature.State)}")
@@ -482,7 +490,9 @@ def build():
     report["model"] = model.Name
     report["solids"] = len(shape.Solids) if not shape.isNull() else 0
     report["valid"] = report["solids"] > 0 and shape.isValid()
+    started = time.perf_counter()
     report["volume"] = mesh_volume(shape) if report["valid"] else 0.0
+    report["seconds"]["volume"] = time.perf_counter() - started
     path = FCSTD if os.path.isabs(FCSTD) else os.path.join(os.path.dirname(os.path.abspath(__file__)), FCSTD)
     if App.GuiUp:
         for feature in doc.Objects:
@@ -544,7 +554,8 @@ def write_freecad(
     """Write model.FCMacro into `folder` and, where FreeCAD is installed (`freecad`, else what
     `find_freecad` finds), run it to save model.FCStd beside it. Returns (for report.json):
       files: the names written; freecad: the FreeCAD used (None: not installed, only the macro);
-      seconds: FreeCAD's run time; model: the final feature's name; volume and solids of its shape;
+      seconds: FreeCAD's run time, and stages: the macro's own time in its stages (constraints, dof,
+      recompute, volume); model: the final feature's name; volume and solids of its shape;
       sketches: per sketch {sketch, cylinder, dof, constraints, dimensions, status, conflicting,
       redundant, skipped (constraints the solver refused)}.
     Raises FreeCADError when FreeCAD fails or a feature of the document does not recompute."""
@@ -573,6 +584,7 @@ def write_freecad(
         model=report["model"],
         volume=report["volume"],
         solids=report["solids"],
+        stages={stage: round(seconds, 3) for stage, seconds in report["seconds"].items()},
         sketches=report["sketches"],
     )
     return result
