@@ -70,8 +70,10 @@ def test_imported_script_builds_the_package_solid(tmp_path: Path, name: str) -> 
     assert built.valid and not built.failures and not built.repaired
     script = tmp_path / "program.py"
     script.write_text(render_script(program, title=name))
-    part = _module(script).build()
+    module = _module(script)
+    part = module.build()
     assert differences(part.wrapped, built.shape) == []
+    assert module.volume(part) == pytest.approx(brep.volume(built.shape), rel=2e-3)  # what it prints
 
 
 def test_script_run_writes_the_step(tmp_path: Path) -> None:

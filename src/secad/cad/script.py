@@ -5,8 +5,9 @@ Each cylinder is a `BuildSketch` on the plane of its lower face, its loops drawn
 and odd-depth ones subtract (`Mode.SUBTRACT`). `extrude(amount=HEIGHT)` makes the cylinder. A
 boolean tree nests `BuildPart`s (a difference subtracts its later operands from the first) and the
 trim is `Box(..., mode=Mode.INTERSECT)`. The script imports build123d and the standard library only;
-`python program.py [OUT.step]` writes the STEP and prints the volume, and `import program;
-program.build()` returns the build123d Part.
+`python program.py [OUT.step]` writes the STEP and prints the volume (of a fine triangulation, since
+build123d's `Part.volume`, OpenCascade's exact integration, is off by percents on B-spline faces),
+and `import program; program.build()` returns the build123d Part.
 
 secad's own builder (secad.cad.program.build_solid) makes the same solid: one prism per cylinder
 from its lower face (an extrusion from the mid plane to both sides would split every B-spline side
@@ -183,9 +184,15 @@ def render_script(program: dict[str, Any], title: str = "") -> str:
         "    return model.part",
         "",
         "",
+        "def volume(part):",
+        '    """The volume of a fine triangulation (part.volume integrates B-spline faces percent-level off)."""',
+        "    points, triangles = part.tessellate(1e-4 * part.bounding_box().diagonal)",
+        "    return sum(points[a].dot(points[b].cross(points[c])) for a, b, c in triangles) / 6",
+        "",
+        "",
         'if __name__ == "__main__":',
         "    part = build()",
         '    export_step(part, sys.argv[1] if len(sys.argv) > 1 else str(Path(__file__).with_suffix(".step")))',
-        '    print(f"volume {part.volume:.6g}")',
+        '    print(f"volume {volume(part):.6g}")',
     ]
     return "\n".join(lines) + "\n"
