@@ -234,6 +234,8 @@ def _reconstruct_folder(root: Path) -> tuple[Path, dict[str, Any]]:
 
 def test_reconstruct_report_renders_in_chromium(tmp_path: Path, browser: DevTools) -> None:
     folder, report = _reconstruct_folder(tmp_path)
+    for name in ("model.FCStd", "model.step", "program.py"):
+        (folder / name).write_bytes(b"stand-in")
     page = write_report(folder)
     assert page == folder / "report.html"
     assert (folder / "input.glb").is_file()
@@ -259,6 +261,8 @@ def test_reconstruct_report_renders_in_chromium(tmp_path: Path, browser: DevTool
     )
     assert timings == report["timings"]
     assert browser.evaluate("document.querySelectorAll('.sketches img').length") == 2
+    links = browser.evaluate("[...document.querySelectorAll('#files a')].map(a => a.getAttribute('href'))")
+    assert links == ["model.FCStd", "model.step", "program.py"]
     assert browser.evaluate("[...document.querySelectorAll('.sketches img')].every(i => i.naturalWidth === 48)")
 
     box = browser.evaluate(

@@ -135,6 +135,7 @@ def options_from(flags: list[str]) -> Any:
         (["--normalized"], "convert.normalized"),
         (["--grid", "48"], "convert.grid"),
         (["--no-trim"], "convert.trim"),
+        (["--no-freecad"], "convert.freecad"),
         (["--mc-resolution", "16"], "field_mesh.resolution"),
     ],
 )

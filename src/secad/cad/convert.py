@@ -45,6 +45,7 @@ class ConvertConfig:
     bspline_smoothing: float = 0.25  # Dierckx smoothing: mean distance from the contour, in pixels
     overlap_resolution: int = 64  # points per side of the grid that estimates overlaps
     mesh_tolerance: float = 1e-3  # STL/GLB chordal tolerance, relative to the shape's size
+    freecad: bool = True  # also write the model as a FreeCAD document (model.FCStd where FreeCAD runs)
     # Trim the model to the input's bounding box (when the field knows it), grown on every side by
     # trim_margin of the largest extent. The network never saw a sample outside that box, so an
     # extrusion running on past it is unconstrained, not learned; the part itself cannot reach past
@@ -211,9 +212,10 @@ def convert_field(field: ShapeField, config: ConvertConfig | None = None) -> Con
     # then tried before the cylinder is given up.
     # A cylinder whose faces the mesher cannot fill (ShapeFix can leave such a face where fitted curves
     # cross) makes the whole solid fail its STL, so it is refitted too.
-    refit = sorted(
-        ({f.index for f in built.failures if f.stage in ("build", "check")} | set(built.unmeshable)) & set(sketches)
-    )
+    # A cylinder valid only after ShapeFix is refitted as well: program.py and the FreeCAD document draw
+    # the loops as they are, and could not rebuild it.
+    failed_checks = {f.index for f in built.failures if f.stage in ("build", "check")}
+    refit = sorted((failed_checks | set(built.unmeshable) | set(built.repaired)) & set(sketches))
     if refit:
         for index in refit:
             tolerance = max(config.fit_tolerance, sketches[index].grid.pixel)
@@ -295,6 +297,7 @@ def write_outputs(
         report,
         name=result.name,
         mesh_tolerance=result.config.mesh_tolerance,
+        freecad=result.config.freecad,
         images=sketch_images(result),
         before_commit=before_commit,
     )

@@ -281,6 +281,7 @@ class Program:
         source: str | Path | None = None,
         edits: list[str] | None = None,
         mesh_tolerance: float = 1e-3,
+        freecad: bool = True,
     ) -> dict[str, Any]:
         """Build the program and write a complete model folder at `out_dir`, as a reconstruction's:
         program.json, program.py, model.step/.stl/.glb, sketches/ (PNG, SVG, DXF per cylinder) and
@@ -288,8 +289,8 @@ class Program:
         solid is built first, so a refused edit (SecadError) writes nothing; the folder appears whole
         or not at all. `source` (the folder edited) is only read: its report gives the model's name
         and its input.glb, if any, is copied so the edit shows beside what was reconstructed.
-        `mesh_tolerance` is the STL/GLB chordal tolerance relative to the part's size. Returns the
-        report."""
+        `mesh_tolerance` is the STL/GLB chordal tolerance relative to the part's size; `freecad`
+        writes the FreeCAD document too. Returns the report."""
         started = time.perf_counter()
         target = Path(out_dir).resolve()
         source_dir = Path(source).resolve() if source is not None else None
@@ -326,7 +327,14 @@ class Program:
             report["timings"] = {"edit": round(time.perf_counter() - started, 3)}
 
         return write_model_folder(
-            target, data, built, report, name=name, mesh_tolerance=mesh_tolerance, before_commit=copy_input
+            target,
+            data,
+            built,
+            report,
+            name=name,
+            mesh_tolerance=mesh_tolerance,
+            freecad=freecad,
+            before_commit=copy_input,
         )
 
 

@@ -19,6 +19,7 @@ import numpy as np
 from secad import layout
 from secad.atomic import atomic_directory, atomic_open
 from secad.cad import exporters, sketches
+from secad.cad.freecad import FreeCADError, write_freecad
 from secad.cad.program import program_json
 from secad.cad.script import render_script
 from secad.cad.solid import BuiltSolid
@@ -34,13 +35,15 @@ class SketchImage:
     loops: list[dict[str, Any]]
 
 
-def write_model_files(folder: Path, program: dict[str, Any], built: BuiltSolid, tolerance: float) -> list[str]:
+def write_model_files(
+    folder: Path, program: dict[str, Any], built: BuiltSolid, tolerance: float, *, title: str = ""
+) -> list[str]:
     """program.json, program.py and, for a valid solid, model.step, model.stl and model.glb (meshed to
     the chordal `tolerance`, in the program's units) in `folder`; returns the names written."""
     with atomic_open(folder / layout.PROGRAM_JSON, "w", encoding="utf-8") as handle:
         handle.write(program_json(program))
     with atomic_open(folder / layout.PROGRAM_PY, "w", encoding="utf-8") as handle:
-        handle.write(render_script(program))
+        handle.write(render_script(program, title=title))
     files = [layout.PROGRAM_JSON, layout.PROGRAM_PY]
     if built.valid:
         exporters.write_step(built.shape, folder / layout.MODEL_STEP)
@@ -48,6 +51,26 @@ def write_model_files(folder: Path, program: dict[str, Any], built: BuiltSolid, 
         exporters.write_glb(built.cylinder_shapes, folder / layout.MODEL_GLB, tolerance)
         files += [layout.MODEL_STEP, layout.MODEL_STL, layout.MODEL_GLB]
     return files
+
+
+def write_freecad_files(folder: Path, program: dict[str, Any], built: BuiltSolid) -> dict[str, Any]:
+    """model.FCMacro and, where FreeCAD is installed, model.FCStd of a valid solid's program (see
+    secad.cad.freecad); returns what report.json's "freecad" says: which files were made, the
+    sketches' remaining degrees of freedom, the seconds, or why FreeCAD could not rebuild the model
+    (the macro stays, for a user to run and inspect)."""
+    if not built.valid:
+        return {"files": [], "skipped": "no valid solid"}
+    try:
+        result = write_freecad(program, folder)
+    except FreeCADError as error:
+        return {"files": [layout.FREECAD_MACRO], "error": str(error)}
+    summary = {key: result[key] for key in ("files", "freecad", "seconds") if key in result}
+    summary["made"] = layout.FREECAD_DOCUMENT if layout.FREECAD_DOCUMENT in result["files"] else layout.FREECAD_MACRO
+    summary["sketches"] = [
+        {key: sketch[key] for key in ("sketch", "cylinder", "dof", "constraints", "skipped") if key in sketch}
+        for sketch in result.get("sketches", [])
+    ]
+    return summary
 
 
 def write_sketch_files(
@@ -80,6 +103,7 @@ def write_model_folder(
     *,
     name: str,
     mesh_tolerance: float,
+    freecad: bool = True,
     images: dict[int, SketchImage] | None = None,
     before_commit: Callable[[Path, dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
@@ -87,7 +111,8 @@ def write_model_folder(
     complete) and return its report.
 
     `report` is what report.json will hold; its "files" and "timings" entries are completed here.
-    `mesh_tolerance` is the STL/GLB chordal tolerance relative to the part's size. `before_commit`
+    `mesh_tolerance` is the STL/GLB chordal tolerance relative to the part's size; `freecad` writes the
+    FreeCAD document (`write_freecad_files`). `before_commit`
     runs on the complete temporary folder before report.json is written and the folder renamed, so a
     caller can add files (and say so in `report["files"]`) or evaluate the model into the report.
     """
@@ -98,8 +123,13 @@ def write_model_folder(
     size = float(program["normalization"]["scale"]) if program["units"] == "input" else 1.0
     with atomic_directory(out_dir) as folder:
         started = time.perf_counter()
-        files = write_model_files(folder, program, built, mesh_tolerance * size)
+        files = write_model_files(folder, program, built, mesh_tolerance * size, title=name)
         stages["export"] = round(time.perf_counter() - started, 4)
+        if freecad:
+            started = time.perf_counter()
+            report["freecad"] = write_freecad_files(folder, program, built)
+            files += report["freecad"]["files"]
+            stages["freecad"] = round(time.perf_counter() - started, 4)
         started = time.perf_counter()
         files += write_sketch_files(folder, program, name, images)
         stages["sketch_files"] = round(time.perf_counter() - started, 4)

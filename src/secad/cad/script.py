@@ -1,209 +1,199 @@
-"""program.py: the program as a Python script that rebuilds its solid with OpenCascade.
+"""program.py: a program written as the build123d script a designer would write.
 
-The script holds the B-rep helpers of secad.cad.brep (verbatim) and one function per cylinder with its
-numbers written out, so that it runs without secad installed.
+Each cylinder is a `BuildSketch` on the plane of its lower face, its loops drawn in a `BuildLine`
+(`Line`, `ThreePointArc`, `BSpline`) and made a face, or drawn as a `Circle`; even-depth loops add
+and odd-depth ones subtract (`Mode.SUBTRACT`). `extrude(amount=HEIGHT)` makes the cylinder. A
+boolean tree nests `BuildPart`s (a difference subtracts its later operands from the first) and the
+trim is `Box(..., mode=Mode.INTERSECT)`. The script imports build123d and the standard library only;
+`python program.py [OUT.step]` writes the STEP and prints the volume (of a fine triangulation, since
+build123d's `Part.volume`, OpenCascade's exact integration, is off by percents on B-spline faces),
+and `import program; program.build()` returns the build123d Part.
+
+secad's own builder (secad.cad.solid.build_solid) makes the same solid: one prism per cylinder
+from its lower face (an extrusion from the mid plane to both sides would split every B-spline side
+face in two, as OpenCascade does not unify B-spline surfaces), the same booleans, and faces on one
+surface unified as build123d does after every boolean. The checks that make conversion robust stay
+in the package. A cylinder whose loops OpenCascade had to repair (secad.cad.solid.BuiltSolid's
+`repaired`: a loop that crosses itself, say) may be one that this script, drawing the loops as they
+are, cannot build.
 """
 
 from __future__ import annotations
 
-import ast
-from pathlib import Path
 from typing import Any
 
 from secad.cad.curves import Curve
+from secad.cad.program import boolean_tree, length_decimals
+
+_IDENTITY = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+_CURVE_CLASSES = {"line": "Line", "arc": "ThreePointArc", "bspline": "BSpline"}
+_INDENT = "    "
 
 
-def _number(value: float) -> str:
-    text = repr(float(value))
-    return "0.0" if text == "-0.0" else text
+def number(value: float) -> str:
+    """A float written short: Python's shortest repr that reads back the same, and no "-0.0"."""
+    value = float(value)
+    return "0.0" if value == 0.0 else repr(value)
 
 
-def _point(point: Any) -> str:
-    return "(" + ", ".join(_number(v) for v in point) + ")"
+def point(values: Any) -> str:
+    """A tuple of numbers, e.g. "(1.5, -2.0)"."""
+    return "(" + ", ".join(number(v) for v in values) + ")"
 
 
-def _curve_call(curve: Curve) -> str:
+def bspline_knots(curve: Curve) -> list[float]:
+    """The knot sequence that build123d's BSpline takes: each distinct knot repeated as often as its
+    multiplicity (for a periodic curve, as in OpenCascade, the knots bound one period)."""
+    return [float(k) for k, m in zip(curve["knots"], curve["multiplicities"], strict=True) for _ in range(int(m))]
+
+
+def sketch_order(loops: list[dict[str, Any]]) -> list[int]:
+    """The order in which a cylinder's loops are drawn: the loops that add material, outermost first,
+    each followed by the holes cut from it, so that a hole cuts its own parent's face and no island
+    drawn after it."""
+    order = []
+    adding = [position for position, loop in enumerate(loops) if loop["depth"] % 2 == 0]
+    for position in sorted(adding, key=lambda position: loops[position]["depth"]):
+        order.append(position)
+        order += [j for j, hole in enumerate(loops) if hole["depth"] % 2 == 1 and hole.get("parent") == position]
+    return order
+
+
+class _ScriptWriter:
+    """The constants and the body of build(), written while walking the boolean tree."""
+
+    def __init__(self, program: dict[str, Any]) -> None:
+        self.cylinders = {int(c.get("index", i)): c for i, c in enumerate(program["cylinders"])}
+        self.constants: list[str] = []
+        self.body: list[str] = []
+        self.imports = {"BuildPart", "export_step"}
+
+    def constant(self, name: str, value: float) -> str:
+        self.constants.append(f"{name} = {number(value)}")
+        return name
+
+    def node(self, node: int | dict[str, Any], indent: str, mode: str) -> None:
+        if isinstance(node, int):
+            self.cylinder(self.cylinders[node], indent, mode)
+            return
+        operation = node["operation"]
+        self.body.append(f"{indent}with BuildPart({self.mode(mode)}):  # {_describe(node)}")
+        for position, operand in enumerate(node["operands"]):
+            subtract = operation == "difference" and position > 0
+            self.node(operand, indent + _INDENT, "SUBTRACT" if subtract else "ADD")
+
+    def mode(self, mode: str, separator: str = "") -> str:
+        if mode == "ADD":
+            return ""
+        self.imports.add("Mode")
+        return f"{separator}mode=Mode.{mode}"
+
+    def cylinder(self, cylinder: dict[str, Any], indent: str, mode: str) -> None:
+        index = int(cylinder["index"])
+        height = self.constant(f"HEIGHT_{index}", 2.0 * float(cylinder["half_height"]))
+        rows = tuple(tuple(float(v) for v in row) for row in cylinder["rotation"])
+        origin = [float(v) for v in cylinder["origin"]]
+        if rows != _IDENTITY:
+            plane = f"Plane(origin={point(origin)}, x_dir={point(rows[0])}, z_dir={point(rows[2])})"
+        else:
+            plane = "Plane.XY" if not any(origin) else f"Plane(origin={point(origin)})"
+        self.imports |= {"BuildSketch", "Plane", "extrude"}
+        self.body.append(f"{indent}with BuildSketch({plane}.offset(-{height} / 2)):  # cylinder {index}")
+        inner = indent + _INDENT
+        loops = cylinder["loops"]
+        for position in sketch_order(loops):
+            curves = loops[position]["curves"]
+            subtract = self.mode("SUBTRACT" if loops[position]["depth"] % 2 == 1 else "ADD", ", ")
+            if len(curves) == 1 and curves[0]["type"] == "circle":
+                radius = self.constant(f"RADIUS_{index}_{position}", curves[0]["radius"])
+                self.imports |= {"Locations", "Circle"}
+                self.body.append(f"{inner}with Locations({point(curves[0]['center'])}):")
+                self.body.append(f"{inner}{_INDENT}Circle({radius}{subtract})")
+                continue
+            self.imports |= {"BuildLine", "make_face"}
+            self.body.append(f"{inner}with BuildLine():")
+            for curve in curves:
+                self.body += _curve_lines(curve, inner + _INDENT)
+                self.imports.add(_CURVE_CLASSES[curve["type"]])
+            self.body.append(f"{inner}make_face({subtract.removeprefix(', ')})")
+        self.body.append(f"{indent}extrude(amount={height}{self.mode(mode, ', ')})")
+
+
+def _describe(node: int | dict[str, Any]) -> str:
+    if isinstance(node, int):
+        return f"cylinder {node}"
+    operands = [_describe(operand) for operand in node["operands"]]
+    if node["operation"] == "union":
+        return "the union of " + ", ".join(operands)
+    return f"{operands[0]} minus {', '.join(operands[1:])}"
+
+
+def _curve_lines(curve: Curve, indent: str) -> list[str]:
     kind = curve["type"]
     if kind == "line":
-        return f"line({_point(curve['start'])}, {_point(curve['end'])})"
+        return [f"{indent}Line({point(curve['start'])}, {point(curve['end'])})"]
     if kind == "arc":
-        return f"arc({_point(curve['start'])}, {_point(curve['mid'])}, {_point(curve['end'])})"
-    if kind == "circle":
-        return f"circle({_point(curve['center'])}, {_number(curve['radius'])})"
-    knots = ", ".join(_number(k) for k in curve["knots"])
-    multiplicities = ", ".join(str(int(m)) for m in curve["multiplicities"])
-    poles = ",\n                ".join(_point(p) for p in curve["control_points"])
-    return (
-        f"bspline(\n            degree={int(curve['degree'])},\n            knots=[{knots}],\n"
-        f"            multiplicities=[{multiplicities}],\n            control_points=[\n"
-        f"                {poles},\n            ],\n            periodic={bool(curve['periodic'])},\n        )"
-    )
+        return [f"{indent}ThreePointArc({point(curve['start'])}, {point(curve['mid'])}, {point(curve['end'])})"]
+    if kind == "bspline":
+        poles = ", ".join(point(p) for p in curve["control_points"])
+        knots = ", ".join(number(k) for k in bspline_knots(curve))
+        periodic = ", periodic=True" if curve["periodic"] else ""
+        degree = int(curve["degree"])
+        return [f"{indent}BSpline([{poles}],", f"{indent}        knots=[{knots}], degree={degree}{periodic})"]
+    # a circle within a loop of several curves cannot close with them, so no program holds one
+    raise ValueError(f"a {kind!r} curve cannot be drawn as part of a loop")
 
 
 def render_script(program: dict[str, Any], title: str = "") -> str:
-    """The source of program.py: the B-rep helpers (secad.cad.brep, verbatim) and one function per
-    cylinder with its numbers written out."""
-    brep_source = Path(__file__).with_name("brep.py").read_text()
-    brep_docstring = ast.parse(brep_source).body[0]
-    brep_body = "\n".join(brep_source.splitlines()[brep_docstring.end_lineno :]).strip()
-    units = program["units"]
-    normalization = program["normalization"]
+    """The source of program.py for a (validated) program: see the module docstring."""
+    writer = _ScriptWriter(program)
+    for operand in boolean_tree(program)["operands"]:
+        writer.node(operand, 2 * _INDENT, "ADD")
+    trim = program.get("trim")
+    if trim is not None:
+        scale = float(program["normalization"]["scale"]) if program["units"] == "input" else 1.0
+        size = [round(high - low, length_decimals(scale)) for low, high in zip(trim["min"], trim["max"], strict=True)]
+        writer.constants += [f"TRIM_CORNER = {point(trim['min'])}", f"TRIM_SIZE = {point(size)}"]
+        writer.imports |= {"Align", "Box", "Locations", "Mode"}
+        writer.body += [
+            f"{2 * _INDENT}with Locations(TRIM_CORNER):  # keep what lies in the box",
+            f"{3 * _INDENT}Box(*TRIM_SIZE, align=Align.MIN, mode=Mode.INTERSECT)",
+        ]
+    combined = "union" if program.get("boolean", "union") == "union" else "boolean tree"
+    trimmed = ", trimmed to a box" if trim is not None else ""
+    name = f"{title}: " if title else ""
     lines = [
-        "#!/usr/bin/env python3",
-        f"# program.py: the sketch-extrude model{f' of {title}' if title else ''}, written by `secad convert`.",
-        "# Edit any number below and run:  python program.py [OUT.step]",
-        "# It rebuilds the solid with build123d's OpenCascade, writes OUT.step (default: program.step",
-        "# beside this file) and prints the volume.",
-        f"# Units: {units}"
-        + (
-            f" (normalized = (input - {normalization['center']}) / {normalization['scale']})"
-            if units == "input"
-            else f" (input = normalized * {normalization['scale']} + {normalization['center']})"
-        ),
-        "# Each cylinder: a sketch on a plane (origin; rows of `rotation` = sketch x axis, sketch y",
-        "# axis, extrusion direction), extruded from -half_height to +half_height. Even-depth loops add,",
-        "# odd-depth loops cut holes; the model is the union of the cylinders, trimmed to TRIM if set.",
-        '"""A sketch-extrude CAD model; rebuild it with `python program.py [OUT.step]`."""',
+        f'"""{name}a sketch-extrude model written by `secad convert` ({program["units"]} units).',
         "",
-        brep_body,
+        "Each sketch lies HEIGHT / 2 below its cylinder's mid plane and is extruded HEIGHT; the model is",
+        f"their {combined}{trimmed}.",
+        "Edit a number and run `python program.py [OUT.step]`: it writes the STEP (by default beside",
+        'this file) and prints the volume."""',
         "",
-        "import sys  # noqa: E402 (after the helpers' own imports, which open with a __future__ import)",
-        "from pathlib import Path  # noqa: E402",
+        "import sys",
+        "from pathlib import Path",
+        "",
+        f"from build123d import {', '.join(sorted(writer.imports, key=str.lower))}",
+        "",
+        *writer.constants,
         "",
         "",
-        "# " + "-" * 90 + " the model",
+        "def build():",
+        '    """The model, a build123d Part."""',
+        "    with BuildPart() as model:",
+        *writer.body,
+        "    return model.part",
         "",
+        "",
+        "def volume(part):",
+        '    """The volume of a fine triangulation (part.volume integrates B-spline faces percent-level off)."""',
+        "    points, triangles = part.tessellate(1e-4 * part.bounding_box().diagonal)",
+        "    return sum(points[a].dot(points[b].cross(points[c])) for a, b, c in triangles) / 6",
+        "",
+        "",
+        'if __name__ == "__main__":',
+        "    part = build()",
+        '    export_step(part, sys.argv[1] if len(sys.argv) > 1 else str(Path(__file__).with_suffix(".step")))',
+        '    print(f"volume {volume(part):.6g}")',
     ]
-    function_names = []
-    for cylinder in program["cylinders"]:
-        index = int(cylinder["index"])
-        name = f"cylinder_{index}"
-        function_names.append(name)
-        loops = cylinder["loops"]
-        lines.append("")
-        lines.append(f"def {name}() -> TopoDS_Shape:")
-        lines.append(f'    """Cylinder {index}: {len(loops)} loop{"s" if len(loops) != 1 else ""}."""')
-        lines.append(f"    origin = {_point(cylinder['origin'])}")
-        rows = [_point(row) for row in cylinder["rotation"]]
-        lines.append("    rotation = (")
-        lines.append(f"        {rows[0]},  # sketch x axis")
-        lines.append(f"        {rows[1]},  # sketch y axis")
-        lines.append(f"        {rows[2]},  # extrusion direction")
-        lines.append("    )")
-        lines.append(f"    half_height = {_number(cylinder['half_height'])}")
-        for position, loop in enumerate(loops):
-            role = "add" if loop["depth"] % 2 == 0 else f"cut from loop_{loop.get('parent')}"
-            lines.append(f"    # loop {position}: depth {loop['depth']}, {role}")
-            lines.append(f"    loop_{position} = loop([")
-            for curve in loop["curves"]:
-                lines.append(f"        {_curve_call(curve)},")
-            lines.append("    ])")
-        profiles = []
-        for position, loop in enumerate(loops):
-            if loop["depth"] % 2 == 0:
-                holes = [f"loop_{j}" for j, other in enumerate(loops) if other.get("parent") == position]
-                profiles.append(f"profile(loop_{position}, [{', '.join(holes)}])")
-        lines.append(f"    profiles = [{', '.join(profiles)}]")
-        lines.append("    return cylinder(origin, rotation, half_height, profiles)")
-        lines.append("")
-    lines.append("")
-    lines.append(f"CYLINDERS = [{', '.join(function_names)}]")
-    if program.get("boolean", "union") == "union":
-        lines.append("MODEL = (\"union\", CYLINDERS)  # the union of every cylinder")
-    else:
-        lines.append("# how the cylinders combine: (\"union\", [...]) fuses them,")
-        lines.append("# (\"difference\", [a, b, ...]) cuts b, ... from a")
-        lines.append(f"MODEL = {_tree_source(program['boolean'])}")
-    if "trim" in program:
-        lines.append("# the box the model is trimmed to, (lower corner, upper corner): the input's bounding box")
-        lines.append(f"TRIM = ({_point(program['trim']['min'])}, {_point(program['trim']['max'])})")
-    else:
-        lines.append("TRIM = None  # or ((x0, y0, z0), (x1, y1, z1)): keep only what lies inside that box")
-    lines.append("")
-    lines.append(_SCRIPT_MAIN)
     return "\n".join(lines) + "\n"
-
-
-def _tree_source(node: int | dict[str, Any]) -> str:
-    if isinstance(node, int):
-        return f"cylinder_{node}"
-    operands = ", ".join(_tree_source(operand) for operand in node["operands"])
-    return f'("{node["operation"]}", [{operands}])'
-
-
-_SCRIPT_MAIN = '''
-def evaluate(node) -> TopoDS_Shape | None:
-    """A cylinder function: build and check it (one ShapeFix pass if needed). ("union", operands):
-    fuse them. ("difference", operands): cut the later ones from the first. Says what is left out."""
-    if callable(node):
-        try:
-            shape, found = checked(node())
-        except Exception as error:
-            print(f"{node.__name__}: could not be built ({error})", file=sys.stderr)
-            return None
-        if found:
-            print(f"{node.__name__}: left out, " + "; ".join(found), file=sys.stderr)
-            return None
-        return shape
-    operation, operands = node
-    shapes = [evaluate(operand) for operand in operands]
-    if operation == "union":
-        model, skipped = union(shapes)
-        for position, reason in skipped.items():
-            print(f"operand at position {position}: left out of the union, {reason}", file=sys.stderr)
-        return model
-    model = shapes[0]
-    for position, tool in enumerate(shapes[1:], start=1):
-        if model is None or tool is None:
-            continue
-        try:
-            difference, found = checked(cut(model, tool))
-        except Exception as error:
-            found = [str(error)]
-        if found:
-            print(f"operand at position {position}: not cut, " + "; ".join(found), file=sys.stderr)
-            continue
-        model = difference
-    return model
-
-
-def build_model() -> TopoDS_Shape:
-    """Build the cylinders, combine them as MODEL says and trim to TRIM; fail unless that is a valid solid."""
-    model = evaluate(MODEL)
-    if model is None:
-        raise SystemExit("no cylinder could be built")
-    if TRIM is not None:
-        model, reason = trimmed(model, *TRIM)
-        if reason is not None:
-            print(f"not trimmed: {reason}", file=sys.stderr)
-    found = problems(model)
-    if found:
-        raise SystemExit("the model is not a valid solid: " + "; ".join(found))
-    return model
-
-
-def main(argv: list[str]) -> int:
-    import build123d
-    from OCP.TopoDS import TopoDS
-
-    target = Path(argv[1]) if len(argv) > 1 else Path(__file__).with_name("program.step")
-    model = build_model()
-    solids = []
-    explorer = TopExp_Explorer(model, TopAbs_SOLID)
-    while explorer.More():
-        solids.append(build123d.Solid(TopoDS.Solid(explorer.Current())))
-        explorer.Next()
-    part = solids[0] if len(solids) == 1 else build123d.Compound(solids)
-    build123d.export_step(part, str(target))
-    if step_needs_reversing(part.wrapped, str(target)):  # OpenCascade's writer came out inside-out
-        build123d.export_step(type(part)(part.wrapped.Reversed()), str(target))
-    print(f"wrote {target}")
-    print(f"volume {volume(model):.9g}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main(sys.argv))
-'''
-
-

@@ -169,6 +169,30 @@ def _metric_table(metrics: dict[str, Any]) -> str:
     )
 
 
+# The model's files a user opens, in the order the page lists them, with what each is for.
+_MODEL_FILES = (
+    (layout.FREECAD_DOCUMENT, "FreeCAD document: a constrained sketch and pad per cylinder"),
+    (layout.FREECAD_MACRO, "FreeCAD macro that builds that document (run it in FreeCAD)"),
+    (layout.MODEL_STEP, "STEP solid"),
+    (layout.PROGRAM_PY, "build123d script: edit a number, run it"),
+    (layout.PROGRAM_JSON, "the program as data (secad edit reads it)"),
+    (layout.MODEL_STL, "STL mesh"),
+)
+
+
+def _file_links(out_dir: Path, report: dict[str, Any]) -> str:
+    """Links to the model's files that are in the folder (relative, so the folder can move)."""
+    items = [
+        f'<li><a href="{html.escape(name, quote=True)}">{html.escape(name)}</a> — {html.escape(text)}</li>'
+        for name, text in _MODEL_FILES
+        if (out_dir / name).is_file()
+    ]
+    freecad = report.get("freecad")
+    if isinstance(freecad, dict) and freecad.get("error"):
+        items.append(f'<li class="bad">FreeCAD could not rebuild the model: {html.escape(str(freecad["error"]))}</li>')
+    return '<ul id="files">' + "".join(items) + "</ul>" if items else ""
+
+
 def _timing_table(timings: dict[str, Any]) -> str:
     rows = []
     for stage, seconds in timings.items():
@@ -277,6 +301,7 @@ def write_report(
         )
     else:
         parts.append('<p class="bad">No model.glb in this folder: nothing to show in 3D.</p>')
+    parts.append(_file_links(out_dir, report))
     parts.append("<h2>Metrics</h2>")
     parts.append(_metric_table(metrics) if metrics else '<p class="muted">Not evaluated.</p>')
     timings = report.get("timings")

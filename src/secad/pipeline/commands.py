@@ -73,6 +73,13 @@ def add_conversion_options(parser: argparse.ArgumentParser) -> None:
         help=f"marching-cubes grid of the learned field for mc.obj ({field_mesh.resolution}; 0 skips it)",
     )
     parser.add_argument(
+        "--no-freecad",
+        dest="freecad",
+        action="store_false",
+        default=convert.freecad,
+        help="do not write the FreeCAD document (model.FCMacro, and model.FCStd where FreeCAD is installed)",
+    )
+    parser.add_argument(
         "--no-trim",
         dest="trim",
         action="store_false",
@@ -106,7 +113,12 @@ def run_options(args: argparse.Namespace) -> RunOptions:
     defaults = RunOptions()
     with flag_errors():
         convert = dataclasses.replace(
-            defaults.convert, curves=args.curves, normalized=args.normalized, grid=args.grid, trim=args.trim
+            defaults.convert,
+            curves=args.curves,
+            normalized=args.normalized,
+            grid=args.grid,
+            trim=args.trim,
+            freecad=args.freecad,
         )
         field_mesh = dataclasses.replace(defaults.field_mesh, resolution=args.mc_resolution)
         finetune = defaults.finetune
