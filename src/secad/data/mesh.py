@@ -66,7 +66,12 @@ def _load_step(path: Path, tolerance: float) -> trimesh.Trimesh:
     extent = max(bounding_box.size.X, bounding_box.size.Y, bounding_box.size.Z)
     if not extent > 0:
         raise InputError(path, "STEP file holds no geometry")
-    vertices, triangles = shape.tessellate(tolerance * extent)
+    try:
+        vertices, triangles = shape.tessellate(tolerance * extent)
+    except AttributeError as error:
+        # OpenCascade's mesher can leave a face without triangles; build123d then fails on its None
+        # triangulation ('NoneType' object has no attribute 'NbNodes').
+        raise InputError(path, f"OpenCascade could not triangulate every face of the STEP solid ({error})") from error
     if not triangles:
         raise InputError(path, "STEP file holds no faces to tessellate")
     vertex_array = np.array([[v.X, v.Y, v.Z] for v in vertices], dtype=np.float64)

@@ -1,0 +1,45 @@
+"""STEP input that OpenCascade reads but cannot mesh: a clear error naming the file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from secad.cli import main
+from secad.data.mesh import load_mesh
+from secad.errors import InputError
+
+PROGRAMS = Path(__file__).parent / "data" / "programs"
+
+
+@pytest.fixture(scope="module")
+def unmeshable_step(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A STEP solid with two cap faces that BRepCheck passes and OpenCascade's mesher leaves empty."""
+    import build123d
+
+    from secad.cad.program import as_build123d, build_solid, load_program
+
+    built = build_solid(load_program(PROGRAMS / "unmeshable_caps.json"))
+    assert built.unmeshable == [0]
+    path = tmp_path_factory.mktemp("step") / "unmeshable.step"
+    build123d.export_step(as_build123d(built.shape), str(path))
+    return path
+
+
+def test_a_step_face_the_mesher_leaves_empty_is_an_input_error(unmeshable_step: Path) -> None:
+    with pytest.raises(InputError, match="could not triangulate every face") as caught:
+        load_mesh(unmeshable_step)
+    assert str(unmeshable_step) in str(caught.value)
+
+
+def test_secad_prepare_reports_the_unmeshable_step_in_one_line(
+    unmeshable_step: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "out"
+    code = main(["prepare", str(unmeshable_step), "-o", str(out / "shapes.h5"), "--resolution", "8",
+                 "--points", "64", "--surface-points", "16", "--no-progress"])
+    errors = [line for line in capsys.readouterr().err.splitlines() if line.startswith("secad: error:")]
+    assert code == 1 and len(errors) == 1
+    assert "unmeshable" in errors[0] and "could not triangulate every face" in errors[0]
+    assert not out.exists() or not any(out.iterdir())
