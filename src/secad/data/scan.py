@@ -1,0 +1,513 @@
+"""Scans to prepared shapes: clean a point cloud, orient its normals, decide inside and outside.
+
+The pipeline after preparation reads voxels, occupancy samples and surface samples (`PreparedShape`),
+so a point cloud is prepared into exactly those:
+
+1. Read (`secad.data.pointcloud`), refuse non-finite coordinates, drop exact duplicates, refuse too few
+   points.
+2. Outliers: a point whose k-th nearest neighbour is farther than `outlier_distance` times the median
+   k-th-neighbour distance of the cloud is dropped. A radius test scaled by the cloud's own spacing:
+   uneven density moves a surface point's k-th-neighbour distance by the square root of the density
+   ratio (3.2 for 10x), while a stray point in the empty space around a part is an order of magnitude
+   farther from its neighbours. A mean + n sigma rule on that distance (the usual "statistical"
+   removal) is pulled by the sparse part of an unevenly dense scan and cuts it away.
+3. Degenerate clouds (all points on a line or a plane, by their principal extents) are refused.
+4. Normalization: the bounding box of the cleaned points, as for meshes.
+5. Normals, where the file has none: the smallest principal direction of the k nearest neighbours,
+   oriented by propagation along a minimum spanning tree of the neighbour graph (Hoppe et al. 1992);
+   each connected part of that tree is then turned so that its normals point to where the winding
+   number of the whole cloud is lower (outwards).
+6. Inside/outside: libigl's fast winding number of the oriented points, each point carrying the area
+   of the disc that holds its k nearest neighbours divided by k (so sparse and dense regions weigh the
+   same); inside where it is >= 0.5. Unlike a fitted surface it needs no watertight result: a side that
+   the scanner never saw leaves the winding number near 0.5 across the gap, which closes it.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from secad.data.pointcloud import PointCloud, read_point_cloud
+from secad.errors import InputError, SecadError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ScanConfig:
+    """How a point cloud is cleaned, given normals and tested for inside (defaults chosen on train shapes)."""
+
+    min_points: int = 100
+    # A denser scan is thinned at random first: time grows with the points, and on noisy train scans
+    # 60k points gave better normals than 100k (k neighbours then span more than the noise)
+    max_points: int = 60_000
+    outlier_neighbours: int = 8
+    outlier_distance: float = 4.0  # times the median k-th-neighbour distance of the cloud
+    outlier_local_distance: float = 2.5  # times the median k-th-neighbour distance of the point's neighbours
+    # A point stands for at most this many times the median point's area: one still far from its
+    # neighbours after outlier removal must not outweigh the surface in the winding number.
+    max_relative_area: float = 16.0
+    normal_neighbours: int = 24
+    area_neighbours: int = 16
+    # Principal extents (standard deviations) relative to the largest below which the points lie on
+    # a plane (smallest) or a line (middle): a scan of a flat sheet has no inside.
+    min_relative_thickness: float = 1e-4
+    # Points are moved onto their neighbours' planes when their median distance from those planes is
+    # above this share of the point spacing (a noise-free scan is left as it is, its edges sharp).
+    noise_to_denoise: float = 0.05
+    winding_expansion_order: int = 1  # order 2 is 3x slower for the same IoU on train shapes
+    winding_accuracy: float = 2.0  # libigl's beta: near/far-field split of the Barnes-Hut sum
+
+    def __post_init__(self) -> None:
+        if self.min_points < 4:
+            raise SecadError(f"min_points must be at least 4, got {self.min_points}")
+        if self.max_points < self.min_points:
+            raise SecadError("max_points must be at least min_points")
+        for name in ("outlier_neighbours", "normal_neighbours", "area_neighbours"):
+            if getattr(self, name) < 3:
+                raise SecadError(f"{name} must be at least 3, got {getattr(self, name)}")
+        if not (self.outlier_distance > 1.0 and self.outlier_local_distance > 1.0):
+            raise SecadError("outlier_distance and outlier_local_distance must be above 1")
+
+
+@dataclass
+class Scan:
+    """A cleaned point cloud: points, unit normals oriented outwards, per-point areas, and how it was made."""
+
+    points: np.ndarray  # float64 (N, 3)
+    normals: np.ndarray  # float64 (N, 3), unit
+    areas: np.ndarray  # float64 (N,)
+    report: dict[str, Any]
+    normals_given: bool
+
+    def winding_numbers(self, queries: np.ndarray, config: ScanConfig | None = None) -> np.ndarray:
+        """Fast winding number of the oriented points at each query (about 1 inside, 0 outside)."""
+        return point_winding_numbers(self.points, self.normals, self.areas, queries, config or ScanConfig())
+
+    def inside(self, queries: np.ndarray, config: ScanConfig | None = None) -> np.ndarray:
+        return self.winding_numbers(queries, config) >= 0.5
+
+    def normalized(self, center: np.ndarray, scale: float) -> Scan:
+        """The scan moved and scaled by (x - center) / scale."""
+        return Scan((self.points - center) / scale, self.normals, self.areas / scale**2, self.report,
+                    self.normals_given)
+
+
+# ---------------------------------------------------------------------------------------------
+# Cleaning
+
+
+def _check_finite(cloud: PointCloud, path: object) -> None:
+    bad = ~np.isfinite(cloud.points).all(axis=1)
+    if bad.any():
+        raise InputError(path, f"{int(bad.sum())} of {len(bad)} points have NaN or infinite coordinates")
+
+
+def _usable_normals(normals: np.ndarray | None) -> np.ndarray | None:
+    """The file's normals as unit vectors, or None when some are not finite or of zero length."""
+    if normals is None:
+        return None
+    lengths = np.linalg.norm(normals, axis=1)
+    if not (np.isfinite(normals).all() and (lengths > 1e-12).all()):
+        return None
+    return normals / lengths[:, None]
+
+
+def remove_outliers(points: np.ndarray, neighbours: int, distance: float, local_distance: float) -> np.ndarray:
+    """Boolean mask of the points to keep.
+
+    A point goes when its k-th-neighbour distance is above `distance` x the cloud's median one (stray
+    points in the empty space around the part, whose neighbours are other stray points), or above
+    `local_distance` x the median of its own neighbours' (a stray point near the surface, whose
+    neighbours lie on it and are much closer to each other than to it).
+    """
+    k = min(neighbours, len(points) - 1)
+    spacing, index = cKDTree(points).query(points, k=k + 1)
+    kth = spacing[:, -1]
+    local = np.median(kth[index[:, 1:]], axis=1)
+    return (kth <= distance * float(np.median(kth))) & (kth <= local_distance * local)
+
+
+def principal_extents(points: np.ndarray) -> np.ndarray:
+    """Standard deviations along the principal axes, largest first."""
+    centred = points - points.mean(axis=0)
+    values = np.linalg.eigvalsh(centred.T @ centred / len(points))
+    return np.sqrt(np.clip(values[::-1], 0.0, None))
+
+
+def _check_enough(count: int, config: ScanConfig, path: object, what: str) -> None:
+    if count < config.min_points:
+        raise InputError(path, f"too few points to reconstruct: {count}{what}, at least {config.min_points} needed")
+
+
+def _check_not_flat(points: np.ndarray, config: ScanConfig, path: object) -> None:
+    extents = principal_extents(points)
+    if not extents[0] > 0:
+        raise InputError(path, "all points coincide")
+    if extents[1] <= config.min_relative_thickness * extents[0]:
+        raise InputError(path, "all points lie on a line (degenerate: no surface to reconstruct)")
+    if extents[2] <= config.min_relative_thickness * extents[0]:
+        raise InputError(path, "all points lie on a plane (degenerate: a flat cloud encloses no volume)")
+
+
+# ---------------------------------------------------------------------------------------------
+# Normals
+
+
+def local_planes(points: np.ndarray, neighbours: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's neighbourhood (N, k) as a plane: its centroid and unoriented unit normal (the least
+    principal direction)."""
+    local = points[neighbours]
+    centroids = local.mean(axis=1)
+    local = local - centroids[:, None, :]
+    covariance = np.einsum("nki,nkj->nij", local, local)
+    _, vectors = np.linalg.eigh(covariance)
+    return centroids, vectors[:, :, 0]
+
+
+def estimate_normals(points: np.ndarray, neighbours: np.ndarray) -> np.ndarray:
+    """Unoriented unit normals: the least principal direction of each point's neighbours (N, k)."""
+    return local_planes(points, neighbours)[1]
+
+
+def project_to_planes(points: np.ndarray, neighbours: np.ndarray) -> np.ndarray:
+    """Each point moved onto the plane of its neighbours: scanner noise across the surface is averaged
+    over the neighbourhood, at the price of rounding edges by about the neighbourhood's size."""
+    centroids, normals = local_planes(points, neighbours)
+    return points - np.einsum("ij,ij->i", points - centroids, normals)[:, None] * normals
+
+
+def _spanning_forest(points: np.ndarray, normals: np.ndarray, neighbours: np.ndarray):  # noqa: ANN202 (scipy)
+    """Minimum spanning forest of the symmetric k-neighbour graph.
+
+    An edge costs 1 - |n_i . n_j| (propagating a sign between parallel normals is safe) plus the product
+    of how much each normal points along the edge: neighbours across a thin wall face each other
+    along their normals, and a sign passed across the wall would turn one side inside out.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import minimum_spanning_tree
+
+    count, k = neighbours.shape
+    rows = np.repeat(np.arange(count), k - 1)
+    cols = neighbours[:, 1:].reshape(-1)
+    keep = rows != cols
+    rows, cols = rows[keep], cols[keep]
+    low, high = np.minimum(rows, cols), np.maximum(rows, cols)
+    pairs = np.sort(low.astype(np.int64) * count + high)
+    pairs = pairs[np.concatenate([[True], pairs[1:] != pairs[:-1]])]
+    low, high = pairs // count, pairs % count
+    direction = points[high] - points[low]
+    direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-300)
+    parallel = np.abs(np.einsum("ij,ij->i", normals[low], normals[high]))
+    across = (np.abs(np.einsum("ij,ij->i", normals[low], direction))
+              * np.abs(np.einsum("ij,ij->i", normals[high], direction)))
+    weight = (1.0 - parallel) + across + 1e-9  # a zero would read as no edge
+    graph = coo_matrix((weight, (low, high)), shape=(count, count)).tocsr()
+    return minimum_spanning_tree(graph)
+
+
+def orient_normals(points: np.ndarray, normals: np.ndarray, neighbours: np.ndarray, areas: np.ndarray,
+                   config: ScanConfig) -> tuple[np.ndarray, int]:
+    """Consistently oriented normals, and the number of separately oriented parts of the cloud."""
+    from scipy.sparse.csgraph import breadth_first_order, connected_components
+
+    forest = _spanning_forest(points, normals, neighbours)
+    parts, labels = connected_components(forest, directed=False)
+    by_part = np.argsort(labels, kind="stable")
+    starts = np.searchsorted(labels[by_part], np.arange(parts + 1))
+    sign = np.ones(len(points))
+    for part in range(parts):
+        members = by_part[starts[part]:starts[part + 1]]
+        if len(members) == 1:
+            continue
+        root = members[np.argmax(points[members, 2])]
+        order, parent = breadth_first_order(forest, root, directed=False, return_predecessors=True)
+        children = order[1:]
+        step = np.where(np.einsum("ij,ij->i", normals[children], normals[parent[children]]) < 0, -1.0, 1.0)
+        sign[children] = step
+        # sign[node] *= sign[parent]: breadth-first order visits every parent before its children
+        for node, up in zip(children.tolist(), parent[children].tolist(), strict=True):
+            sign[node] *= sign[up]
+    oriented = normals * sign[:, None]
+    return _orient_parts(points, oriented, areas, labels, parts, config), parts
+
+
+def _probe_offsets(points: np.ndarray, normals: np.ndarray, areas: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """Query points just ahead of and just behind the given points along their normals (2 x len(index))."""
+    offset = 2.0 * math.sqrt(float(np.median(areas))) * normals[index]
+    return np.concatenate([points[index] + offset, points[index] - offset])
+
+
+def _orient_parts(points: np.ndarray, normals: np.ndarray, areas: np.ndarray, labels: np.ndarray, parts: int,
+                  config: ScanConfig) -> np.ndarray:
+    """Turn each separately oriented part so that the winding number is near 0 ahead of its normals and
+    near 1 behind them (outside ahead, inside behind), largest part first.
+
+    The whole cloud's winding number is the part's own plus the others'; the part's own changes sign
+    when it is turned, so both signs are scored from two evaluations. Parts too small to score
+    (fewer than `_SCORED_PART` points) take the sign of their nearest point in a scored part.
+    """
+    rng = np.random.default_rng(0)
+    sizes = np.bincount(labels, minlength=parts)
+    scored = [part for part in np.argsort(-sizes) if sizes[part] >= _SCORED_PART][:_MAX_SCORED_PARTS]
+    if not scored:
+        scored = [int(np.argmax(sizes))]
+    oriented = normals.copy()
+    for part in scored:
+        members = np.flatnonzero(labels == part)
+        probe = members if len(members) <= _PROBES else rng.choice(members, _PROBES, replace=False)
+        queries = _probe_offsets(points, oriented, areas, probe)
+        total = point_winding_numbers(points, oriented, areas, queries, config)
+        own = point_winding_numbers(points[members], oriented[members], areas[members], queries, config)
+        others = total - own
+        target = np.concatenate([np.zeros(len(probe)), np.ones(len(probe))])
+        keep = np.mean((others + own - target) ** 2)
+        turn = np.mean((others - own - (1.0 - target)) ** 2)  # turned, ahead and behind swap
+        if turn < keep:
+            oriented[members] *= -1.0
+    done = np.isin(labels, scored)
+    if not done.all():
+        rest = np.flatnonzero(~done)
+        anchor = np.flatnonzero(done)
+        _, nearest = cKDTree(points[anchor]).query(points[rest])
+        agree = np.einsum("ij,ij->i", oriented[rest], oriented[anchor[nearest]]) < 0
+        oriented[rest[agree]] *= -1.0
+    return oriented
+
+
+_SCORED_PART = 32
+_MAX_SCORED_PARTS = 16
+_PROBES = 256
+
+
+def point_areas(points: np.ndarray, neighbours: int) -> np.ndarray:
+    """Area each point stands for: the disc through its k-th nearest neighbour, shared by k points."""
+    k = min(neighbours, len(points) - 1)
+    distance, _ = cKDTree(points).query(points, k=k + 1)
+    radius = distance[:, -1]
+    return np.pi * radius**2 / k
+
+
+def point_winding_numbers(points: np.ndarray, normals: np.ndarray, areas: np.ndarray, queries: np.ndarray,
+                          config: ScanConfig) -> np.ndarray:
+    """libigl's fast winding number of an oriented point cloud with per-point areas."""
+    import igl
+
+    if len(queries) == 0:
+        return np.zeros(0)
+    return np.asarray(igl.fast_winding_number(
+        np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(normals, dtype=np.float64),
+        np.ascontiguousarray(areas, dtype=np.float64), np.ascontiguousarray(queries, dtype=np.float64),
+        config.winding_expansion_order, config.winding_accuracy,
+    ))
+
+
+# ---------------------------------------------------------------------------------------------
+# The whole cleaning
+
+
+def clean_scan(cloud: PointCloud, path: object, config: ScanConfig | None = None, seed: int = 0) -> Scan:
+    """Clean a point cloud and give it oriented normals and areas; raises `InputError` for bad input."""
+    config = config or ScanConfig()
+    _check_finite(cloud, path)
+    read = len(cloud.points)
+    _check_enough(read, config, path, " in the file")
+    points, first = np.unique(cloud.points, axis=0, return_index=True)
+    normals = _usable_normals(cloud.normals)
+    normals_note = None
+    if cloud.normals is not None and normals is None:
+        normals_note = "the file's normals are not all finite and non-zero, so they were estimated"
+    if normals is not None:
+        normals = normals[first]
+    duplicates = read - len(points)
+    _check_enough(len(points), config, path, " distinct")
+    thinned = 0
+    if len(points) > config.max_points:
+        chosen = np.sort(np.random.default_rng(seed).choice(len(points), config.max_points, replace=False))
+        thinned = len(points) - len(chosen)
+        points = points[chosen]
+        normals = normals[chosen] if normals is not None else None
+    keep = remove_outliers(points, config.outlier_neighbours, config.outlier_distance, config.outlier_local_distance)
+    outliers = int((~keep).sum())
+    points = points[keep]
+    normals = normals[keep] if normals is not None else None
+    _check_enough(len(points), config, path, " after outlier removal")
+    _check_not_flat(points, config, path)
+
+    k = min(config.normal_neighbours, len(points) - 1)
+    _, neighbours = cKDTree(points).query(points, k=k + 1)
+    projected = project_to_planes(points, neighbours)
+    spacing = math.sqrt(float(np.median(point_areas(points, config.area_neighbours))))
+    residual = float(np.median(np.linalg.norm(projected - points, axis=1)))
+    denoised = residual > config.noise_to_denoise * spacing
+    if denoised:
+        points = projected
+        _, neighbours = cKDTree(points).query(points, k=k + 1)
+    areas = point_areas(points, config.area_neighbours)
+    areas = np.minimum(areas, config.max_relative_area * float(np.median(areas)))
+    report: dict[str, Any] = {
+        "input": "points",
+        "points_read": read,
+        "duplicates_removed": duplicates,
+        "thinned": thinned,
+        "outliers_removed": outliers,
+        "outlier_test": f"k-th nearest neighbour (k={config.outlier_neighbours}) farther than "
+                        f"{config.outlier_distance:g} x the cloud's median k-th-neighbour distance or "
+                        f"{config.outlier_local_distance:g} x its neighbours' median",
+        "points_used": len(points),
+        "denoised": (f"projected onto the planes of their {k} nearest neighbours (median distance from them "
+                     f"{residual / spacing:.2f} x the point spacing)") if denoised else False,
+    }
+    if normals is not None:
+        report["normals"] = "given"
+        # Given normals are trusted for direction; a file whose normals all point inwards is turned.
+        flipped = _outward(points, normals, areas, config)
+        if flipped:
+            normals = -normals
+            report["normals_note"] = "the file's normals pointed inwards; turned outwards"
+        parts = 1
+    else:
+        normals = estimate_normals(points, neighbours)
+        normals, parts = orient_normals(points, normals, neighbours, areas, config)
+        report["normals"] = "estimated"
+        report["normal_estimation"] = (f"least principal direction of the {k} nearest neighbours, oriented along a "
+                                       "minimum spanning tree of the neighbour graph, each part outwards by the "
+                                       "winding number")
+        report["oriented_parts"] = int(parts)
+        if normals_note:
+            report["normals_note"] = normals_note
+    report["inside_test"] = (f"fast winding number of the oriented points (libigl, order "
+                             f"{config.winding_expansion_order}), area per point from its "
+                             f"{config.area_neighbours} nearest neighbours; inside where >= 0.5")
+    return Scan(points, normals, areas, report, normals_given=report["normals"] == "given")
+
+
+def _outward(points: np.ndarray, normals: np.ndarray, areas: np.ndarray, config: ScanConfig) -> bool:
+    """Whether the normals as a whole point inwards: the winding number is then near -1 inside, not +1."""
+    probe = np.random.default_rng(0).choice(len(points), min(len(points), 512), replace=False)
+    winding = point_winding_numbers(points, normals, areas, _probe_offsets(points, normals, areas, probe), config)
+    return float(np.mean(winding)) < 0
+
+
+def load_scan(path: str | os.PathLike[str], config: ScanConfig | None = None, seed: int = 0) -> Scan:
+    """Read and clean a point-cloud file (in its own units)."""
+    return clean_scan(read_point_cloud(path), Path(path), config, seed)
+
+
+def scan_normalization(scan: Scan) -> tuple[np.ndarray, float]:
+    """Centre and largest extent of the cleaned points' bounding box, as `geometry.normalization`."""
+    lower, upper = scan.points.min(axis=0), scan.points.max(axis=0)
+    return (lower + upper) / 2.0, float((upper - lower).max())
+
+
+# ---------------------------------------------------------------------------------------------
+# Voxels and samples in the normalized frame
+
+
+def scan_voxels(scan: Scan, resolution: int, config: ScanConfig | None = None) -> np.ndarray:
+    """uint8 (R, R, R) conservative voxels of a normalized scan, indexed [x, y, z].
+
+    A voxel is set when a point of the scan lies in it (walls thinner than a voxel, whose winding number
+    may stay below 0.5 everywhere), or its centre or one of its corners is inside (the inside test's
+    surface then passes through or around it, as for the mesh's conservative voxels). Corners are
+    tested only in a band of `_VOXEL_BAND` voxels around the points; beyond it each connected region is
+    on one side, so a few centres decide it, unless they disagree (a region that reaches through a
+    side the scanner never saw), when every centre of the region is tested.
+    """
+    from scipy import ndimage
+
+    config = config or ScanConfig()
+    cells = np.clip(np.floor((scan.points + 0.5) * resolution).astype(np.int64), 0, resolution - 1)
+    occupied = np.zeros((resolution,) * 3, dtype=bool)
+    occupied[cells[:, 0], cells[:, 1], cells[:, 2]] = True
+    band = ndimage.binary_dilation(occupied, iterations=_VOXEL_BAND)
+    grid = occupied.copy()
+    pitch = 1.0 / resolution
+
+    # In the band: centres and the corners of every voxel.
+    near = np.argwhere(band)
+    corner_ids = (near[:, None, :] + np.array(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij")).reshape(3, -1).T)
+    corner_ids = corner_ids.reshape(-1, 3)
+    flat = (corner_ids[:, 0] * (resolution + 1) + corner_ids[:, 1]) * (resolution + 1) + corner_ids[:, 2]
+    unique, inverse = np.unique(flat, return_inverse=True)
+    corners = np.stack([unique // (resolution + 1) ** 2, (unique // (resolution + 1)) % (resolution + 1),
+                        unique % (resolution + 1)], axis=1) * pitch - 0.5
+    centres = (near + 0.5) * pitch - 0.5
+    inside = scan.inside(np.concatenate([centres, corners]), config)
+    corner_inside = inside[len(centres):][inverse.reshape(-1)].reshape(len(near), 8)
+    hit = inside[: len(centres)] | corner_inside.any(axis=1)
+    grid[near[hit, 0], near[hit, 1], near[hit, 2]] = True
+
+    # Beyond the band: a few centres per connected region, all of them where those disagree.
+    labels, count = ndimage.label(~band)
+    if count:
+        flat_labels = labels.ravel()
+        order = np.argsort(flat_labels, kind="stable")
+        starts = np.searchsorted(flat_labels[order], np.arange(1, count + 2))
+        probes = [order[starts[r]:starts[r + 1]] for r in range(count)]
+        picks = [m[np.linspace(0, len(m) - 1, min(_REGION_PROBES, len(m))).astype(int)] for m in probes]
+        centre_of = lambda index: (np.stack(np.unravel_index(index, grid.shape), axis=1) + 0.5) * pitch - 0.5  # noqa: E731
+        probe_inside = scan.inside(centre_of(np.concatenate(picks)), config)
+        bounds = np.cumsum([0] + [len(p) for p in picks])
+        flat_grid = grid.reshape(-1)
+        for region, members in enumerate(probes):
+            votes = probe_inside[bounds[region]:bounds[region + 1]]
+            if votes.all():
+                flat_grid[members] = True
+            elif votes.any():
+                flat_grid[members[scan.inside(centre_of(members), config)]] = True
+    return grid.astype(np.uint8)
+
+
+_VOXEL_BAND = 2
+_REGION_PROBES = 8
+
+
+def scan_occupancy_samples(scan: Scan, count: int, noise: float, rng: np.random.Generator,
+                           config: ScanConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """As `geometry.occupancy_samples`: half near the surface (points drawn by area, plus Gaussian noise),
+    half uniform in the cube, labelled by the inside test."""
+    near_count = count // 2
+    chosen = rng.choice(len(scan.points), near_count, p=scan.areas / scan.areas.sum())
+    near = scan.points[chosen] + rng.normal(scale=noise, size=(near_count, 3))
+    uniform = rng.uniform(-0.5, 0.5, size=(count - near_count, 3))
+    points = np.clip(np.concatenate([near, uniform]), -0.5, 0.5)
+    return points.astype(np.float32), scan.inside(points, config).astype(np.uint8)
+
+
+def scan_surface_samples(scan: Scan, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """`count` of the scan's points, drawn by area (uniform over the surface), with their normals."""
+    chosen = rng.choice(len(scan.points), count, p=scan.areas / scan.areas.sum())
+    return scan.points[chosen].astype(np.float32), scan.normals[chosen].astype(np.float32)
+
+
+def prepare_point_cloud(path: str | os.PathLike[str], name: str, config: Any,
+                        scan_config: ScanConfig | None = None):  # noqa: ANN201 (PreparedShape)
+    """A point-cloud file as a `PreparedShape` (normalized, as `prepare_mesh` gives for a mesh).
+
+    `config` is the data stage's `PrepareConfig`. The shape's `preparation` dict records how the points
+    were cleaned, where the normals came from and how inside was decided.
+    """
+    from secad.data.prepare import PreparedShape, shape_seed
+
+    scan_config = scan_config or ScanConfig()
+    seed = shape_seed(name, config.seed)
+    scan = load_scan(path, scan_config, seed)
+    center, scale = scan_normalization(scan)
+    unit = scan.normalized(center, scale)
+    rng = np.random.default_rng(seed)
+    voxels = scan_voxels(unit, config.resolution, scan_config)
+    points, occupancy = scan_occupancy_samples(unit, config.points, config.surface_noise, rng, scan_config)
+    surface_points, surface_normals = scan_surface_samples(unit, config.surface_points, rng)
+    return PreparedShape(
+        name=name, voxels=voxels, points=points, occupancy=occupancy, surface_points=surface_points,
+        surface_normals=surface_normals, center=center, scale=scale, preparation=dict(scan.report),
+    )
