@@ -13,13 +13,16 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from secad.data.pointcloud import FOLDER_POINT_CLOUD_SUFFIXES, POINT_CLOUD_SUFFIXES, is_point_cloud_file
 from secad.errors import InputError
 
 log = logging.getLogger(__name__)
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off", ".glb", ".gltf")
 STEP_SUFFIXES = (".step", ".stp")
-SUPPORTED_SUFFIXES = MESH_SUFFIXES + STEP_SUFFIXES
+SUPPORTED_SUFFIXES = MESH_SUFFIXES + STEP_SUFFIXES + POINT_CLOUD_SUFFIXES
+# What a folder is searched for (point clouds' .txt is read only when named: folders hold notes too).
+FOLDER_SUFFIXES = MESH_SUFFIXES + STEP_SUFFIXES + FOLDER_POINT_CLOUD_SUFFIXES
 
 # Relative to the largest extent: below these a mesh is flat or has no volume to reconstruct.
 _MIN_RELATIVE_EXTENT = 1e-6
@@ -27,7 +30,7 @@ _MIN_RELATIVE_VOLUME = 1e-9
 
 
 def is_shape_file(path: Path) -> bool:
-    return path.is_file() and path.suffix.lower() in SUPPORTED_SUFFIXES
+    return path.is_file() and path.suffix.lower() in FOLDER_SUFFIXES
 
 
 def find_shape_files(inputs: list[str | os.PathLike[str]]) -> tuple[list[Path], list[tuple[Path, str]]]:
@@ -46,7 +49,7 @@ def find_shape_files(inputs: list[str | os.PathLike[str]]) -> tuple[list[Path], 
             if inside:
                 found.extend(inside)
             else:
-                problems.append((path, f"folder holds no shape files ({', '.join(SUPPORTED_SUFFIXES)})"))
+                problems.append((path, f"folder holds no shape files ({', '.join(FOLDER_SUFFIXES)})"))
         elif path.exists():
             found.append(path)
         else:
@@ -101,6 +104,10 @@ def load_mesh(
         _check_binary_stl_length(path)
     elif suffix == ".ply":
         _check_ascii_ply_length(path)
+    if suffix in POINT_CLOUD_SUFFIXES:
+        raise InputError(path, f"unsupported file type '{suffix}' for a mesh (it is read as a point cloud)")
+    if suffix == ".ply" and is_point_cloud_file(path):
+        raise InputError(path, "PLY file holds points without faces (a point cloud), not a mesh")
     if suffix in STEP_SUFFIXES:
         mesh = _load_step(path, step_tolerance)
     elif suffix in MESH_SUFFIXES:
@@ -121,7 +128,8 @@ def load_mesh(
         except Exception as error:  # trimesh's clean-up can fail on broken connectivity
             raise InputError(path, f"mesh cannot be cleaned up ({type(error).__name__}: {error})") from error
     else:
-        raise InputError(path, f"unsupported file type '{suffix}' (use one of {', '.join(SUPPORTED_SUFFIXES)})")
+        known = ", ".join(MESH_SUFFIXES + STEP_SUFFIXES)
+        raise InputError(path, f"unsupported file type '{suffix}' (use one of {known}, or a point cloud)")
     check_mesh(mesh, path)
     if not mesh.is_watertight:
         log.warning("%s: mesh is not watertight; inside and outside follow its generalized winding number", path)

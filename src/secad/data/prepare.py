@@ -26,6 +26,7 @@ import numpy as np
 from secad.atomic import OutputError, atomic_open, atomic_path, remove_stale_temporaries
 from secad.data import geometry
 from secad.data.mesh import find_shape_files, load_mesh
+from secad.data.pointcloud import is_point_cloud_file
 from secad.errors import InputError, SecadError
 
 FORMAT_VERSION = 1
@@ -65,6 +66,8 @@ class PreparedShape:
     surface_normals: np.ndarray  # float32 (S, 3)
     center: np.ndarray  # float64 (3,), input units
     scale: float  # input units per normalized unit
+    # How the shape was prepared (input kind, cleaning, inside test), for report.json; None when unknown
+    preparation: dict | None = None
 
 
 ARRAY_FIELDS = ("voxels", "points", "occupancy", "surface_points", "surface_normals", "center")
@@ -94,13 +97,19 @@ def prepare_mesh(mesh, name: str, config: PrepareConfig) -> PreparedShape:  # no
         surface_normals=surface_normals,
         center=center,
         scale=scale,
+        preparation={"input": "mesh", "inside_test": "generalized winding number of the mesh (libigl)"},
     )
 
 
 def prepare_shape(mesh_path: str | os.PathLike[str], config: PrepareConfig | None = None) -> PreparedShape:
-    """Load one mesh or STEP file and sample it; raises `InputError` for bad input."""
+    """Load one mesh, STEP file or point cloud and sample it; raises `InputError` for bad input."""
     path = Path(mesh_path)
-    return prepare_mesh(load_mesh(path), path.stem, config or PrepareConfig())
+    config = config or PrepareConfig()
+    if is_point_cloud_file(path):
+        from secad.data.scan import prepare_point_cloud
+
+        return prepare_point_cloud(path, path.stem, config)
+    return prepare_mesh(load_mesh(path), path.stem, config)
 
 
 # ---------------------------------------------------------------------------------------------
