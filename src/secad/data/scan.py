@@ -5,22 +5,28 @@ so a point cloud is prepared into exactly those:
 
 1. Read (`secad.data.pointcloud`), refuse non-finite coordinates, drop exact duplicates, refuse too few
    points.
-2. Outliers: a point whose k-th nearest neighbour is farther than `outlier_distance` times the median
-   k-th-neighbour distance of the cloud is dropped. A radius test scaled by the cloud's own spacing:
-   uneven density moves a surface point's k-th-neighbour distance by the square root of the density
-   ratio (3.2 for 10x), while a stray point in the empty space around a part is an order of magnitude
-   farther from its neighbours. A mean + n sigma rule on that distance (the usual "statistical"
-   removal) is pulled by the sparse part of an unevenly dense scan and cuts it away.
+2. Outliers: a point goes when its k-th nearest neighbour is farther than `outlier_distance` times the
+   cloud's median k-th-neighbour distance, or `outlier_local_distance` times the median of its own
+   neighbours'. A radius test scaled by the cloud's own spacing: uneven density moves a surface
+   point's k-th-neighbour distance by the square root of the density ratio (3.2 for 10x), while a
+   stray point in the empty space around a part is an order of magnitude farther from its neighbours,
+   and one near the surface is much farther from its neighbours than they are from each other. A
+   mean + n sigma rule on that distance (the usual "statistical" removal) is pulled by the sparse part
+   of an unevenly dense scan and cuts it away; a fixed radius cannot suit every density.
 3. Degenerate clouds (all points on a line or a plane, by their principal extents) are refused.
-4. Normalization: the bounding box of the cleaned points, as for meshes.
+4. Noise: where the points lie off their neighbours' planes by more than a small share of their
+   spacing, each is moved onto that plane (noise averaged over the neighbourhood; edges are rounded by
+   about its size, so a noise-free scan is left as it is).
 5. Normals, where the file has none: the smallest principal direction of the k nearest neighbours,
-   oriented by propagation along a minimum spanning tree of the neighbour graph (Hoppe et al. 1992);
-   each connected part of that tree is then turned so that its normals point to where the winding
-   number of the whole cloud is lower (outwards).
+   oriented by propagation along a minimum spanning tree of the neighbour graph (Hoppe et al. 1992),
+   whose edges avoid crossing thin walls; each connected part is then turned so that the winding
+   number of the whole cloud is near 0 ahead of its normals and near 1 behind them.
 6. Inside/outside: libigl's fast winding number of the oriented points, each point carrying the area
    of the disc that holds its k nearest neighbours divided by k (so sparse and dense regions weigh the
-   same); inside where it is >= 0.5. Unlike a fitted surface it needs no watertight result: a side that
-   the scanner never saw leaves the winding number near 0.5 across the gap, which closes it.
+   same; capped, so that a stray point left over cannot outweigh the surface); inside where it is
+   >= 0.5. Unlike a fitted surface it needs no watertight result: a side that the scanner never saw
+   leaves the winding number near 0.5 across the gap, which closes it.
+7. Normalization: the bounding box of the cleaned points, as for meshes.
 """
 
 from __future__ import annotations
