@@ -312,3 +312,28 @@ def test_model_only_report_escapes_names(tmp_path: Path, browser: DevTools) -> N
         is None
     )
     assert browser.errors() == []
+
+
+def test_a_point_cloud_input_shows_as_points(tmp_path: Path, browser: DevTools) -> None:
+    from secad.data.pointcloud import write_ply
+
+    folder, report = _reconstruct_folder(tmp_path)
+    mesh = trimesh.load(tmp_path / "input.ply", force="mesh")
+    points, _ = trimesh.sample.sample_surface(mesh, 5000, seed=np.random.default_rng(0))
+    write_ply(tmp_path / "scan.ply", points)
+    report["input"] = str(tmp_path / "scan.ply")
+    (folder / "report.json").write_text(json.dumps(report))
+    page = write_report(folder)
+    _open(browser, page, "document.body.dataset.viewerStatus !== 'loading'")
+    assert browser.evaluate("document.body.dataset.viewerStatus") == "ready"
+    box = browser.evaluate(
+        "(() => { const r = document.getElementById('viewer').getBoundingClientRect();"
+        " return [r.left, r.top, r.right, r.bottom]; })()"
+    )
+    scale = browser.evaluate("window.devicePixelRatio")
+    shot = np.asarray(browser.screenshot().crop(tuple(int(v * scale) for v in box)), dtype=np.float64)
+    left = shot[:, : shot.shape[1] // 2]
+    # The input pane shows the points in their own dark colour (0x5a6270), which no surface shading gives.
+    near_points_colour = np.abs(left - np.array([90.0, 98.0, 112.0])).max(axis=2) < 12
+    assert near_points_colour.sum() > 500
+    assert browser.errors() == []

@@ -20,7 +20,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "sharp-edge samples among 12,000, IoU on 100,000 fixed points, seeded so re-runs agree.",
     )
     evaluate.add_argument("pred", type=Path, help="predicted mesh or STEP, or a `secad reconstruct` folder")
-    evaluate.add_argument("gt", type=Path, help="ground-truth mesh or STEP (the original input)")
+    evaluate.add_argument("gt", type=Path, help="ground-truth mesh, STEP or point cloud (the original input)")
     evaluate.add_argument("--program", type=Path, help="program.json for #P (default: the folder's own)")
     evaluate.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     evaluate.add_argument("--seed", type=int, default=0, help="seed of the samples (default 0)")

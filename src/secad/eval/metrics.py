@@ -237,7 +237,8 @@ def evaluate(
 ) -> dict[str, Any]:
     """Compare a prediction with the ground truth; returns the JSON-ready dict of `METRIC_KEYS`.
 
-    `pred` and `gt` are meshes or paths to mesh/STEP files; `pred` may also be a `secad reconstruct`
+    `pred` and `gt` are meshes or paths to mesh/STEP files (`gt` also a point cloud: see
+    `secad.eval.cloud_metrics`); `pred` may also be a `secad reconstruct`
     output folder (its model.step, and its program.json unless `program` is given). `num_primitives`
     is None without a program. `pred_normalized`: the prediction is already in the ground truth's
     normalized frame (a reconstruction written with `normalized=True`), so only the ground truth
@@ -245,8 +246,13 @@ def evaluate(
     `InputError` for a missing or unreadable input.
     """
     from secad.data.geometry import normalization
+    from secad.data.pointcloud import is_point_cloud_file
 
     config = config or EvaluationConfig()
+    if not isinstance(gt, trimesh.Trimesh) and is_point_cloud_file(gt):
+        from secad.eval.cloud_metrics import evaluate_against_points
+
+        return evaluate_against_points(pred, gt, program, seed=seed, pred_normalized=pred_normalized, config=config)
     pred_step: Path | None = None
     if isinstance(pred, trimesh.Trimesh):
         pred_mesh = _load(pred, "prediction")

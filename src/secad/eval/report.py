@@ -17,6 +17,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from secad.atomic import atomic_open, atomic_path
 from secad.errors import InputError
 
@@ -170,14 +172,38 @@ def write_input_glb(input_mesh: str | os.PathLike[str], out_dir: Path, *, normal
 
     from secad.data.geometry import normalized_copy
     from secad.data.mesh import load_mesh
+    from secad.data.pointcloud import is_point_cloud_file
 
-    mesh = load_mesh(input_mesh)
-    if normalized:
-        mesh, _, _ = normalized_copy(mesh)
+    if is_point_cloud_file(input_mesh):
+        shown = _input_points(Path(input_mesh), normalized)
+    else:
+        shown = load_mesh(input_mesh)
+        if normalized:
+            shown, _, _ = normalized_copy(shown)
     target = out_dir / INPUT_GLB
     with atomic_path(target, suffix=".glb") as temporary:
-        trimesh.Scene(geometry={"input": mesh}).export(temporary, file_type="glb")
+        trimesh.Scene(geometry={"input": shown}).export(temporary, file_type="glb")
     return target
+
+
+INPUT_POINTS_SHOWN = 30_000  # at most this many of a point cloud's points go into input.glb
+
+
+def _input_points(path: Path, normalized: bool):  # noqa: ANN202 (trimesh.PointCloud)
+    """The cleaned points of a scan (as preparation cleaned them), thinned for the page."""
+    import trimesh
+
+    from secad.data.prepare import shape_seed
+    from secad.data.scan import load_scan, scan_normalization
+
+    scan = load_scan(path, seed=shape_seed(path.stem, 0))
+    points = scan.points
+    if normalized:
+        center, scale = scan_normalization(scan)
+        points = (points - center) / scale
+    if len(points) > INPUT_POINTS_SHOWN:
+        points = points[np.random.default_rng(0).choice(len(points), INPUT_POINTS_SHOWN, replace=False)]
+    return trimesh.PointCloud(points)
 
 
 def _input_path(report: dict[str, Any], out_dir: Path, input_mesh: str | os.PathLike[str] | None) -> Path | None:

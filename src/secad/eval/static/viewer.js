@@ -9,6 +9,7 @@ import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
 const PALETTE = [0x4e79a7, 0xf28e2b, 0xe15759, 0x76b7b2, 0x59a14f, 0xedc948, 0xb07aa1, 0xff9da7,
   0x9c755f, 0xbab0ac];
 const INPUT_COLOUR = 0xb8bcc4;
+const POINTS_COLOUR = 0x5a6270;
 
 function setStatus(text) {
   document.body.dataset.viewerStatus = text;
@@ -41,6 +42,11 @@ function primitiveNodes(root) {
 function paint(object, colour, keepVertexColours = true) {
   let shown = new THREE.Color(colour);
   object.traverse((child) => {
+    if (child.isPoints) {
+      // A scanned input: a fixed size on screen, darker than a surface so that it shows on the background.
+      child.material = new THREE.PointsMaterial({ color: POINTS_COLOUR, size: 2, sizeAttenuation: false });
+      return;
+    }
     if (!child.isMesh) return;
     const colours = keepVertexColours ? child.geometry.getAttribute('color') : undefined;
     child.material = new THREE.MeshStandardMaterial({
