@@ -129,6 +129,8 @@ def reconstruct(
     report_extra: dict[str, Any] = {"name": shape.name, "input": str(input_path.resolve())}
     if is_dataset:
         report_extra["input_entry"] = shape.name
+    if shape.preparation is not None:
+        report_extra["preparation"] = shape.preparation
     report = write_outputs(result, out_dir, report_extra=report_extra, before_commit=evaluate_and_time)
 
     try:
