@@ -1,0 +1,257 @@
+"""Point clouds in: the readers, normal estimation, the inside test, preparation and evaluation."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from secad.cli import main
+from secad.data import geometry
+from secad.data.pointcloud import PointCloud, is_point_cloud_file, read_point_cloud, write_ply, write_xyz
+from secad.data.prepare import PrepareConfig, prepare_shape
+from secad.data.scan import ScanConfig, clean_scan, load_scan, scan_normalization, scan_voxels
+from secad.data.synthetic import synthetic_scan
+from secad.errors import InputError
+
+SMALL = PrepareConfig(resolution=16, points=512, surface_points=256)
+BOX = trimesh.creation.box(extents=(1.0, 0.6, 0.3))
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.count_nonzero(a & b) / np.count_nonzero(a | b))
+
+
+@pytest.fixture(scope="module")
+def box_scan() -> tuple[np.ndarray, np.ndarray]:
+    return synthetic_scan(BOX, points=4000, noise=0.0, normals=True, seed=3)
+
+
+# ------------------------------------------------------------------------------------- readers
+
+
+def _same_points(cloud: PointCloud, points: np.ndarray, normals: np.ndarray | None) -> None:
+    assert cloud.points.shape == points.shape
+    np.testing.assert_allclose(cloud.points, points, atol=1e-5)
+    if normals is None:
+        assert cloud.normals is None
+    else:
+        assert cloud.normals is not None
+        np.testing.assert_allclose(cloud.normals, normals, atol=1e-5)
+
+
+@pytest.mark.parametrize("with_normals", [True, False], ids=["normals", "points"])
+def test_ply_and_xyz_round_trip(tmp_path: Path, box_scan: tuple[np.ndarray, np.ndarray], with_normals: bool) -> None:
+    points, normals = box_scan
+    normals = normals if with_normals else None
+    write_ply(tmp_path / "a.ply", points, normals)
+    write_xyz(tmp_path / "a.xyz", points, normals)
+    assert is_point_cloud_file(tmp_path / "a.ply")
+    for name in ("a.ply", "a.xyz"):
+        _same_points(read_point_cloud(tmp_path / name), points, normals)
+
+
+def test_a_ply_with_faces_stays_a_mesh(tmp_path: Path) -> None:
+    BOX.export(tmp_path / "box.ply")
+    assert not is_point_cloud_file(tmp_path / "box.ply")
+
+
+def test_ascii_ply_point_cloud(tmp_path: Path, box_scan: tuple[np.ndarray, np.ndarray]) -> None:
+    points, normals = box_scan
+    header = ("ply\nformat ascii 1.0\nelement vertex 4000\nproperty float x\nproperty float y\nproperty float z\n"
+              "property float nx\nproperty float ny\nproperty float nz\nend_header\n")
+    body = "".join(" ".join(f"{v:.6f}" for v in row) + "\n" for row in np.concatenate([points, normals], axis=1))
+    (tmp_path / "ascii.ply").write_text(header + body)
+    _same_points(read_point_cloud(tmp_path / "ascii.ply"), points, normals)
+
+
+def test_pts_layouts(tmp_path: Path, box_scan: tuple[np.ndarray, np.ndarray]) -> None:
+    """A count line, intensity and colours (x y z i r g b), normals after colours, commas, a header."""
+    points, normals = box_scan
+    count = len(points)
+    rgb = np.tile([200, 10, 30], (count, 1))
+    intensity = np.full((count, 1), -1200)
+    table = np.concatenate([points, intensity, rgb], axis=1)
+    (tmp_path / "leica.pts").write_text(f"{count}\n" + "\n".join(" ".join(f"{v:.6f}" for v in r) for r in table))
+    _same_points(read_point_cloud(tmp_path / "leica.pts"), points, None)
+    table = np.concatenate([points, rgb, normals], axis=1)
+    text = "x,y,z,r,g,b,nx,ny,nz\n" + "\n".join(",".join(f"{v:.6f}" for v in r) for r in table)
+    (tmp_path / "colours.txt").write_text(text)
+    _same_points(read_point_cloud(tmp_path / "colours.txt"), points, normals)
+    (tmp_path / "short.pts").write_text(f"{count + 5}\n" + "\n".join(" ".join(f"{v:.6f}" for v in r) for r in points))
+    with pytest.raises(InputError, match="count line says"):
+        read_point_cloud(tmp_path / "short.pts")
+
+
+def test_npy_and_npz(tmp_path: Path, box_scan: tuple[np.ndarray, np.ndarray]) -> None:
+    points, normals = box_scan
+    np.save(tmp_path / "six.npy", np.concatenate([points, normals], axis=1))
+    np.save(tmp_path / "three.npy", points.astype(np.float32))
+    np.savez(tmp_path / "named.npz", points=points, normals=normals)
+    np.savez(tmp_path / "single.npz", cloud=points)
+    _same_points(read_point_cloud(tmp_path / "six.npy"), points, normals)
+    _same_points(read_point_cloud(tmp_path / "three.npy"), points, None)
+    _same_points(read_point_cloud(tmp_path / "named.npz"), points, normals)
+    _same_points(read_point_cloud(tmp_path / "single.npz"), points, None)
+    np.savez(tmp_path / "two.npz", a=points, b=points)
+    with pytest.raises(InputError, match="no points array"):
+        read_point_cloud(tmp_path / "two.npz")
+
+
+@pytest.mark.parametrize("suffix", [".las", ".laz"])
+def test_las_and_laz(tmp_path: Path, box_scan: tuple[np.ndarray, np.ndarray], suffix: str) -> None:
+    laspy = pytest.importorskip("laspy")
+    points, normals = box_scan
+    header = laspy.LasHeader(point_format=3, version="1.2")
+    header.scales = np.array([1e-6, 1e-6, 1e-6])
+    header.offsets = np.zeros(3)
+    header.add_extra_dims([laspy.ExtraBytesParams(name=name, type=np.float32) for name in ("nx", "ny", "nz")])
+    data = laspy.LasData(header)
+    data.x, data.y, data.z = points[:, 0], points[:, 1], points[:, 2]
+    data.nx, data.ny, data.nz = normals[:, 0], normals[:, 1], normals[:, 2]
+    data.write(tmp_path / f"scan{suffix}")
+    _same_points(read_point_cloud(tmp_path / f"scan{suffix}"), points, normals)
+
+
+# ------------------------------------------------------------------------- normals and inside
+
+
+def _closest(mesh: trimesh.Trimesh, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    import igl
+
+    squared, faces, _ = igl.point_mesh_squared_distance(points, np.asarray(mesh.vertices, dtype=np.float64),
+                                                        np.asarray(mesh.faces, dtype=np.int64))
+    return np.asarray(squared), np.asarray(faces)
+
+
+def _squared_distance(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
+    return _closest(mesh, points)[0]
+
+
+def _true_normals(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
+    return np.asarray(mesh.face_normals)[_closest(mesh, points)[1]]
+
+
+@pytest.mark.parametrize("shape", ["box", "cylinder"])
+def test_estimated_normals_point_outwards(shape: str) -> None:
+    mesh = BOX if shape == "box" else trimesh.creation.cylinder(radius=0.3, height=0.8, sections=64)
+    points, _ = synthetic_scan(mesh, points=5000, noise=0.001, normals=False, seed=1)
+    scan = clean_scan(PointCloud(points, None, "xyz"), "scan")
+    assert scan.report["normals"] == "estimated"
+    # Away from the edges, where the true normal is clear, every estimated one agrees with it.
+    dots = np.einsum("ij,ij->i", scan.normals, _true_normals(mesh, scan.points))
+    assert np.mean(dots > 0) > 0.99
+    assert np.median(dots) > 0.98
+
+
+def test_normals_given_inwards_are_turned(box_scan: tuple[np.ndarray, np.ndarray]) -> None:
+    points, normals = box_scan
+    scan = clean_scan(PointCloud(points, -normals, "ply"), "scan")
+    assert "turned outwards" in scan.report["normals_note"]
+    assert np.mean(np.einsum("ij,ij->i", scan.normals, _true_normals(BOX, scan.points)) > 0.99) > 0.95
+
+
+def test_inside_of_a_noisy_box_with_outliers_and_a_missing_side() -> None:
+    points, _ = synthetic_scan(BOX, points=8000, noise=0.0025, outliers=0.01, missing_side="-z", normals=False,
+                               seed=2)
+    scan = clean_scan(PointCloud(points, None, "xyz"), "scan")
+    # Of the 80 stray points, those left after cleaning lie close to the surface, where they do little harm.
+    distance = np.sqrt(_squared_distance(BOX, scan.points))
+    assert scan.report["outliers_removed"] >= 20 and distance.max() < 0.05 and np.sum(distance > 0.02) <= 10
+    queries = np.random.default_rng(0).uniform(-0.6, 0.6, size=(20000, 3))
+    assert _iou(scan.inside(queries), geometry.inside(BOX, queries)) > 0.9
+    center, scale = scan_normalization(scan)
+    voxels = scan_voxels(scan.normalized(center, scale), 16).astype(bool)
+    normalized, _, _ = geometry.normalized_copy(BOX)
+    assert _iou(voxels, geometry.conservative_voxels(normalized, 16).astype(bool)) > 0.85
+
+
+def test_outlier_removal_keeps_the_sparse_side_of_an_uneven_scan() -> None:
+    points, _ = synthetic_scan(BOX, points=8000, noise=0.0, density_ratio=10.0, normals=False, seed=4)
+    scan = clean_scan(PointCloud(points, None, "xyz"), "scan")
+    assert scan.report["outliers_removed"] <= 8
+    assert scan.points[:, 0].max() > 0.49  # the sparse end is still there
+
+
+# --------------------------------------------------------------------------------- preparation
+
+
+def test_prepare_gives_a_prepared_shape_for_a_point_cloud(tmp_path: Path) -> None:
+    points, normals = synthetic_scan(BOX, points=6000, noise=0.0025, normals=True, seed=5)
+    path = tmp_path / "scan.ply"
+    write_ply(path, points, normals)
+    shape = prepare_shape(path, SMALL)
+    assert shape.name == "scan" and shape.voxels.shape == (16, 16, 16) and shape.voxels.dtype == np.uint8
+    assert shape.points.shape == (512, 3) and shape.occupancy.shape == (512,)
+    assert shape.surface_points.shape == (256, 3) and shape.surface_normals.shape == (256, 3)
+    assert np.abs(shape.points).max() <= 0.5
+    # normalized by the cleaned points' box: its largest extent is the scale
+    assert shape.scale == pytest.approx(1.0, abs=0.03) and np.abs(shape.center).max() < 0.02
+    normalized, _, _ = geometry.normalized_copy(BOX)
+    assert np.mean(shape.occupancy.astype(bool) == geometry.inside(normalized, shape.points)) > 0.93
+    assert shape.preparation["input"] == "points" and shape.preparation["normals"] == "given"
+    json.dumps(shape.preparation)
+    mesh_shape = prepare_shape(tmp_path / "scan.ply", SMALL)
+    np.testing.assert_array_equal(mesh_shape.voxels, shape.voxels)  # reproducible
+
+
+def test_secad_prepare_takes_point_clouds_and_folders_of_them(tmp_path: Path) -> None:
+    import h5py
+
+    folder = tmp_path / "scans"
+    folder.mkdir()
+    points, _ = synthetic_scan(BOX, points=3000, noise=0.0025, normals=False, seed=6)
+    write_xyz(folder / "box.xyz", points)
+    np.save(folder / "box_array.npy", points)
+    (folder / "notes.txt").write_text("not a scan\n")  # folders are not searched for .txt
+    code = main(["prepare", str(folder), "-o", str(tmp_path / "out.h5"), "--resolution", "16", "--points", "256",
+                 "--surface-points", "64", "--no-progress"])
+    assert code == 0
+    with h5py.File(tmp_path / "out.h5") as file:
+        assert sorted(n.decode() for n in file["names"][:]) == ["box", "box_array"]
+
+
+def test_load_scan_refuses_a_flat_cloud_with_the_file_named(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    flat = np.concatenate([rng.uniform(-1, 1, (500, 2)), np.zeros((500, 1))], axis=1)
+    write_xyz(tmp_path / "flat.xyz", flat)
+    with pytest.raises(InputError, match="on a plane") as caught:
+        load_scan(tmp_path / "flat.xyz")
+    assert str(tmp_path / "flat.xyz") in str(caught.value)
+    with pytest.raises(InputError, match="too few points"):
+        clean_scan(PointCloud(flat[:50], None, "xyz"), "few", ScanConfig())
+
+
+# ---------------------------------------------------------------------------------- evaluation
+
+
+def test_evaluate_against_a_point_cloud(tmp_path: Path) -> None:
+    from secad.eval.metrics import evaluate
+
+    points, normals = synthetic_scan(BOX, points=20000, noise=0.0, normals=True, seed=7)
+    write_ply(tmp_path / "given.ply", points, normals)
+    write_ply(tmp_path / "bare.ply", points)
+    same = evaluate(BOX, tmp_path / "given.ply")
+    assert same["ground_truth"] == "points"
+    # CD between two independent draws of 8,192 samples of one surface (the floor of the mesh metric too)
+    assert same["cd"] < 0.3 and same["nc"] > 0.95 and same["iou"] > 0.97 and same["ecd"] is not None
+    bare = evaluate(BOX, tmp_path / "bare.ply")
+    assert bare["nc"] is None and bare["ecd"] is None and "no normals" in bare["note"]
+    other = trimesh.creation.box(extents=(1.0, 0.6, 0.15))
+    worse = evaluate(other, tmp_path / "bare.ply")
+    assert worse["iou"] < 0.6 and worse["cd"] > 10 * bare["cd"]
+
+
+def test_report_shows_a_point_cloud_input(tmp_path: Path) -> None:
+    from secad.eval.report import INPUT_GLB, write_input_glb
+
+    points, _ = synthetic_scan(BOX, points=3000, noise=0.0, normals=False, seed=8)
+    write_ply(tmp_path / "scan.ply", points)
+    write_input_glb(tmp_path / "scan.ply", tmp_path, normalized=True)
+    loaded = trimesh.load(tmp_path / INPUT_GLB)
+    geometry_list = list(loaded.geometry.values())
+    assert len(geometry_list) == 1 and isinstance(geometry_list[0], trimesh.PointCloud)
+    assert np.abs(np.asarray(geometry_list[0].vertices)).max() == pytest.approx(0.5, abs=1e-3)
