@@ -159,15 +159,19 @@ def _read_text(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
         lines = lines[1:]  # a column header such as "x y z nx ny nz"
     if not lines:
         raise InputError(path, "text file holds no points")
+    for number, line in enumerate(lines[:5]):
+        if not all(_is_number(word) for word in line.replace(b",", b" ").split()):
+            text = line[:40].decode("utf-8", "replace")
+            raise InputError(path, f"not a point cloud: data line {number + 1} ({text!r}) is not numbers")
     widths = [len(line.replace(b",", b" ").split()) for line in lines]
     width = max(set(widths), key=widths.count)
     bad = [index for index, count in enumerate(widths) if count != width]
     if width < 3:
         raise InputError(path, f"not a point cloud: lines hold {width} numbers, x y z needs 3")
     if bad == [len(lines) - 1]:
-        raise InputError(path, f"truncated: the last line holds {widths[-1]} numbers, the others {width}")
+        raise InputError(path, f"truncated: the last line holds {widths[-1]} of the {width} values of the others")
     if bad:
-        raise InputError(path, f"malformed: {len(bad)} lines do not hold {width} numbers like the others "
+        raise InputError(path, f"malformed: {len(bad)} lines do not hold {width} values like the others "
                                f"(the first is data line {bad[0] + 1})")
     try:
         table = np.loadtxt(io.BytesIO(b"\n".join(lines).replace(b",", b" ")), dtype=np.float64, ndmin=2)
