@@ -38,6 +38,7 @@ from mutations import BYTE_OPERATIONS, mutate_bytes
 from secad.cli import main
 from secad.data.dataset import OccupancyDataset, read_shape
 from secad.data.mesh import load_mesh
+from secad.data.prepare import PrepareConfig, prepare_shape
 from secad.errors import InputError, SecadError
 from secad.eval.metrics import count_primitives
 from secad.model.network import SECADNet
@@ -95,6 +96,28 @@ CASES: dict[str, Case] = {
     "gltf_bad_json.gltf": Case("not a readable GLTF"),
     "gltf_missing_buffer.gltf": Case("not a readable GLTF"),
     "gltf_no_meshes.gltf": Case("no faces"),
+    # Point clouds: read by `secad prepare` and as the ground truth of `secad evaluate`
+    "cloud_ok_box.xyz": Case(OK),
+    "cloud_ok_box_normals.ply": Case(OK),
+    "cloud_ok_box.las": Case(OK),
+    "cloud_too_few.ply": Case("too few points to reconstruct: 50"),
+    "cloud_duplicates.xyz": Case("too few points to reconstruct: 10 distinct"),
+    "cloud_plane.xyz": Case("all points lie on a plane"),
+    "cloud_line.xyz": Case("all points lie on a line"),
+    "cloud_nan.xyz": Case("NaN or infinite coordinates"),
+    "cloud_not_numbers.xyz": Case("not a point cloud"),
+    "cloud_binary_garbage.xyz": Case("not a point-cloud text file"),
+    "cloud_truncated.xyz": Case("truncated: the last line"),
+    "cloud_pts_count_mismatch.pts": Case("count line says 1000 points"),
+    "cloud_truncated.ply": Case("not a readable PLY"),
+    "cloud_huge_count.ply": Case("not a readable PLY", at_risk=True),
+    "cloud_npy_truncated.npy": Case("truncated NPY"),
+    "cloud_npy_huge_header.npy": Case("truncated NPY", at_risk=True),
+    "cloud_npy_two_columns.npy": Case("has shape \\(300, 2\\)"),
+    "cloud_npy_object.npy": Case("Python objects"),
+    "cloud_npz_no_points.npz": Case("no points array"),
+    "cloud_npz_truncated.npz": Case("not a readable NPZ"),
+    "cloud_las_truncated.las": Case("not a readable LAS"),
     # STEP
     "step_garbage.step": Case("STEP file holds no geometry|not a readable STEP"),
     "step_empty_data.step": Case("STEP file holds no geometry|not a readable STEP"),
@@ -315,6 +338,11 @@ def _read(path: Path) -> Any:
         assert len(mesh.faces) > 0 and np.isfinite(mesh.vertices).all()
         assert float(mesh.volume) > 0  # an inside-out input comes back the right way round
         return mesh
+    if name.startswith("cloud"):
+        shape = prepare_shape(path, PrepareConfig(resolution=8, points=128, surface_points=32))
+        assert shape.preparation["input"] == "points" and shape.voxels.any()
+        assert np.isfinite(shape.points).all() and np.isfinite(shape.surface_normals).all()
+        return shape
     if name.startswith("h5"):
         shape = read_shape(path)
         dataset = OccupancyDataset(path, points_per_shape=16)
@@ -372,7 +400,7 @@ def _commands(path: Path, out: Path, box: Path) -> list[list[str]]:
     """The commands that read the file, each writing under `out`."""
     name = path.name
     small = ["--resolution", "8", "--points", "128", "--surface-points", "32", "--no-progress"]
-    if name.startswith(MESH_PREFIXES):
+    if name.startswith((*MESH_PREFIXES, "cloud")):
         return [["prepare", str(path), "-o", str(out / "shapes.h5"), *small],
                 ["evaluate", str(box), str(path), "--json"]]
     if name.startswith("h5"):

@@ -6,6 +6,7 @@ same way (fixed seeds, no timestamps). Each file is described in tests/data/READ
 
 from __future__ import annotations
 
+import datetime
 import io
 import json
 import pickle
@@ -338,9 +339,86 @@ def programs() -> None:
     dump("program_is_a_list.json", [program([cylinder()])])
 
 
+def xyz_text(points: np.ndarray) -> str:
+    return "".join(" ".join(f"{v:.4f}" for v in row) + "\n" for row in points)
+
+
+def binary_ply_points(points: np.ndarray, normals: np.ndarray | None = None, claimed: int | None = None) -> bytes:
+    names = ["x", "y", "z"] + (["nx", "ny", "nz"] if normals is not None else [])
+    header = ["ply", "format binary_little_endian 1.0", f"element vertex {len(points) if claimed is None else claimed}"]
+    header += [f"property float {name}" for name in names] + ["end_header"]
+    table = points if normals is None else np.concatenate([points, normals], axis=1)
+    return ("\n".join(header) + "\n").encode() + table.astype("<f4").tobytes()
+
+
+def npy_bytes(array: np.ndarray, allow_pickle: bool = False) -> bytes:
+    buffer = io.BytesIO()
+    np.save(buffer, array, allow_pickle=allow_pickle)
+    return buffer.getvalue()
+
+
+def point_clouds() -> None:
+    """Point clouds, all named cloud_*: the readers of secad.data.pointcloud and the checks of secad.data.scan."""
+    rng = np.random.default_rng(7)
+    mesh = box()
+    points, faces = trimesh.sample.sample_surface(mesh, 300, seed=rng)
+    normals = mesh.face_normals[faces]
+    write("cloud_ok_box.xyz", xyz_text(points))
+    write("cloud_ok_box_normals.ply", binary_ply_points(points, normals))
+    write("cloud_too_few.ply", binary_ply_points(points[:50]))
+    write("cloud_duplicates.xyz", xyz_text(np.repeat(points[:10], 30, axis=0)))
+    plane = np.concatenate([rng.uniform(-1, 1, (300, 2)), np.zeros((300, 1))], axis=1)
+    write("cloud_plane.xyz", xyz_text(plane))
+    write("cloud_line.xyz", xyz_text(np.outer(rng.uniform(-1, 1, 300), [1.0, 2.0, -0.5])))
+    nan = points.copy()
+    nan[17, 1] = np.nan
+    write("cloud_nan.xyz", xyz_text(nan))
+    write("cloud_not_numbers.xyz", "these are words\nand not points at all\n" * 20)
+    write("cloud_binary_garbage.xyz", rng.integers(0, 256, 900, dtype=np.uint8).tobytes())
+    text = xyz_text(points)
+    write("cloud_truncated.xyz", text[: len(text) // 2 + 7])
+    write("cloud_pts_count_mismatch.pts", "1000\n" + text)
+    ply = binary_ply_points(points)
+    write("cloud_truncated.ply", ply[: len(ply) // 2])
+    write("cloud_huge_count.ply", binary_ply_points(points[:20], claimed=10**12))
+    npy = npy_bytes(points)
+    write("cloud_npy_truncated.npy", npy[: len(npy) // 2])
+    # A header claiming 10^12 points over 20 of them: read as claimed, it would take 24 TB.
+    write("cloud_npy_huge_header.npy", _npy_claiming(points[:20], 10**12))
+    write("cloud_npy_two_columns.npy", npy_bytes(points[:, :2]))
+    write("cloud_npy_object.npy", npy_bytes(np.array([points[:5], "text"], dtype=object), allow_pickle=True))
+    buffer = io.BytesIO()
+    np.savez(buffer, a=points, b=points)
+    write("cloud_npz_no_points.npz", buffer.getvalue())
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, points=points)
+    write("cloud_npz_truncated.npz", buffer.getvalue()[: len(buffer.getvalue()) // 2])
+    import laspy
+
+    header = laspy.LasHeader(point_format=0, version="1.2")
+    header.scales = np.array([1e-4, 1e-4, 1e-4])
+    header.offsets = np.zeros(3)
+    header.creation_date = datetime.date(2026, 1, 1)  # laspy writes today's date otherwise
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = points[:, 0], points[:, 1], points[:, 2]
+    buffer = io.BytesIO()
+    las.write(buffer)
+    write("cloud_ok_box.las", buffer.getvalue())
+    write("cloud_las_truncated.las", buffer.getvalue()[: len(buffer.getvalue()) // 2])
+
+
+def _npy_claiming(points: np.ndarray, rows: int) -> bytes:
+    """An .npy file of `points` whose header claims `rows` rows."""
+    header = {"descr": "<f8", "fortran_order": False, "shape": (rows, 3)}
+    buffer = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buffer, header)
+    return buffer.getvalue() + points.astype("<f8").tobytes()
+
+
 def main() -> None:
     HERE.mkdir(parents=True, exist_ok=True)
     meshes()
+    point_clouds()
     steps()
     hdf5()
     checkpoints()
