@@ -34,7 +34,7 @@ from __future__ import annotations
 import logging
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -93,18 +93,20 @@ class Scan:
     areas: np.ndarray  # float64 (N,)
     report: dict[str, Any]
     normals_given: bool
+    config: ScanConfig = field(default_factory=ScanConfig)
 
-    def winding_numbers(self, queries: np.ndarray, config: ScanConfig | None = None) -> np.ndarray:
+    def winding_numbers(self, queries: np.ndarray) -> np.ndarray:
         """Fast winding number of the oriented points at each query (about 1 inside, 0 outside)."""
-        return point_winding_numbers(self.points, self.normals, self.areas, queries, config or ScanConfig())
+        return point_winding_numbers(self.points, self.normals, self.areas, queries, self.config)
 
-    def inside(self, queries: np.ndarray, config: ScanConfig | None = None) -> np.ndarray:
-        return self.winding_numbers(queries, config) >= 0.5
+    def inside(self, queries: np.ndarray) -> np.ndarray:
+        """The inside test of preparation: winding number >= 0.5."""
+        return self.winding_numbers(queries) >= 0.5
 
     def normalized(self, center: np.ndarray, scale: float) -> Scan:
         """The scan moved and scaled by (x - center) / scale."""
         return Scan((self.points - center) / scale, self.normals, self.areas / scale**2, self.report,
-                    self.normals_given)
+                    self.normals_given, self.config)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -375,8 +377,7 @@ def clean_scan(cloud: PointCloud, path: object, config: ScanConfig | None = None
     if normals is not None:
         report["normals"] = "given"
         # Given normals are trusted for direction; a file whose normals all point inwards is turned.
-        flipped = _outward(points, normals, areas, config)
-        if flipped:
+        if _point_inwards(points, normals, areas, config):
             normals = -normals
             report["normals_note"] = "the file's normals pointed inwards; turned outwards"
         parts = 1
@@ -393,10 +394,10 @@ def clean_scan(cloud: PointCloud, path: object, config: ScanConfig | None = None
     report["inside_test"] = (f"fast winding number of the oriented points (libigl, order "
                              f"{config.winding_expansion_order}), area per point from its "
                              f"{config.area_neighbours} nearest neighbours; inside where >= 0.5")
-    return Scan(points, normals, areas, report, normals_given=report["normals"] == "given")
+    return Scan(points, normals, areas, report, normals_given=report["normals"] == "given", config=config)
 
 
-def _outward(points: np.ndarray, normals: np.ndarray, areas: np.ndarray, config: ScanConfig) -> bool:
+def _point_inwards(points: np.ndarray, normals: np.ndarray, areas: np.ndarray, config: ScanConfig) -> bool:
     """Whether the normals as a whole point inwards: the winding number is then near -1 inside, not +1."""
     probe = np.random.default_rng(0).choice(len(points), min(len(points), 512), replace=False)
     winding = point_winding_numbers(points, normals, areas, _probe_offsets(points, normals, areas, probe), config)
@@ -418,7 +419,7 @@ def scan_normalization(scan: Scan) -> tuple[np.ndarray, float]:
 # Voxels and samples in the normalized frame
 
 
-def scan_voxels(scan: Scan, resolution: int, config: ScanConfig | None = None) -> np.ndarray:
+def scan_voxels(scan: Scan, resolution: int) -> np.ndarray:
     """uint8 (R, R, R) conservative voxels of a normalized scan, indexed [x, y, z].
 
     A voxel is set when a point of the scan lies in it (walls thinner than a voxel, whose winding number
@@ -430,7 +431,6 @@ def scan_voxels(scan: Scan, resolution: int, config: ScanConfig | None = None) -
     """
     from scipy import ndimage
 
-    config = config or ScanConfig()
     cells = np.clip(np.floor((scan.points + 0.5) * resolution).astype(np.int64), 0, resolution - 1)
     occupied = np.zeros((resolution,) * 3, dtype=bool)
     occupied[cells[:, 0], cells[:, 1], cells[:, 2]] = True
@@ -447,7 +447,7 @@ def scan_voxels(scan: Scan, resolution: int, config: ScanConfig | None = None) -
     corners = np.stack([unique // (resolution + 1) ** 2, (unique // (resolution + 1)) % (resolution + 1),
                         unique % (resolution + 1)], axis=1) * pitch - 0.5
     centres = (near + 0.5) * pitch - 0.5
-    inside = scan.inside(np.concatenate([centres, corners]), config)
+    inside = scan.inside(np.concatenate([centres, corners]))
     corner_inside = inside[len(centres):][inverse.reshape(-1)].reshape(len(near), 8)
     hit = inside[: len(centres)] | corner_inside.any(axis=1)
     grid[near[hit, 0], near[hit, 1], near[hit, 2]] = True
@@ -461,7 +461,7 @@ def scan_voxels(scan: Scan, resolution: int, config: ScanConfig | None = None) -
         probes = [order[starts[r]:starts[r + 1]] for r in range(count)]
         picks = [m[np.linspace(0, len(m) - 1, min(_REGION_PROBES, len(m))).astype(int)] for m in probes]
         centre_of = lambda index: (np.stack(np.unravel_index(index, grid.shape), axis=1) + 0.5) * pitch - 0.5  # noqa: E731
-        probe_inside = scan.inside(centre_of(np.concatenate(picks)), config)
+        probe_inside = scan.inside(centre_of(np.concatenate(picks)))
         bounds = np.cumsum([0] + [len(p) for p in picks])
         flat_grid = grid.reshape(-1)
         for region, members in enumerate(probes):
@@ -469,7 +469,7 @@ def scan_voxels(scan: Scan, resolution: int, config: ScanConfig | None = None) -
             if votes.all():
                 flat_grid[members] = True
             elif votes.any():
-                flat_grid[members[scan.inside(centre_of(members), config)]] = True
+                flat_grid[members[scan.inside(centre_of(members))]] = True
     return grid.astype(np.uint8)
 
 
@@ -477,8 +477,8 @@ _VOXEL_BAND = 2
 _REGION_PROBES = 8
 
 
-def scan_occupancy_samples(scan: Scan, count: int, noise: float, rng: np.random.Generator,
-                           config: ScanConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
+def scan_occupancy_samples(scan: Scan, count: int, noise: float,
+                           rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """As `geometry.occupancy_samples`: half near the surface (points drawn by area, plus Gaussian noise),
     half uniform in the cube, labelled by the inside test."""
     near_count = count // 2
@@ -486,7 +486,7 @@ def scan_occupancy_samples(scan: Scan, count: int, noise: float, rng: np.random.
     near = scan.points[chosen] + rng.normal(scale=noise, size=(near_count, 3))
     uniform = rng.uniform(-0.5, 0.5, size=(count - near_count, 3))
     points = np.clip(np.concatenate([near, uniform]), -0.5, 0.5)
-    return points.astype(np.float32), scan.inside(points, config).astype(np.uint8)
+    return points.astype(np.float32), scan.inside(points).astype(np.uint8)
 
 
 def scan_surface_samples(scan: Scan, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -510,8 +510,8 @@ def prepare_point_cloud(path: str | os.PathLike[str], name: str, config: Any,
     center, scale = scan_normalization(scan)
     unit = scan.normalized(center, scale)
     rng = np.random.default_rng(seed)
-    voxels = scan_voxels(unit, config.resolution, scan_config)
-    points, occupancy = scan_occupancy_samples(unit, config.points, config.surface_noise, rng, scan_config)
+    voxels = scan_voxels(unit, config.resolution)
+    points, occupancy = scan_occupancy_samples(unit, config.points, config.surface_noise, rng)
     surface_points, surface_normals = scan_surface_samples(unit, config.surface_points, rng)
     return PreparedShape(
         name=name, voxels=voxels, points=points, occupancy=occupancy, surface_points=surface_points,
