@@ -426,8 +426,9 @@ def scan_voxels(scan: Scan, resolution: int) -> np.ndarray:
     may stay below 0.5 everywhere), or its centre or one of its corners is inside (the inside test's
     surface then passes through or around it, as for the mesh's conservative voxels). Corners are
     tested only in a band of `_VOXEL_BAND` voxels around the points; beyond it each connected region is
-    on one side, so a few centres decide it, unless they disagree (a region that reaches through a
-    side the scanner never saw), when every centre of the region is tested.
+    on one side, so a few centres (and those on a coarse lattice) decide it, unless they disagree (a
+    region that reaches inside through a side the scanner never saw), when every centre of the region
+    is tested.
     """
     from scipy import ndimage
 
@@ -459,7 +460,11 @@ def scan_voxels(scan: Scan, resolution: int) -> np.ndarray:
         order = np.argsort(flat_labels, kind="stable")
         starts = np.searchsorted(flat_labels[order], np.arange(1, count + 2))
         probes = [order[starts[r]:starts[r + 1]] for r in range(count)]
-        picks = [m[np.linspace(0, len(m) - 1, min(_REGION_PROBES, len(m))).astype(int)] for m in probes]
+        # A few evenly spread members of each region, and every member on a lattice of every
+        # _PROBE_STRIDE-th voxel, so that a region reaching inside through a gap is probed inside too.
+        on_lattice = (np.stack(np.unravel_index(np.arange(grid.size), grid.shape), axis=1) % _PROBE_STRIDE == 0).all(1)
+        picks = [np.union1d(m[np.linspace(0, len(m) - 1, min(_REGION_PROBES, len(m))).astype(int)],
+                            m[on_lattice[m]]) for m in probes]
         centre_of = lambda index: (np.stack(np.unravel_index(index, grid.shape), axis=1) + 0.5) * pitch - 0.5  # noqa: E731
         probe_inside = scan.inside(centre_of(np.concatenate(picks)))
         bounds = np.cumsum([0] + [len(p) for p in picks])
@@ -475,6 +480,7 @@ def scan_voxels(scan: Scan, resolution: int) -> np.ndarray:
 
 _VOXEL_BAND = 2
 _REGION_PROBES = 8
+_PROBE_STRIDE = 4
 
 
 def scan_occupancy_samples(scan: Scan, count: int, noise: float,
