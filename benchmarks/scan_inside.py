@@ -4,7 +4,7 @@
 
 For each of SHAPES train meshes (every STRIDE-th of the sorted train split, so not the benchmark's val
 shapes) and each variant of `secad.data.synthetic.SCAN_VARIANTS`, a synthetic scan is written as PLY
-and prepared by `secad.data.prepare.prepare_shape`, as `secad prepare` does. Compared with the mesh's
+and prepared as `secad.data.scan.prepare_point_cloud` (what `secad prepare` runs) prepares it. Compared with the mesh's
 own preparation (generalized winding number of the mesh):
 
 - occupancy IoU: the cloud's occupancy labels against the mesh's winding number at the same points
@@ -15,7 +15,7 @@ own preparation (generalized winding number of the mesh):
 
 With --poisson (needs Open3D importable), the inside test of a screened-Poisson surface of the same
 cleaned, oriented points (Open3D, depth 8, untrimmed, inside by its winding number) is measured too,
-on the same uniform points.
+on the same uniform points, for the first --poisson-shapes shapes.
 """
 
 from __future__ import annotations
@@ -33,8 +33,14 @@ import trimesh
 from secad.data import geometry
 from secad.data.mesh import load_mesh
 from secad.data.pointcloud import write_ply
-from secad.data.prepare import PrepareConfig, prepare_mesh, prepare_shape
-from secad.data.scan import load_scan
+from secad.data.prepare import PrepareConfig, prepare_mesh, shape_seed
+from secad.data.scan import (
+    load_scan,
+    scan_normalization,
+    scan_occupancy_samples,
+    scan_surface_samples,
+    scan_voxels,
+)
 from secad.data.synthetic import SCAN_VARIANTS, synthetic_scan
 
 TRAIN = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "f360" / "train"
@@ -62,6 +68,7 @@ def main() -> None:
     parser.add_argument("--points", type=int, default=100_000)
     parser.add_argument("--variants", nargs="*", default=list(SCAN_VARIANTS))
     parser.add_argument("--poisson", action="store_true")
+    parser.add_argument("--poisson-shapes", type=int, default=4, help="the first N shapes get the Poisson test")
     parser.add_argument("--train", type=Path, default=TRAIN)
     args = parser.parse_args()
     files = sorted(args.train.glob("*.ply"))[:: args.stride][: args.shapes]
@@ -84,23 +91,30 @@ def main() -> None:
                 write_ply(cloud, points, normals)
                 started = time.perf_counter()
                 try:
-                    shape = prepare_shape(cloud, config)
+                    # what prepare_point_cloud does, keeping the cleaned scan for the inside test below
+                    scan = load_scan(cloud, seed=shape_seed(path.stem, config.seed))
+                    cloud_center, cloud_scale = scan_normalization(scan)
+                    unit = scan.normalized(cloud_center, cloud_scale)
+                    rng_shape = np.random.default_rng(shape_seed(path.stem, config.seed))
+                    voxels = scan_voxels(unit, config.resolution)
+                    samples, occupancy = scan_occupancy_samples(unit, config.points, config.surface_noise, rng_shape)
+                    scan_surface_samples(unit, config.surface_points, rng_shape)
                 except Exception as error:  # a failed variant is a result too
                     print(f"{path.stem} {variant}: {error}", file=sys.stderr)
                     rows[variant].append((0.0, 0.0, 0.0, time.perf_counter() - started, float("nan")))
                     continue
                 seconds = time.perf_counter() - started
                 # cloud-normalized -> input units -> mesh-normalized
-                mapped = (shape.points.astype(np.float64) * shape.scale + shape.center - center) / scale
-                labels_iou = iou(shape.occupancy.astype(bool), geometry.inside(normalized, mapped))
+                mapped = (samples.astype(np.float64) * cloud_scale + cloud_center - center) / scale
+                labels_iou = iou(occupancy.astype(bool), geometry.inside(normalized, mapped))
                 world = queries * scale + center
-                scan = load_scan(cloud)
                 inside_iou = iou(scan.inside(world), truth)
-                voxel_iou = iou(shape.voxels.astype(bool), reference.voxels.astype(bool))
-                poisson = iou(poisson_inside(scan, world), truth) if args.poisson else float("nan")
+                voxel_iou = iou(voxels.astype(bool), reference.voxels.astype(bool))
+                with_poisson = args.poisson and files.index(path) < args.poisson_shapes
+                poisson = iou(poisson_inside(scan, world), truth) if with_poisson else float("nan")
                 rows[variant].append((labels_iou, inside_iou, voxel_iou, seconds, poisson))
                 print(f"{path.stem} {variant}: occ {labels_iou:.3f} inside {inside_iou:.3f} vox {voxel_iou:.3f} "
-                      f"{seconds:.1f}s poisson {poisson:.3f} {shape.preparation.get('outliers_removed')} outliers",
+                      f"{seconds:.1f}s poisson {poisson:.3f} {scan.report['outliers_removed']} outliers",
                       file=sys.stderr, flush=True)
     print(f"{len(files)} train shapes, {args.points} points per scan; mesh preparation "
           f"{statistics.mean(mesh_seconds):.2f} s per shape\n")
@@ -116,7 +130,8 @@ def main() -> None:
         cells = [f"{statistics.mean(c):.3f} ({min(c):.3f})" for c in columns[:3]]
         cells.append(f"{statistics.mean(columns[3]):.1f}")
         if args.poisson:
-            cells.append(f"{statistics.mean(columns[4]):.3f} ({min(columns[4]):.3f})")
+            measured = [v for v in columns[4] if not np.isnan(v)]
+            cells.append(f"{statistics.mean(measured):.3f} ({min(measured):.3f})" if measured else "")
         print(f"| {variant} | " + " | ".join(cells) + " |")
 
 
