@@ -228,6 +228,30 @@ def register_bench(bench_subparsers: Any) -> None:
     add_finetune_options(quality)
     quality.set_defaults(handler=run_bench_quality)
 
+    from secad.pipeline.scan_bench import ScanBenchConfig
+
+    scan_defaults = ScanBenchConfig()
+    scan = bench_subparsers.add_parser(
+        "scan",
+        help="reconstruct synthetic scans of meshes (noise, outliers, a missing side, ...) beside the meshes",
+        description="For each of the first N meshes, make synthetic scans (every variant of "
+        "secad.data.synthetic.SCAN_VARIANTS unless --variants), reconstruct them and the mesh itself as "
+        "`secad reconstruct` does (with the same options), and score every result against the original mesh: "
+        "DIR/results.csv and DIR/summary.md. Resumable.",
+    )
+    scan.add_argument("data", nargs="+", help="mesh/STEP files or folders of them")
+    scan.add_argument(
+        "--n", type=int, default=scan_defaults.n, help=f"number of meshes, the first N ({scan_defaults.n})"
+    )
+    scan.add_argument("--variants", help="comma-separated scan variants (default: all)")
+    scan.add_argument("--points", type=int, default=scan_defaults.points,
+                      help=f"points per scan ({scan_defaults.points})")
+    scan.add_argument("--workers", type=int, default=scan_defaults.workers, help="reconstructions in parallel")
+    scan.add_argument("-o", "--output", type=Path, required=True, help="output folder")
+    add_conversion_options(scan)
+    add_finetune_options(scan)
+    scan.set_defaults(handler=run_bench_scan)
+
 
 EDIT_OPTIONS = (
     ("move", ("I", "DX", "DY", "DZ"), "translate cylinder I"),
@@ -387,3 +411,21 @@ def run_bench_quality(args: argparse.Namespace) -> int:
     for row in failed:
         print(f"secad: {row['name']} failed: {row['error']}", file=sys.stderr)
     return 1 if len(failed) == len(rows) else 0
+
+
+def run_bench_scan(args: argparse.Namespace) -> int:
+    """`secad bench scan`."""
+    from secad import layout
+    from secad.pipeline.scan_bench import ScanBenchConfig, run_scan_benchmark
+
+    if args.n < 1 or args.workers < 1 or args.points < 100:
+        raise SecadError("--n and --workers must be at least 1 and --points at least 100")
+    variants = tuple(name.strip() for name in args.variants.split(",") if name.strip()) if args.variants else ()
+    config = ScanBenchConfig(
+        n=args.n, workers=args.workers, variants=variants, points=args.points, options=run_options(args)
+    )
+    config.chosen_variants()  # an unknown variant fails before any work
+    command = "secad " + shlex.join(sys.argv[1:]) if sys.argv and Path(sys.argv[0]).name == "secad" else None
+    rows = run_scan_benchmark(args.data, args.output, config, command=command)
+    print((args.output / layout.BENCH_SUMMARY).read_text(encoding="utf-8"))
+    return 1 if all(row.get("error") for row in rows) else 0
