@@ -63,6 +63,11 @@ class SECADNet(nn.Module):
         enabled = self.precision == "bf16" and self.impl == "fast"
         return torch.autocast(device.type, dtype=torch.bfloat16, enabled=enabled)
 
+    @property
+    def sketch_dtype(self) -> torch.dtype:
+        """The dtype of the fast sketch heads' activations and hidden products (fp32 master weights)."""
+        return torch.bfloat16 if self.precision == "bf16" and self.impl == "fast" else torch.float32
+
     def encode(self, voxels: torch.Tensor) -> torch.Tensor:
         """(B, 1, R, R, R) -> (B, Z)."""
         with self._autocast(voxels.device):
@@ -72,9 +77,7 @@ class SECADNet(nn.Module):
         """Shape codes (B, Z) and normalized points (B, P, 3) -> occupancy and its parts."""
         boxes = self.box_head(z)
         local = world_to_box(points, boxes)  # (B, N, P, 3)
-        with self._autocast(points.device):
-            sketch_sdf = self.sketch_heads(local[..., :2], z, impl=self.impl)
-        sketch_sdf = sketch_sdf.float()
+        sketch_sdf = self.sketch_heads(local[..., :2], z, impl=self.impl, dtype=self.sketch_dtype)
         z_box = local[..., 2]
         cylinder_sdf = extrusion_sdf(sketch_sdf, z_box, boxes.half_height[..., None])
         cylinder_occupancy = occupancy_from_sdf(cylinder_sdf, self.config.eta)

@@ -17,12 +17,14 @@ Both compute the same function, so in fp32 they agree to rounding (tests/test_mo
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from secad.model.config import ModelConfig
+from secad.model.sketch_mlp import TorchKernels, sketch_mlp
 
 
 class SketchHeads(nn.Module):
@@ -66,7 +68,7 @@ class SketchHeads(nn.Module):
         angles = torch.linspace(0.0, 2.0 * math.pi, 33)[:-1]
         ring = 0.5 * torch.stack([torch.cos(angles), torch.sin(angles)], dim=-1)
         probe = torch.cat([torch.zeros(1, 2), ring])[None, None].expand(1, self.num_heads, -1, -1)
-        raw = self._forward_fast(probe, torch.zeros(1, self.latent_dim), clamp=False)[0]  # (N, 33)
+        raw = self._forward_fast(probe, torch.zeros(1, self.latent_dim), clamp=False, kernels=TorchKernels)[0]
         at_origin, on_ring = raw[:, 0], raw[:, 1:].mean(dim=1)
         slope = (on_ring - at_origin) / 0.5
         self.out_weight.div_(slope[:, None, None])
@@ -75,30 +77,34 @@ class SketchHeads(nn.Module):
     def _softplus(self, x: torch.Tensor) -> torch.Tensor:
         return F.softplus(x, beta=self.beta)
 
-    def forward(self, xy: torch.Tensor, z: torch.Tensor, impl: str = "fast") -> torch.Tensor:
-        """(B, N, P, 2) box-frame points and (B, Z) codes -> (B, N, P) sketch SDFs clamped to [-1, 1]."""
+    def forward(
+        self, xy: torch.Tensor, z: torch.Tensor, impl: str = "fast", dtype: torch.dtype = torch.float32
+    ) -> torch.Tensor:
+        """(B, N, P, 2) box-frame points and (B, Z) codes -> (B, N, P) sketch SDFs clamped to [-1, 1].
+
+        `dtype` is the fast path's activation and product dtype (float32 or bfloat16); the reference
+        path is float32 whatever it is."""
         if impl == "reference":
             return self._forward_reference(xy, z)
-        return self._forward_fast(xy, z)
+        return self._forward_fast(xy, z, dtype=dtype)
 
-    def _forward_fast(self, xy: torch.Tensor, z: torch.Tensor, clamp: bool = True) -> torch.Tensor:
+    def _forward_fast(
+        self,
+        xy: torch.Tensor,
+        z: torch.Tensor,
+        clamp: bool = True,
+        dtype: torch.dtype = torch.float32,
+        kernels: Any = None,
+    ) -> torch.Tensor:
         batch, heads, points, _ = xy.shape
-        width = self.width
         # The conditioning term of the first layer: one vector per shape and head, not per point.
         condition = torch.einsum("bz,nzw->nbw", z.float(), self.first_z) + self.first_bias[:, None, :]
         flat_xy = xy.transpose(0, 1).reshape(heads, batch * points, 2)
-        if batch == 1:
-            hidden = torch.baddbmm(condition, flat_xy, self.first_xy)
-        else:
-            hidden = torch.bmm(flat_xy, self.first_xy)
-            hidden = (hidden.view(heads, batch, points, width) + condition[:, :, None, :].to(hidden.dtype)).view(
-                heads, batch * points, width
-            )
-        hidden = self._softplus(hidden)
-        for weight, bias in zip(self.hidden_weights, self.hidden_biases, strict=True):
-            hidden = self._softplus(torch.baddbmm(bias[:, None, :], hidden, weight))
-        distance = torch.baddbmm(self.out_bias[:, None, None], hidden, self.out_weight)
-        distance = distance.float().reshape(heads, batch, points).transpose(0, 1)
+        hidden = list(zip(self.hidden_weights, self.hidden_biases, strict=True))
+        distance = sketch_mlp(
+            flat_xy, condition, self.first_xy, hidden, self.out_weight, self.out_bias, self.beta, dtype, kernels
+        )
+        distance = distance.reshape(heads, batch, points).transpose(0, 1)
         return torch.clamp(distance, -1.0, 1.0) if clamp else distance
 
     def _forward_reference(self, xy: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
