@@ -2,8 +2,26 @@
 
 from __future__ import annotations
 
-from secad.model.config import ModelConfig
-from secad.train.bench import PEAK_SHAPES, bf16_matmul_peak, format_results, sketch_head_flops, time_pretrain_step
+import pytest
+import torch
+
+from secad.errors import SecadError
+from secad.model.config import ModelConfig, tiny_config
+from secad.model.network import SECADNet
+from secad.train.bench import (
+    FINETUNE_POINTS,
+    PEAK_SHAPES,
+    BenchShape,
+    bench_state,
+    bf16_matmul_peak,
+    finetune_draws,
+    format_results,
+    pretrain_inputs,
+    sketch_head_flops,
+    time_pretrain_step,
+    widen_sketch_heads,
+)
+from secad.train.weights import shipped_weights_path
 
 
 def test_pretrain_step_measurement_reports_time_and_memory() -> None:
@@ -24,3 +42,33 @@ def test_the_peak_is_the_fastest_of_the_shapes_tried() -> None:
     flops, shape = bf16_matmul_peak(repeats=1)
     labels = [f"{batch} x {m}x{k} @ {k}x{n}" for batch, m, k, n in PEAK_SHAPES]
     assert flops > 1e9 and shape in labels
+
+
+def test_widened_sketch_heads_compute_the_same_function() -> None:
+    torch.manual_seed(0)
+    narrow = SECADNet(tiny_config(sketch_width=16), impl="fast", precision="fp32")
+    with torch.no_grad():
+        for parameter in narrow.sketch_heads.parameters():
+            parameter.add_(0.05 * torch.randn_like(parameter))
+    wide = SECADNet(tiny_config(sketch_width=48), impl="fast", precision="fp32")
+    wide.load_state_dict(widen_sketch_heads(narrow.state_dict(), 3))
+    z = torch.randn(2, narrow.config.latent_dim)
+    points = torch.rand(2, 100, 3) - 0.5
+    with torch.no_grad():
+        expected, actual = narrow.decode(z, points), wide.decode(z, points)
+    torch.testing.assert_close(actual.sketch_sdf, expected.sketch_sdf, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(actual.occupancy, expected.occupancy, rtol=1e-5, atol=1e-6)
+
+
+def test_bench_inputs_follow_the_weights_and_the_draws() -> None:
+    with pytest.raises(SecadError, match="multiple"):
+        bench_state(shipped_weights_path(), 300)
+    config, state = bench_state(shipped_weights_path(), 512)
+    assert config.sketch_width == 512 and state["sketch_heads.hidden_weights.0"].shape == (4, 512, 512)
+    occupancy = (torch.arange(1000) % 5 == 0).float()  # a fifth of the samples inside
+    shape = BenchShape("s", torch.zeros(1, 1, 64, 64, 64), torch.rand(1000, 3) - 0.5, occupancy)
+    draws = finetune_draws(shape, 2)
+    assert [len(draw) for draw in draws] == [FINETUNE_POINTS] * 2
+    assert occupancy[draws[0]].mean() == pytest.approx(0.5)  # drawn as the fine-tuner draws: half inside
+    batch = pretrain_inputs([shape, shape], config, state, batch=3, points=64)
+    assert batch.points.shape == (3, 64, 3) and batch.voxels.shape == (3, 1, 64, 64, 64)

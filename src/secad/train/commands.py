@@ -65,6 +65,17 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     step = bench_subparsers.add_parser("step", help="ms per training step: reference vs fast implementation")
     step.add_argument("--json", action="store_true", help="print the figures as JSON")
     step.add_argument("--skip-pretrain", action="store_true", help="only the fine-tune step")
+    step.add_argument("--weights", help="weights to start from (default: the shipped weights/secad-f360.pt)")
+    step.add_argument(
+        "--shape", action="append", help="mesh to run on, repeatable (default: examples/*.ply; fine-tunes the first)"
+    )
+    step.add_argument("--width", type=int, help="sketch-head width, the weights' heads widened to it (default: 512)")
+    step.add_argument("--rounds", type=int, default=3, help="interleaved rounds of the fine-tune steps (3)")
+    step.add_argument(
+        "--authors-code",
+        metavar="DIR",
+        help="a checkout of the authors' SECAD-Net code: also time their fine-tune step, to calibrate `reference`",
+    )
     step.set_defaults(handler=run_bench_step)
 
 
@@ -157,9 +168,18 @@ def run_export_weights(args: argparse.Namespace) -> int:
 
 
 def run_bench_step(args: argparse.Namespace) -> int:
-    from secad.train.bench import format_results, run_step_benchmark
+    from secad.train.bench import PAPER_WIDTH, format_results, run_step_benchmark
 
-    results, details = run_step_benchmark(include_pretrain=not args.skip_pretrain)
+    if args.rounds < 1 or (args.width is not None and args.width < 1):
+        raise SecadError("--rounds and --width must be positive")
+    results, details = run_step_benchmark(
+        include_pretrain=not args.skip_pretrain,
+        weights=args.weights,
+        shapes=args.shape,
+        width=args.width or PAPER_WIDTH,
+        authors_code=args.authors_code,
+        rounds=args.rounds,
+    )
     if args.json:
         print(json.dumps(results, indent=2))
         print(format_results({}, details), file=sys.stderr)
