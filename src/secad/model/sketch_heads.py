@@ -5,11 +5,11 @@ parameters (and one state dict):
 
 - `reference`: the authors' computation. For each head in turn, [z, x, y] is concatenated per point and
   pushed through the layers as ordinary linear layers, in fp32.
-- `fast`: the first layer is split into W_z z + b (once per shape and head) plus W_xy (x, y) (per point),
-  and the N heads run as batched matrix products (`torch.bmm`) over the stacked weights; the hidden
-  layers (and the two-input (x, y) part of the first) run in bf16 under autocast when the caller
-  enables it (fp32 master weights). Rounding the box-frame coordinates to bf16 moves a point by at most
-  2^-9 of its distance from the box centre, about 1/1000 of the unit cube, far below a voxel (1/64).
+- `fast`: the first layer is split into W_z z + b (once per shape and head) plus W_xy (x, y) (per point,
+  in fp32), and the N heads run as batched matrix products (`torch.bmm`) over the stacked weights,
+  with fused element-wise kernels and a hand-written backward (`secad.model.sketch_mlp`). The caller
+  picks the activation dtype: bf16 stores the activations and runs the hidden products in bf16 (fp32
+  master weights, fp32 arithmetic in the element-wise passes).
 
 Both compute the same function, so in fp32 they agree to rounding (tests/test_model_network.py).
 """
@@ -109,15 +109,23 @@ class SketchHeads(nn.Module):
 
     def _forward_reference(self, xy: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         batch, heads, points, _ = xy.shape
+        # One tensor per head, as the authors' per-head nn.Linear layers: their gradients are stacked
+        # once, not scattered into a zeroed copy of the whole stack per head.
+        first_z, first_xy, first_bias = self.first_z.unbind(0), self.first_xy.unbind(0), self.first_bias.unbind(0)
+        hidden_layers = [
+            (weights.unbind(0), biases.unbind(0))
+            for weights, biases in zip(self.hidden_weights, self.hidden_biases, strict=True)
+        ]
+        out_weight, out_bias = self.out_weight.unbind(0), self.out_bias[:, None].unbind(0)
         distances = []
         for head in range(heads):
             # The authors' layout: the code first, then the point, concatenated for every point.
             inputs = torch.cat([z[:, None, :].expand(batch, points, self.latent_dim), xy[:, head]], dim=-1)
-            first_weight = torch.cat([self.first_z[head], self.first_xy[head]], dim=0)  # (Z + 2, W)
-            hidden = self._softplus(F.linear(inputs, first_weight.t(), self.first_bias[head]))
-            for weight, bias in zip(self.hidden_weights, self.hidden_biases, strict=True):
-                hidden = self._softplus(F.linear(hidden, weight[head].t(), bias[head]))
-            distance = F.linear(hidden, self.out_weight[head].t(), self.out_bias[head : head + 1])
+            first_weight = torch.cat([first_z[head], first_xy[head]], dim=0)  # (Z + 2, W)
+            hidden = self._softplus(F.linear(inputs, first_weight.t(), first_bias[head]))
+            for weights, biases in hidden_layers:
+                hidden = self._softplus(F.linear(hidden, weights[head].t(), biases[head]))
+            distance = F.linear(hidden, out_weight[head].t(), out_bias[head])
             distances.append(torch.clamp(distance[..., 0], -1.0, 1.0))
         return torch.stack(distances, dim=1)
 
