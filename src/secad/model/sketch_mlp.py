@@ -182,25 +182,31 @@ class SketchMLP(torch.autograd.Function):
         *hidden: torch.Tensor,
     ) -> torch.Tensor:
         layers = len(hidden) // 2
+        # Without a backward to come (evaluation), no transposes and no activations are kept.
+        keep = any(ctx.needs_input_grad)
         like = torch.empty(0, dtype=dtype, device=xy.device)
         out_vector = out_weight[..., 0].contiguous()
-        y, y_t = kernels.first_forward(xy, first_xy, condition, points, beta, like, layers > 0)
+        y, y_t = kernels.first_forward(xy, first_xy, condition, points, beta, like, keep and layers > 0)
         activations, transposed, weights = [y], [y_t], []
         distance = None
         for index in range(layers):
             weight, bias = hidden[2 * index].to(dtype), hidden[2 * index + 1]
-            weights.append(weight)
             pre = torch.bmm(activations[-1], weight)
             last = index == layers - 1
-            y_t, dot = kernels.hidden_forward(pre, bias, beta, not last, out_vector if last else like.float())
-            activations.append(pre)
-            transposed.append(y_t)
+            y_t, dot = kernels.hidden_forward(pre, bias, beta, keep and not last, out_vector if last else like.float())
+            if keep:
+                weights.append(weight)
+                activations.append(pre)
+                transposed.append(y_t)
+            else:
+                activations = [pre]
             if last:
                 distance = dot
         if distance is None:  # no hidden layer: the output reads the first layer directly
             distance = torch.bmm(activations[-1].float(), out_vector[:, :, None])[..., 0]
         ctx.kernels, ctx.beta, ctx.points, ctx.layers = kernels, beta, points, layers
-        ctx.save_for_backward(xy, first_xy, out_vector, *activations, *transposed[:layers], *weights)
+        if keep:
+            ctx.save_for_backward(xy, first_xy, out_vector, *activations, *transposed[:layers], *weights)
         return distance + out_bias[:, None]
 
     @staticmethod
