@@ -47,13 +47,18 @@ class BoxHead(nn.Module):
             bias[index, 7] = self.initial_half_height
 
     def forward(self, z: torch.Tensor) -> Boxes:
-        raw = self.linear(z).reshape(z.shape[0], self.num_cylinders, BOX_PARAMETERS)
-        quaternion = torch.nn.functional.normalize(raw[..., 0:4], dim=-1, eps=1e-8)
-        center = raw[..., 4:7]
-        # |raw| rather than a squashing function: an optimizer step moves h as fast as the centre, where
-        # a sigmoid would scale its gradient by at most 1/4 and slow fine-tuning of the heights.
-        half_height = raw[..., 7].abs()
-        return Boxes(quaternion=quaternion, center=center, half_height=half_height)
+        return boxes_from_raw(self.linear(z), self.num_cylinders)
+
+
+def boxes_from_raw(raw: torch.Tensor, num_cylinders: int) -> Boxes:
+    """The box head's (B, N * 8) linear output as boxes."""
+    raw = raw.reshape(raw.shape[0], num_cylinders, BOX_PARAMETERS)
+    quaternion = torch.nn.functional.normalize(raw[..., 0:4], dim=-1, eps=1e-8)
+    center = raw[..., 4:7]
+    # |raw| rather than a squashing function: an optimizer step moves h as fast as the centre, where
+    # a sigmoid would scale its gradient by at most 1/4 and slow fine-tuning of the heights.
+    half_height = raw[..., 7].abs()
+    return Boxes(quaternion=quaternion, center=center, half_height=half_height)
 
 
 def quaternion_to_matrix(quaternion: torch.Tensor) -> torch.Tensor:
