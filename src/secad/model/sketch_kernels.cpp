@@ -5,10 +5,11 @@
 //   softplus(x) = (max(t, 0) + log1p(exp(-|t|))) / beta,  t = beta x
 // and its slope is taken from the saved output y rather than the input:
 //   d softplus / dx = sigmoid(t) = 1 - exp(-beta y),
-// so the backward needs neither the pre-activation nor a second log. Outputs below FLT_MIN are written
-// as zero: subnormal activations slow every later product. Storage is float or bfloat16; arithmetic is
-// float. The kernels need AVX-512 (F, BW, DQ, VL); without it this file does not compile and the caller
-// uses the PyTorch version of the same functions.
+// so the backward needs neither the pre-activation nor a second log. No output or intermediate is
+// subnormal (exp's argument is floored at -80): subnormal operands slow the arithmetic by a large
+// factor wherever DAZ is off. Storage is float or bfloat16; arithmetic is float. The kernels need
+// AVX-512 (F, BW, DQ, VL); without it this file does not compile and the caller uses the PyTorch
+// version of the same functions.
 
 #include <torch/extension.h>
 
@@ -253,7 +254,7 @@ inline void prefetch_share(const void* p, int64_t bytes, int64_t column, int64_t
   const char* base = static_cast<const char*>(p);
   const int64_t lines = (bytes + 63) / 64, blocks = width / kLanes, block = column / kLanes;
   const int64_t first = lines * block / blocks, last = lines * (block + 1) / blocks;
-  for (int64_t line = first; line < last; ++line) _mm_prefetch(base + line * 64, _MM_HINT_T0);
+  for (int64_t line = first; line < last; ++line) _mm_prefetch(base + line * 64, _MM_HINT_T1);
 }
 
 inline bool aligned64(const void* p) { return (reinterpret_cast<uintptr_t>(p) & 63u) == 0; }
