@@ -58,8 +58,16 @@ EXAMPLES = Path(__file__).resolve().parents[3] / "examples"
 PEAK_SHAPES = ((1, 4096, 4096, 4096), (1, 2048, 2048, 2048), (4, 4096, 512, 512))
 
 
+def step_clock() -> Callable[[], float]:
+    """The clock to time steps by: on one thread this thread's CPU time, which time slices given to
+    other processes on a busy machine do not inflate; else wall time."""
+    return time.thread_time if torch.get_num_threads() == 1 else time.perf_counter
+
+
 def bf16_matmul_peak(repeats: int = 6) -> tuple[float, str]:
-    """(FLOP/s, shape) of the fastest bf16 (batch, m x k) @ (batch, k x n) product over `PEAK_SHAPES`."""
+    """(FLOP/s, shape) of the fastest bf16 (batch, m x k) @ (batch, k x n) product over `PEAK_SHAPES`,
+    timed by `step_clock`, as the steps it is compared with."""
+    clock = step_clock()
     best_flops, best_shape = 0.0, ""
     for batch, m, k, n in PEAK_SHAPES:
         a = torch.randn(batch, m, k, dtype=torch.bfloat16)
@@ -67,9 +75,9 @@ def bf16_matmul_peak(repeats: int = 6) -> tuple[float, str]:
         torch.bmm(a, b)  # warm-up: oneDNN picks and JITs its kernel on first use
         fastest = float("inf")
         for _ in range(repeats):
-            start = time.perf_counter()
+            start = clock()
             torch.bmm(a, b)
-            fastest = min(fastest, time.perf_counter() - start)
+            fastest = min(fastest, clock() - start)
         flops = 2.0 * batch * m * k * n / fastest
         if flops > best_flops:
             best_flops, best_shape = flops, f"{batch} x {m}x{k} @ {k}x{n}"
@@ -208,6 +216,7 @@ def interleaved_ms(
 ) -> dict[str, float]:
     """Median over `rounds` of each step's mean ms over `draws` (times `repeats[name]`), the steps
     taking turns round by round so that a change in the machine's load affects them alike."""
+    clock = step_clock()
     batches = [(shape.points[index][None], shape.occupancy[index][None]) for index in draws]
     for step in steps.values():  # warm-up: oneDNN's kernel choice, the allocator's first blocks
         step(*batches[0])
@@ -215,10 +224,10 @@ def interleaved_ms(
     for _ in range(rounds):
         for name, step in steps.items():
             count = repeats.get(name, 1) * len(batches)
-            start = time.perf_counter()
+            start = clock()
             for index in range(count):
                 step(*batches[index % len(batches)])
-            times[name].append((time.perf_counter() - start) / count * 1000.0)
+            times[name].append((clock() - start) / count * 1000.0)
     return {name: statistics.median(values) for name, values in times.items()}
 
 
@@ -286,8 +295,12 @@ def _synthetic_inputs(batch: int, points: int) -> PretrainInputs:
     return PretrainInputs(voxels, samples, (samples.abs() <= half).all(-1).float(), config, None)
 
 
-def _pretrain_worker(impl: str, steps: int, warmup: int, inputs: PretrainInputs, queue: Any) -> None:
+def _pretrain_worker(
+    impl: str, steps: int, warmup: int, inputs: PretrainInputs, threads: int | None, queue: Any
+) -> None:
     configure_allocator()  # as the `secad` command does (a spawned process starts with malloc untuned)
+    if threads is not None:
+        torch.set_num_threads(threads)
     config = inputs.config
     torch.manual_seed(0)
     network = SECADNet(config, impl=impl, precision="bf16" if impl == "fast" else "fp32")
@@ -316,13 +329,14 @@ def time_pretrain_step(
     batch: int = PRETRAIN_BATCH,
     points: int = PRETRAIN_POINTS,
     inputs: PretrainInputs | None = None,
+    threads: int | None = None,
 ) -> tuple[float, int]:
-    """(mean ms per pre-train step, peak resident bytes of the measuring process); without `inputs`, a
-    synthetic box batch of `batch` x `points` and a freshly initialized network."""
+    """(mean ms per pre-train step (wall time), peak resident bytes of the measuring process); without
+    `inputs`, a synthetic box batch of `batch` x `points` and a freshly initialized network."""
     inputs = inputs or _synthetic_inputs(batch, points)
     context = multiprocessing.get_context("spawn")
     queue = context.Queue()
-    process = context.Process(target=_pretrain_worker, args=(impl, steps, warmup, inputs, queue))
+    process = context.Process(target=_pretrain_worker, args=(impl, steps, warmup, inputs, threads, queue))
     process.start()
     result = queue.get()
     process.join()
@@ -340,10 +354,16 @@ def run_step_benchmark(
     width: int = PAPER_WIDTH,
     authors_code: str | Path | None = None,
     rounds: int = 3,
+    threads: int | None = None,
 ) -> tuple[dict[str, Any], dict[str, Any]]:
-    """(figures in the issue's JSON schema, details: the inputs, the measured peak, pre-train memory)."""
+    """(figures in the issue's JSON schema, details: the inputs, the measured peak, pre-train memory).
+
+    `threads` sets torch's thread count (also in the pre-train processes); on one thread the fine-tune
+    steps are timed by CPU time (`step_clock`)."""
     from secad.train.weights import shipped_weights_path
 
+    if threads is not None:
+        torch.set_num_threads(threads)
     allocator = configure_allocator()  # what every `secad` command runs under
     weights = Path(weights) if weights is not None else shipped_weights_path()
     config, state = bench_state(weights, width)
@@ -354,6 +374,7 @@ def run_step_benchmark(
         "bf16_peak_tflops": round(peak / 1e12, 3),
         "bf16_peak_shape": peak_shape,
         "threads": torch.get_num_threads(),
+        "finetune_clock": "thread CPU time" if step_clock() is time.thread_time else "wall time",
         "allocator": allocator,
         "weights": str(weights),
         "sketch_width": width,
@@ -373,9 +394,11 @@ def run_step_benchmark(
     results: dict[str, Any] = {"finetune": finetune}
     if include_pretrain:
         inputs = pretrain_inputs(bench_shapes, config, state, PRETRAIN_BATCH, PRETRAIN_POINTS)
-        fast_pre_ms, fast_peak_bytes = time_pretrain_step("fast", steps=2, inputs=inputs)
+        fast_pre_ms, fast_peak_bytes = time_pretrain_step("fast", steps=2, inputs=inputs, threads=threads)
         # One step of the reference is about a minute: its one-off set-up costs are negligible beside it.
-        reference_pre_ms, reference_peak_bytes = time_pretrain_step("reference", steps=1, warmup=0, inputs=inputs)
+        reference_pre_ms, reference_peak_bytes = time_pretrain_step(
+            "reference", steps=1, warmup=0, inputs=inputs, threads=threads
+        )
         flops = sketch_head_flops(config, PRETRAIN_BATCH * PRETRAIN_POINTS)
         results["pretrain"] = {
             "reference_ms": round(reference_pre_ms, 1),
@@ -394,6 +417,8 @@ def format_results(results: dict[str, Any], details: dict[str, Any]) -> str:
         f"bf16 matmul peak: {details['bf16_peak_tflops']:.3f} TFLOP/s ({details['bf16_peak_shape']}, "
         f"{details['threads']:.0f} threads); malloc policy {details['allocator']}"
     ]
+    if "finetune_clock" in details:
+        lines.append(f"fine-tune steps timed by {details['finetune_clock']}")
     if "weights" in details:
         lines.append(
             f"inputs: {details['weights']} at sketch width {details['sketch_width']}, fine-tune shape "

@@ -72,6 +72,9 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     step.add_argument("--width", type=int, help="sketch-head width, the weights' heads widened to it (default: 512)")
     step.add_argument("--rounds", type=int, default=3, help="interleaved rounds of the fine-tune steps (3)")
     step.add_argument(
+        "--threads", type=int, help="torch threads (default: torch's); with 1, fine-tune steps are timed by CPU time"
+    )
+    step.add_argument(
         "--authors-code",
         metavar="DIR",
         help="a checkout of the authors' SECAD-Net code: also time their fine-tune step, to calibrate `reference`",
@@ -170,8 +173,8 @@ def run_export_weights(args: argparse.Namespace) -> int:
 def run_bench_step(args: argparse.Namespace) -> int:
     from secad.train.bench import PAPER_WIDTH, format_results, run_step_benchmark
 
-    if args.rounds < 1 or (args.width is not None and args.width < 1):
-        raise SecadError("--rounds and --width must be positive")
+    if args.rounds < 1 or any(value is not None and value < 1 for value in (args.width, args.threads)):
+        raise SecadError("--rounds, --width and --threads must be positive")
     results, details = run_step_benchmark(
         include_pretrain=not args.skip_pretrain,
         weights=args.weights,
@@ -179,6 +182,7 @@ def run_bench_step(args: argparse.Namespace) -> int:
         width=args.width or PAPER_WIDTH,
         authors_code=args.authors_code,
         rounds=args.rounds,
+        threads=args.threads,
     )
     if args.json:
         print(json.dumps(results, indent=2))
