@@ -140,3 +140,17 @@ def test_the_environment_forces_the_pytorch_backend(monkeypatch: pytest.MonkeyPa
     assert kernels_for(torch.zeros(1), 512) is TorchKernels
     monkeypatch.delenv(sketch_mlp.KERNELS_ENV)
     assert kernels_for(torch.zeros(1), 24) is TorchKernels  # not a multiple of the kernels' 16 lanes
+
+
+def test_flush_denormals_reaches_the_worker_threads(extension) -> None:  # noqa: ANN001
+    from secad.model.network import flush_denormals
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        subnormal = torch.full((1 << 20,), 1e-39)  # large enough for both threads to take a share
+        with flush_denormals(True):
+            assert int((subnormal * 1.0 != 0).sum()) == 0
+        assert bool((subnormal * 1.0 != 0).all())
+    finally:
+        torch.set_num_threads(threads)

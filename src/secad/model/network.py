@@ -15,6 +15,7 @@ from secad.model.config import IMPLEMENTATIONS, ModelConfig
 from secad.model.encoder import VoxelEncoder
 from secad.model.extrusion import extrusion_sdf, occupancy_from_sdf, union_occupancy
 from secad.model.sketch_heads import SketchHeads
+from secad.model.sketch_mlp import flush_worker_threads
 
 PRECISIONS = ("bf16", "fp32")
 
@@ -93,12 +94,16 @@ def flush_denormals(enabled: bool) -> Iterator[None]:
     """Flush subnormal floats to zero while inside (the fast path), restoring IEEE behaviour after.
 
     softplus with beta = 100 underflows into subnormals, which slow CPU arithmetic by a large factor.
+    The worker threads are flushed too where the sketch-head kernels build (`flush_worker_threads`).
     """
     torch.set_flush_denormal(enabled)
+    workers = enabled and flush_worker_threads(True)
     try:
         yield
     finally:
         torch.set_flush_denormal(False)
+        if workers:
+            flush_worker_threads(False)
 
 
 def select_device() -> torch.device:

@@ -598,10 +598,20 @@ std::vector<torch::Tensor> first_backward(torch::Tensor gradient, torch::Tensor 
   return {xy_grad, partial_weight.sum(0), partial_condition.sum(0)};
 }
 
+// Flush-to-zero and denormals-are-zero on or off on every intra-op worker thread as well as the caller:
+// torch.set_flush_denormal sets only the calling thread's control register, so without this the share
+// of an operator that a worker thread computes keeps IEEE subnormals.
+void set_flush_denormal_all_threads(bool on) {
+  const int64_t count = at::get_num_threads();
+  at::parallel_for(0, count, 1, [&](int64_t, int64_t) { at::globalContext().setFlushDenormal(on); });
+  at::globalContext().setFlushDenormal(on);
+}
+
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("first_forward", &first_forward);
   m.def("hidden_forward", &hidden_forward);
   m.def("softplus_backward", &softplus_backward);
   m.def("output_backward", &output_backward);
   m.def("first_backward", &first_backward);
+  m.def("set_flush_denormal_all_threads", &set_flush_denormal_all_threads);
 }

@@ -156,6 +156,19 @@ def load_extension() -> Any:
         return _extension
 
 
+def flush_worker_threads(enabled: bool) -> bool:
+    """Flush subnormals (FTZ and DAZ) on torch's intra-op worker threads too, or stop; True where done.
+
+    `torch.set_flush_denormal` reaches only the calling thread, so the share of each operator that a
+    worker thread computes would keep IEEE subnormals. Needs the compiled kernels (built here when
+    flushing starts); without them only the calling thread is flushed."""
+    extension = load_extension() if enabled else _extension
+    if extension is None:
+        return False
+    extension.set_flush_denormal_all_threads(enabled)
+    return True
+
+
 def kernels_for(tensor: torch.Tensor, width: int) -> Any:
     """The backend for activations like `tensor`: the extension on a CPU where it builds, else PyTorch."""
     if tensor.device.type != "cpu" or width % LANES or os.environ.get(KERNELS_ENV, "auto") == "torch":
