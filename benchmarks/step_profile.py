@@ -10,7 +10,7 @@ and weight-gradient products (the weight gradient both from the transposed view 
 and from the row-major transposed copy the fast path keeps), the fused element-wise passes of
 `secad.model.sketch_mlp` (compiled kernels, or the PyTorch backend where they do not build), and
 PyTorch's own softplus forward and backward for comparison. Each time is the best of 8 calls after 2
-warm-ups.
+warm-ups, in CPU time with --threads 1 (the profiler's table is wall time).
 Part 3: the floor those kernels put under a step: per hidden layer (the paper's 4 layers have 2) its
 three products, plus the element-wise passes of one step (first layer, hidden layer with transpose,
 last layer with the output product, and the three backward passes), against the step time at which
@@ -21,7 +21,6 @@ the heads' FLOPs (`secad.train.bench.sketch_head_flops`) would reach 40 % of the
 from __future__ import annotations
 
 import argparse
-import time
 
 import torch
 import torch.nn.functional as F
@@ -41,18 +40,20 @@ from secad.train.bench import (
     prepare_bench_shapes,
     project_finetune_step,
     sketch_head_flops,
+    step_clock,
 )
 from secad.train.weights import shipped_weights_path
 
 
 def best_ms(function, repeats: int = 8) -> float:  # noqa: ANN001 - any callable
+    clock = step_clock()  # CPU time on one thread, as `secad bench step --threads 1`
     function()
     function()
     fastest = float("inf")
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = clock()
         function()
-        fastest = min(fastest, time.perf_counter() - start)
+        fastest = min(fastest, clock() - start)
     return fastest * 1000.0
 
 
