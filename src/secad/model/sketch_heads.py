@@ -5,11 +5,11 @@ parameters (and one state dict):
 
 - `reference`: the authors' computation. For each head in turn, [z, x, y] is concatenated per point and
   pushed through the layers as ordinary linear layers, in fp32.
-- `fast`: the first layer is split into W_z z + b (once per shape and head) plus W_xy (x, y) (per point),
-  and the N heads run as batched matrix products (`torch.bmm`) over the stacked weights; the hidden
-  layers (and the two-input (x, y) part of the first) run in bf16 under autocast when the caller
-  enables it (fp32 master weights). Rounding the box-frame coordinates to bf16 moves a point by at most
-  2^-9 of its distance from the box centre, about 1/1000 of the unit cube, far below a voxel (1/64).
+- `fast`: the first layer is split into W_z z + b (once per shape and head) plus W_xy (x, y) (per point,
+  in fp32), and the N heads run as batched matrix products (`torch.bmm`) over the stacked weights,
+  with fused element-wise kernels and a hand-written backward (`secad.model.sketch_mlp`). The caller
+  picks the activation dtype: bf16 stores the activations and runs the hidden products in bf16 (fp32
+  master weights, fp32 arithmetic in the element-wise passes).
 
 Both compute the same function, so in fp32 they agree to rounding (tests/test_model_network.py).
 """
@@ -17,12 +17,14 @@ Both compute the same function, so in fp32 they agree to rounding (tests/test_mo
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from secad.model.config import ModelConfig
+from secad.model.sketch_mlp import TorchKernels, sketch_mlp
 
 
 class SketchHeads(nn.Module):
@@ -68,7 +70,7 @@ class SketchHeads(nn.Module):
         angles = torch.linspace(0.0, 2.0 * math.pi, 33)[:-1]
         ring = 0.5 * torch.stack([torch.cos(angles), torch.sin(angles)], dim=-1)
         probe = torch.cat([torch.zeros(1, 2), ring])[None, None].expand(1, self.num_heads, -1, -1)
-        raw = self._forward_fast(probe, torch.zeros(1, self.latent_dim), clamp=False)[0]  # (N, 33)
+        raw = self._forward_fast(probe, torch.zeros(1, self.latent_dim), clamp=False, kernels=TorchKernels)[0]
         at_origin, on_ring = raw[:, 0], raw[:, 1:].mean(dim=1)
         slope = (on_ring - at_origin) / 0.5
         self.out_weight.div_(slope[:, None, None])
@@ -77,43 +79,55 @@ class SketchHeads(nn.Module):
     def _softplus(self, x: torch.Tensor) -> torch.Tensor:
         return F.softplus(x, beta=self.beta)
 
-    def forward(self, xy: torch.Tensor, z: torch.Tensor, impl: str = "fast") -> torch.Tensor:
-        """(B, N, P, 2) box-frame points and (B, Z) codes -> (B, N, P) sketch SDFs clamped to [-1, 1]."""
+    def forward(
+        self, xy: torch.Tensor, z: torch.Tensor, impl: str = "fast", dtype: torch.dtype = torch.float32
+    ) -> torch.Tensor:
+        """(B, N, P, 2) box-frame points and (B, Z) codes -> (B, N, P) sketch SDFs clamped to [-1, 1].
+
+        `dtype` is the fast path's activation and product dtype (float32 or bfloat16); the reference
+        path is float32 whatever it is."""
         if impl == "reference":
             return self._forward_reference(xy, z)
-        return self._forward_fast(xy, z)
+        return self._forward_fast(xy, z, dtype=dtype)
 
-    def _forward_fast(self, xy: torch.Tensor, z: torch.Tensor, clamp: bool = True) -> torch.Tensor:
+    def _forward_fast(
+        self,
+        xy: torch.Tensor,
+        z: torch.Tensor,
+        clamp: bool = True,
+        dtype: torch.dtype = torch.float32,
+        kernels: Any = None,
+    ) -> torch.Tensor:
         batch, heads, points, _ = xy.shape
-        width = self.width
         # The conditioning term of the first layer: one vector per shape and head, not per point.
         condition = torch.einsum("bz,nzw->nbw", z.float(), self.first_z) + self.first_bias[:, None, :]
         flat_xy = xy.transpose(0, 1).reshape(heads, batch * points, 2)
-        if batch == 1:
-            hidden = torch.baddbmm(condition, flat_xy, self.first_xy)
-        else:
-            hidden = torch.bmm(flat_xy, self.first_xy)
-            hidden = (hidden.view(heads, batch, points, width) + condition[:, :, None, :].to(hidden.dtype)).view(
-                heads, batch * points, width
-            )
-        hidden = self._softplus(hidden)
-        for weight, bias in zip(self.hidden_weights, self.hidden_biases, strict=True):
-            hidden = self._softplus(torch.baddbmm(bias[:, None, :], hidden, weight))
-        distance = torch.baddbmm(self.out_bias[:, None, None], hidden, self.out_weight)
-        distance = distance.float().reshape(heads, batch, points).transpose(0, 1)
+        hidden = list(zip(self.hidden_weights, self.hidden_biases, strict=True))
+        distance = sketch_mlp(
+            flat_xy, condition, self.first_xy, hidden, self.out_weight, self.out_bias, self.beta, dtype, kernels
+        )
+        distance = distance.reshape(heads, batch, points).transpose(0, 1)
         return torch.clamp(distance, -1.0, 1.0) if clamp else distance
 
     def _forward_reference(self, xy: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         batch, heads, points, _ = xy.shape
+        # One tensor per head, as the authors' per-head nn.Linear layers: their gradients are stacked
+        # once, not scattered into a zeroed copy of the whole stack per head.
+        first_z, first_xy, first_bias = self.first_z.unbind(0), self.first_xy.unbind(0), self.first_bias.unbind(0)
+        hidden_layers = [
+            (weights.unbind(0), biases.unbind(0))
+            for weights, biases in zip(self.hidden_weights, self.hidden_biases, strict=True)
+        ]
+        out_weight, out_bias = self.out_weight.unbind(0), self.out_bias[:, None].unbind(0)
         distances = []
         for head in range(heads):
             # The authors' layout: the code first, then the point, concatenated for every point.
             inputs = torch.cat([z[:, None, :].expand(batch, points, self.latent_dim), xy[:, head]], dim=-1)
-            first_weight = torch.cat([self.first_z[head], self.first_xy[head]], dim=0)  # (Z + 2, W)
-            hidden = self._softplus(F.linear(inputs, first_weight.t(), self.first_bias[head]))
-            for weight, bias in zip(self.hidden_weights, self.hidden_biases, strict=True):
-                hidden = self._softplus(F.linear(hidden, weight[head].t(), bias[head]))
-            distance = F.linear(hidden, self.out_weight[head].t(), self.out_bias[head : head + 1])
+            first_weight = torch.cat([first_z[head], first_xy[head]], dim=0)  # (Z + 2, W)
+            hidden = self._softplus(F.linear(inputs, first_weight.t(), first_bias[head]))
+            for weights, biases in hidden_layers:
+                hidden = self._softplus(F.linear(hidden, weights[head].t(), biases[head]))
+            distance = F.linear(hidden, out_weight[head].t(), out_bias[head])
             distances.append(torch.clamp(distance[..., 0], -1.0, 1.0))
         return torch.stack(distances, dim=1)
 
