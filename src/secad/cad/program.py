@@ -5,7 +5,8 @@ program.json (version 1):
    "normalization": {"center": [3], "scale": s},
    "cylinders": [{"index": i, "origin": [3], "rotation": [[3], [3], [3]], "quaternion": [w, x, y, z],
                   "half_height": h,
-                  "loops": [{"depth": d, "operation": "add" | "cut", "parent": j | null, "curves": [...]}]}],
+                  "loops": [{"depth": d, "operation": "add" | "cut", "parent": j | null, "curves": [...]}],
+                  "relations": [{"type": t, "curves": [[loop, curve], ...]}, ...]}],         (optional)
    "boolean": "union" | {"operation": "union" | "difference", "operands": [i | {...}, ...]},
    "trim": {"min": [3], "max": [3]}}                                                   (optional)
 "boolean" is "union" (the union of every cylinder, what `secad convert` writes) or a tree whose leaves
@@ -19,6 +20,11 @@ sketch plane's x axis, y axis and normal in world coordinates (the box -> world 
 x = origin + rotation^T (u, v, w)); `quaternion` is the same rotation in the ShapeField convention.
 Loops of even depth add material and odd ones cut it; `parent` is the position of the enclosing loop
 in the same list. Curve dicts are described in secad.cad.curves. #P is the total number of loops.
+"relations", when present, are the sketch's design intent, each naming curves by [loop position,
+curve position]: "horizontal" and "vertical" (one line, in sketch coordinates), "parallel",
+"perpendicular" and "equal_length" (two lines), "tangent" (two curves meeting at a joint, not both
+lines), "equal_radius" and "concentric" (two or more arcs or circles). Endpoint coincidence is implied
+by loop order (a curve ends where the next starts, and the loop closes), so it is not listed.
 """
 
 from __future__ import annotations
@@ -150,6 +156,8 @@ def validate_program(program: object, source: str = "program") -> dict[str, Any]
             parent = loop.get("parent")
             if depth % 2 == 1 and (not isinstance(parent, int) or not 0 <= parent < len(loops)):
                 raise InputError(source, f"{where}: a hole needs its parent loop")
+        if "relations" in cylinder:
+            _validate_relations(cylinder["relations"], loops, f"cylinder {position}", source)
     if "trim" in program:
         trim = program["trim"]
         if not isinstance(trim, dict) or "min" not in trim or "max" not in trim:
@@ -164,6 +172,53 @@ def validate_program(program: object, source: str = "program") -> dict[str, Any]
             raise InputError(source, "two cylinders share an index")
         _validate_tree(program["boolean"], set(indices), source)
     return program
+
+
+# Sketch relations among a cylinder's curves (the FreeCAD export turns them into constraints): the
+# number of curves each takes (None: two or more) and the curve types it applies to.
+RELATION_KINDS: dict[str, tuple[int | None, tuple[str, ...]]] = {
+    "horizontal": (1, ("line",)),
+    "vertical": (1, ("line",)),
+    "parallel": (2, ("line",)),
+    "perpendicular": (2, ("line",)),
+    "equal_length": (2, ("line",)),
+    "tangent": (2, ("line", "arc", "circle", "bspline")),
+    "equal_radius": (None, ("arc", "circle")),
+    "concentric": (None, ("arc", "circle")),
+}
+
+
+def _validate_relations(relations: object, loops: list[Any], where: str, source: str) -> None:
+    """Each relation names a known type and [loop, curve] pairs of curves of the kinds it relates."""
+    from secad.errors import InputError
+
+    if not isinstance(relations, list):
+        raise InputError(source, f"{where} 'relations' is not a list")
+    for number, relation in enumerate(relations):
+        label = f"{where} relation {number}"
+        if not isinstance(relation, dict) or not isinstance(relation.get("type"), str):
+            raise InputError(source, f"{label} is not an object with a 'type'")
+        kind = relation["type"]
+        if kind not in RELATION_KINDS:
+            raise InputError(source, f"{label}: unknown type {kind!r} (one of {', '.join(RELATION_KINDS)})")
+        members = relation.get("curves")
+        count, types = RELATION_KINDS[kind]
+        if not isinstance(members, list) or (len(members) != count if count else len(members) < 2):
+            raise InputError(source, f"{label}: {kind} takes {count or 'two or more'} curves")
+        for member in members:
+            if not (
+                isinstance(member, list)
+                and len(member) == 2
+                and all(isinstance(i, int) and not isinstance(i, bool) for i in member)
+                and 0 <= member[0] < len(loops)
+                and 0 <= member[1] < len(loops[member[0]]["curves"])
+            ):
+                raise InputError(source, f"{label}: {member!r} is not a [loop, curve] pair of this cylinder")
+            curve_type = loops[member[0]]["curves"][member[1]]["type"]
+            if curve_type not in types:
+                raise InputError(source, f"{label}: {kind} does not apply to a {curve_type}")
+        if kind == "tangent" and all(loops[m[0]]["curves"][m[1]]["type"] == "line" for m in members):
+            raise InputError(source, f"{label}: two lines cannot be tangent")
 
 
 def _require_finite(value: object, shape: tuple[int, ...], what: str, source: str) -> None:
