@@ -1,0 +1,138 @@
+"""True axes: the input's dominant planar directions, extrusion frames on them, and snapping to them."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from secad.cad.refine.config import RefineConfig
+from secad.cad.refine.surface import PlanarDirection, Surface, canonical
+
+WORLD_AXES = np.eye(3)
+
+
+@dataclass
+class Axis:
+    """A candidate extrusion direction with its sketch frame (rows: sketch x, sketch y, normal)."""
+
+    frame: np.ndarray
+    explained: float  # share of the surface that is cap or wall to it
+    cap_area: float  # share of the surface in planes perpendicular to it
+
+    @property
+    def normal(self) -> np.ndarray:
+        return self.frame[2]
+
+
+def snap_to_world(direction: np.ndarray, degrees: float) -> np.ndarray:
+    """The world axis (with the direction's sign) within `degrees` of the direction, else the direction."""
+    direction = np.asarray(direction, dtype=np.float64)
+    direction = direction / np.linalg.norm(direction)
+    nearest = int(np.argmax(np.abs(direction)))
+    if abs(direction[nearest]) >= np.cos(np.radians(degrees)):
+        exact = np.zeros(3)
+        exact[nearest] = np.sign(direction[nearest])
+        return exact
+    return direction
+
+
+def angle_between_lines(a: np.ndarray, b: np.ndarray) -> float:
+    """Angle in degrees between two lines (sign-free), in [0, 90]."""
+    cosine = abs(float(np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b))))
+    return float(np.degrees(np.arccos(min(1.0, cosine))))
+
+
+def dominant_directions(surface: Surface, config: RefineConfig) -> list[PlanarDirection]:
+    """The planar directions holding at least `direction_min_area` of the surface, snapped to the
+    world axes where they are within float noise of one, largest first."""
+    found = []
+    for planar in surface.planar_directions(config.direction_cluster_degrees):
+        if planar.area < config.direction_min_area:
+            break
+        found.append(
+            PlanarDirection(canonical(snap_to_world(planar.direction, config.world_axis_degrees)), planar.area)
+        )
+    return found
+
+
+def frame_for(normal: np.ndarray, directions: list[np.ndarray], config: RefineConfig) -> np.ndarray:
+    """A proper rotation whose third row is `normal` and whose first row (the sketch x axis) is the
+    first of `directions` lying in the plane (else the world axis closest to it), projected into it."""
+    normal = np.asarray(normal, dtype=np.float64)
+    normal = normal / np.linalg.norm(normal)
+    in_plane = None
+    for direction in directions:
+        if angle_between_lines(direction, normal) >= 90.0 - config.direction_cluster_degrees:
+            in_plane = np.asarray(direction, dtype=np.float64)
+            break
+    if in_plane is None:
+        in_plane = WORLD_AXES[int(np.argmin(np.abs(normal)))]
+    x_axis = in_plane - np.dot(in_plane, normal) * normal
+    x_axis = snap_to_world(x_axis / np.linalg.norm(x_axis), config.world_axis_degrees)
+    if abs(np.dot(x_axis, normal)) > 1e-12:  # a snapped x axis must stay exactly in the plane
+        x_axis = in_plane - np.dot(in_plane, normal) * normal
+        x_axis = x_axis / np.linalg.norm(x_axis)
+    y_axis = np.cross(normal, x_axis)
+    y_axis = y_axis / np.linalg.norm(y_axis)
+    frame = np.array([x_axis, y_axis, normal])
+    frame[np.abs(frame) < 1e-15] = 0.0
+    return frame
+
+
+def candidate_axes(surface: Surface, config: RefineConfig, hints: list[np.ndarray] | None = None) -> list[Axis]:
+    """Extrusion axes worth a decomposition: the dominant planar directions (and `hints`, e.g. the
+    network's axes, that are not near one), ranked by how much of the surface they explain."""
+    directions = dominant_directions(surface, config)
+    vectors = [d.direction for d in directions]
+    pool = list(vectors)
+    for hint in hints or []:
+        hint = canonical(snap_to_world(hint, config.world_axis_degrees))
+        if all(angle_between_lines(hint, v) > config.axis_snap_degrees for v in pool):
+            pool.append(hint)
+    if not pool:
+        pool = [WORLD_AXES[i] for i in range(3)]
+    axes = []
+    for normal in pool:
+        explained = surface.explained_area(normal, config.face_axis_degrees)
+        caps = sum(level.area for level in surface.cap_levels(normal, config.face_axis_degrees, config.level_tolerance))
+        axes.append(Axis(frame_for(normal, vectors, config), explained, caps))
+    # an axis needs caps of its own: a facet of a tessellated curved wall has a planar normal too, but
+    # few faces perpendicular to it
+    axes.sort(key=lambda a: -a.cap_area)
+    kept = [a for rank, a in enumerate(axes) if a.cap_area >= config.axis_min_caps or (rank < 3 and a.cap_area > 0)]
+    kept = kept or axes[:1]
+    kept.sort(key=lambda a: -a.explained)
+    return kept[: config.max_axes]
+
+
+def snap_axis(normal: np.ndarray, axes: list[Axis], config: RefineConfig) -> tuple[Axis | None, float]:
+    """The candidate axis nearest to a normal if within `axis_snap_degrees`, and the angle to it."""
+    best, best_angle = None, 180.0
+    for axis in axes:
+        angle = angle_between_lines(normal, axis.normal)
+        if angle < best_angle:
+            best, best_angle = axis, angle
+    if best is None or best_angle > config.axis_snap_degrees:
+        return None, best_angle
+    return best, best_angle
+
+
+def matrix_to_quaternion(rotation: np.ndarray) -> np.ndarray:
+    """The (w, x, y, z) unit quaternion q with secad.shape_field.quaternion_to_matrix(q) == rotation."""
+    m = np.asarray(rotation, dtype=np.float64)
+    trace = np.trace(m)
+    if trace > 0:
+        s = 2.0 * np.sqrt(trace + 1.0)
+        q = np.array([0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s])
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = np.array([(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s])
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = np.array([(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s])
+    else:
+        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = np.array([(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s])
+    q = q / np.linalg.norm(q)
+    return q if q[0] >= 0 else -q

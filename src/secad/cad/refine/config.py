@@ -1,0 +1,105 @@
+"""The refinement stage's settings: every tolerance and constant once, relative to the part's size.
+
+The part is normalized (its largest bounding-box extent is 1, centred at the origin), so a length
+here is a fraction of that extent and an angle is in degrees.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from secad.errors import SecadError
+
+
+@dataclass
+class RefineConfig:
+    """Settings of `refine_program`."""
+
+    # --- directions and levels
+    # a planar direction is dominant when its planar faces hold at least this share of the surface area
+    direction_min_area: float = 0.002
+    # face normals closer than this (degrees) count as one planar direction
+    direction_cluster_degrees: float = 0.5
+    # a direction within this angle of a world axis is that axis exactly (float noise of the input)
+    world_axis_degrees: float = 0.01
+    # most candidate extrusion axes tried, best explained first
+    max_axes: int = 5
+    # beyond the three with the most, an axis needs this share of the surface in caps perpendicular to it
+    axis_min_caps: float = 0.01
+    # a face counts as perpendicular (a cap) or parallel (a wall) to an axis within this angle
+    face_axis_degrees: float = 0.1
+    # cap planes closer than this along their axis are one level
+    level_tolerance: float = 2e-5
+    # slabs thinner than this are merged into their neighbour
+    min_slab: float = 1e-4
+
+    # --- sections
+    # sections of a slab start this far inside its bounding cap planes
+    section_inset: float = 2e-5
+    # most section heights per slab where the section changes within it (mesh vertices inside the slab)
+    max_section_heights: int = 12
+    # polygon coordinates are snapped to this grid so that sections at several heights combine cleanly
+    grid: float = 1e-7
+    # section pieces (and profile parts) enclosing less area than this are dropped
+    min_area: float = 2e-6
+
+    # --- the network's cylinders
+    # a cylinder's extrusion axis within this angle of a dominant direction is snapped to it
+    axis_snap_degrees: float = 8.0
+    # a cap moves to the input's cap plane at most this far away
+    cap_snap_distance: float = 0.06
+    # the network's sketch region is grown by this much before it bounds the section profile
+    region_margin: float = 0.03
+
+    # --- curves
+    # vertices and circles of sketches on one plane direction closer than this are made one, so that
+    # extrusions sharing a wall share its curves (near misses leave sliver faces in the booleans)
+    share_distance: float = 1e-3
+    # section vertices closer than this are one (shorter edges trouble the STEP round trip)
+    min_edge: float = 1e-5
+    # largest distance of a section vertex from its fitted line or arc
+    fit_tolerance: float = 2e-4
+    # largest sagitta of a tessellated arc's chords (the inputs are meshed to 0.1 % of their size)
+    tessellation_sagitta: float = 2e-3
+    # a vertex turning more than this (degrees) is a corner; tessellated arcs turn by at most ~29 degrees
+    corner_degrees: float = 35.0
+    # lines within this angle of horizontal, vertical, parallel or perpendicular are snapped
+    snap_degrees: float = 0.5
+    # radii, lengths and centres that agree within this are made equal
+    snap_distance: float = 2e-4
+
+    # --- selection of extrusions
+    occupancy_uniform: int = 24_000  # uniform samples in the part's bounding box
+    occupancy_surface: int = 24_000  # samples on both sides of the surface
+    # offsets of the near-surface samples, as a fraction of the largest extent (uniform in +-this)
+    surface_offset: float = 0.01
+    # an extrusion is added only if it corrects at least this share of the samples, per loop
+    min_gain: float = 0.0015
+    # at most this many extrusions are selected
+    max_extrusions: int = 24
+    # a whole decomposition along one axis is tried when its slabs number at most this many
+    max_slabs: int = 40
+    # ranges of consecutive slabs are candidates up to this many slabs long (single slabs always)
+    max_range: int = 12
+    seed: int = 0
+    # the built solid must also pass BRepCheck after a STEP write and read
+    check_step: bool = True
+
+    def __post_init__(self) -> None:
+        for name in (
+            "direction_min_area",
+            "level_tolerance",
+            "min_slab",
+            "section_inset",
+            "grid",
+            "fit_tolerance",
+            "snap_distance",
+            "surface_offset",
+        ):
+            if not getattr(self, name) > 0:
+                raise SecadError(f"RefineConfig.{name} must be positive, not {getattr(self, name)!r}")
+        for name in ("max_axes", "max_section_heights", "occupancy_uniform", "max_extrusions", "max_slabs"):
+            if getattr(self, name) < 1:
+                raise SecadError(f"RefineConfig.{name} must be at least 1, not {getattr(self, name)!r}")
+        if not 0 < self.corner_degrees < 180:
+            raise SecadError(f"RefineConfig.corner_degrees must be in (0, 180), not {self.corner_degrees!r}")

@@ -1,0 +1,543 @@
+"""Curves with design intent: lines, arcs and circles fitted to exact section polygons, and the sketch
+relations (horizontal, vertical, parallel, perpendicular, equal length, tangent, equal radius,
+concentric) that they satisfy, snapped where the fit to the section stays within tolerance.
+
+A section of a tessellated part has its vertices on the part's true curves: straight walls give one
+edge each, and a curved wall gives a run of short edges that turn a little at each vertex and whose
+chords stay within the tessellation's sagitta of the true circle. So a loop is cut at its corners,
+each stretch between corners is covered by as few lines and arcs as fit its vertices, and a
+loop whose vertices all lie on one circle is a circle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+from shapely.geometry import LinearRing, MultiPolygon, Polygon
+from shapely.geometry.polygon import orient
+
+from secad.cad.curves import Curve, arc_angles, fit_circle, sample_curve
+from secad.cad.refine.config import RefineConfig
+
+RELATION_TYPES = (
+    "horizontal",
+    "vertical",
+    "parallel",
+    "perpendicular",
+    "equal_length",
+    "tangent",
+    "equal_radius",
+    "concentric",
+)
+
+
+@dataclass
+class Piece:
+    kind: str  # "line" or "arc"
+    first: int  # vertex index where it starts
+    last: int  # vertex index where it ends (may exceed the count: the loop wraps)
+    center: np.ndarray | None = None
+    radius: float = 0.0
+
+
+@dataclass
+class FittedLoop:
+    curves: list[Curve]
+    relations: list[tuple[str, list[int]]] = field(default_factory=list)  # (type, curve positions)
+
+
+# ------------------------------------------------------------------------------------------- registry
+
+
+class SketchRegistry:
+    """Points and circles already used by sketches on one plane direction. A new vertex or circle
+    within `tolerance` of a registered one takes its exact coordinates, so that extrusions which share
+    a wall share its curves exactly (nearly coincident curves leave sliver faces in the booleans)."""
+
+    def __init__(self, tolerance: float) -> None:
+        self.tolerance = tolerance
+        self.points: list[np.ndarray] = []
+        self.owners: list[int] = []
+        self.circles: list[tuple[np.ndarray, float]] = []
+        self.owner = 0  # the loop being fitted: its own vertices never merge with each other
+
+    def next_loop(self) -> None:
+        self.owner += 1
+
+    def point(self, point: np.ndarray) -> np.ndarray:
+        if self.points:
+            distances = np.linalg.norm(np.asarray(self.points) - point, axis=1)
+            distances[np.asarray(self.owners) == self.owner] = np.inf
+            nearest = int(np.argmin(distances))
+            if distances[nearest] <= self.tolerance:
+                return self.points[nearest].copy()
+        self.points.append(np.array(point, dtype=np.float64))
+        self.owners.append(self.owner)
+        return np.array(point, dtype=np.float64)
+
+    def circle(self, center: np.ndarray, radius: float) -> tuple[np.ndarray, float]:
+        for known_center, known_radius in self.circles:
+            if np.linalg.norm(known_center - center) <= self.tolerance and abs(known_radius - radius) <= self.tolerance:
+                return known_center.copy(), known_radius
+        self.circles.append((np.array(center, dtype=np.float64), float(radius)))
+        return np.array(center, dtype=np.float64), float(radius)
+
+
+# ------------------------------------------------------------------------------------------- cleaning
+
+
+def clean_ring(points: np.ndarray, tolerance: float) -> np.ndarray:
+    """The ring's vertices without repeats and without vertices on the line through their neighbours."""
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) > 1 and np.allclose(points[0], points[-1]):
+        points = points[:-1]
+    changed = True
+    while changed and len(points) > 3:
+        changed = False
+        previous = np.roll(points, 1, axis=0)
+        following = np.roll(points, -1, axis=0)
+        chord = following - previous
+        length = np.linalg.norm(chord, axis=1)
+        offset = points - previous
+        distance = np.abs(chord[:, 0] * offset[:, 1] - chord[:, 1] * offset[:, 0]) / np.maximum(length, 1e-300)
+        forward = np.einsum("ij,ij->i", offset, chord)
+        between = (forward >= 0) & (forward <= length**2)
+        duplicate = np.linalg.norm(points - previous, axis=1) < tolerance
+        redundant = duplicate | ((distance < tolerance) & between)
+        if redundant.any():
+            # drop every other redundant vertex at most, so that a run of them is thinned safely
+            drop = np.flatnonzero(redundant)
+            drop = drop[np.concatenate([[True], np.diff(drop) > 1])]
+            keep = np.ones(len(points), dtype=bool)
+            keep[drop] = False
+            points = points[keep]
+            changed = True
+    return points
+
+
+def turning_angles(points: np.ndarray) -> np.ndarray:
+    """Signed turning (radians, counter-clockwise positive) at each vertex of a closed ring."""
+    before = points - np.roll(points, 1, axis=0)
+    after = np.roll(points, -1, axis=0) - points
+    cross = before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0]
+    return np.arctan2(cross, np.einsum("ij,ij->i", before, after))
+
+
+# -------------------------------------------------------------------------------------------- fitting
+
+
+def _arc_fits(points: np.ndarray, turning: np.ndarray, first: int, last: int, config: RefineConfig) -> Piece | None:
+    """An arc through vertices first..last (indices into the unwrapped ring), or None."""
+    count = len(turning)
+    if last - first < 2:
+        return None
+    inner = np.arange(first + 1, last) % count
+    signs = np.sign(turning[inner])
+    if not (np.all(signs > 0) or np.all(signs < 0)):
+        return None
+    if np.any(np.abs(turning[inner]) > np.radians(config.corner_degrees)):
+        return None
+    segment = points[np.arange(first, last + 1) % count]
+    center, radius = fit_circle(segment)
+    if not np.isfinite(radius) or radius <= 0 or radius > 10.0:
+        return None
+    if np.abs(np.linalg.norm(segment - center, axis=1) - radius).max() > config.fit_tolerance:
+        return None
+    # every chord must stay within the tessellation's sagitta of the circle (a polygon inscribed in a
+    # circle, whose long edges do not, stays lines)
+    chords = np.linalg.norm(np.diff(segment, axis=0), axis=1)
+    sagitta = radius - np.sqrt(np.maximum(radius**2 - (chords / 2) ** 2, 0.0))
+    if sagitta.max() > config.tessellation_sagitta:
+        return None
+    if abs(float(np.sum(turning[inner]))) > np.radians(340.0):
+        return None
+    return Piece("arc", first, last, center, radius)
+
+
+def _cover(points: np.ndarray, turning: np.ndarray, first: int, last: int, config: RefineConfig) -> list[Piece]:
+    """Lines and arcs covering vertices first..last, each arc grown as far as it fits."""
+    pieces: list[Piece] = []
+    begin = first
+    while begin < last:
+        good: Piece | None = None
+        end = begin + 2
+        if end <= last:
+            good = _arc_fits(points, turning, begin, end, config)
+        if good is None:
+            pieces.append(Piece("line", begin, begin + 1))
+            begin += 1
+            continue
+        step = 1
+        bad = None
+        while good.last < last:
+            trial = min(good.last + step, last)
+            piece = _arc_fits(points, turning, begin, trial, config)
+            if piece is None:
+                bad = trial
+                break
+            good, step = piece, step * 2
+        while bad is not None and bad - good.last > 1:
+            trial = (good.last + bad) // 2
+            piece = _arc_fits(points, turning, begin, trial, config)
+            if piece is None:
+                bad = trial
+            else:
+                good = piece
+        pieces.append(good)
+        begin = good.last
+    return pieces
+
+
+def _circle(points: np.ndarray, config: RefineConfig) -> tuple[np.ndarray, float] | None:
+    if len(points) < 6:
+        return None
+    turning = turning_angles(points)
+    if not (np.all(turning > 0) or np.all(turning < 0)):
+        return None
+    center, radius = fit_circle(points)
+    if np.abs(np.linalg.norm(points - center, axis=1) - radius).max() > config.fit_tolerance:
+        return None
+    chords = np.linalg.norm(points - np.roll(points, 1, axis=0), axis=1)
+    if (radius - np.sqrt(np.maximum(radius**2 - (chords / 2) ** 2, 0.0))).max() > config.tessellation_sagitta:
+        return None
+    return center, radius
+
+
+def fit_pieces(points: np.ndarray, config: RefineConfig) -> tuple[np.ndarray, list[Piece]] | Piece:
+    """The ring's vertices rotated to start at a corner (or a likely junction) and its pieces; or a
+    single circle piece."""
+    circle = _circle(points, config)
+    if circle is not None:
+        return Piece("circle", 0, len(points), circle[0], circle[1])
+    turning = turning_angles(points)
+    corners = np.flatnonzero(np.abs(turning) > np.radians(config.corner_degrees))
+    if len(corners):
+        start = int(corners[0])
+    else:
+        # no corner: start where the longest edge begins (a line's end, as in a slot)
+        edges = np.linalg.norm(np.roll(points, -1, axis=0) - points, axis=1)
+        start = int(np.argmax(edges))
+    points = np.roll(points, -start, axis=0)
+    turning = np.roll(turning, -start)
+    count = len(points)
+    breaks = [int(c) for c in np.flatnonzero(np.abs(turning) > np.radians(config.corner_degrees))]
+    if not breaks or breaks[0] != 0:
+        breaks = [0, *breaks]
+    breaks.append(count)
+    pieces: list[Piece] = []
+    for first, last in zip(breaks[:-1], breaks[1:], strict=True):
+        pieces.extend(_cover(points, turning, first, last, config))
+    return points, pieces
+
+
+def _arc_curve(points: np.ndarray, piece: Piece, start: np.ndarray, end: np.ndarray) -> Curve:
+    count = len(points)
+    assert piece.center is not None
+    center, radius = piece.center, piece.radius
+    # the mid point on the circle, halfway along the vertices' angles in the direction of travel
+    segment = points[np.arange(piece.first, piece.last + 1) % count]
+    angles = np.unwrap(np.arctan2(segment[:, 1] - center[1], segment[:, 0] - center[0]))
+    middle = 0.5 * (angles[0] + angles[-1])
+    mid = center + radius * np.array([np.cos(middle), np.sin(middle)])
+    return {"type": "arc", "start": start.tolist(), "mid": mid.tolist(), "end": end.tolist()}
+
+
+def _registered(
+    pieces: list[Piece], vertices: np.ndarray, registry: SketchRegistry | None
+) -> tuple[list[Piece], np.ndarray]:
+    """Pieces and vertices with the registry's circles and points where they are near."""
+    if registry is None:
+        return pieces, vertices
+    count = len(pieces)
+    vertices = vertices.copy()
+    pieces = [Piece(p.kind, p.first, p.last, p.center, p.radius) for p in pieces]
+    for piece in pieces:
+        if piece.kind == "arc" and piece.center is not None:
+            piece.center, piece.radius = registry.circle(piece.center, piece.radius)
+    registry.next_loop()
+    for k in range(count):
+        vertices[k] = registry.point(vertices[k])
+    return pieces, vertices
+
+
+def _curves(points: np.ndarray, pieces: list[Piece], vertices: np.ndarray) -> list[Curve]:
+    curves: list[Curve] = []
+    for position, piece in enumerate(pieces):
+        start = vertices[position]
+        end = vertices[(position + 1) % len(pieces)]
+        if piece.kind == "line":
+            curves.append({"type": "line", "start": start.tolist(), "end": end.tolist()})
+        else:
+            curves.append(_arc_curve(points, piece, start, end))
+    return curves
+
+
+# ------------------------------------------------------------------------------------------ relations
+
+
+def _direction(curve: Curve) -> np.ndarray:
+    vector = np.subtract(curve["end"], curve["start"])
+    return vector / max(np.linalg.norm(vector), 1e-300)
+
+
+def _angle_degrees(a: np.ndarray, b: np.ndarray) -> float:
+    """Angle between two lines (sign-free), in [0, 90]."""
+    return float(np.degrees(np.arccos(min(1.0, abs(float(np.dot(a, b)))))))
+
+
+def _snap_lines(
+    points: np.ndarray, pieces: list[Piece], config: RefineConfig
+) -> tuple[np.ndarray, list[tuple[str, list[int]]]]:
+    """The pieces' vertices with lines snapped horizontal, vertical, parallel and perpendicular, and
+    the relations so made."""
+    count = len(pieces)
+    vertices = np.array([points[piece.first % len(points)] for piece in pieces])
+    lines = [i for i, piece in enumerate(pieces) if piece.kind == "line"]
+    directions = {i: vertices[(i + 1) % count] - vertices[i] for i in lines}
+    lengths = {i: float(np.linalg.norm(d)) for i, d in directions.items()}
+    directions = {i: d / max(lengths[i], 1e-300) for i, d in directions.items()}
+    relations: list[tuple[str, list[int]]] = []
+    target: dict[int, np.ndarray] = {}
+    for i in lines:
+        d = directions[i]
+        if _angle_degrees(d, np.array([1.0, 0.0])) <= config.snap_degrees:
+            target[i] = np.array([np.sign(d[0]) or 1.0, 0.0])
+            relations.append(("horizontal", [i]))
+        elif _angle_degrees(d, np.array([0.0, 1.0])) <= config.snap_degrees:
+            target[i] = np.array([0.0, np.sign(d[1]) or 1.0])
+            relations.append(("vertical", [i]))
+    # the other lines: parallel to or perpendicular to the longest line of their direction class
+    free = sorted((i for i in lines if i not in target), key=lambda i: -lengths[i])
+    references: list[int] = []
+    for i in free:
+        d = directions[i]
+        for reference in references:
+            r = target[reference]
+            if _angle_degrees(d, r) <= config.snap_degrees:
+                target[i] = r * np.sign(np.dot(d, r))
+                relations.append(("parallel", [reference, i]))
+                break
+            normal = np.array([-r[1], r[0]])
+            if _angle_degrees(d, normal) <= config.snap_degrees:
+                target[i] = normal * np.sign(np.dot(d, normal))
+                relations.append(("perpendicular", [reference, i]))
+                break
+        else:
+            target[i] = d
+            references.append(i)
+    # each line keeps its direction and passes through its vertices' mean; line-line vertices are
+    # where neighbouring lines meet, others move onto the line
+    offsets = {}
+    for i in lines:
+        normal = np.array([-target[i][1], target[i][0]])
+        offsets[i] = 0.5 * (vertices[i] + vertices[(i + 1) % count]) @ normal
+    snapped = vertices.copy()
+    for k in range(count):
+        before, after = (k - 1) % count, k
+        line_before = before in target
+        line_after = after in target
+        if line_before and line_after:
+            meet = _meet(target[before], offsets[before], target[after], offsets[after])
+            if meet is not None:
+                snapped[k] = meet
+                continue
+        for i in (before, after):
+            if i in target:
+                normal = np.array([-target[i][1], target[i][0]])
+                snapped[k] = snapped[k] + (offsets[i] - snapped[k] @ normal) * normal
+                _exact_axis(snapped, k, target[i], offsets[i])
+                break
+    return snapped, relations
+
+
+def _exact_axis(vertices: np.ndarray, k: int, direction: np.ndarray, offset: float) -> None:
+    """Put a vertex exactly on a horizontal (y = offset) or vertical (x = -offset) line."""
+    if direction[1] == 0.0:
+        vertices[k, 1] = offset * (1.0 if direction[0] > 0 else -1.0)
+    elif direction[0] == 0.0:
+        vertices[k, 0] = -offset * (1.0 if direction[1] > 0 else -1.0)
+
+
+def _meet(d1: np.ndarray, o1: float, d2: np.ndarray, o2: float) -> np.ndarray | None:
+    """Where the lines {p : n_i . p = o_i} with n_i = perp(d_i) cross; None when nearly parallel."""
+    n1 = np.array([-d1[1], d1[0]])
+    n2 = np.array([-d2[1], d2[0]])
+    det = n1[0] * n2[1] - n1[1] * n2[0]
+    if abs(det) < np.sin(np.radians(5.0)):
+        return None
+    x = (o1 * n2[1] - n1[1] * o2) / det
+    y = (n1[0] * o2 - o1 * n2[0]) / det
+    point = np.array([x, y])
+    # exact coordinates for axis-parallel lines
+    for d, o in ((d1, o1), (d2, o2)):
+        if d[1] == 0.0:
+            point[1] = o * (1.0 if d[0] > 0 else -1.0)
+        elif d[0] == 0.0:
+            point[0] = -o * (1.0 if d[1] > 0 else -1.0)
+    return point
+
+
+def _loop_deviation(curves: list[Curve], points: np.ndarray) -> float:
+    """Largest distance of the ring's vertices from the loop, and of the loop from the ring."""
+    sampled = np.vstack([sample_curve(c, 16) for c in curves])
+    loop = LinearRing(sampled)
+    ring = LinearRing(points)
+    return float(max(shapely.hausdorff_distance(loop, ring), 0.0))
+
+
+def _tangent_relations(curves: list[Curve], degrees: float) -> list[tuple[str, list[int]]]:
+    found = []
+    count = len(curves)
+    for k in range(count):
+        a, b = curves[k], curves[(k + 1) % count]
+        if a["type"] == "line" and b["type"] == "line":
+            continue
+        ta, tb = _end_tangent(a, end=True), _end_tangent(b, end=False)
+        if ta is not None and tb is not None and float(np.degrees(np.arccos(np.clip(ta @ tb, -1, 1)))) <= degrees:
+            found.append(("tangent", [k, (k + 1) % count]))
+    return found
+
+
+def _end_tangent(curve: Curve, end: bool) -> np.ndarray | None:
+    if curve["type"] == "line":
+        return _direction(curve)
+    if curve["type"] != "arc":
+        return None
+    center, _, angle_start, sweep = arc_angles(curve)
+    angle = angle_start + (sweep if end else 0.0)
+    tangent = np.array([-np.sin(angle), np.cos(angle)]) * np.sign(sweep)
+    return tangent
+
+
+def fit_ring(points: np.ndarray, config: RefineConfig, registry: SketchRegistry | None = None) -> FittedLoop:
+    """Curves for one counter-clockwise ring of a section polygon, with their relations."""
+    points = clean_ring(points, config.min_edge)
+    fitted = fit_pieces(points, config)
+    if isinstance(fitted, Piece):
+        assert fitted.center is not None
+        center, radius = fitted.center, fitted.radius
+        if registry is not None:
+            center, radius = registry.circle(center, radius)
+        return FittedLoop([{"type": "circle", "center": center.tolist(), "radius": float(radius)}])
+    points, pieces = fitted
+    plain = np.array([points[piece.first % len(points)] for piece in pieces])
+    snapped, relations = _snap_lines(points, pieces, config)
+    curves = _curves(points, *_registered(pieces, snapped, registry))
+    if relations and not _acceptable(curves, points, config):
+        curves, relations = _curves(points, *_registered(pieces, plain, registry)), []
+    if not _acceptable(curves, points, config):
+        curves = polygon_curves(points)
+        relations = []
+        pieces = [Piece("line", i, i + 1) for i in range(len(points))]
+    lengths = {
+        i: float(np.linalg.norm(np.subtract(c["end"], c["start"]))) for i, c in enumerate(curves) if c["type"] == "line"
+    }
+    relations += _equal_lengths(lengths, config.snap_distance)
+    relations += _tangent_relations(curves, config.snap_degrees)
+    return FittedLoop(curves, relations)
+
+
+def _acceptable(curves: list[Curve], points: np.ndarray, config: RefineConfig) -> bool:
+    if any(np.linalg.norm(np.subtract(c["end"], c["start"])) < config.grid for c in curves if c["type"] != "circle"):
+        return False
+    sampled = np.vstack([sample_curve(c, 16)[:-1] for c in curves])
+    if len(sampled) < 3 or not LinearRing(sampled).is_simple:
+        return False
+    return _loop_deviation(curves, points) <= 2 * config.fit_tolerance + config.tessellation_sagitta
+
+
+def _equal_lengths(lengths: dict[int, float], tolerance: float) -> list[tuple[str, list[int]]]:
+    found = []
+    order = sorted(lengths, key=lambda i: lengths[i])
+    for a, b in zip(order[:-1], order[1:], strict=True):
+        if abs(lengths[a] - lengths[b]) <= tolerance * 0.05 and lengths[a] > 10 * tolerance:
+            found.append(("equal_length", [a, b]))
+    return found
+
+
+def polygon_curves(points: np.ndarray) -> list[Curve]:
+    """The ring as lines between its vertices (exact, and always a simple loop if the ring is)."""
+    count = len(points)
+    return [
+        {"type": "line", "start": points[i].tolist(), "end": points[(i + 1) % count].tolist()} for i in range(count)
+    ]
+
+
+# ------------------------------------------------------------------------------------------- profiles
+
+
+@dataclass
+class FittedProfile:
+    """Loops (program.json form) of a region with the relations among their curves."""
+
+    loops: list[dict]
+    relations: list[dict]
+
+
+def fit_region(region: MultiPolygon, config: RefineConfig, registry: SketchRegistry | None = None) -> FittedProfile:
+    """Loops of a region: each polygon's exterior (depth 0) and its holes (depth 1), all counter-
+    clockwise, with relations as program.json records them ([loop, curve] pairs)."""
+    loops: list[dict] = []
+    relations: list[dict] = []
+    for polygon in region.geoms:
+        polygon = orient(Polygon(polygon.exterior, polygon.interiors), 1.0)
+        outer = len(loops)
+        rings = [(np.asarray(polygon.exterior.coords), 0, None)]
+        rings += [(np.asarray(hole.coords)[::-1], 1, outer) for hole in polygon.interiors]
+        for coordinates, depth, parent in rings:
+            fitted = fit_ring(coordinates, config, registry)
+            position = len(loops)
+            loops.append(
+                {"depth": depth, "operation": "add" if depth == 0 else "cut", "parent": parent, "curves": fitted.curves}
+            )
+            for kind, members in fitted.relations:
+                relations.append({"type": kind, "curves": [[position, m] for m in members]})
+    relations += _circle_relations(loops, config)
+    return FittedProfile(loops, relations)
+
+
+def _circle_relations(loops: list[dict], config: RefineConfig) -> list[dict]:
+    """Equal radius and concentric among the circles and arcs of all loops; circles are snapped."""
+    round_curves = []
+    for position, loop in enumerate(loops):
+        for index, curve in enumerate(loop["curves"]):
+            if curve["type"] == "circle":
+                round_curves.append((position, index, np.asarray(curve["center"]), float(curve["radius"])))
+            elif curve["type"] == "arc":
+                center, radius, _, _ = arc_angles(curve)
+                round_curves.append((position, index, center, radius))
+    relations: list[dict] = []
+    tolerance = config.snap_distance
+    for kind, key in (("equal_radius", 3), ("concentric", 2)):
+        groups: list[list[int]] = []
+        for i, entry in enumerate(round_curves):
+            for group in groups:
+                first = round_curves[group[0]]
+                if np.linalg.norm(np.subtract(first[key], entry[key])) <= tolerance:
+                    group.append(i)
+                    break
+            else:
+                groups.append([i])
+        for group in groups:
+            if len(group) < 2:
+                continue
+            members = [[round_curves[i][0], round_curves[i][1]] for i in group]
+            if (
+                kind == "concentric"
+                and len({m[0] for m in members}) == 1
+                and all(loops[m[0]]["curves"][m[1]]["type"] == "arc" for m in members)
+            ):
+                pass  # arcs of one loop about one centre (a split arc) are concentric too
+            relations.append({"type": kind, "curves": members})
+            circles = [i for i in group if loops[round_curves[i][0]]["curves"][round_curves[i][1]]["type"] == "circle"]
+            if len(circles) > 1:
+                mean = np.mean([np.atleast_1d(round_curves[i][key]) for i in circles], axis=0)
+                for i in circles:
+                    curve = loops[round_curves[i][0]]["curves"][round_curves[i][1]]
+                    if kind == "equal_radius":
+                        curve["radius"] = float(mean[0])
+                    else:
+                        curve["center"] = mean.tolist()
+    return relations

@@ -1,0 +1,82 @@
+"""Which points a program's solid holds, computed from its curves (no B-rep), to compare fits."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import shapely
+from shapely.geometry import MultiPolygon, Polygon
+
+from secad.cad.curves import sample_curve
+from secad.cad.program import boolean_tree
+
+
+def loop_polygon(curves: list[dict[str, Any]], samples: int = 24) -> Polygon:
+    points = np.vstack(
+        [sample_curve(curve, samples)[:-1] if curve["type"] != "line" else [curve["start"]] for curve in curves]
+    )
+    polygon = Polygon(points)
+    if not polygon.is_valid:
+        polygon = shapely.make_valid(polygon)
+        parts = [g for g in getattr(polygon, "geoms", [polygon]) if g.geom_type == "Polygon"]
+        polygon = shapely.union_all(parts) if parts else Polygon()
+    return polygon
+
+
+def sketch_region(loops: list[dict[str, Any]]) -> shapely.Geometry:
+    """The sketch region of a cylinder's loops: each even-depth loop minus its odd-depth children."""
+    polygons = [loop_polygon(loop["curves"]) for loop in loops]
+    pieces = []
+    for position, loop in enumerate(loops):
+        if loop["depth"] % 2 == 0:
+            holes = [
+                polygons[j] for j, other in enumerate(loops) if other.get("parent") == position and other["depth"] % 2
+            ]
+            pieces.append(
+                shapely.difference(polygons[position], shapely.union_all(holes)) if holes else polygons[position]
+            )
+    return shapely.union_all(pieces) if pieces else MultiPolygon()
+
+
+def cylinder_inside(cylinder: dict[str, Any], points: np.ndarray) -> np.ndarray:
+    rotation = np.asarray(cylinder["rotation"], dtype=np.float64)
+    local = (points - np.asarray(cylinder["origin"], dtype=np.float64)) @ rotation.T
+    mask = np.abs(local[:, 2]) <= float(cylinder["half_height"])
+    indices = np.flatnonzero(mask)
+    region = sketch_region(cylinder["loops"])
+    mask[:] = False
+    if len(indices) and not region.is_empty:
+        shapely.prepare(region)
+        mask[indices] = shapely.contains_xy(region, local[indices, 0], local[indices, 1])
+    return mask
+
+
+def program_inside(program: dict[str, Any], points: np.ndarray) -> np.ndarray:
+    """Boolean (M,): which points the program's solid holds (its boolean tree and trim box)."""
+    points = np.asarray(points, dtype=np.float64)
+    masks = {
+        int(c.get("index", position)): cylinder_inside(c, points) for position, c in enumerate(program["cylinders"])
+    }
+
+    def evaluate(node: int | dict[str, Any]) -> np.ndarray:
+        if isinstance(node, int):
+            return masks.get(node, np.zeros(len(points), dtype=bool))
+        operands = [evaluate(operand) for operand in node["operands"]]
+        if node["operation"] == "union":
+            return np.logical_or.reduce(operands) if operands else np.zeros(len(points), dtype=bool)
+        result = operands[0].copy()
+        for tool in operands[1:]:
+            result &= ~tool
+        return result
+
+    inside = evaluate(boolean_tree(program)) if program["cylinders"] else np.zeros(len(points), dtype=bool)
+    if "trim" in program:
+        lower, upper = np.asarray(program["trim"]["min"]), np.asarray(program["trim"]["max"])
+        inside &= np.all((points >= lower) & (points <= upper), axis=1)
+    return inside
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    union = np.count_nonzero(a | b)
+    return 1.0 if union == 0 else float(np.count_nonzero(a & b) / union)

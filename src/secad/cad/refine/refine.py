@@ -1,0 +1,498 @@
+"""refine_program: a network program made exact from the input.
+
+The network's cylinders are the proposal: each one whose extrusion axis lies within a few degrees of
+one of the input's dominant planar directions is snapped to it, its caps move to the input's cap
+planes and its profile becomes the part of the input's sections that it covers at all its heights.
+Those cylinders join the extrusions that the input's own slabs offer (per axis: the region present at
+every height of a range of slabs, the region present at some height, the region empty at every
+height), and the selection keeps as few as fit the input on occupancy samples. The result is built and
+checked as a B-rep; a cylinder whose fitted curves fail is rebuilt from the exact section polygon, and
+a refined model that fits the samples worse than the network's program gives way to it.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import shapely
+from shapely.geometry import MultiPolygon, Polygon
+
+from secad.cad.program import PROGRAM_FORMAT, PROGRAM_VERSION, build_solid, count_primitives
+from secad.cad.refine import fitting, sections
+from secad.cad.refine.axes import candidate_axes, matrix_to_quaternion, snap_axis
+from secad.cad.refine.config import RefineConfig
+from secad.cad.refine.occupancy import cylinder_inside, iou, program_inside, sketch_region
+from secad.cad.refine.selection import (
+    ADD,
+    Candidate,
+    Choice,
+    Pool,
+    Selection,
+    merged_profile,
+    occupancy_samples,
+    select,
+)
+from secad.cad.refine.surface import Surface, clean_region
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RefinementResult:
+    """The refined program (normalized units) and what the refinement did."""
+
+    program: dict[str, Any]
+    report: dict[str, Any] = field(default_factory=dict)
+
+
+# ------------------------------------------------------------------------------ network cylinders
+
+
+def _network_candidates(
+    program: dict[str, Any], pool: Pool, config: RefineConfig
+) -> tuple[list[Candidate], list[dict[str, Any]]]:
+    """Per network cylinder: the snapped, section-profiled candidate (or the cylinder as it is, when
+    its axis is near no dominant direction) and the report entry."""
+    axes = [d.axis for d in pool.decompositions]
+    candidates: list[Candidate] = []
+    entries: list[dict[str, Any]] = []
+    for position, cylinder in enumerate(program["cylinders"]):
+        index = int(cylinder.get("index", position))
+        rotation = np.asarray(cylinder["rotation"], dtype=np.float64)
+        entry: dict[str, Any] = {"index": index}
+        axis, angle = snap_axis(rotation[2], axes, config)
+        entry["axis_degrees"] = round(float(angle), 4)
+        if axis is None:
+            entry.update(axis_snapped=False, profile_source="network")
+            mask = cylinder_inside(cylinder, pool.samples.points)
+            candidate = Candidate(ADD, "network", -1, 0.0, 0.0, network_index=index, mask=mask, cylinder=cylinder)
+            pool.candidates.append(candidate)
+            candidates.append(candidate)
+            entries.append(entry)
+            continue
+        which = next(position for position, known in enumerate(axes) if known is axis)
+        decomposition = pool.decompositions[which]
+        normal = axis.normal
+        origin = np.asarray(cylinder["origin"], dtype=np.float64)
+        half = float(cylinder["half_height"])
+        sign = 1.0 if float(rotation[2] @ normal) >= 0 else -1.0
+        center = float(origin @ normal)
+        extent = half * abs(float(rotation[2] @ normal))
+        low, high = center - extent, center + extent
+        levels = decomposition.levels
+        snapped_low = _nearest_level(levels, low, config.cap_snap_distance)
+        snapped_high = _nearest_level(levels, high, config.cap_snap_distance)
+        first = int(np.searchsorted(levels, snapped_low + 1e-9, side="right") - 1)
+        last = int(np.searchsorted(levels, snapped_high - 1e-9, side="left") - 1)
+        entry.update(axis_snapped=True, axis=normal.tolist(), axis_sign=sign)
+        if not (0 <= first <= last < len(decomposition.slabs)):
+            entry.update(profile_source="network", note="its extent holds no slab of the input")
+            entries.append(entry)
+            continue
+        entry["caps_moved"] = [round(float(levels[first] - low), 6), round(float(levels[last + 1] - high), 6)]
+        region = _projected_region(cylinder, axis.frame)
+        grown = region.buffer(config.region_margin) if not region.is_empty else region
+        inter = sections.range_intersection(decomposition, first, last, config.grid, config.min_area)
+        profile = clean_region(shapely.intersection(inter, grown, grid_size=config.grid), config.grid, config.min_area)
+        if profile.is_empty:
+            entry.update(profile_source="network", note="its region covers none of the input's sections")
+            entries.append(entry)
+            continue
+        candidate = pool.add_network_candidate(which, float(levels[first]), float(levels[last + 1]), profile, index)
+        candidate.first, candidate.last = first, last
+        candidates.append(candidate)
+        entry["profile_source"] = "section"
+        entries.append(entry)
+    return candidates, entries
+
+
+def _nearest_level(levels: np.ndarray, height: float, reach: float) -> float:
+    nearest = float(levels[int(np.argmin(np.abs(levels - height)))])
+    return nearest if abs(nearest - height) <= reach else float(np.clip(height, levels[0], levels[-1]))
+
+
+def _projected_region(cylinder: dict[str, Any], frame: np.ndarray) -> shapely.Geometry:
+    """The network sketch region seen along another frame's normal (the cylinder's axis snapped)."""
+    region = sketch_region(cylinder["loops"])
+    if region.is_empty:
+        return region
+    rotation = np.asarray(cylinder["rotation"], dtype=np.float64)
+    origin = np.asarray(cylinder["origin"], dtype=np.float64)
+    # the sketch plane to the frame's plane: an affine map, nearly a rotation when the axes agree
+    to_world = rotation[:2].T  # (3, 2)
+    linear = frame[:2] @ to_world  # (2, 2)
+    shift = frame[:2] @ origin
+    matrix = [linear[0, 0], linear[0, 1], linear[1, 0], linear[1, 1], shift[0], shift[1]]
+    return shapely.affinity.affine_transform(region, matrix)
+
+
+# ------------------------------------------------------------------------------------- the program
+
+
+def _cylinder_entry(
+    index: int, frame: np.ndarray, low: float, high: float, profile: fitting.FittedProfile
+) -> dict[str, Any]:
+    middle = 0.5 * (low + high)
+    origin = frame[2] * middle
+    origin[np.abs(origin) < 1e-15] = 0.0
+    entry: dict[str, Any] = {
+        "index": index,
+        "origin": [float(v) for v in origin],
+        "rotation": [[float(v) for v in row] for row in frame],
+        "quaternion": [float(v) for v in matrix_to_quaternion(frame)],
+        "half_height": float(0.5 * (high - low)),
+        "loops": profile.loops,
+    }
+    if profile.relations:
+        entry["relations"] = profile.relations
+    return entry
+
+
+@dataclass
+class _Extrusion:
+    operation: str
+    frame: np.ndarray
+    low: float
+    high: float
+    region: MultiPolygon
+    sources: list[str]
+    network: list[int]
+    cylinder: dict[str, Any] | None = None  # a network cylinder kept as it is
+
+
+@dataclass
+class _Piece:
+    operation: str
+    which: int
+    low: float
+    high: float
+    polygon: shapely.Geometry
+    sources: set[str]
+    network: set[int]
+
+
+def _merge_stacked(pieces: list[_Piece], config: RefineConfig) -> list[_Piece]:
+    """One piece for the same polygon in adjacent ranges on one axis (one extrusion, as drawn, and no
+    pair of faces meeting in the plane between them)."""
+    merged = True
+    while merged:
+        merged = False
+        for a in range(len(pieces)):
+            for b in range(len(pieces)):
+                p, q = pieces[a], pieces[b]
+                if a == b or p.operation != q.operation or p.which != q.which or abs(p.high - q.low) > 1e-12:
+                    continue
+                difference = shapely.symmetric_difference(p.polygon, q.polygon).area
+                if difference <= 1e-3 * max(p.polygon.area, q.polygon.area) + config.min_area:
+                    pieces[a] = _Piece(
+                        p.operation, p.which, p.low, q.high, p.polygon, p.sources | q.sources, p.network | q.network
+                    )
+                    del pieces[b]
+                    merged = True
+                    break
+            if merged:
+                break
+    return pieces
+
+
+def _extrusions(choices: list[Choice], pool: Pool, config: RefineConfig) -> list[_Extrusion]:
+    """The choices as extrusions: one per axis, extent and operation, after stacking equal profiles."""
+    verbatim: list[_Extrusion] = []
+    pieces: list[_Piece] = []
+    for choice in choices:
+        c = choice.candidate
+        if c.decomposition < 0:
+            cylinder = c.cylinder
+            assert cylinder is not None
+            frame = np.asarray(cylinder["rotation"])
+            verbatim.append(_Extrusion(ADD, frame, 0, 0, MultiPolygon(), ["network"], [c.network_index], cylinder))
+            continue
+        network = {c.network_index} if c.network_index is not None else set()
+        for polygon in choice.profile.geoms:
+            pieces.append(_Piece(c.operation, c.decomposition, c.low, c.high, polygon, {c.source}, set(network)))
+    pieces = _merge_stacked(pieces, config)
+    groups: dict[tuple[Any, ...], list[_Piece]] = {}
+    for piece in pieces:
+        groups.setdefault((piece.operation, piece.which, round(piece.low, 9), round(piece.high, 9)), []).append(piece)
+    extrusions = []
+    for (operation, which, _, _), members in groups.items():
+        low, high = members[0].low, members[0].high
+        decomposition = pool.decompositions[which]
+        levels = decomposition.levels
+        if operation != ADD:
+            # a cut that ends at the part's extent runs past it, so that no face of it lies in a face
+            # of what it cuts
+            margin = 1e-3
+            low = low - margin if abs(low - levels[0]) < 1e-12 else low
+            high = high + margin if abs(high - levels[-1]) < 1e-12 else high
+        region = merged_profile([m.polygon for m in members], config.grid, config.min_area)
+        extrusions.append(
+            _Extrusion(
+                operation,
+                decomposition.axis.frame,
+                low,
+                high,
+                region,
+                sorted(set().union(*(m.sources for m in members))),
+                sorted(set().union(*(m.network for m in members))),
+            )
+        )
+    return verbatim + extrusions
+
+
+def _assemble(
+    extrusions: list[_Extrusion], program: dict[str, Any], first_index: int, config: RefineConfig, exact: set[int]
+) -> tuple[dict[str, Any], list[int]]:
+    """A program of the extrusions; those whose position is in `exact` get the section polygon's lines
+    instead of fitted curves. Returns the program and each extrusion's cylinder index."""
+    cylinders, adds, cuts, indices = [], [], [], []
+    registries: dict[tuple[float, ...], fitting.SketchRegistry] = {}
+    references: dict[tuple[float, ...], shapely.Geometry] = {}
+    next_index = first_index
+    for position, extrusion in enumerate(extrusions):
+        if extrusion.cylinder is not None:
+            entry = dict(extrusion.cylinder)
+            index = int(entry["index"])
+        else:
+            key = tuple(np.round(extrusion.frame.ravel(), 12))
+            registry = registries.setdefault(key, fitting.SketchRegistry(config.share_distance))
+            region = _snapped(extrusion.region, references.get(key), config)
+            references[key] = shapely.union_all([references.get(key, Polygon()), region.boundary])
+            if position in exact:
+                profile = fitting.FittedProfile(_polygon_loops(region, config, registry), [])
+            else:
+                profile = fitting.fit_region(region, config, registry)
+            index = next_index
+            next_index += 1
+            entry = _cylinder_entry(index, extrusion.frame, extrusion.low, extrusion.high, profile)
+        cylinders.append(entry)
+        indices.append(index)
+        (adds if extrusion.operation == ADD else cuts).append(index)
+    boolean: Any
+    if cuts and adds:
+        difference = {"operation": "difference", "operands": [{"operation": "union", "operands": adds}, *cuts]}
+        boolean = {"operation": "union", "operands": [difference]}
+    else:
+        boolean = {"operation": "union", "operands": adds or cuts}
+    refined = {
+        "format": PROGRAM_FORMAT,
+        "version": PROGRAM_VERSION,
+        "units": "normalized",
+        "normalization": program.get("normalization", {"center": [0.0, 0.0, 0.0], "scale": 1.0}),
+        "cylinders": cylinders,
+        "boolean": boolean,
+    }
+    return refined, indices
+
+
+def _snapped(region: MultiPolygon, reference: shapely.Geometry | None, config: RefineConfig) -> MultiPolygon:
+    """The region with its vertices moved onto the vertices and edges of the sketches already made on
+    the same plane direction where they are within `share_distance` (no sliver between them)."""
+    if reference is None or reference.is_empty:
+        return region
+    moved = shapely.make_valid(shapely.snap(region, reference, config.share_distance))
+    moved = clean_region(moved, config.grid, config.min_area)
+    # snapping must not change the region materially
+    if moved.is_empty or shapely.symmetric_difference(moved, region).area > 0.01 * region.area + config.min_area:
+        return region
+    return moved
+
+
+def _polygon_loops(
+    region: MultiPolygon, config: RefineConfig, registry: fitting.SketchRegistry | None = None
+) -> list[dict]:
+    """Loops of a region as the lines of its exact polygon."""
+    loops = []
+    for polygon in region.geoms:
+        polygon = shapely.geometry.polygon.orient(polygon, 1.0)
+        outer = len(loops)
+        rings = [(np.asarray(polygon.exterior.coords), 0, None)]
+        rings += [(np.asarray(hole.coords)[::-1], 1, outer) for hole in polygon.interiors]
+        for coordinates, depth, parent in rings:
+            ring = fitting.clean_ring(coordinates, config.min_edge)
+            if registry is not None:
+                registry.next_loop()
+                ring = np.array([registry.point(point) for point in ring])
+            operation = "add" if depth == 0 else "cut"
+            loops.append(
+                {"depth": depth, "operation": operation, "parent": parent, "curves": fitting.polygon_curves(ring)}
+            )
+    return loops
+
+
+def step_problems(shape: Any) -> list[str]:
+    """What BRepCheck finds wrong with the solid once written to STEP and read back."""
+    import tempfile
+    from pathlib import Path
+
+    import build123d
+
+    from secad.cad import brep
+    from secad.cad.program import as_build123d
+
+    with tempfile.TemporaryDirectory(prefix="secad-refine-") as folder:
+        path = Path(folder) / "check.step"
+        try:
+            build123d.export_step(as_build123d(shape), str(path))
+            read = build123d.import_step(str(path)).wrapped
+        except Exception as error:  # OpenCascade's writer and reader raise their own types
+            return [f"the STEP round trip failed ({error})"]
+        return [f"after a STEP round trip: {problem}" for problem in brep.problems(read)]
+
+
+def _acceptable(program: dict[str, Any], config: RefineConfig) -> tuple[Any, list[str]]:
+    """The built solid and what is wrong with it (nothing: a valid solid of every cylinder)."""
+    built = build_solid(program)
+    found = list(built.problems) + [f"cylinder {f.index}: {f.stage}: {f.reason}" for f in built.failures]
+    if not found and config.check_step:
+        found = step_problems(built.shape)
+    return built, found
+
+
+def _build(
+    extrusions: list[_Extrusion], program: dict[str, Any], first_index: int, config: RefineConfig
+) -> tuple[dict[str, Any] | None, Any, dict[str, Any]]:
+    """Assemble and build the extrusions: with fitted curves; else with the exact section polygons
+    where cylinders failed (or everywhere); else one extrusion at a time, leaving out those that
+    break the solid."""
+    notes: dict[str, Any] = {"attempts": []}
+    exact: set[int] = set()
+    for attempt in ("fitted", "exact"):
+        refined, indices = _assemble(extrusions, program, first_index, config, exact)
+        built, found = _acceptable(refined, config)
+        notes["attempts"].append({"curves": attempt, "problems": found[:3]})
+        if not found:
+            notes["exact_polygons"] = sorted(indices[p] for p in exact)
+            return refined, built, notes
+        failed = {f.index for f in built.failures} | set(built.unmeshable)
+        positions = {indices.index(i) for i in failed if i in indices}
+        exact = positions or set(range(len(extrusions)))
+    kept: list[int] = []
+    best: tuple[dict[str, Any], Any] | None = None
+    for position in range(len(extrusions)):
+        trial = kept + [position]
+        if not any(extrusions[p].operation == ADD for p in trial):
+            continue
+        chosen = [extrusions[p] for p in trial]
+        for exact_positions in (set(), set(range(len(trial)))):
+            refined, _ = _assemble(chosen, program, first_index, config, exact_positions)
+            built, found = _acceptable(refined, config)
+            if not found:
+                kept, best = trial, (refined, built)
+                break
+    left_out = [p for p in range(len(extrusions)) if p not in kept]
+    notes["left_out_extrusions"] = left_out
+    if best is None:
+        return None, None, notes
+    return best[0], best[1], notes
+
+
+# ------------------------------------------------------------------------------------- entry point
+
+
+def refine_program(program: dict[str, Any], surface: Surface, config: RefineConfig | None = None) -> RefinementResult:
+    """Refine a program in normalized units against the input surface (see the module docstring).
+
+    Returns the refined program (normalized units, a boolean tree of unions and differences, no trim
+    box: every extrusion lies within the input's extent) and a report: per network cylinder what
+    changed, the extrusions added and cut, the fit on occupancy samples before and after, timings.
+    """
+    config = config or RefineConfig()
+    if program.get("units", "normalized") != "normalized":
+        raise ValueError("refine_program takes a program in normalized units")
+    timings: dict[str, float] = {}
+    started = time.perf_counter()
+    hints = [np.asarray(c["rotation"], dtype=np.float64)[2] for c in program["cylinders"]]
+    axes = candidate_axes(surface, config, hints=[])
+    timings["axes"] = time.perf_counter() - started
+    del hints
+
+    started = time.perf_counter()
+    decompositions = [d for d in (sections.decompose(surface, axis, config) for axis in axes) if d is not None]
+    timings["sections"] = time.perf_counter() - started
+
+    started = time.perf_counter()
+    samples = occupancy_samples(surface, config)
+    timings["samples"] = time.perf_counter() - started
+
+    started = time.perf_counter()
+    pool = Pool(decompositions, samples, config)
+    slab_candidates = list(pool.candidates)
+    network_candidates, cylinder_entries = _network_candidates(program, pool, config)
+    timings["candidates"] = time.perf_counter() - started
+
+    started = time.perf_counter()
+    trials: dict[str, Selection] = {}
+    pool.candidates = slab_candidates
+    trials["slabs"] = select(pool, config)
+    if network_candidates:
+        pool.candidates = slab_candidates + network_candidates
+        trials["slabs+network"] = select(pool, config)
+    price = config.min_gain * len(samples.inside)
+
+    def cost(selection: Selection) -> float:
+        return selection.error_after + price * sum(choice.loops for choice in selection.choices)
+
+    # on a tie the model that keeps the network's cylinders wins: it is the proposal made exact
+    chosen_name = min(sorted(trials, key=lambda name: "network" not in name), key=lambda name: cost(trials[name]))
+    selection = trials[chosen_name]
+    timings["selection"] = time.perf_counter() - started
+
+    network_inside = (
+        program_inside(program, samples.points) if program["cylinders"] else np.zeros(len(samples.inside), bool)
+    )
+    fit_before = iou(network_inside, samples.inside)
+
+    started = time.perf_counter()
+    first_index = 1 + max([int(c.get("index", p)) for p, c in enumerate(program["cylinders"])], default=-1)
+    extrusions = _extrusions(selection.choices, pool, config)
+    refined, built, notes = _build(extrusions, program, first_index, config) if extrusions else (None, None, {})
+    timings["build"] = time.perf_counter() - started
+
+    fit_after = iou(program_inside(refined, samples.points), samples.inside) if refined is not None else 0.0
+    use_refined = refined is not None and built is not None and built.valid and fit_after >= fit_before
+    kept_network = {i for e in extrusions for i in e.network}
+    for entry in cylinder_entries:
+        entry["kept"] = entry["index"] in kept_network
+    report: dict[str, Any] = {
+        "applied": bool(use_refined),
+        "strategy": chosen_name,
+        "strategies": {name: {"error": s.error_after, "extrusions": len(s.choices)} for name, s in trials.items()},
+        "axes": [
+            {"normal": d.axis.normal.tolist(), "explained": round(d.axis.explained, 4), "slabs": len(d.slabs)}
+            for d in decompositions
+        ],
+        "cylinders": cylinder_entries,
+        "extrusions": [
+            {"operation": e.operation, "sources": e.sources, "network": e.network, "low": e.low, "high": e.high}
+            for e in extrusions
+        ],
+        "fit_before": {"iou": round(fit_before, 5)},
+        "fit_after": {"iou": round(fit_after, 5)},
+        "samples": int(len(samples.inside)),
+        "selection_log": selection.log,
+        "build": notes,
+        "timings": {key: round(value, 4) for key, value in timings.items()},
+    }
+    if refined is not None:
+        report["relations"] = sum(len(c.get("relations", [])) for c in refined["cylinders"])
+        report["num_primitives"] = count_primitives(refined)
+        report["valid"] = bool(built is not None and built.valid)
+    if not use_refined:
+        reason = (
+            "no extrusion fits the input"
+            if refined is None
+            else (
+                "the refined solid is not valid"
+                if not (built is not None and built.valid)
+                else "the network's program fits better"
+            )
+        )
+        report["kept_network_because"] = reason
+        log.info("refinement not applied: %s", reason)
+        return RefinementResult(program, report)
+    return RefinementResult(refined, report)

@@ -1,0 +1,149 @@
+"""Profiles from cross-sections: the input cut into slabs between its cap planes along an axis.
+
+Between two consecutive cap planes perpendicular to an axis, an extruded part's section only changes
+where faces that are neither caps nor walls (a hole drilled across, a slanted face) pass. Each slab
+gets the region present at every height in it (what an extrusion over the slab may fill without
+over-filling) and the region present at some height (what an extrusion must fill to leave nothing out).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+from shapely.geometry import MultiPolygon, Polygon, box
+
+from secad.cad.refine.axes import Axis
+from secad.cad.refine.config import RefineConfig
+from secad.cad.refine.surface import Surface, clean_region
+
+
+@dataclass
+class Slab:
+    """The input between two cap planes along an axis."""
+
+    low: float
+    high: float
+    intersection: MultiPolygon  # present at every section height
+    union: MultiPolygon  # present at some section height
+    heights: list[float] = field(default_factory=list)  # where it was sectioned
+
+    @property
+    def prismatic(self) -> bool:
+        return len(self.heights) == 1
+
+
+@dataclass
+class Decomposition:
+    """The slabs of the input along one axis, bottom to top."""
+
+    axis: Axis
+    slabs: list[Slab]
+    frame_box: Polygon  # the input's bounding rectangle in the sketch plane, grown by a margin
+
+    @property
+    def levels(self) -> np.ndarray:
+        return np.array([self.slabs[0].low] + [slab.high for slab in self.slabs])
+
+
+def slab_levels(surface: Surface, axis: Axis, config: RefineConfig) -> np.ndarray:
+    """The slab boundaries: the input's extent along the axis and its cap planes between."""
+    low, high = surface.extent(axis.normal)
+    heights = [
+        level.height for level in surface.cap_levels(axis.normal, config.face_axis_degrees, config.level_tolerance)
+    ]
+    inner = sorted(h for h in heights if low + config.min_slab < h < high - config.min_slab)
+    levels = [low]
+    for height in inner:
+        if height - levels[-1] >= config.min_slab:
+            levels.append(height)
+    if high - levels[-1] < config.min_slab and len(levels) > 1:
+        levels.pop()
+    levels.append(high)
+    return np.asarray(levels)
+
+
+def section_heights(
+    low: float, high: float, spans: np.ndarray, features: np.ndarray, config: RefineConfig
+) -> list[float]:
+    """Where to section a slab: its middle if no slanted face crosses it, else just inside both ends
+    and at the slanted faces' corners in between (at most `max_section_heights`)."""
+    crossing = (spans[:, 0] < high - config.section_inset) & (spans[:, 1] > low + config.section_inset)
+    if not crossing.any():
+        return [0.5 * (low + high)]
+    inset = min(config.section_inset, 0.25 * (high - low))
+    inner = features[(features > low + inset) & (features < high - inset)]
+    budget = config.max_section_heights - 2
+    if len(inner) > budget:
+        inner = inner[np.linspace(0, len(inner) - 1, budget).round().astype(int)]
+    # a section through a vertex is ambiguous: step off by a little
+    nudged = [
+        h + 0.5 * config.section_inset if h + config.section_inset < high else h - 0.5 * config.section_inset
+        for h in inner
+    ]
+    return [low + inset, *nudged, high - inset]
+
+
+def decompose(surface: Surface, axis: Axis, config: RefineConfig) -> Decomposition | None:
+    """The slabs along an axis with their sections; None when there are more than `max_slabs`."""
+    levels = slab_levels(surface, axis, config)
+    if len(levels) - 1 > config.max_slabs:
+        return None
+    spans = surface.slanted_spans(axis.normal, config.face_axis_degrees)
+    features = surface.feature_levels(axis.normal, config.face_axis_degrees)
+    plans = [section_heights(lo, hi, spans, features, config) for lo, hi in zip(levels[:-1], levels[1:], strict=True)]
+    flat = np.array([h for plan in plans for h in plan])
+    sections = surface.sections(axis.frame, flat, config.grid, config.min_area)
+    slabs = []
+    position = 0
+    for (low, high), plan in zip(zip(levels[:-1], levels[1:], strict=True), plans, strict=True):
+        parts = sections[position : position + len(plan)]
+        position += len(plan)
+        if len(parts) == 1:
+            inter = union = parts[0]
+        else:
+            inter = parts[0]
+            for part in parts[1:]:
+                inter = clean_region(
+                    shapely.intersection(inter, part, grid_size=config.grid), config.grid, config.min_area
+                )
+            union = shapely.union_all(parts, grid_size=config.grid)
+        slabs.append(
+            Slab(
+                float(low),
+                float(high),
+                clean_region(inter, config.grid, config.min_area),
+                clean_region(union, config.grid, config.min_area),
+                plan,
+            )
+        )
+    corners = np.array(
+        [[x, y, z] for x in surface.bounds[:, 0] for y in surface.bounds[:, 1] for z in surface.bounds[:, 2]]
+    )
+    planar = corners @ axis.frame[:2].T
+    margin = 0.01
+    frame_box = box(*(planar.min(axis=0) - margin), *(planar.max(axis=0) + margin))
+    return Decomposition(axis, slabs, frame_box)
+
+
+def range_intersection(
+    decomposition: Decomposition, first: int, last: int, grid: float, min_area: float
+) -> MultiPolygon:
+    """The region present in every slab first..last (inclusive)."""
+    region = decomposition.slabs[first].intersection
+    for slab in decomposition.slabs[first + 1 : last + 1]:
+        region = clean_region(shapely.intersection(region, slab.intersection, grid_size=grid), grid, min_area)
+    return region
+
+
+def range_union(decomposition: Decomposition, first: int, last: int, grid: float, min_area: float) -> MultiPolygon:
+    """The region present in some slab first..last (inclusive)."""
+    parts = [slab.union for slab in decomposition.slabs[first : last + 1]]
+    return clean_region(shapely.union_all(parts, grid_size=grid), grid, min_area)
+
+
+def range_complement(decomposition: Decomposition, first: int, last: int, grid: float, min_area: float) -> MultiPolygon:
+    """The empty region of every slab first..last (inclusive), within the bounding rectangle."""
+    union = range_union(decomposition, first, last, grid, min_area)
+    return clean_region(shapely.difference(decomposition.frame_box, union, grid_size=grid), grid, min_area)

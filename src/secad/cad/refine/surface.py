@@ -1,0 +1,307 @@
+"""The input surface as the refinement sees it: sections, inside tests and planar statistics.
+
+`Surface` is what the refinement needs of the input; `MeshSurface` implements it for a closed (or
+nearly closed) triangle mesh in normalized coordinates. A point-cloud implementation can stand in for
+it later: nothing outside this module knows that the input is a mesh.
+
+A frame is a (3, 3) array whose rows are the sketch x axis, the sketch y axis and the normal (a
+proper rotation); a section at height t is the set {x : frame[2] . x = t}, described in the 2D
+coordinates (frame[0] . x, frame[1] . x).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import shapely
+import trimesh
+from shapely.geometry import LineString, MultiPolygon, Polygon
+
+from secad.data import geometry
+
+
+@dataclass
+class PlanarDirection:
+    """A direction that planar faces of the input face (either way), and their total area."""
+
+    direction: np.ndarray  # (3,) unit vector, its largest component positive
+    area: float  # area of the planar faces with this normal, as a share of the whole surface
+
+
+@dataclass
+class CapLevel:
+    """A plane perpendicular to an axis that holds faces of the input."""
+
+    height: float  # along the axis
+    area: float  # area of the input's faces in that plane, as a share of the whole surface
+
+
+class Surface(Protocol):
+    """What the refinement asks of the input shape (normalized coordinates)."""
+
+    bounds: np.ndarray  # (2, 3) lower and upper corner
+
+    def inside(self, points: np.ndarray) -> np.ndarray:
+        """Boolean (M,): which of the (M, 3) points lie inside the shape."""
+        ...
+
+    def planar_directions(self, cluster_degrees: float) -> list[PlanarDirection]:
+        """Directions of the planar faces, largest area first."""
+        ...
+
+    def explained_area(self, axis: np.ndarray, angle_degrees: float) -> float:
+        """Share of the surface area that is perpendicular (a cap) or parallel (a wall) to `axis`."""
+        ...
+
+    def cap_levels(self, axis: np.ndarray, angle_degrees: float, tolerance: float) -> list[CapLevel]:
+        """The planes perpendicular to `axis` that hold faces of the input, in ascending height."""
+        ...
+
+    def feature_levels(self, axis: np.ndarray, angle_degrees: float) -> np.ndarray:
+        """Heights along `axis` at which the sections can change other than at cap levels (where faces
+        that are neither caps nor walls have corners)."""
+        ...
+
+    def extent(self, axis: np.ndarray) -> tuple[float, float]:
+        """The lowest and highest height of the shape along `axis`."""
+        ...
+
+    def slanted_spans(self, axis: np.ndarray, angle_degrees: float) -> np.ndarray:
+        """(K, 2) height ranges along `axis` of the faces that are neither caps nor walls to it."""
+        ...
+
+    def sections(self, frame: np.ndarray, heights: np.ndarray, grid: float, min_area: float) -> list[MultiPolygon]:
+        """The shape's sections at the heights, each as polygons in the frame's 2D coordinates."""
+        ...
+
+    def surface_samples(self, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """(points, unit normals) spread uniformly over the surface."""
+        ...
+
+
+def canonical(direction: np.ndarray) -> np.ndarray:
+    """The unit direction with its largest component positive (a line's direction, sign-free)."""
+    direction = np.asarray(direction, dtype=np.float64)
+    direction = direction / np.linalg.norm(direction)
+    return direction if direction[np.argmax(np.abs(direction))] > 0 else -direction
+
+
+class MeshSurface:
+    """`Surface` of a triangle mesh that is already in normalized coordinates."""
+
+    def __init__(self, mesh: trimesh.Trimesh) -> None:
+        mesh = trimesh.Trimesh(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces), process=True)
+        mesh.remove_unreferenced_vertices()
+        self.mesh = mesh
+        self.bounds = np.asarray(mesh.bounds, dtype=np.float64)
+        self._areas = np.asarray(mesh.area_faces, dtype=np.float64)
+        self._total_area = float(self._areas.sum())
+        with np.errstate(invalid="ignore", divide="ignore"):
+            normals = np.asarray(mesh.face_normals, dtype=np.float64)
+        self._normals = np.nan_to_num(normals)
+        self._vertices = np.asarray(mesh.vertices, dtype=np.float64)
+        self._faces = np.asarray(mesh.faces, dtype=np.int64)
+
+    @classmethod
+    def from_input(cls, mesh: trimesh.Trimesh, center: np.ndarray, scale: float) -> MeshSurface:
+        """The surface of a mesh in the input's units, mapped by normalized = (x - center) / scale."""
+        vertices = (np.asarray(mesh.vertices, dtype=np.float64) - np.asarray(center, dtype=np.float64)) / float(scale)
+        return cls(trimesh.Trimesh(vertices, np.asarray(mesh.faces), process=False))
+
+    # ------------------------------------------------------------------------------ inside tests
+
+    def inside(self, points: np.ndarray) -> np.ndarray:
+        return geometry.inside(self.mesh, np.asarray(points, dtype=np.float64))
+
+    # ------------------------------------------------------------------------ planar statistics
+
+    def planar_directions(self, cluster_degrees: float) -> list[PlanarDirection]:
+        # planar regions: groups of adjacent coplanar faces, and single faces outside any group
+        facets = self.mesh.facets
+        in_facet = np.zeros(len(self._faces), dtype=bool)
+        normals, areas = [], []
+        for group in facets:
+            in_facet[group] = True
+            weights = self._areas[group]
+            normals.append(self._normals[group[np.argmax(weights)]])
+            areas.append(weights.sum())
+        single = np.flatnonzero(~in_facet)
+        normals = np.vstack([np.asarray(normals).reshape(-1, 3), self._normals[single]])
+        areas = np.concatenate([np.asarray(areas), self._areas[single]])
+        keep = (areas > 0) & (np.linalg.norm(normals, axis=1) > 0.5)
+        normals, areas = normals[keep], areas[keep]
+        order = np.argsort(-areas)
+        threshold = np.cos(np.radians(cluster_degrees))
+        centers: list[np.ndarray] = []
+        sums: list[np.ndarray] = []
+        totals: list[float] = []
+        for index in order:
+            normal = normals[index]
+            if centers:
+                dots = np.asarray(centers) @ normal
+                best = int(np.argmax(np.abs(dots)))
+                if abs(dots[best]) >= threshold:
+                    sums[best] = sums[best] + np.sign(dots[best]) * areas[index] * normal
+                    totals[best] += areas[index]
+                    continue
+            centers.append(normal)
+            sums.append(areas[index] * normal)
+            totals.append(areas[index])
+        found = [
+            PlanarDirection(canonical(total_vector), total / self._total_area)
+            for total_vector, total in zip(sums, totals, strict=True)
+        ]
+        return sorted(found, key=lambda d: -d.area)
+
+    def _alignment(self, axis: np.ndarray) -> np.ndarray:
+        return np.abs(self._normals @ (np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)))
+
+    def explained_area(self, axis: np.ndarray, angle_degrees: float) -> float:
+        alignment = self._alignment(axis)
+        sine = np.sin(np.radians(angle_degrees))
+        explained = (alignment >= np.cos(np.radians(angle_degrees))) | (alignment <= sine)
+        return float(self._areas[explained].sum() / self._total_area)
+
+    def cap_levels(self, axis: np.ndarray, angle_degrees: float, tolerance: float) -> list[CapLevel]:
+        axis = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+        caps = np.flatnonzero(self._alignment(axis) >= np.cos(np.radians(angle_degrees)))
+        if not len(caps):
+            return []
+        heights = self._vertices[self._faces[caps]].mean(axis=1) @ axis
+        weights = self._areas[caps]
+        order = np.argsort(heights)
+        heights, weights = heights[order], weights[order]
+        levels: list[CapLevel] = []
+        start = 0
+        for position in range(1, len(heights) + 1):
+            if position == len(heights) or heights[position] - heights[position - 1] > tolerance:
+                chunk = slice(start, position)
+                area = float(weights[chunk].sum())
+                if area > 0:
+                    height = float(np.average(heights[chunk], weights=weights[chunk]))
+                    levels.append(CapLevel(height, area / self._total_area))
+                start = position
+        return levels
+
+    def feature_levels(self, axis: np.ndarray, angle_degrees: float) -> np.ndarray:
+        slanted = self._slanted(axis, angle_degrees)
+        if not len(slanted):
+            return np.zeros(0)
+        corners = np.unique(self._faces[slanted].ravel())
+        return np.unique(self._vertices[corners] @ (np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)))
+
+    def extent(self, axis: np.ndarray) -> tuple[float, float]:
+        heights = self._vertices @ (np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis))
+        return float(heights.min()), float(heights.max())
+
+    def _slanted(self, axis: np.ndarray, angle_degrees: float) -> np.ndarray:
+        alignment = self._alignment(axis)
+        slanted = (alignment < np.cos(np.radians(angle_degrees))) & (alignment > np.sin(np.radians(angle_degrees)))
+        return np.flatnonzero(slanted & (self._areas > 0))
+
+    def slanted_spans(self, axis: np.ndarray, angle_degrees: float) -> np.ndarray:
+        faces = self._slanted(axis, angle_degrees)
+        heights = self._vertices[self._faces[faces]] @ (np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis))
+        return np.stack([heights.min(axis=1), heights.max(axis=1)], axis=1) if len(faces) else np.zeros((0, 2))
+
+    # --------------------------------------------------------------------------------- sections
+
+    def sections(self, frame: np.ndarray, heights: np.ndarray, grid: float, min_area: float) -> list[MultiPolygon]:
+        frame = np.asarray(frame, dtype=np.float64)
+        lifted = self._vertices @ frame.T  # (V, 3): sketch u, v and the height along the normal
+        return [self._section(lifted, float(height), grid, min_area) for height in np.atleast_1d(heights)]
+
+    def _section(self, lifted: np.ndarray, height: float, grid: float, min_area: float) -> MultiPolygon:
+        levels = lifted[:, 2] - height
+        # no vertex may lie exactly in the plane: that would make segments end on each other ambiguously
+        exact = np.abs(levels) < 1e-12
+        if exact.any():
+            levels = np.where(exact, 1e-12, levels)
+        corner_levels = levels[self._faces]  # (F, 3)
+        above = corner_levels > 0
+        count = above.sum(axis=1)
+        crossing = np.flatnonzero((count == 1) | (count == 2))
+        if not len(crossing):
+            return MultiPolygon()
+        faces = self._faces[crossing]
+        side = above[crossing]
+        # the lone corner: the one on its own side of the plane
+        lone = np.where(count[crossing] == 1, np.argmax(side, axis=1), np.argmin(side, axis=1))
+        rows = np.arange(len(faces))
+        a = faces[rows, lone]
+        b = faces[rows, (lone + 1) % 3]
+        c = faces[rows, (lone + 2) % 3]
+        points = []
+        for other in (b, c):
+            weight = (levels[a] / (levels[a] - levels[other]))[:, None]
+            points.append(lifted[a, :2] + weight * (lifted[other, :2] - lifted[a, :2]))
+        segments = np.stack(points, axis=1)  # (S, 2, 2)
+        return rings_to_region(segments, grid, min_area)
+
+    # ---------------------------------------------------------------------------------- samples
+
+    def surface_samples(self, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        cumulative = np.cumsum(self._areas) / self._total_area
+        face = np.minimum(np.searchsorted(cumulative, rng.random(count), side="right"), len(self._faces) - 1)
+        corners = self._vertices[self._faces[face]]
+        r1 = np.sqrt(rng.random(count))[:, None]
+        r2 = rng.random(count)[:, None]
+        points = (
+            corners[:, 0] + r1 * (1 - r2) * (corners[:, 1] - corners[:, 0]) + r1 * r2 * (corners[:, 2] - corners[:, 0])
+        )
+        return points, self._normals[face]
+
+
+def rings_to_region(segments: np.ndarray, grid: float, min_area: float) -> MultiPolygon:
+    """The region that closed chains of 2D segments bound, by the even-odd rule (a section of a closed
+    surface). Chains that do not close (a hole in the mesh) are closed when their ends are near."""
+    snapped = np.round(segments / grid) * grid
+    lines = shapely.line_merge(shapely.multilinestrings([LineString(s) for s in snapped if not np.array_equal(*s)]))
+    parts = list(getattr(lines, "geoms", [lines]))
+    rings: list[Polygon] = []
+    gap = max(1e3 * grid, 1e-4)
+    for part in parts:
+        coordinates = np.asarray(part.coords)
+        if len(coordinates) < 3:
+            continue
+        if not np.allclose(coordinates[0], coordinates[-1]) and np.linalg.norm(coordinates[0] - coordinates[-1]) > gap:
+            continue
+        polygon = Polygon(coordinates)
+        if not polygon.is_valid:
+            polygon = shapely.make_valid(polygon)
+            polygon = shapely.union_all([g for g in getattr(polygon, "geoms", [polygon]) if g.geom_type == "Polygon"])
+        if polygon.area > min_area * 1e-3:
+            rings.extend(g for g in getattr(polygon, "geoms", [polygon]) if g.geom_type == "Polygon")
+    if not rings:
+        return MultiPolygon()
+    # even-odd: a ring inside an odd number of others bounds a hole
+    rings.sort(key=lambda p: -p.area)
+    tree = shapely.STRtree(rings)
+    depth = np.zeros(len(rings), dtype=int)
+    probes = [shapely.Point(r.exterior.coords[0]) for r in rings]
+    for index, probe in enumerate(probes):
+        for other in tree.query(probe, predicate="within"):
+            if other != index and rings[other].area > rings[index].area:
+                depth[index] += 1
+    # the rings at depth k enclose those at depth k + 1: material is (E0 - E1) + (E2 - E3) + ...
+    layers = [
+        shapely.union_all([r for r, d in zip(rings, depth, strict=True) if d == k]) for k in range(depth.max() + 1)
+    ]
+    layers.append(Polygon())
+    pieces = [shapely.difference(layers[k], layers[k + 1]) for k in range(0, len(layers) - 1, 2)]
+    return clean_region(shapely.union_all(pieces), grid, min_area)
+
+
+def clean_region(region: shapely.Geometry, grid: float, min_area: float) -> MultiPolygon:
+    """The polygons of a geometry on the coordinate grid, without slivers or pieces below `min_area`."""
+    if region is None or region.is_empty:
+        return MultiPolygon()
+    region = shapely.set_precision(region, grid)
+    polygons = [g for g in getattr(region, "geoms", [region]) if g.geom_type == "Polygon" and g.area >= min_area]
+    kept = []
+    for polygon in polygons:
+        holes = [h for h in polygon.interiors if Polygon(h).area >= min_area]
+        kept.append(Polygon(polygon.exterior, holes))
+    return MultiPolygon(kept) if kept else MultiPolygon()

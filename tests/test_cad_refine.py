@@ -1,0 +1,206 @@
+"""The refinement stage on prismatic parts drawn in build123d: poor proposals in, the exact part out."""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import numpy as np
+import pytest
+import trimesh
+
+from secad.cad.program import as_build123d, build_solid, validate_program
+from secad.cad.refine.axes import matrix_to_quaternion
+from secad.cad.refine.config import RefineConfig
+from secad.cad.refine.refine import refine_program
+from secad.cad.refine.surface import MeshSurface
+from secad.data import geometry
+from secad.shape_field import quaternion_to_matrix
+
+
+def _mesh_of(part: Any) -> trimesh.Trimesh:
+    """The part tessellated as the data set's meshes are: to 0.1 % of its largest extent."""
+    box = part.bounding_box()
+    size = max(box.size.X, box.size.Y, box.size.Z)
+    vertices, triangles = part.tessellate(size * 1e-3, 0.5)
+    return trimesh.Trimesh(np.array([[v.X, v.Y, v.Z] for v in vertices]), np.asarray(triangles))
+
+
+def _l_plate() -> Any:
+    from build123d import BuildLine, BuildPart, BuildSketch, Polyline, extrude, make_face
+
+    with BuildPart() as part:
+        with BuildSketch():
+            with BuildLine():
+                Polyline((0, 0), (60, 0), (60, 20), (25, 20), (25, 50), (0, 50), (0, 0))
+            make_face()
+        extrude(amount=4)
+    return part.part
+
+
+def _plate_with_holes_and_boss() -> Any:
+    from build123d import Align, Box, BuildPart, Cylinder, Locations, Mode
+
+    bottom = (Align.CENTER, Align.CENTER, Align.MIN)
+    with BuildPart() as part:
+        Box(80, 50, 6, align=bottom)
+        with Locations((-25, 0, 0), (25, 0, 0)):
+            Cylinder(5, 6, align=bottom, mode=Mode.SUBTRACT)
+        with Locations((0, 0, 6)):
+            Cylinder(10, 10, align=bottom)
+    return part.part
+
+
+def _z_bracket() -> Any:
+    from build123d import BuildLine, BuildPart, BuildSketch, Plane, Polyline, extrude, make_face
+
+    with BuildPart() as part:
+        with BuildSketch(Plane.XZ):
+            with BuildLine():
+                Polyline((0, 0), (30, 0), (30, 38), (58, 38), (58, 40), (28, 40), (28, 2), (0, 2), (0, 0))
+            make_face()
+        extrude(amount=40)
+    return part.part
+
+
+def _t_slot_block() -> Any:
+    from build123d import Align, Box, BuildLine, BuildPart, BuildSketch, Mode, Plane, Polyline, extrude, make_face
+
+    with BuildPart() as part:
+        Box(60, 40, 30, align=(Align.CENTER, Align.CENTER, Align.MIN))
+        with BuildSketch(Plane.YZ):
+            with BuildLine():
+                Polyline((-5, 30), (-5, 20), (-10, 20), (-10, 12), (10, 12), (10, 20), (5, 20), (5, 30), (-5, 30))
+            make_face()
+        extrude(amount=30, both=True, mode=Mode.SUBTRACT)
+    return part.part
+
+
+PARTS = {
+    "l_plate": _l_plate,
+    "plate_holes_boss": _plate_with_holes_and_boss,
+    "z_bracket": _z_bracket,
+    "t_slot_block": _t_slot_block,
+}
+
+
+def _rotation_about(axis: int, degrees: float) -> np.ndarray:
+    angle = np.radians(degrees)
+    c, s = np.cos(angle), np.sin(angle)
+    i, j = [k for k in range(3) if k != axis]
+    rotation = np.eye(3)
+    rotation[i, i], rotation[i, j], rotation[j, i], rotation[j, j] = c, -s, s, c
+    return rotation
+
+
+def _square(half: float) -> list[dict[str, Any]]:
+    corners = [(-half, -half), (half, -half), (half, half), (-half, half)]
+    return [{"type": "line", "start": list(corners[k]), "end": list(corners[(k + 1) % 4])} for k in range(4)]
+
+
+def _proposal(kind: str, lower: np.ndarray, upper: np.ndarray) -> list[dict[str, Any]]:
+    """Deliberately poor network cylinders over the normalized box: tilted by half a degree (a
+    square too small and off centre), rounded (a circle over the box), or none."""
+    if kind == "empty":
+        return []
+    center = 0.5 * (lower + upper) + 0.01
+    thin = int(np.argmin(upper - lower))
+    rotation = _rotation_about((thin + 1) % 3, 0.5) @ np.roll(np.eye(3), 2 - thin, axis=0)
+    half = 0.9 * float(np.max(upper - lower)) / 2
+    curves = _square(0.8 * half) if kind == "tilted" else [{"type": "circle", "center": [0.0, 0.0], "radius": half}]
+    return [
+        {
+            "index": 0,
+            "origin": center.tolist(),
+            "rotation": rotation.tolist(),
+            "quaternion": matrix_to_quaternion(rotation).tolist(),
+            "half_height": 0.45 * float((upper - lower)[thin]),
+            "loops": [{"depth": 0, "operation": "add", "parent": None, "curves": curves}],
+        }
+    ]
+
+
+def _surface_chamfer(a: trimesh.Trimesh, b: trimesh.Trimesh, count: int = 3000) -> float:
+    """Chamfer distance x 1000 (the metrics' scale) with exact point-to-surface distances, so that
+    two tessellations of one solid score 0 (point-to-sample distances have a floor of their own)."""
+    import igl
+
+    rng = np.random.default_rng(0)
+    total = 0.0
+    for source, target in ((a, b), (b, a)):
+        points, _ = trimesh.sample.sample_surface(source, count, seed=rng)
+        squared, _, _ = igl.point_mesh_squared_distance(
+            np.ascontiguousarray(points),
+            np.asarray(target.vertices, dtype=np.float64),
+            np.asarray(target.faces, dtype=np.int64),
+        )
+        total += float(np.mean(squared))
+    return 1000.0 * total
+
+
+@pytest.fixture(scope="module", params=sorted(PARTS))
+def refined(request: pytest.FixtureRequest) -> dict[str, Any]:
+    pytest.importorskip("build123d")
+    name = request.param
+    mesh = _mesh_of(PARTS[name]())
+    center, scale = geometry.normalization(mesh)
+    surface = MeshSurface.from_input(mesh, center, scale)
+    kind = {"l_plate": "tilted", "plate_holes_boss": "rounded", "z_bracket": "empty", "t_slot_block": "tilted"}[name]
+    program = {
+        "format": "secad-program",
+        "version": 1,
+        "units": "normalized",
+        "normalization": {"center": center.tolist(), "scale": scale},
+        "cylinders": _proposal(kind, *surface.bounds),
+        "boolean": "union",
+    }
+    result = refine_program(copy.deepcopy(program), surface, RefineConfig())
+    built = build_solid(result.program)
+    vertices, triangles = as_build123d(built.shape).tessellate(1e-3, 0.5)
+    output = trimesh.Trimesh(np.array([[v.X, v.Y, v.Z] for v in vertices]), np.asarray(triangles))
+    return {"name": name, "result": result, "built": built, "mesh": surface.mesh, "output": output}
+
+
+def test_refined_part_is_the_drawn_part(refined: dict[str, Any]) -> None:
+    result, built = refined["result"], refined["built"]
+    assert result.report["applied"], result.report
+    assert built.valid and not built.failures
+    validate_program(result.program)
+    assert _surface_chamfer(refined["output"], refined["mesh"]) < 0.05
+    points = np.random.default_rng(1).uniform(-0.5, 0.5, size=(20000, 3))
+    truth = geometry.inside(refined["mesh"], points)
+    model = geometry.inside(refined["output"], points)
+    assert np.count_nonzero(truth & model) / np.count_nonzero(truth | model) > 0.97
+
+
+def test_frames_are_axis_aligned_and_lines_exact(refined: dict[str, Any]) -> None:
+    for cylinder in refined["result"].program["cylinders"]:
+        rotation = np.asarray(cylinder["rotation"])
+        assert set(np.unique(rotation)) <= {-1.0, 0.0, 1.0}
+        np.testing.assert_allclose(quaternion_to_matrix(np.asarray(cylinder["quaternion"])), rotation, atol=1e-12)
+        for loop in cylinder["loops"]:
+            for curve in loop["curves"]:
+                if curve["type"] == "line":
+                    dx, dy = np.subtract(curve["end"], curve["start"])
+                    # every wall of these parts is axis-parallel: its line is exactly so
+                    assert dx == 0.0 or dy == 0.0, curve
+
+
+def test_relations_are_recorded(refined: dict[str, Any]) -> None:
+    program = refined["result"].program
+    relations = [r for c in program["cylinders"] for r in c.get("relations", [])]
+    kinds = {r["type"] for r in relations}
+    assert {"horizontal", "vertical"} <= kinds
+    if refined["name"] == "plate_holes_boss":
+        assert "equal_radius" in kinds  # the two holes
+    validate_program(program)
+
+
+def test_designer_model(refined: dict[str, Any]) -> None:
+    """As few extrusions as the part was drawn with."""
+    cylinders = refined["result"].program["cylinders"]
+    expected = {"l_plate": 1, "plate_holes_boss": 2, "z_bracket": 1, "t_slot_block": 1}[refined["name"]]
+    assert len(cylinders) == expected
+    if refined["name"] == "l_plate":
+        (loop,) = cylinders[0]["loops"]
+        assert [c["type"] for c in loop["curves"]] == ["line"] * 6
