@@ -97,13 +97,21 @@ def candidate_axes(surface: Surface, config: RefineConfig, hints: list[np.ndarra
         explained = surface.explained_area(normal, config.face_axis_degrees)
         caps = sum(level.area for level in surface.cap_levels(normal, config.face_axis_degrees, config.level_tolerance))
         axes.append(Axis(frame_for(normal, vectors, config), explained, caps))
-    # an axis needs caps of its own: a facet of a tessellated curved wall has a planar normal too, but
-    # few faces perpendicular to it
-    axes.sort(key=lambda a: -a.cap_area)
-    kept = [a for rank, a in enumerate(axes) if a.cap_area >= config.axis_min_caps or (rank < 3 and a.cap_area > 0)]
-    kept = kept or axes[:1]
-    kept.sort(key=lambda a: -a.explained)
-    return kept[: config.max_axes]
+    # The best explaining axis first; then those that explain nearly as much (another way to draw the
+    # part) or explain faces that the ones before do not (a feature along another axis). A facet of a
+    # tessellated curved wall has a planar normal too, but explains little of the rest.
+    axes.sort(key=lambda a: -a.explained)
+    kept: list[Axis] = []
+    for axis in axes:
+        if len(kept) == config.max_axes:
+            break
+        if not kept or axis.explained >= config.axis_explained_share * kept[0].explained:
+            kept.append(axis)
+            continue
+        others = [k.normal for k in kept]
+        if surface.explained_area(axis.normal, config.face_axis_degrees, others) >= config.axis_min_new_area:
+            kept.append(axis)
+    return kept
 
 
 def snap_axis(normal: np.ndarray, axes: list[Axis], config: RefineConfig) -> tuple[Axis | None, float]:

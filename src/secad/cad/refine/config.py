@@ -24,8 +24,10 @@ class RefineConfig:
     world_axis_degrees: float = 0.01
     # most candidate extrusion axes tried, best explained first
     max_axes: int = 5
-    # beyond the three with the most, an axis needs this share of the surface in caps perpendicular to it
-    axis_min_caps: float = 0.01
+    # an axis is tried when it explains (as caps and walls) this share of what the best one explains...
+    axis_explained_share: float = 0.9
+    # ... or this share of the surface that no better axis explains
+    axis_min_new_area: float = 0.01
     # a face counts as perpendicular (a cap) or parallel (a wall) to an axis within this angle
     face_axis_degrees: float = 0.1
     # cap planes closer than this along their axis are one level
@@ -60,7 +62,9 @@ class RefineConfig:
     # largest distance of a section vertex from its fitted line or arc
     fit_tolerance: float = 2e-4
     # largest sagitta of a tessellated arc's chords (the inputs are meshed to 0.1 % of their size)
-    tessellation_sagitta: float = 2e-3
+    tessellation_sagitta: float = 1.2e-3
+    # the chords of one tessellated arc differ in length by at most this factor
+    arc_chord_ratio: float = 3.0
     # a vertex turning more than this (degrees) is a corner; tessellated arcs turn by at most ~29 degrees
     corner_degrees: float = 35.0
     # lines within this angle of horizontal, vertical, parallel or perpendicular are snapped
@@ -73,8 +77,10 @@ class RefineConfig:
     occupancy_surface: int = 24_000  # samples on both sides of the surface
     # offsets of the near-surface samples, as a fraction of the largest extent (uniform in +-this)
     surface_offset: float = 0.01
-    # an extrusion is added only if it corrects at least this share of the samples, per loop
+    # an extrusion is added only if it corrects at least this share of the samples inside the input, per loop
     min_gain: float = 0.0015
+    # per sample that an extrusion covers again, a small price (a tie-break towards less overlap)
+    overlap_penalty: float = 0.05
     # at most this many extrusions are selected
     max_extrusions: int = 24
     # a whole decomposition along one axis is tried when its slabs number at most this many
@@ -82,6 +88,8 @@ class RefineConfig:
     # ranges of consecutive slabs are candidates up to this many slabs long (single slabs always)
     max_range: int = 12
     seed: int = 0
+    # a model with an extrusion poking out of the input's bounding box is trimmed to the box grown by this
+    trim_margin: float = 1e-4
     # the built solid must also pass BRepCheck after a STEP write and read
     check_step: bool = True
 

@@ -89,32 +89,39 @@ class SketchRegistry:
 
 
 def clean_ring(points: np.ndarray, tolerance: float) -> np.ndarray:
-    """The ring's vertices without repeats and without vertices on the line through their neighbours."""
+    """The ring's vertices without repeats and without vertices on the line through their neighbours
+    (within `tolerance`), in one pass."""
     points = np.asarray(points, dtype=np.float64)
     if len(points) > 1 and np.allclose(points[0], points[-1]):
         points = points[:-1]
-    changed = True
-    while changed and len(points) > 3:
-        changed = False
-        previous = np.roll(points, 1, axis=0)
-        following = np.roll(points, -1, axis=0)
-        chord = following - previous
-        length = np.linalg.norm(chord, axis=1)
-        offset = points - previous
-        distance = np.abs(chord[:, 0] * offset[:, 1] - chord[:, 1] * offset[:, 0]) / np.maximum(length, 1e-300)
-        forward = np.einsum("ij,ij->i", offset, chord)
-        between = (forward >= 0) & (forward <= length**2)
-        duplicate = np.linalg.norm(points - previous, axis=1) < tolerance
-        redundant = duplicate | ((distance < tolerance) & between)
-        if redundant.any():
-            # drop every other redundant vertex at most, so that a run of them is thinned safely
-            drop = np.flatnonzero(redundant)
-            drop = drop[np.concatenate([[True], np.diff(drop) > 1])]
-            keep = np.ones(len(points), dtype=bool)
-            keep[drop] = False
-            points = points[keep]
-            changed = True
-    return points
+    if len(points) <= 3:
+        return points
+
+    def redundant(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> bool:
+        chord = c - a
+        length_squared = float(chord @ chord)
+        offset = b - a
+        if length_squared == 0.0:
+            return True
+        cross = chord[0] * offset[1] - chord[1] * offset[0]
+        forward = float(offset @ chord)
+        return cross * cross < tolerance * tolerance * length_squared and 0.0 <= forward <= length_squared
+
+    kept: list[np.ndarray] = [points[0]]
+    for point in list(points[1:]) + [points[0]]:
+        if np.abs(point - kept[-1]).max() < tolerance:
+            continue
+        while len(kept) >= 2 and redundant(kept[-2], kept[-1], point):
+            kept.pop()
+        kept.append(point)
+    if len(kept) > 1 and np.abs(kept[-1] - kept[0]).max() < tolerance:
+        kept.pop()
+    # the seam: the first vertex may lie on the line through its neighbours too
+    while len(kept) > 3 and redundant(kept[-1], kept[0], kept[1]):
+        kept.pop(0)
+    while len(kept) > 3 and redundant(kept[-2], kept[-1], kept[0]):
+        kept.pop()
+    return np.asarray(kept)
 
 
 def turning_angles(points: np.ndarray) -> np.ndarray:
@@ -151,9 +158,45 @@ def _arc_fits(points: np.ndarray, turning: np.ndarray, first: int, last: int, co
     sagitta = radius - np.sqrt(np.maximum(radius**2 - (chords / 2) ** 2, 0.0))
     if sagitta.max() > config.tessellation_sagitta:
         return None
+    # a tessellated arc has chords of about one length (equal steps of angle); a long edge among short
+    # ones is a line running into the arc
+    if chords.max() > config.arc_chord_ratio * chords.min():
+        return None
     if abs(float(np.sum(turning[inner]))) > np.radians(340.0):
         return None
     return Piece("arc", first, last, center, radius)
+
+
+def _line_fits(points: np.ndarray, first: int, last: int, tolerance: float) -> bool:
+    """Whether the vertices first..last lie within `tolerance` of the chord between the two, in order."""
+    segment = points[np.arange(first, last + 1) % len(points)]
+    chord = segment[-1] - segment[0]
+    length = float(np.linalg.norm(chord))
+    if length == 0.0:
+        return False
+    offsets = segment - segment[0]
+    distance = np.abs(offsets[:, 0] * chord[1] - offsets[:, 1] * chord[0]) / length
+    along = offsets @ chord / length
+    return bool(distance.max() <= tolerance and np.all(np.diff(along) > 0))
+
+
+def _grow(fits, start: int, last: int) -> int:
+    """The largest end in start..last for which fits(end) holds, given that fits(start) does
+    (doubling, then bisecting)."""
+    good, step, bad = start, 1, None
+    while good < last:
+        trial = min(good + step, last)
+        if not fits(trial):
+            bad = trial
+            break
+        good, step = trial, step * 2
+    while bad is not None and bad - good > 1:
+        trial = (good + bad) // 2
+        if fits(trial):
+            good = trial
+        else:
+            bad = trial
+    return good
 
 
 def _cover(points: np.ndarray, turning: np.ndarray, first: int, last: int, config: RefineConfig) -> list[Piece]:
@@ -166,8 +209,9 @@ def _cover(points: np.ndarray, turning: np.ndarray, first: int, last: int, confi
         if end <= last:
             good = _arc_fits(points, turning, begin, end, config)
         if good is None:
-            pieces.append(Piece("line", begin, begin + 1))
-            begin += 1
+            end = _grow(lambda trial, b=begin: _line_fits(points, b, trial, config.fit_tolerance), begin + 1, last)
+            pieces.append(Piece("line", begin, end))
+            begin = end
             continue
         step = 1
         bad = None

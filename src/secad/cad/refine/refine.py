@@ -32,11 +32,12 @@ from secad.cad.refine.selection import (
     Choice,
     Pool,
     Selection,
+    loop_price,
     merged_profile,
     occupancy_samples,
     select,
 )
-from secad.cad.refine.surface import Surface, clean_region
+from secad.cad.refine.surface import Surface, clean_region, overlay
 
 log = logging.getLogger(__name__)
 
@@ -97,7 +98,7 @@ def _network_candidates(
         region = _projected_region(cylinder, axis.frame)
         grown = region.buffer(config.region_margin) if not region.is_empty else region
         inter = sections.range_intersection(decomposition, first, last, config.grid, config.min_area)
-        profile = clean_region(shapely.intersection(inter, grown, grid_size=config.grid), config.grid, config.min_area)
+        profile = clean_region(overlay("intersection", inter, grown, config.grid), config.grid, config.min_area)
         if profile.is_empty:
             entry.update(profile_source="network", note="its region covers none of the input's sections")
             entries.append(entry)
@@ -245,7 +246,12 @@ def _extrusions(choices: list[Choice], pool: Pool, config: RefineConfig) -> list
 
 
 def _assemble(
-    extrusions: list[_Extrusion], program: dict[str, Any], first_index: int, config: RefineConfig, exact: set[int]
+    extrusions: list[_Extrusion],
+    program: dict[str, Any],
+    first_index: int,
+    config: RefineConfig,
+    exact: set[int],
+    bounds: np.ndarray | None = None,
 ) -> tuple[dict[str, Any], list[int]]:
     """A program of the extrusions; those whose position is in `exact` get the section polygon's lines
     instead of fitted curves. Returns the program and each extrusion's cylinder index."""
@@ -286,7 +292,20 @@ def _assemble(
         "cylinders": cylinders,
         "boolean": boolean,
     }
+    if bounds is not None and any(_reaches_out(e, bounds) for e in extrusions if e.operation == ADD):
+        margin = config.trim_margin
+        refined["trim"] = {"min": (bounds[0] - margin).tolist(), "max": (bounds[1] + margin).tolist()}
     return refined, indices
+
+
+def _reaches_out(extrusion: _Extrusion, bounds: np.ndarray) -> bool:
+    """Whether an added extrusion pokes out of the input's bounding box (a slanted envelope can)."""
+    if extrusion.cylinder is not None or extrusion.region.is_empty:
+        return extrusion.cylinder is not None
+    u0, v0, u1, v1 = extrusion.region.bounds
+    corners = np.array([[u, v, w] for u in (u0, u1) for v in (v0, v1) for w in (extrusion.low, extrusion.high)])
+    world = corners @ extrusion.frame
+    return bool(np.any(world < bounds[0] - 1e-6) or np.any(world > bounds[1] + 1e-6))
 
 
 def _snapped(region: MultiPolygon, reference: shapely.Geometry | None, config: RefineConfig) -> MultiPolygon:
@@ -316,7 +335,10 @@ def _polygon_loops(
             ring = fitting.clean_ring(coordinates, config.min_edge)
             if registry is not None:
                 registry.next_loop()
-                ring = np.array([registry.point(point) for point in ring])
+                snapped = np.array([registry.point(point) for point in ring])
+                distinct = np.any(snapped != np.roll(snapped, 1, axis=0), axis=1)
+                if distinct.sum() >= 3:
+                    ring = snapped[distinct]
             operation = "add" if depth == 0 else "cut"
             loops.append(
                 {"depth": depth, "operation": operation, "parent": parent, "curves": fitting.polygon_curves(ring)}
@@ -354,7 +376,11 @@ def _acceptable(program: dict[str, Any], config: RefineConfig) -> tuple[Any, lis
 
 
 def _build(
-    extrusions: list[_Extrusion], program: dict[str, Any], first_index: int, config: RefineConfig
+    extrusions: list[_Extrusion],
+    program: dict[str, Any],
+    first_index: int,
+    config: RefineConfig,
+    bounds: np.ndarray | None = None,
 ) -> tuple[dict[str, Any] | None, Any, dict[str, Any]]:
     """Assemble and build the extrusions: with fitted curves; else with the exact section polygons
     where cylinders failed (or everywhere); else one extrusion at a time, leaving out those that
@@ -362,7 +388,7 @@ def _build(
     notes: dict[str, Any] = {"attempts": []}
     exact: set[int] = set()
     for attempt in ("fitted", "exact"):
-        refined, indices = _assemble(extrusions, program, first_index, config, exact)
+        refined, indices = _assemble(extrusions, program, first_index, config, exact, bounds)
         built, found = _acceptable(refined, config)
         notes["attempts"].append({"curves": attempt, "problems": found[:3]})
         if not found:
@@ -379,7 +405,7 @@ def _build(
             continue
         chosen = [extrusions[p] for p in trial]
         for exact_positions in (set(), set(range(len(trial)))):
-            refined, _ = _assemble(chosen, program, first_index, config, exact_positions)
+            refined, _ = _assemble(chosen, program, first_index, config, exact_positions, bounds)
             built, found = _acceptable(refined, config)
             if not found:
                 kept, best = trial, (refined, built)
@@ -432,7 +458,7 @@ def refine_program(program: dict[str, Any], surface: Surface, config: RefineConf
     if network_candidates:
         pool.candidates = slab_candidates + network_candidates
         trials["slabs+network"] = select(pool, config)
-    price = config.min_gain * len(samples.inside)
+    price = loop_price(samples.inside, config)
 
     def cost(selection: Selection) -> float:
         return selection.error_after + price * sum(choice.loops for choice in selection.choices)
@@ -450,7 +476,9 @@ def refine_program(program: dict[str, Any], surface: Surface, config: RefineConf
     started = time.perf_counter()
     first_index = 1 + max([int(c.get("index", p)) for p, c in enumerate(program["cylinders"])], default=-1)
     extrusions = _extrusions(selection.choices, pool, config)
-    refined, built, notes = _build(extrusions, program, first_index, config) if extrusions else (None, None, {})
+    refined, built, notes = (
+        _build(extrusions, program, first_index, config, surface.bounds) if extrusions else (None, None, {})
+    )
     timings["build"] = time.perf_counter() - started
 
     fit_after = iou(program_inside(refined, samples.points), samples.inside) if refined is not None else 0.0

@@ -11,12 +11,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import shapely
 from shapely.geometry import MultiPolygon, Polygon, box
 
 from secad.cad.refine.axes import Axis
 from secad.cad.refine.config import RefineConfig
-from secad.cad.refine.surface import Surface, clean_region
+from secad.cad.refine.surface import Surface, clean_region, overlay
 
 
 @dataclass
@@ -105,10 +104,8 @@ def decompose(surface: Surface, axis: Axis, config: RefineConfig) -> Decompositi
         else:
             inter = parts[0]
             for part in parts[1:]:
-                inter = clean_region(
-                    shapely.intersection(inter, part, grid_size=config.grid), config.grid, config.min_area
-                )
-            union = shapely.union_all(parts, grid_size=config.grid)
+                inter = clean_region(overlay("intersection", inter, part, config.grid), config.grid, config.min_area)
+            union = overlay("union", parts, None, config.grid)
         slabs.append(
             Slab(
                 float(low),
@@ -133,17 +130,17 @@ def range_intersection(
     """The region present in every slab first..last (inclusive)."""
     region = decomposition.slabs[first].intersection
     for slab in decomposition.slabs[first + 1 : last + 1]:
-        region = clean_region(shapely.intersection(region, slab.intersection, grid_size=grid), grid, min_area)
+        region = clean_region(overlay("intersection", region, slab.intersection, grid), grid, min_area)
     return region
 
 
 def range_union(decomposition: Decomposition, first: int, last: int, grid: float, min_area: float) -> MultiPolygon:
     """The region present in some slab first..last (inclusive)."""
     parts = [slab.union for slab in decomposition.slabs[first : last + 1]]
-    return clean_region(shapely.union_all(parts, grid_size=grid), grid, min_area)
+    return clean_region(overlay("union", parts, None, grid), grid, min_area)
 
 
 def range_complement(decomposition: Decomposition, first: int, last: int, grid: float, min_area: float) -> MultiPolygon:
     """The empty region of every slab first..last (inclusive), within the bounding rectangle."""
     union = range_union(decomposition, first, last, grid, min_area)
-    return clean_region(shapely.difference(decomposition.frame_box, union, grid_size=grid), grid, min_area)
+    return clean_region(overlay("difference", decomposition.frame_box, union, grid), grid, min_area)

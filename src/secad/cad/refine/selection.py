@@ -22,7 +22,7 @@ from shapely.geometry import MultiPolygon
 
 from secad.cad.refine import sections
 from secad.cad.refine.config import RefineConfig
-from secad.cad.refine.surface import Surface, clean_region
+from secad.cad.refine.surface import Surface, clean_region, overlay
 
 ADD, CUT = "add", "cut"
 
@@ -228,11 +228,16 @@ def model_error(choices: list[Choice], inside: np.ndarray) -> int:
     return int(np.count_nonzero((added & ~cut) != inside))
 
 
+def loop_price(inside: np.ndarray, config: RefineConfig) -> float:
+    """What a loop must correct to be added: a share of the samples inside the input."""
+    return config.min_gain * max(int(np.count_nonzero(inside)), 1)
+
+
 def select(pool: Pool, config: RefineConfig, start: list[Choice] | None = None) -> Selection:
     """Greedy selection of extrusions from the pool (after the `start` choices, if any)."""
     inside = pool.samples.inside
     size = len(inside)
-    price = config.min_gain * size
+    price = loop_price(inside, config)
     candidates = [c for c in pool.candidates if c.mask is not None and c.mask.any()]
     if not candidates:
         return Selection(list(start or []), int(inside.sum()), model_error(list(start or []), inside))
@@ -247,19 +252,25 @@ def select(pool: Pool, config: RefineConfig, start: list[Choice] | None = None) 
         added, cut = _model(choices, size)
         for_add, for_cut = _gain_vectors(added, cut, inside)
         raw = np.where(is_add, matrix @ for_add, matrix @ for_cut)
-        raw[list(taken)] = -np.inf
+        # of two that correct as much, the one that overlaps what is already there less (a boss drawn
+        # from the plate's face, not through it: fewer coincident faces for the booleans)
+        overlap = np.where(is_add, matrix @ added.astype(np.float32), matrix @ cut.astype(np.float32))
+        ranking = raw - config.overlap_penalty * overlap
+        ranking[list(taken)] = -np.inf
         best: Choice | None = None
         best_score = 0.0
         best_index = -1
-        for index in np.argsort(-raw)[:shortlist]:
+        for index in np.argsort(-ranking)[:shortlist]:
             if raw[index] <= price:
-                break
+                continue
             gains = for_add if is_add[index] else for_cut
             choice = _evaluate(pool, candidates[index], gains, price)
             if choice is None:
                 taken.add(int(index))
                 continue
-            score = float(gains[choice.mask].sum()) - price * choice.loops
+            covered = added if is_add[index] else cut
+            overlapping = np.count_nonzero(choice.mask & covered)
+            score = float(gains[choice.mask].sum()) - price * choice.loops - config.overlap_penalty * overlapping
             if score > best_score:
                 best, best_score, best_index = choice, score, int(index)
         if best is None:
@@ -286,4 +297,4 @@ def select(pool: Pool, config: RefineConfig, start: list[Choice] | None = None) 
 
 
 def merged_profile(parts: list[MultiPolygon], grid: float, min_area: float) -> MultiPolygon:
-    return clean_region(shapely.union_all(parts, grid_size=grid), grid, min_area)
+    return clean_region(overlay("union", parts, None, grid), grid, min_area)

@@ -11,13 +11,14 @@ coordinates (frame[0] . x, frame[1] . x).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 import shapely
 import trimesh
-from shapely.geometry import LineString, MultiPolygon, Polygon
+from shapely.geometry import MultiPolygon, Polygon
 
 from secad.data import geometry
 
@@ -51,8 +52,9 @@ class Surface(Protocol):
         """Directions of the planar faces, largest area first."""
         ...
 
-    def explained_area(self, axis: np.ndarray, angle_degrees: float) -> float:
-        """Share of the surface area that is perpendicular (a cap) or parallel (a wall) to `axis`."""
+    def explained_area(self, axis: np.ndarray, angle_degrees: float, others: Sequence[np.ndarray] = ()) -> float:
+        """Share of the surface area that is perpendicular (a cap) or parallel (a wall) to `axis` and
+        to none of the `others`."""
         ...
 
     def cap_levels(self, axis: np.ndarray, angle_degrees: float, tolerance: float) -> list[CapLevel]:
@@ -158,10 +160,14 @@ class MeshSurface:
     def _alignment(self, axis: np.ndarray) -> np.ndarray:
         return np.abs(self._normals @ (np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)))
 
-    def explained_area(self, axis: np.ndarray, angle_degrees: float) -> float:
+    def _explained(self, axis: np.ndarray, angle_degrees: float) -> np.ndarray:
         alignment = self._alignment(axis)
-        sine = np.sin(np.radians(angle_degrees))
-        explained = (alignment >= np.cos(np.radians(angle_degrees))) | (alignment <= sine)
+        return (alignment >= np.cos(np.radians(angle_degrees))) | (alignment <= np.sin(np.radians(angle_degrees)))
+
+    def explained_area(self, axis: np.ndarray, angle_degrees: float, others: Sequence[np.ndarray] = ()) -> float:
+        explained = self._explained(axis, angle_degrees)
+        for other in others:
+            explained &= ~self._explained(other, angle_degrees)
         return float(self._areas[explained].sum() / self._total_area)
 
     def cap_levels(self, axis: np.ndarray, angle_degrees: float, tolerance: float) -> list[CapLevel]:
@@ -258,7 +264,10 @@ def rings_to_region(segments: np.ndarray, grid: float, min_area: float) -> Multi
     """The region that closed chains of 2D segments bound, by the even-odd rule (a section of a closed
     surface). Chains that do not close (a hole in the mesh) are closed when their ends are near."""
     snapped = np.round(segments / grid) * grid
-    lines = shapely.line_merge(shapely.multilinestrings([LineString(s) for s in snapped if not np.array_equal(*s)]))
+    snapped = snapped[np.any(snapped[:, 0] != snapped[:, 1], axis=1)]
+    if not len(snapped):
+        return MultiPolygon()
+    lines = shapely.line_merge(shapely.multilinestrings(shapely.linestrings(snapped)))
     parts = list(getattr(lines, "geoms", [lines]))
     rings: list[Polygon] = []
     gap = max(1e3 * grid, 1e-4)
@@ -290,15 +299,28 @@ def rings_to_region(segments: np.ndarray, grid: float, min_area: float) -> Multi
         shapely.union_all([r for r, d in zip(rings, depth, strict=True) if d == k]) for k in range(depth.max() + 1)
     ]
     layers.append(Polygon())
-    pieces = [shapely.difference(layers[k], layers[k + 1]) for k in range(0, len(layers) - 1, 2)]
-    return clean_region(shapely.union_all(pieces), grid, min_area)
+    pieces = [overlay("difference", layers[k], layers[k + 1], grid) for k in range(0, len(layers) - 1, 2)]
+    return clean_region(overlay("union", pieces, None, grid), grid, min_area)
+
+
+def overlay(operation: str, first: shapely.Geometry, second: shapely.Geometry | None, grid: float) -> shapely.Geometry:
+    """A boolean of polygons ("intersection", "difference" or "union"; `first` a list for a union of
+    many) in floating point, or snapped to the grid where floating point fails (GEOS raises)."""
+    function = {"intersection": shapely.intersection, "difference": shapely.difference}.get(operation)
+    try:
+        return shapely.union_all(first) if function is None else function(first, second)
+    except shapely.errors.GEOSException:
+        if function is None:
+            return shapely.union_all(first, grid_size=grid)
+        return function(first, second, grid_size=grid)
 
 
 def clean_region(region: shapely.Geometry, grid: float, min_area: float) -> MultiPolygon:
-    """The polygons of a geometry on the coordinate grid, without slivers or pieces below `min_area`."""
+    """The polygons of a geometry, valid, without pieces or holes below `min_area`."""
     if region is None or region.is_empty:
         return MultiPolygon()
-    region = shapely.set_precision(region, grid)
+    if not region.is_valid:
+        region = shapely.set_precision(shapely.make_valid(region), grid)
     polygons = [g for g in getattr(region, "geoms", [region]) if g.geom_type == "Polygon" and g.area >= min_area]
     kept = []
     for polygon in polygons:
