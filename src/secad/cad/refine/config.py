@@ -40,6 +40,10 @@ class RefineConfig:
     section_inset: float = 2e-5
     # most section heights per slab where the section changes within it (mesh vertices inside the slab)
     max_section_heights: int = 12
+    # a slab whose section at some height exceeds that at every height by this share is cut into
+    # `subdivisions` thinner ones (a staircase that follows a tapered or slanted wall)
+    subdivide_mismatch: float = 0.05
+    subdivisions: int = 10
     # polygon coordinates are snapped to this grid so that sections at several heights combine cleanly
     grid: float = 1e-7
     # section pieces (and profile parts) enclosing less area than this are dropped
@@ -87,6 +91,8 @@ class RefineConfig:
     max_slabs: int = 40
     # ranges of consecutive slabs are candidates up to this many slabs long (single slabs always)
     max_range: int = 12
+    # at most this many (slab, range length) pairs per axis: many slabs get shorter ranges
+    range_budget: int = 120
     seed: int = 0
     # a model with an extrusion poking out of the input's bounding box is trimmed to the box grown by this
     trim_margin: float = 1e-4

@@ -11,6 +11,7 @@ loop whose vertices all lie on one circle is a circle.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -61,7 +62,15 @@ class SketchRegistry:
         self.points: list[np.ndarray] = []
         self.owners: list[int] = []
         self.circles: list[tuple[np.ndarray, float]] = []
+        # circles of an earlier pass over all sketches of the plane, which arcs follow where they can
+        self.known_circles: list[tuple[np.ndarray, float]] = []
         self.owner = 0  # the loop being fitted: its own vertices never merge with each other
+
+    def second_pass(self) -> SketchRegistry:
+        """A fresh registry that knows this one's circles."""
+        fresh = SketchRegistry(self.tolerance)
+        fresh.known_circles = list(self.circles)
+        return fresh
 
     def next_loop(self) -> None:
         self.owner += 1
@@ -199,39 +208,87 @@ def _grow(fits, start: int, last: int) -> int:
     return good
 
 
-def _cover(points: np.ndarray, turning: np.ndarray, first: int, last: int, config: RefineConfig) -> list[Piece]:
-    """Lines and arcs covering vertices first..last, each arc grown as far as it fits."""
+def _known_arc(
+    points: np.ndarray, begin: int, last: int, circles: Sequence[tuple[np.ndarray, float]], config: RefineConfig
+) -> Piece | None:
+    """The longest arc from vertex `begin` along a circle that another sketch on the plane already has
+    (so that both draw the shared wall alike), each chord within the tessellation's sagitta of it."""
+    count = len(points)
+    best: Piece | None = None
+    for center, radius in circles:
+        if abs(np.linalg.norm(points[begin % count] - center) - radius) > config.fit_tolerance:
+            continue
+        end, turned = begin, 0.0
+        while end < last:
+            a, b = points[end % count], points[(end + 1) % count]
+            if abs(np.linalg.norm(b - center) - radius) > config.fit_tolerance:
+                break
+            chord = float(np.linalg.norm(b - a))
+            if chord >= 2 * radius or radius - np.sqrt(radius**2 - (chord / 2) ** 2) > config.tessellation_sagitta:
+                break
+            turned += 2 * np.arcsin(min(1.0, chord / (2 * radius)))
+            if turned > np.radians(340.0):
+                break
+            end += 1
+        if end > begin and (best is None or end > best.last):
+            best = Piece("arc", begin, end, np.asarray(center, dtype=np.float64), float(radius))
+    return best
+
+
+def _cover(
+    points: np.ndarray,
+    turning: np.ndarray,
+    first: int,
+    last: int,
+    config: RefineConfig,
+    circles: Sequence[tuple[np.ndarray, float]] = (),
+) -> list[Piece]:
+    """Lines and arcs covering vertices first..last, each arc grown as far as it fits; an arc on a
+    circle of `circles` wins over lines and over an arc of its own that reaches no further."""
     pieces: list[Piece] = []
     begin = first
     while begin < last:
+        known = _known_arc(points, begin, last, circles, config) if circles else None
         good: Piece | None = None
         end = begin + 2
         if end <= last:
             good = _arc_fits(points, turning, begin, end, config)
+        if known is not None and (good is None or known.last >= begin + 2):
+            if good is None or known.last >= _grown_arc(points, turning, good, last, config).last:
+                pieces.append(known)
+                begin = known.last
+                continue
         if good is None:
-            end = _grow(lambda trial, b=begin: _line_fits(points, b, trial, config.fit_tolerance), begin + 1, last)
+            end = _grow(lambda trial, b=begin: _line_fits(points, b, trial, config.min_edge), begin + 1, last)
             pieces.append(Piece("line", begin, end))
             begin = end
             continue
-        step = 1
-        bad = None
-        while good.last < last:
-            trial = min(good.last + step, last)
-            piece = _arc_fits(points, turning, begin, trial, config)
-            if piece is None:
-                bad = trial
-                break
-            good, step = piece, step * 2
-        while bad is not None and bad - good.last > 1:
-            trial = (good.last + bad) // 2
-            piece = _arc_fits(points, turning, begin, trial, config)
-            if piece is None:
-                bad = trial
-            else:
-                good = piece
+        good = _grown_arc(points, turning, good, last, config)
         pieces.append(good)
         begin = good.last
     return pieces
+
+
+def _grown_arc(points: np.ndarray, turning: np.ndarray, good: Piece, last: int, config: RefineConfig) -> Piece:
+    """The arc from good.first grown as far as an arc fits (doubling, then bisecting)."""
+    begin = good.first
+    step = 1
+    bad = None
+    while good.last < last:
+        trial = min(good.last + step, last)
+        piece = _arc_fits(points, turning, begin, trial, config)
+        if piece is None:
+            bad = trial
+            break
+        good, step = piece, step * 2
+    while bad is not None and bad - good.last > 1:
+        trial = (good.last + bad) // 2
+        piece = _arc_fits(points, turning, begin, trial, config)
+        if piece is None:
+            bad = trial
+        else:
+            good = piece
+    return good
 
 
 def _circle(points: np.ndarray, config: RefineConfig) -> tuple[np.ndarray, float] | None:
@@ -249,9 +306,14 @@ def _circle(points: np.ndarray, config: RefineConfig) -> tuple[np.ndarray, float
     return center, radius
 
 
-def fit_pieces(points: np.ndarray, config: RefineConfig) -> tuple[np.ndarray, list[Piece]] | Piece:
+def fit_pieces(
+    points: np.ndarray, config: RefineConfig, circles: Sequence[tuple[np.ndarray, float]] = ()
+) -> tuple[np.ndarray, list[Piece]] | Piece:
     """The ring's vertices rotated to start at a corner (or a likely junction) and its pieces; or a
-    single circle piece."""
+    single circle piece. `circles`: circles that other sketches on the plane already have."""
+    for center, radius in circles:
+        if np.abs(np.linalg.norm(points - center, axis=1) - radius).max() <= config.fit_tolerance and len(points) >= 6:
+            return Piece("circle", 0, len(points), np.asarray(center), float(radius))
     circle = _circle(points, config)
     if circle is not None:
         return Piece("circle", 0, len(points), circle[0], circle[1])
@@ -272,7 +334,7 @@ def fit_pieces(points: np.ndarray, config: RefineConfig) -> tuple[np.ndarray, li
     breaks.append(count)
     pieces: list[Piece] = []
     for first, last in zip(breaks[:-1], breaks[1:], strict=True):
-        pieces.extend(_cover(points, turning, first, last, config))
+        pieces.extend(_cover(points, turning, first, last, config, circles))
     return points, pieces
 
 
@@ -458,7 +520,7 @@ def _end_tangent(curve: Curve, end: bool) -> np.ndarray | None:
 def fit_ring(points: np.ndarray, config: RefineConfig, registry: SketchRegistry | None = None) -> FittedLoop:
     """Curves for one counter-clockwise ring of a section polygon, with their relations."""
     points = clean_ring(points, config.min_edge)
-    fitted = fit_pieces(points, config)
+    fitted = fit_pieces(points, config, registry.known_circles if registry is not None else ())
     if isinstance(fitted, Piece):
         assert fitted.center is not None
         center, radius = fitted.center, fitted.radius

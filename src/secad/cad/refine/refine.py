@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -252,12 +252,22 @@ def _assemble(
     config: RefineConfig,
     exact: set[int],
     bounds: np.ndarray | None = None,
+    shared: bool = True,
 ) -> tuple[dict[str, Any], list[int]]:
     """A program of the extrusions; those whose position is in `exact` get the section polygon's lines
-    instead of fitted curves. Returns the program and each extrusion's cylinder index."""
+    instead of fitted curves; `shared`: sketches on one plane direction share near points, circles and
+    edges. Returns the program and each extrusion's cylinder index."""
     cylinders, adds, cuts, indices = [], [], [], []
     registries: dict[tuple[float, ...], fitting.SketchRegistry] = {}
     references: dict[tuple[float, ...], shapely.Geometry] = {}
+    if shared:
+        # a first pass finds every plane's circles, so that the second draws each shared wall alike
+        for extrusion in extrusions:
+            if extrusion.cylinder is None:
+                key = tuple(np.round(extrusion.frame.ravel(), 12))
+                registry = registries.setdefault(key, fitting.SketchRegistry(config.share_distance))
+                fitting.fit_region(extrusion.region, config, registry)
+        registries = {key: registry.second_pass() for key, registry in registries.items()}
     next_index = first_index
     for position, extrusion in enumerate(extrusions):
         if extrusion.cylinder is not None:
@@ -265,9 +275,11 @@ def _assemble(
             index = int(entry["index"])
         else:
             key = tuple(np.round(extrusion.frame.ravel(), 12))
-            registry = registries.setdefault(key, fitting.SketchRegistry(config.share_distance))
-            region = _snapped(extrusion.region, references.get(key), config)
-            references[key] = shapely.union_all([references.get(key, Polygon()), region.boundary])
+            registry = registries.setdefault(key, fitting.SketchRegistry(config.share_distance)) if shared else None
+            region = extrusion.region
+            if shared:
+                region = _snapped(region, references.get(key), config)
+                references[key] = shapely.union_all([references.get(key, Polygon()), region.boundary])
             if position in exact:
                 profile = fitting.FittedProfile(_polygon_loops(region, config, registry), [])
             else:
@@ -335,10 +347,9 @@ def _polygon_loops(
             ring = fitting.clean_ring(coordinates, config.min_edge)
             if registry is not None:
                 registry.next_loop()
-                snapped = np.array([registry.point(point) for point in ring])
-                distinct = np.any(snapped != np.roll(snapped, 1, axis=0), axis=1)
-                if distinct.sum() >= 3:
-                    ring = snapped[distinct]
+                snapped = fitting.clean_ring(np.array([registry.point(point) for point in ring]), config.min_edge)
+                if len(snapped) >= 3:
+                    ring = snapped
             operation = "add" if depth == 0 else "cut"
             loops.append(
                 {"depth": depth, "operation": operation, "parent": parent, "curves": fitting.polygon_curves(ring)}
@@ -387,8 +398,8 @@ def _build(
     break the solid."""
     notes: dict[str, Any] = {"attempts": []}
     exact: set[int] = set()
-    for attempt in ("fitted", "exact"):
-        refined, indices = _assemble(extrusions, program, first_index, config, exact, bounds)
+    for attempt, shared in (("fitted", True), ("exact", True), ("exact, unshared", False)):
+        refined, indices = _assemble(extrusions, program, first_index, config, exact, bounds, shared)
         built, found = _acceptable(refined, config)
         notes["attempts"].append({"curves": attempt, "problems": found[:3]})
         if not found:
@@ -396,7 +407,7 @@ def _build(
             return refined, built, notes
         failed = {f.index for f in built.failures} | set(built.unmeshable)
         positions = {indices.index(i) for i in failed if i in indices}
-        exact = positions or set(range(len(extrusions)))
+        exact = exact | positions if positions and attempt == "fitted" else set(range(len(extrusions)))
     kept: list[int] = []
     best: tuple[dict[str, Any], Any] | None = None
     for position in range(len(extrusions)):
@@ -404,8 +415,9 @@ def _build(
         if not any(extrusions[p].operation == ADD for p in trial):
             continue
         chosen = [extrusions[p] for p in trial]
-        for exact_positions in (set(), set(range(len(trial)))):
-            refined, _ = _assemble(chosen, program, first_index, config, exact_positions, bounds)
+        every = set(range(len(trial)))
+        for exact_positions, shared in ((set(), True), (every, True), (every, False)):
+            refined, _ = _assemble(chosen, program, first_index, config, exact_positions, bounds, shared)
             built, found = _acceptable(refined, config)
             if not found:
                 kept, best = trial, (refined, built)
@@ -439,6 +451,9 @@ def refine_program(program: dict[str, Any], surface: Surface, config: RefineConf
 
     started = time.perf_counter()
     decompositions = [d for d in (sections.decompose(surface, axis, config) for axis in axes) if d is not None]
+    if not decompositions and axes:
+        # every axis cuts the input into more slabs than allowed: the best one all the same
+        decompositions = [sections.decompose(surface, axes[0], replace(config, max_slabs=10**9))]  # type: ignore[list-item]
     timings["sections"] = time.perf_counter() - started
 
     started = time.perf_counter()
@@ -466,6 +481,9 @@ def refine_program(program: dict[str, Any], surface: Surface, config: RefineConf
     # on a tie the model that keeps the network's cylinders wins: it is the proposal made exact
     chosen_name = min(sorted(trials, key=lambda name: "network" not in name), key=lambda name: cost(trials[name]))
     selection = trials[chosen_name]
+    if not selection.choices:
+        # nothing pays for its loops (a part too small for the samples): the one that fits best
+        selection = select(pool, replace(config, min_gain=0.0, max_extrusions=1))
     timings["selection"] = time.perf_counter() - started
 
     network_inside = (

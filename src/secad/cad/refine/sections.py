@@ -84,13 +84,10 @@ def section_heights(
     return [low + inset, *nudged, high - inset]
 
 
-def decompose(surface: Surface, axis: Axis, config: RefineConfig) -> Decomposition | None:
-    """The slabs along an axis with their sections; None when there are more than `max_slabs`."""
-    levels = slab_levels(surface, axis, config)
-    if len(levels) - 1 > config.max_slabs:
-        return None
-    spans = surface.slanted_spans(axis.normal, config.face_axis_degrees)
-    features = surface.feature_levels(axis.normal, config.face_axis_degrees)
+def _sectioned(
+    surface: Surface, axis: Axis, levels: np.ndarray, spans: np.ndarray, features: np.ndarray, config: RefineConfig
+) -> list[Slab]:
+    """The slabs between consecutive levels with their sections."""
     plans = [section_heights(lo, hi, spans, features, config) for lo, hi in zip(levels[:-1], levels[1:], strict=True)]
     flat = np.array([h for plan in plans for h in plan])
     sections = surface.sections(axis.frame, flat, config.grid, config.min_area)
@@ -106,15 +103,34 @@ def decompose(surface: Surface, axis: Axis, config: RefineConfig) -> Decompositi
             for part in parts[1:]:
                 inter = clean_region(overlay("intersection", inter, part, config.grid), config.grid, config.min_area)
             union = overlay("union", parts, None, config.grid)
-        slabs.append(
-            Slab(
-                float(low),
-                float(high),
-                clean_region(inter, config.grid, config.min_area),
-                clean_region(union, config.grid, config.min_area),
-                plan,
-            )
-        )
+        inter = clean_region(inter, config.grid, config.min_area)
+        union = clean_region(union, config.grid, config.min_area)
+        slabs.append(Slab(float(low), float(high), inter, union, plan))
+    return slabs
+
+
+def decompose(surface: Surface, axis: Axis, config: RefineConfig) -> Decomposition | None:
+    """The slabs along an axis with their sections; None when there are more than `max_slabs`.
+
+    A slab whose section changes much within it (a tapered wall, a slanted face: what is present at
+    every height differs from what is present at some height by more than `subdivide_mismatch` of the
+    latter) is cut into `subdivisions` thinner slabs, so that a staircase of extrusions can follow it."""
+    levels = slab_levels(surface, axis, config)
+    if len(levels) - 1 > config.max_slabs:
+        return None
+    spans = surface.slanted_spans(axis.normal, config.face_axis_degrees)
+    features = surface.feature_levels(axis.normal, config.face_axis_degrees)
+    slabs = []
+    for slab in _sectioned(surface, axis, levels, spans, features, config):
+        mismatch = slab.union.area - slab.intersection.area
+        thick = slab.high - slab.low >= config.subdivisions * config.min_slab * 10
+        if not slab.prismatic and thick and mismatch > config.subdivide_mismatch * max(slab.union.area, 1e-12):
+            finer = np.linspace(slab.low, slab.high, config.subdivisions + 1)
+            slabs.extend(_sectioned(surface, axis, finer, spans, features, config))
+        else:
+            slabs.append(slab)
+    if len(slabs) > config.max_slabs:
+        return None
     corners = np.array(
         [[x, y, z] for x in surface.bounds[:, 0] for y in surface.bounds[:, 1] for z in surface.bounds[:, 2]]
     )

@@ -114,7 +114,8 @@ class Pool:
         slab_of = np.searchsorted(levels, heights, side="right") - 1
         slab_of[heights == levels[-1]] = count - 1
         slab_of[(heights < levels[0]) | (heights > levels[-1])] = -1
-        reach = config.max_range
+        # ranges are limited so that the candidates of one axis stay within `range_budget`
+        reach = max(1, min(config.max_range, config.range_budget // max(count, 1)))
         in_intersection = []
         in_union = []
         for m, slab in enumerate(decomposition.slabs):
