@@ -204,3 +204,18 @@ def test_designer_model(refined: dict[str, Any]) -> None:
     if refined["name"] == "l_plate":
         (loop,) = cylinders[0]["loops"]
         assert [c["type"] for c in loop["curves"]] == ["line"] * 6
+
+
+def test_network_cylinder_is_snapped_and_reported(refined: dict[str, Any]) -> None:
+    """The proposal's cylinder, tilted by half a degree, is snapped to the part's axis; the report
+    says by how much, where its caps went and whether its profile came from the sections."""
+    report = refined["result"].report
+    if refined["name"] == "z_bracket":  # the empty proposal: nothing to snap
+        assert report["cylinders"] == []
+        return
+    (entry,) = report["cylinders"]
+    assert entry["axis_snapped"]
+    assert entry["axis_degrees"] == pytest.approx(0.5, abs=0.01)
+    assert entry["profile_source"] == "section"
+    assert len(entry["caps_moved"]) == 2
+    assert report["fit_after"]["iou"] > report["fit_before"]["iou"]
