@@ -57,8 +57,9 @@ class SketchRegistry:
     within `tolerance` of a registered one takes its exact coordinates, so that extrusions which share
     a wall share its curves exactly (nearly coincident curves leave sliver faces in the booleans)."""
 
-    def __init__(self, tolerance: float) -> None:
+    def __init__(self, tolerance: float, circle_tolerance: float) -> None:
         self.tolerance = tolerance
+        self.circle_tolerance = circle_tolerance
         self.points: list[np.ndarray] = []
         self.owners: list[int] = []
         self.circles: list[tuple[np.ndarray, float]] = []
@@ -68,7 +69,7 @@ class SketchRegistry:
 
     def second_pass(self) -> SketchRegistry:
         """A fresh registry that knows this one's circles."""
-        fresh = SketchRegistry(self.tolerance)
+        fresh = SketchRegistry(self.tolerance, self.circle_tolerance)
         fresh.known_circles = list(self.circles)
         return fresh
 
@@ -87,8 +88,10 @@ class SketchRegistry:
         return np.array(point, dtype=np.float64)
 
     def circle(self, center: np.ndarray, radius: float) -> tuple[np.ndarray, float]:
+        # circles merge only within the tighter circle tolerance: two walls of a thin tube are two circles
         for known_center, known_radius in self.circles:
-            if np.linalg.norm(known_center - center) <= self.tolerance and abs(known_radius - radius) <= self.tolerance:
+            close = np.linalg.norm(known_center - center) <= self.circle_tolerance
+            if close and abs(known_radius - radius) <= self.circle_tolerance:
                 return known_center.copy(), known_radius
         self.circles.append((np.array(center, dtype=np.float64), float(radius)))
         return np.array(center, dtype=np.float64), float(radius)
@@ -311,10 +314,14 @@ def fit_pieces(
 ) -> tuple[np.ndarray, list[Piece]] | Piece:
     """The ring's vertices rotated to start at a corner (or a likely junction) and its pieces; or a
     single circle piece. `circles`: circles that other sketches on the plane already have."""
-    for center, radius in circles:
-        if np.abs(np.linalg.norm(points - center, axis=1) - radius).max() <= config.fit_tolerance and len(points) >= 6:
-            return Piece("circle", 0, len(points), np.asarray(center), float(radius))
     circle = _circle(points, config)
+    if circle is not None:
+        for center, radius in circles:  # the same circle as another sketch's, exactly
+            if (
+                np.linalg.norm(center - circle[0]) <= config.snap_distance
+                and abs(radius - circle[1]) <= config.snap_distance
+            ):
+                return Piece("circle", 0, len(points), np.asarray(center), float(radius))
     if circle is not None:
         return Piece("circle", 0, len(points), circle[0], circle[1])
     turning = turning_angles(points)

@@ -265,7 +265,9 @@ def _assemble(
         for extrusion in extrusions:
             if extrusion.cylinder is None:
                 key = tuple(np.round(extrusion.frame.ravel(), 12))
-                registry = registries.setdefault(key, fitting.SketchRegistry(config.share_distance))
+                registry = registries.setdefault(
+                    key, fitting.SketchRegistry(config.share_distance, config.snap_distance)
+                )
                 fitting.fit_region(extrusion.region, config, registry)
         registries = {key: registry.second_pass() for key, registry in registries.items()}
     next_index = first_index
@@ -275,7 +277,11 @@ def _assemble(
             index = int(entry["index"])
         else:
             key = tuple(np.round(extrusion.frame.ravel(), 12))
-            registry = registries.setdefault(key, fitting.SketchRegistry(config.share_distance)) if shared else None
+            registry = (
+                registries.setdefault(key, fitting.SketchRegistry(config.share_distance, config.snap_distance))
+                if shared
+                else None
+            )
             region = extrusion.region
             if shared:
                 region = _snapped(region, references.get(key), config)
