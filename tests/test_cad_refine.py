@@ -219,3 +219,16 @@ def test_network_cylinder_is_snapped_and_reported(refined: dict[str, Any]) -> No
     assert entry["profile_source"] == "section"
     assert len(entry["caps_moved"]) == 2
     assert report["fit_after"]["iou"] > report["fit_before"]["iou"]
+
+
+def test_in_input_units_keeps_the_solid(refined: dict[str, Any]) -> None:
+    """The refined program mapped to the input's units is the same solid, scaled and moved back."""
+    from secad.cad.refine.refine import in_input_units
+
+    program = refined["result"].program
+    converted = in_input_units(program)
+    validate_program(converted)
+    assert converted["boolean"] == program["boolean"]
+    assert [c.get("relations") for c in converted["cylinders"]] == [c.get("relations") for c in program["cylinders"]]
+    scale = program["normalization"]["scale"]
+    assert build_solid(converted).volume() == pytest.approx(refined["built"].volume() * scale**3, rel=1e-3)

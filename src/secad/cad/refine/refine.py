@@ -548,3 +548,30 @@ def refine_program(program: dict[str, Any], surface: Surface, config: RefineConf
         log.info("refinement not applied: %s", reason)
         return RefinementResult(program, report)
     return RefinementResult(refined, report)
+
+
+def in_input_units(program: dict[str, Any]) -> dict[str, Any]:
+    """A normalized program (what refine_program returns) in the input's units, by its normalization:
+    x_input = x * scale + center. Boolean tree and relations stay as they are (they name positions)."""
+    from secad.cad.program import round_program, scale_curve
+
+    if program.get("units") != "normalized":
+        raise ValueError("in_input_units takes a program in normalized units")
+    center = np.asarray(program["normalization"]["center"], dtype=np.float64)
+    scale = float(program["normalization"]["scale"])
+    cylinders = []
+    for cylinder in program["cylinders"]:
+        entry = dict(cylinder)
+        entry["origin"] = (np.asarray(cylinder["origin"], dtype=np.float64) * scale + center).tolist()
+        entry["half_height"] = float(cylinder["half_height"]) * scale
+        entry["loops"] = [
+            {**loop, "curves": [scale_curve(curve, scale) for curve in loop["curves"]]} for loop in cylinder["loops"]
+        ]
+        cylinders.append(entry)
+    converted = {**program, "units": "input", "cylinders": cylinders}
+    if "trim" in program:
+        converted["trim"] = {
+            key: (np.asarray(program["trim"][key], dtype=np.float64) * scale + center).tolist()
+            for key in ("min", "max")
+        }
+    return round_program(converted)
