@@ -98,6 +98,8 @@ class RefineConfig:
     trim_margin: float = 1e-4
     # the built solid must also pass BRepCheck after a STEP write and read
     check_step: bool = True
+    # seconds that adding extrusions one at a time (the last fallback of the build) may take
+    build_budget: float = 30.0
 
     def __post_init__(self) -> None:
         for name in (

@@ -416,7 +416,11 @@ def _build(
         exact = exact | positions if positions and attempt == "fitted" else set(range(len(extrusions)))
     kept: list[int] = []
     best: tuple[dict[str, Any], Any] | None = None
+    started = time.perf_counter()
     for position in range(len(extrusions)):
+        if best is not None and time.perf_counter() - started > config.build_budget:
+            notes["budget_spent"] = True  # the rest are left out: each trial is a full build
+            break
         trial = kept + [position]
         if not any(extrusions[p].operation == ADD for p in trial):
             continue
