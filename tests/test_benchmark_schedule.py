@@ -24,7 +24,7 @@ def test_schedule_benchmark_evaluates_every_mark_and_resumes(tmp_path: Path) -> 
         "--marks",
         "2",
         "--grid",
-        "32",
+        "64",
     ]
     subprocess.run(command, check=True, capture_output=True, text=True)
     records = json.loads((out / "118269_fa4b08d7_0000.json").read_text())

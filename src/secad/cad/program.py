@@ -6,7 +6,7 @@ program.json (version 1):
    "cylinders": [{"index": i, "origin": [3], "rotation": [[3], [3], [3]], "quaternion": [w, x, y, z],
                   "half_height": h,
                   "loops": [{"depth": d, "operation": "add" | "cut", "parent": j | null, "curves": [...]}],
-                  "relations": [{"type": t, "curves": [[loop, curve], ...]}, ...]}],       (optional)
+                  "relations": [{"type": t, "curves": [[loop, curve], ...]}, ...]}],         (optional)
    "boolean": "union" | {"operation": "union" | "difference", "operands": [i | {...}, ...]},
    "trim": {"min": [3], "max": [3]}}                                                   (optional)
 "boolean" is "union" (the union of every cylinder) or a tree whose leaves are cylinder indices, each
@@ -21,11 +21,11 @@ sketch plane's x axis, y axis and normal in world coordinates (the box -> world 
 x = origin + rotation^T (u, v, w)); `quaternion` is the same rotation in the ShapeField convention.
 Loops of even depth add material and odd ones cut it; `parent` is the position of the enclosing loop
 in the same list. Curve dicts are described in secad.cad.curves. #P is the total number of loops.
-"relations" are the design intent of a cylinder's sketch (what a CAD program turns into constraints),
-each naming curves by (loop position, curve position): "horizontal" and "vertical" (one line, in sketch
-coordinates), "parallel", "perpendicular" and "equal_length" (two lines), "tangent" (two curves that
-meet), "equal_radius" and "concentric" (two or more arcs or circles). That consecutive curves of a loop
-share their end points is implied and not listed.
+"relations", when present, are the sketch's design intent, each naming curves by [loop position,
+curve position]: "horizontal" and "vertical" (one line, in sketch coordinates), "parallel",
+"perpendicular" and "equal_length" (two lines), "tangent" (two curves meeting at a joint, not both
+lines), "equal_radius" and "concentric" (two or more arcs or circles). Endpoint coincidence is implied
+by loop order (a curve ends where the next starts, and the loop closes), so it is not listed.
 """
 
 from __future__ import annotations
@@ -152,42 +152,49 @@ def validate_program(program: object, source: str = "program") -> dict[str, Any]
     return program
 
 
-# What each relation relates: the curve kinds it takes and how many curves (None: two or more).
-RELATIONS: dict[str, tuple[tuple[str, ...], int | None]] = {
-    "horizontal": (("line",), 1),
-    "vertical": (("line",), 1),
-    "parallel": (("line",), 2),
-    "perpendicular": (("line",), 2),
-    "equal_length": (("line",), 2),
-    "tangent": (("line", "arc"), 2),
-    "equal_radius": (("arc", "circle"), None),
-    "concentric": (("arc", "circle"), None),
+# Sketch relations among a cylinder's curves (the FreeCAD export turns them into constraints): the
+# number of curves each takes (None: two or more) and the curve types it applies to.
+RELATION_KINDS: dict[str, tuple[int | None, tuple[str, ...]]] = {
+    "horizontal": (1, ("line",)),
+    "vertical": (1, ("line",)),
+    "parallel": (2, ("line",)),
+    "perpendicular": (2, ("line",)),
+    "equal_length": (2, ("line",)),
+    "tangent": (2, ("line", "arc", "circle", "bspline")),
+    "equal_radius": (None, ("arc", "circle")),
+    "concentric": (None, ("arc", "circle")),
 }
 
 
 def _validate_relations(relations: object, loops: list[Any], where: str, source: str) -> None:
+    """Each relation names a known type and [loop, curve] pairs of curves of the kinds it relates."""
     if not isinstance(relations, list):
         raise InputError(source, f"{where} 'relations' is not a list")
     for number, relation in enumerate(relations):
-        what = f"{where} relation {number}"
-        if not isinstance(relation, dict) or relation.get("type") not in RELATIONS:
-            raise InputError(source, f"{what}: not one of {', '.join(RELATIONS)}")
-        kinds, count = RELATIONS[relation["type"]]
-        named = relation.get("curves")
-        if not isinstance(named, list) or (len(named) != count if count else len(named) < 2):
-            raise InputError(source, f"{what}: a {relation['type']} relation names {count or 'two or more'} curves")
-        for pair in named:
-            if (
-                not isinstance(pair, list)
-                or len(pair) != 2
-                or not all(isinstance(n, int) and not isinstance(n, bool) for n in pair)
-                or not 0 <= pair[0] < len(loops)
-                or not 0 <= pair[1] < len(loops[pair[0]]["curves"])
+        label = f"{where} relation {number}"
+        if not isinstance(relation, dict) or not isinstance(relation.get("type"), str):
+            raise InputError(source, f"{label} is not an object with a 'type'")
+        kind = relation["type"]
+        if kind not in RELATION_KINDS:
+            raise InputError(source, f"{label}: unknown type {kind!r} (one of {', '.join(RELATION_KINDS)})")
+        members = relation.get("curves")
+        count, types = RELATION_KINDS[kind]
+        if not isinstance(members, list) or (len(members) != count if count else len(members) < 2):
+            raise InputError(source, f"{label}: {kind} takes {count or 'two or more'} curves")
+        for member in members:
+            if not (
+                isinstance(member, list)
+                and len(member) == 2
+                and all(isinstance(i, int) and not isinstance(i, bool) for i in member)
+                and 0 <= member[0] < len(loops)
+                and 0 <= member[1] < len(loops[member[0]]["curves"])
             ):
-                raise InputError(source, f"{what}: {pair!r} is not a [loop, curve] of this cylinder")
-            kind = loops[pair[0]]["curves"][pair[1]]["type"]
-            if kind not in kinds:
-                raise InputError(source, f"{what}: a {relation['type']} relation cannot take a {kind}")
+                raise InputError(source, f"{label}: {member!r} is not a [loop, curve] pair of this cylinder")
+            curve_type = loops[member[0]]["curves"][member[1]]["type"]
+            if curve_type not in types:
+                raise InputError(source, f"{label}: {kind} does not apply to a {curve_type}")
+        if kind == "tangent" and all(loops[m[0]]["curves"][m[1]]["type"] == "line" for m in members):
+            raise InputError(source, f"{label}: two lines cannot be tangent")
 
 
 def _require_finite(value: object, shape: tuple[int, ...], what: str, source: str) -> None:
