@@ -248,3 +248,17 @@ def test_an_unknown_relation_is_an_error() -> None:
     program["cylinders"][0]["relations"] = [{"type": "parallel", "curves": [0, 1]}]
     with pytest.raises(FreeCADError, match=r"\[loop, curve\] positions"):
         freecad_macro(program)
+
+
+def test_a_sketch_of_many_curves_is_constrained_in_one_pass(tmp_path: Path) -> None:
+    """A 60-gon (what is left where no lines and arcs fit): its joints are constrained without a solve
+    per constraint, its degrees of freedom are not counted, and the document still rebuilds the solid."""
+    from cad_programs import cylinder, loop, polyline, program
+
+    corners = [(20 * math.cos(2 * math.pi * k / 60), 20 * math.sin(2 * math.pi * k / 60)) for k in range(60)]
+    many = program(cylinder(0, [loop(polyline(corners))], 2.0))
+    result = write_freecad(many, tmp_path)
+    (sketch,) = result["sketches"]
+    assert sketch["dof"] is None and sketch["conflicting"] == [] and sketch["redundant"] == []
+    assert sketch["constraints"] >= 60  # a coincidence at every joint
+    assert result["volume"] == pytest.approx(built_solid("60-gon", many).volume(), rel=5e-3)

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from secad.cad.convert import ConvertConfig, convert_field
+from secad.cad.refine.config import RefineConfig
 from secad.pipeline.field_mesh import FieldMeshConfig
 from secad.pipeline.options import RunOptions
 from secad.pipeline.reconstruct import reconstruct
@@ -47,6 +49,55 @@ def test_reconstruct_with_the_shipped_weights_gives_the_plate(tmp_path: Path, bo
     again = tmp_path / "again"
     assert main(["convert", str(out), "-o", str(again), "--mc-resolution", "0"]) == 0
     assert json.loads((again / "program.json").read_text()) == program
+
+
+@pytest.fixture(scope="module")
+def l_plate_mesh(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An L plate 60 x 50 x 4 drawn in build123d (one sketch of six lines, one extrusion), meshed."""
+    import numpy as np
+    import trimesh
+    from build123d import BuildLine, BuildPart, BuildSketch, Polyline, extrude, make_face
+
+    with BuildPart() as part:
+        with BuildSketch():
+            with BuildLine():
+                Polyline((0, 0), (60, 0), (60, 20), (25, 20), (25, 50), (0, 50), (0, 0))
+            make_face()
+        extrude(amount=4)
+    vertices, triangles = part.part.tessellate(0.06, 0.5)
+    path = tmp_path_factory.mktemp("l_plate") / "l_plate.stl"
+    trimesh.Trimesh(np.array([[v.X, v.Y, v.Z] for v in vertices]), np.asarray(triangles)).export(path)
+    return path
+
+
+@pytest.mark.slow
+def test_reconstruct_refines_the_network_into_the_part_the_designer_drew(tmp_path: Path, l_plate_mesh: Path) -> None:
+    """From a short fine-tune, the refined model is the L plate itself: one extrusion of six exactly
+    horizontal and vertical lines, on an axis-aligned frame, with the network's own conversion
+    (`--refine none`) scored beside it."""
+    options = RunOptions(finetune=FinetuneConfig(steps=10), convert=ConvertConfig(freecad=False))
+    report = reconstruct(l_plate_mesh, tmp_path / "refined", options, compare_network=True)
+    assert report["valid"] and report["refinement"]["applied"] is True
+    metrics = report["metrics"]
+    assert metrics["iou"] > 0.99 and metrics["cd"] < 0.3  # the protocol's floor for this plate is ~0.15
+    program = json.loads((tmp_path / "refined" / "program.json").read_text())
+    (cylinder,) = program["cylinders"]
+    assert all(value in (-1.0, 0.0, 1.0) for row in cylinder["rotation"] for value in row)
+    (loop,) = cylinder["loops"]
+    assert len(loop["curves"]) == 6 and all(curve["type"] == "line" for curve in loop["curves"])
+    for curve in loop["curves"]:
+        dx, dy = (curve["end"][k] - curve["start"][k] for k in (0, 1))
+        assert dx == 0.0 or dy == 0.0  # exactly horizontal or vertical
+    assert {"horizontal", "vertical"} <= {relation["type"] for relation in cylinder["relations"]}
+    assert (report["network_metrics"] or {"iou": 0.0})["iou"] < metrics["iou"]  # None: no valid solid
+
+    # --refine none writes the network's conversion: the same program as converting the state unrefined
+    unrefined_options = dataclasses.replace(options, refine=RefineConfig(mode="none"))
+    unrefined = reconstruct(l_plate_mesh, tmp_path / "unrefined", unrefined_options)
+    assert unrefined["refinement"] == {"mode": "none"}
+    state = finetune.load_finetuned(tmp_path / "unrefined" / "state.pt")
+    own = convert_field(finetune.shape_field(state), options.convert)
+    assert json.loads((tmp_path / "unrefined" / "program.json").read_text()) == own.program
 
 
 @pytest.mark.slow

@@ -331,7 +331,7 @@ def untriangulated_faces(shape: TopoDS_Shape, size: float) -> int:
     loops of one sketch cross, whose wire runs back over itself; a STEP with such a face opens, but
     its STL has a hole and some CAD programs reject the face, so it counts as a defect.
     """
-    BRepMesh_IncrementalMesh(shape, max(size * 1e-3, 1e-9), False, 0.5, True)
+    BRepMesh_IncrementalMesh(shape, max(size * 1e-3, 1e-9), False, 0.2, True)
     count = 0
     explorer = TopExp_Explorer(shape, TopAbs_FACE)
     while explorer.More():

@@ -11,7 +11,7 @@ import logging
 import os
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -80,7 +80,7 @@ class ConversionResult:
 
     name: str
     program: dict[str, Any]  # the cylinders that built, in the output's units
-    built: BuiltSolid
+    built: BuiltSolid | None  # None until built (`build_conversion`)
     sketches: dict[int, SketchResult]  # by cylinder index, the cylinders in the program
     dropped: list[postprocess.Dropped]
     config: ConvertConfig
@@ -88,6 +88,8 @@ class ConversionResult:
     timings: dict[str, float] = field(default_factory=dict)
     # every cylinder's sampled sketch (flat and dropped ones too: the learned field holds them all)
     field_grids: dict[int, contours.SketchGrid] = field(default_factory=dict)
+    # each kept cylinder's pixel contours, which a failed B-rep is refitted from
+    contour_loops: dict[int, list[contours.Loop]] = field(default_factory=dict)
 
     @property
     def num_primitives(self) -> int:
@@ -97,7 +99,7 @@ class ConversionResult:
     @property
     def valid(self) -> bool:
         """Whether the solid is valid (closed, BRepCheck passes, meshable)."""
-        return self.built.valid
+        return self.built is not None and self.built.valid
 
 
 def fit_loop(points: np.ndarray, pixel: float, config: ConvertConfig) -> list[Curve]:
@@ -121,9 +123,10 @@ def fit_loop(points: np.ndarray, pixel: float, config: ConvertConfig) -> list[Cu
     return fitted
 
 
-def convert_field(field: ShapeField, config: ConvertConfig | None = None) -> ConversionResult:
+def convert_field(field: ShapeField, config: ConvertConfig | None = None, *, build: bool = True) -> ConversionResult:
     """Turn a learned shape into a B-rep model and its program (never raises for bad geometry:
-    cylinders that fail are left out and reported in `built.failures`)."""
+    cylinders that fail are left out and reported in `built.failures`). Without `build`, only the
+    program: its solid is `build_conversion`'s (a caller that replaces the program saves the build)."""
     config = config or ConvertConfig()
     timings: dict[str, float] = {"sketches": 0.0, "curves": 0.0}
     dropped: list[postprocess.Dropped] = []
@@ -180,32 +183,52 @@ def convert_field(field: ShapeField, config: ConvertConfig | None = None) -> Con
         del sketches[entry.index]
     timings["postprocess"] = time.perf_counter() - started
 
-    started = time.perf_counter()
+    result = ConversionResult(
+        name=field.name,
+        program=_program_of(field, sketches, config),
+        built=None,
+        sketches=sketches,
+        dropped=dropped,
+        config=config,
+        field=field,
+        timings=timings,
+        field_grids=field_grids,
+        contour_loops=contour_loops,
+    )
+    return build_conversion(result) if build else result
+
+
+def _program_of(field: ShapeField, sketches: dict[int, SketchResult], config: ConvertConfig) -> dict[str, Any]:
+    """The program of the kept sketches, trimmed to the input's box grown by the margin."""
     trim = None
     if config.trim and field.bounds is not None:
         trim = np.asarray(field.bounds, dtype=np.float64) + np.array([[-1.0], [1.0]]) * config.trim_margin
+    return program_from_arrays(
+        [
+            {
+                "index": index,
+                "origin": field.cylinders[index].center,
+                "rotation": quaternion_to_matrix(field.cylinders[index].quaternion),
+                "quaternion": np.asarray(field.cylinders[index].quaternion)
+                / np.linalg.norm(field.cylinders[index].quaternion),
+                "half_height": field.cylinders[index].half_height,
+                "loops": sketch.loops,
+            }
+            for index, sketch in sorted(sketches.items())
+        ],
+        center=np.asarray(field.center, dtype=np.float64),
+        scale=float(field.scale),
+        normalized=config.normalized,
+        trim=trim,
+    )
 
-    def make_program() -> dict[str, Any]:
-        return program_from_arrays(
-            [
-                {
-                    "index": index,
-                    "origin": field.cylinders[index].center,
-                    "rotation": quaternion_to_matrix(field.cylinders[index].quaternion),
-                    "quaternion": np.asarray(field.cylinders[index].quaternion)
-                    / np.linalg.norm(field.cylinders[index].quaternion),
-                    "half_height": field.cylinders[index].half_height,
-                    "loops": sketch.loops,
-                }
-                for index, sketch in sorted(sketches.items())
-            ],
-            center=np.asarray(field.center, dtype=np.float64),
-            scale=float(field.scale),
-            normalized=config.normalized,
-            trim=trim,
-        )
 
-    program = make_program()
+def build_conversion(result: ConversionResult) -> ConversionResult:
+    """The conversion's solid (`convert_field` builds it unless told not to): the program built, its
+    cylinders refitted as polygons where the B-rep fails, and those that still fail left out."""
+    started = time.perf_counter()
+    config, sketches, contour_loops = result.config, dict(result.sketches), result.contour_loops
+    program = _program_of(result.field, sketches, config)
     built = build_solid(program)
     # Fitted lines and arcs can make a wire that OpenCascade cannot face or that BRepCheck rejects (a
     # tiny self-intersection where two fits meet); the contour's polygon within the fit tolerance is
@@ -219,33 +242,24 @@ def convert_field(field: ShapeField, config: ConvertConfig | None = None) -> Con
     if refit:
         for index in refit:
             tolerance = max(config.fit_tolerance, sketches[index].grid.pixel)
-            for fitted, loop in zip(sketches[index].loops, contour_loops[index], strict=True):
+            loops = [dict(loop) for loop in sketches[index].loops]
+            for fitted, loop in zip(loops, contour_loops[index], strict=True):
                 fitted["curves"] = fitting.polygon_curves(loop.points, tolerance)
+            sketches[index] = SketchResult(index=index, grid=sketches[index].grid, loops=loops)
         log.info("cylinders %s: curves refitted as polygons after the B-rep failed", refit)
-        program = make_program()
+        program = _program_of(result.field, sketches, config)
         built = build_solid(program)
     failed = {failure.index for failure in built.failures}
     if failed:
         program = {**program, "cylinders": [c for c in program["cylinders"] if c["index"] not in failed]}
         for index in failed:
             sketches.pop(index, None)
-    timings["brep"] = time.perf_counter() - started
+    timings = {**result.timings, "brep": time.perf_counter() - started}
     for failure in built.failures:
         log.warning("cylinder %d left out (%s): %s", failure.index, failure.stage, failure.reason)
     if built.trim_failure is not None:
         log.warning("the model is not trimmed to the input's bounding box: %s", built.trim_failure)
-
-    return ConversionResult(
-        name=field.name,
-        program=program,
-        built=built,
-        sketches=sketches,
-        dropped=dropped,
-        config=config,
-        field=field,
-        timings=timings,
-        field_grids=field_grids,
-    )
+    return replace(result, program=program, built=built, sketches=sketches, timings=timings)
 
 
 def conversion_report(result: ConversionResult) -> dict[str, Any]:

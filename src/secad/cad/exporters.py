@@ -56,10 +56,16 @@ def write_step(shape: Any, path: str | os.PathLike[str]) -> None:
 def tessellate(shape: Any, tolerance: float, angular_tolerance: float = 0.2) -> Any:
     """A trimesh of the shape's triangulation."""
     import trimesh
+    from OCP.BRepMesh import BRepMesh_IncrementalMesh
+    from OCP.BRepTools import BRepTools
 
     from secad.cad.solid import as_build123d
 
     try:
+        # meshed first with an absolute deflection, as the solid's meshability check meshes it:
+        # build123d's own meshing is relative to each edge and can leave a face without triangles
+        BRepTools.Clean_s(shape)
+        BRepMesh_IncrementalMesh(shape, tolerance, False, angular_tolerance, True)
         vertices, triangles = as_build123d(shape).tessellate(tolerance, angular_tolerance)
     except AttributeError as error:
         # OpenCascade's mesher can leave a face without triangles, and build123d then fails on the

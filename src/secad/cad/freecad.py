@@ -53,7 +53,7 @@ RELATIONS = (
 MODULE_FOLDERS = ("/usr/lib/freecad-python3/lib", "/usr/lib/freecad/lib")
 EXECUTABLES = ("freecadcmd", "FreeCADCmd")
 REPORT_MARK = "SECAD-FREECAD-REPORT "
-DEFAULT_TIMEOUT = 600.0
+DEFAULT_TIMEOUT = 120.0
 
 
 class FreeCADError(SecadError):
@@ -245,6 +245,34 @@ def placement(cylinder):
     return App.Placement(V(*cylinder["origin"]), App.Rotation(matrix))
 
 
+# Above this many curves a sketch (a polygon left where no lines and arcs fitted) is constrained in one
+# pass instead of one solve per constraint, and its degrees of freedom are not counted: both cost a
+# solve per constraint, and on such sketches minutes.
+LARGE_SKETCH = 40
+
+
+def constrain_large(sketch, cylinder, curves, report):
+    """Coincident joints and exactly horizontal or vertical lines, added at once; what the solver then
+    finds conflicting or redundant is taken out again."""
+    loops = cylinder["loops"]
+    for l, loop in enumerate(loops):
+        count = len(loop["curves"])
+        for c in range(count if count > 1 else 0):
+            first, second = curves[l, c], curves[l, (c + 1) % count]
+            sketch.addConstraint(Sketcher.Constraint("Coincident", first[0], first[2], second[0], second[1]))
+    for (l, c), (index, _, _) in curves.items():
+        curve = loops[l]["curves"][c]
+        for kind, axis in (("Horizontal", 1), ("Vertical", 0)):
+            if curve["type"] == "line" and curve["start"][axis] == curve["end"][axis]:
+                sketch.addConstraint(Sketcher.Constraint(kind, index))
+    sketch.solve()
+    conflicting, redundant = solver_lists(sketch)
+    for number in sorted(set(conflicting) | set(redundant), reverse=True):
+        sketch.delConstraint(number - 1)
+        report["skipped"].append(f"constraint {number}: conflicting or redundant")
+    report["skipped"].append(f"{len(curves)} curves: no relations, dimensions or degrees of freedom counted")
+
+
 def constrain(sketch, cylinder, curves, size, report):
     """The constraints a designer would set (see secad.cad.freecad); what the solver refused goes to
     the report."""
@@ -389,10 +417,14 @@ def cylinder_feature(doc, cylinder, report):
     entry = {"sketch": sketch.Name, "cylinder": i, "skipped": []}
     size = Part.Compound([sketch.Geometry[index].toShape() for index, _, _ in curves.values()]).BoundBox.DiagonalLength
     started = time.perf_counter()
-    constrain(sketch, cylinder, curves, size, entry)
+    large = len(curves) > LARGE_SKETCH
+    if large:
+        constrain_large(sketch, cylinder, curves, entry)
+    else:
+        constrain(sketch, cylinder, curves, size, entry)
     entry["status"] = sketch.solve()
     counted = time.perf_counter()
-    entry["dof"] = degrees_of_freedom(sketch, size)
+    entry["dof"] = None if large else degrees_of_freedom(sketch, size)
     report["seconds"]["constraints"] += counted - started
     report["seconds"]["dof"] += time.perf_counter() - counted
     entry["constraints"] = len(sketch.Constraints)

@@ -61,6 +61,7 @@ def find_shape_files(inputs: list[str | os.PathLike[str]]) -> tuple[list[Path], 
 def _load_step(path: Path, tolerance: float) -> trimesh.Trimesh:
     """Tessellate a STEP file through OpenCascade."""
     from build123d import import_step
+    from OCP.BRepMesh import BRepMesh_IncrementalMesh
 
     try:
         shape = import_step(str(path))
@@ -71,7 +72,10 @@ def _load_step(path: Path, tolerance: float) -> trimesh.Trimesh:
     if not extent > 0:
         raise InputError(path, "STEP file holds no geometry")
     try:
-        vertices, triangles = shape.tessellate(tolerance * extent)
+        # meshed first with an absolute deflection: build123d's own meshing is relative to each edge,
+        # which can leave a face of a valid solid without triangles
+        BRepMesh_IncrementalMesh(shape.wrapped, tolerance * extent, False, 0.2, True)
+        vertices, triangles = shape.tessellate(tolerance * extent, 0.2)
     except AttributeError as error:
         # OpenCascade's mesher can leave a face without triangles; build123d then fails on its None
         # triangulation ('NoneType' object has no attribute 'NbNodes').

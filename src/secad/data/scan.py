@@ -508,14 +508,18 @@ def prepare_point_cloud(path: str | os.PathLike[str], name: str, config: Any,
     `config` is the data stage's `PrepareConfig`. The shape's `preparation` dict records how the points
     were cleaned, where the normals came from and how inside was decided.
     """
+    from secad.data.prepare import shape_seed
+
+    return prepare_scan(load_scan(path, scan_config or ScanConfig(), shape_seed(name, config.seed)), name, config)
+
+
+def prepare_scan(scan: Scan, name: str, config: Any):  # noqa: ANN201 (PreparedShape)
+    """A cleaned scan (in its own units) as a `PreparedShape`, normalized by its bounding box."""
     from secad.data.prepare import PreparedShape, shape_seed
 
-    scan_config = scan_config or ScanConfig()
-    seed = shape_seed(name, config.seed)
-    scan = load_scan(path, scan_config, seed)
     center, scale = scan_normalization(scan)
     unit = scan.normalized(center, scale)
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(shape_seed(name, config.seed))
     voxels = scan_voxels(unit, config.resolution)
     points, occupancy = scan_occupancy_samples(unit, config.points, config.surface_noise, rng)
     surface_points, surface_normals = scan_surface_samples(unit, config.surface_points, rng)
@@ -523,3 +527,31 @@ def prepare_point_cloud(path: str | os.PathLike[str], name: str, config: Any,
         name=name, voxels=voxels, points=points, occupancy=occupancy, surface_points=surface_points,
         surface_normals=surface_normals, center=center, scale=scale, preparation=dict(scan.report),
     )
+
+
+def scan_surface_mesh(unit: Scan, resolution: int = 128):  # noqa: ANN201 (trimesh.Trimesh)
+    """The level 0.5 of a normalized scan's winding number, by marching cubes on a resolution^3 grid over
+    [-0.5, 0.5]^3 (closed at the cube's faces): a surface of the scan for what needs a mesh (sections,
+    planar directions). The winding number is evaluated only in a band around the points; beyond it
+    each voxel takes the side of the band voxel nearest to it."""
+    import trimesh
+    from scipy import ndimage
+    from skimage.measure import marching_cubes
+
+    pitch = 1.0 / resolution
+    cells = np.clip(np.floor((unit.points + 0.5) * resolution).astype(np.int64), 0, resolution - 1)
+    band = np.zeros((resolution,) * 3, dtype=bool)
+    band[cells[:, 0], cells[:, 1], cells[:, 2]] = True
+    band = ndimage.binary_dilation(band, iterations=2)
+    values = np.zeros((resolution,) * 3, dtype=np.float32)
+    near = np.argwhere(band)
+    values[band] = unit.winding_numbers((near + 0.5) * pitch - 0.5).astype(np.float32)
+    # off the band the field is flat: the value of the nearest band voxel
+    _, nearest = ndimage.distance_transform_edt(~band, return_indices=True)
+    values = values[tuple(nearest)]
+    if not values.min() < 0.5 < values.max():
+        raise SecadError("the scan's inside test finds no surface to mesh")
+    padded = np.pad(values, 1, constant_values=0.0)
+    vertices, faces, _, _ = marching_cubes(padded, level=0.5)
+    vertices = (vertices - 1 + 0.5) * pitch - 0.5
+    return trimesh.Trimesh(vertices, faces[:, ::-1], process=True)

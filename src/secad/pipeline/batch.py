@@ -278,8 +278,9 @@ def run_jobs(
 # `secad reconstruct` over many shapes
 
 
-def reconstruct_job(job: ShapeJob, base: Path, options: RunOptions) -> dict[str, Any]:
-    """The runner of a batch and of the benchmarks: `secad reconstruct` of one shape into base/<name>/."""
+def reconstruct_job(job: ShapeJob, base: Path, options: RunOptions, compare_network: bool = False) -> dict[str, Any]:
+    """The runner of a batch and of the benchmarks: `secad reconstruct` of one shape into base/<name>/
+    (`compare_network` as reconstruct's)."""
     from secad.pipeline.reconstruct import reconstruct
 
     # index picks an entry of a prepared file; a mesh file is one shape
@@ -290,6 +291,7 @@ def reconstruct_job(job: ShapeJob, base: Path, options: RunOptions) -> dict[str,
         index=job.index,
         progress=False,
         report_assets=base / layout.REPORT_ASSETS,
+        compare_network=compare_network,
     )
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from secad.cad.convert import CURVE_MODES, ConvertConfig
+from secad.cad.refine.config import REFINE_MODES, RefineConfig
 from secad.errors import ConfigError, SecadError
 from secad.pipeline.field_mesh import FieldMeshConfig
 from secad.pipeline.options import RunOptions
@@ -25,6 +26,7 @@ FLAGS = {
     ("ConvertConfig", "curves"): "--curves",
     ("ConvertConfig", "grid"): "--grid",
     ("FieldMeshConfig", "resolution"): "--mc-resolution",
+    ("RefineConfig", "mode"): "--refine",
     ("FinetuneConfig", "steps"): "--steps / --finetune-steps",
     ("FinetuneConfig", "weighting"): "--weighting",
 }
@@ -48,8 +50,16 @@ def add_output_option(parser: argparse.ArgumentParser) -> None:
 
 
 def add_conversion_options(parser: argparse.ArgumentParser) -> None:
-    """The CAD conversion's flags (ConvertConfig) and the field mesh's (FieldMeshConfig)."""
-    convert, field_mesh = ConvertConfig(), FieldMeshConfig()
+    """The CAD conversion's flags (ConvertConfig), the refinement's (RefineConfig) and the field mesh's
+    (FieldMeshConfig)."""
+    convert, refine, field_mesh = ConvertConfig(), RefineConfig(), FieldMeshConfig()
+    parser.add_argument(
+        "--refine",
+        choices=REFINE_MODES,
+        default=refine.mode,
+        help="make the network's program exact from the input's cross-sections (sections, the default), or "
+        f"keep the paper's conversion of the learned sketches (none) ({refine.mode})",
+    )
     parser.add_argument(
         "--curves",
         choices=CURVE_MODES,
@@ -70,7 +80,8 @@ def add_conversion_options(parser: argparse.ArgumentParser) -> None:
         type=int,
         default=field_mesh.resolution,
         metavar="N",
-        help=f"marching-cubes grid of the learned field for mc.obj ({field_mesh.resolution}; 0 skips it)",
+        help=f"marching-cubes grid of the learned field for mc.obj, the network's own surface (e.g. 256; "
+        f"default {field_mesh.resolution}: no mc.obj)",
     )
     parser.add_argument(
         "--no-freecad",
@@ -121,11 +132,16 @@ def run_options(args: argparse.Namespace) -> RunOptions:
             freecad=args.freecad,
         )
         field_mesh = dataclasses.replace(defaults.field_mesh, resolution=args.mc_resolution)
+        refine = dataclasses.replace(defaults.refine, mode=args.refine)
         finetune = defaults.finetune
         if hasattr(args, "finetune_steps"):
             finetune = dataclasses.replace(finetune, steps=args.finetune_steps, weighting=args.weighting)
     return RunOptions(
-        weights=getattr(args, "weights", None), finetune=finetune, convert=convert, field_mesh=field_mesh
+        weights=getattr(args, "weights", None),
+        finetune=finetune,
+        convert=convert,
+        refine=refine,
+        field_mesh=field_mesh,
     )
 
 
@@ -224,6 +240,12 @@ def register_bench(bench_subparsers: Any) -> None:
         "--workers", type=int, default=defaults.workers, help=f"shapes reconstructed in parallel ({defaults.workers})"
     )
     quality.add_argument("-o", "--output", type=Path, required=True, help="output folder")
+    quality.add_argument(
+        "--manifest",
+        metavar="CSV",
+        help="CSV with name and group columns, for the figures by complexity group (default: a "
+        "manifest.csv beside the data or in its parent folder)",
+    )
     add_conversion_options(quality)
     add_finetune_options(quality)
     quality.set_defaults(handler=run_bench_quality)
@@ -315,14 +337,23 @@ def _summary(report: dict[str, Any], out_dir: str) -> int:
 def run_convert(args: argparse.Namespace) -> int:
     """`secad convert`: a state (or a reconstruction folder's) to a model folder."""
     from secad import layout
-    from secad.pipeline.reconstruct import convert_state, write_conversion
+    from secad.pipeline.reconstruct import conversion, load_input, write_conversion
     from secad.train.finetune import load_finetuned
 
     source = Path(args.state)
     state = load_finetuned(source / layout.STATE if source.is_dir() else source)
     options = run_options(args)
-    report = write_conversion(convert_state(state, options), args.output, options, state=state,
-                              report_extra={"state": str(args.state)})
+    # a reconstruction folder names its input, which the refinement makes the model exact against
+    recorded_report = (layout.read_report(source) or {}) if source.is_dir() else {}
+    recorded = recorded_report.get("input")
+    loaded = None
+    if isinstance(recorded, str) and Path(recorded).is_file():
+        loaded = load_input(Path(recorded), name=recorded_report.get("input_entry"))
+    result, refinement = conversion(state, options, loaded)
+    extra = {"state": str(args.state), "refinement": refinement}
+    if loaded is not None:
+        extra["input"] = recorded
+    report = write_conversion(result, args.output, options, state=state, report_extra=extra)
     return _summary(report, args.output)
 
 
@@ -403,7 +434,7 @@ def run_bench_quality(args: argparse.Namespace) -> int:
 
     if args.n < 1 or args.workers < 1:
         raise SecadError("--n and --workers must be at least 1")
-    config = QualityConfig(n=args.n, workers=args.workers, options=run_options(args))
+    config = QualityConfig(n=args.n, workers=args.workers, options=run_options(args), manifest=args.manifest)
     command = "secad " + shlex.join(sys.argv[1:]) if sys.argv and Path(sys.argv[0]).name == "secad" else None
     rows = run_quality_benchmark(args.data, args.output, config, command=command)
     failed = [row for row in rows if row.get("error")]

@@ -37,7 +37,9 @@ OccupancyField = Callable[[np.ndarray], np.ndarray]
 class FieldMeshConfig:
     """The marching-cubes mesh of the learned field."""
 
-    resolution: int = 256  # grid points per side (0: no mc.obj)
+    # grid points per side; 0 (the default): no mc.obj, which is asked for (256 shows the field's
+    # detail) since the model itself comes from the refinement and mc.obj costs seconds per shape
+    resolution: int = 0
     max_deviation: float = 0.05  # largest tolerated gap between the grid-based and the exact field
     exact_resolution: int = 64  # grid of the exact field when the grid-based one deviates
 

@@ -113,7 +113,7 @@ def interpolate(
     out_dir/strip.png; out_dir appears whole once everything is written. Returns the summary that
     is also out_dir/interpolation.json. A and B are fine-tuned state files, reconstruction folders, or
     meshes (any format `secad prepare` reads), which are fine-tuned first with `options`."""
-    from secad.pipeline.reconstruct import convert_state, write_conversion
+    from secad.pipeline.reconstruct import conversion, write_conversion
     from secad.train.interpolate import interpolate_states
 
     if steps < 2:
@@ -127,7 +127,7 @@ def interpolate(
     with atomic_directory(out_dir) as folder:
         for k, t in enumerate(ts):
             state = interpolate_states(a, b, t)
-            result = convert_state(state, options)
+            result, _ = conversion(state, options)  # between two inputs there is no input to refine against
             step_folder = layout.interpolation_step(k)
             extra = {"t": t, "a": str(a_path), "b": str(b_path)}
             report = write_conversion(result, folder / step_folder, options, state=state, report_extra=extra)

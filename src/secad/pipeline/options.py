@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from secad.cad.convert import ConvertConfig
+from secad.cad.refine.config import RefineConfig
 from secad.pipeline.field_mesh import FieldMeshConfig
 from secad.train.config import FinetuneConfig
 
@@ -24,6 +25,7 @@ class RunOptions:
     weights: str | None = None
     finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
     convert: ConvertConfig = field(default_factory=ConvertConfig)
+    refine: RefineConfig = field(default_factory=RefineConfig)
     field_mesh: FieldMeshConfig = field(default_factory=FieldMeshConfig)
 
     def settings(self) -> dict[str, Any]:
@@ -42,6 +44,7 @@ class RunOptions:
             "weights": None if weights is None else str(weights.resolve()),
             "finetune": _json_ready(finetune),
             "convert": _json_ready(dataclasses.asdict(self.convert)),
+            "refine": _json_ready(dataclasses.asdict(self.refine)),
             "field_mesh": _json_ready(dataclasses.asdict(self.field_mesh)),
         }
 

@@ -28,7 +28,8 @@ from secad.pipeline.reconstruct import TIMED_STAGES
 
 log = logging.getLogger(__name__)
 
-CSV_COLUMNS = ("name", *METRIC_KEYS, *(f"{stage}_s" for stage in TIMED_STAGES), "error")
+NETWORK_KEYS = tuple(f"network_{key}" for key in METRIC_KEYS)  # the unrefined conversion's metrics
+CSV_COLUMNS = ("name", "group", *METRIC_KEYS, *NETWORK_KEYS, *(f"{stage}_s" for stage in TIMED_STAGES), "error")
 
 # Paper, table 2 (Fusion 360 Gallery): CD x1000, ECD x100, NC, #P.
 PAPER_FUSION360 = (
@@ -45,6 +46,9 @@ class QualityConfig:
     n: int = 50
     workers: int = 1
     options: RunOptions = field(default_factory=RunOptions)
+    # a CSV with "name" and "group" columns (the Fusion 360 manifest's complexity groups); None: a
+    # manifest.csv beside the data or in its parent folder, if there is one
+    manifest: str | None = None
 
 
 def collect_jobs(data: Sequence[str | os.PathLike[str]], n: int | None) -> list[ShapeJob]:
@@ -58,8 +62,9 @@ def shape_dir(out_dir: Path, name: str) -> Path:
 
 
 def run_shape(job: ShapeJob, out_dir: Path, config: QualityConfig) -> dict[str, Any]:
-    """Reconstruct one shape into its benchmark folder and return its report (with metrics)."""
-    return reconstruct_job(job, out_dir / layout.BENCH_SHAPES, config.options)
+    """Reconstruct one shape into its benchmark folder and return its report (with metrics, and the
+    unrefined conversion's)."""
+    return reconstruct_job(job, out_dir / layout.BENCH_SHAPES, config.options, compare_network=True)
 
 
 def row_from_report(name: str, report: dict[str, Any] | None, error: str | None = None) -> dict[str, Any]:
@@ -70,6 +75,11 @@ def row_from_report(name: str, report: dict[str, Any] | None, error: str | None 
         metrics = report.get("metrics") or {}
         for key in METRIC_KEYS:
             row[key] = metrics.get(key, report.get(key))
+        network = report.get("network_metrics")
+        if network is None and (report.get("refinement") or {}).get("applied") is False:
+            network = metrics  # the refinement kept the network's program: the two are one model
+        for key in METRIC_KEYS:
+            row[f"network_{key}"] = (network or {}).get(key)
         timings = report.get("timings") or {}
         for stage in TIMED_STAGES:
             row[f"{stage}_s"] = timings.get(stage)
@@ -116,8 +126,23 @@ def run_quality_benchmark(
     run_jobs(pending, shape_runner or run_shape, out_dir, config, on_outcome=record, workers=config.workers)
 
     rows = [row_from_report(job.name, *results[job.name]) for job in jobs]
+    groups = complexity_groups(config.manifest, data)
+    for row in rows:
+        row["group"] = groups.get(row["name"])
     write_aggregates(out_dir, rows, command=command)
     return rows
+
+
+def complexity_groups(manifest: str | None, data: Sequence[str | os.PathLike[str]]) -> dict[str, str]:
+    """Shape name -> its group in the manifest (given, or a manifest.csv beside or above the data)."""
+    candidates = [Path(manifest)] if manifest else [
+        folder / "manifest.csv" for item in data for folder in (Path(item), Path(item).parent) if Path(item).is_dir()
+    ]
+    for path in candidates:
+        if path.is_file():
+            with open(path, newline="", encoding="utf-8") as handle:
+                return {row["name"]: row["group"] for row in csv.DictReader(handle) if "group" in row}
+    return {}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -136,16 +161,17 @@ def _numbers(rows: Sequence[dict[str, Any]], key: str) -> list[float]:
     return values
 
 
-def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Mean and median of each metric over the finished shapes (valid: the share of valid solids)."""
+def summarize(rows: Sequence[dict[str, Any]], prefix: str = "", label: str = "ours") -> list[dict[str, Any]]:
+    """Mean and median of each metric over the finished shapes (valid: the share of valid solids);
+    `prefix` "network_" summarizes the unrefined conversion's columns instead."""
     finished = [row for row in rows if not row.get("error")]
     summary = []
-    for label, reduce in (("mean", statistics.fmean), ("median", statistics.median)):
-        entry: dict[str, Any] = {"method": f"ours, {label} of {len(finished)}"}
+    for statistic, reduce in (("mean", statistics.fmean), ("median", statistics.median)):
+        entry: dict[str, Any] = {"method": f"{label}, {statistic} of {len(finished)}"}
         for key in METRIC_KEYS:
-            values = _numbers(finished, key)
+            values = _numbers(finished, prefix + key)
             entry[key] = reduce(values) if values else None
-        valid = [bool(row["valid"]) for row in finished if row.get("valid") is not None]
+        valid = [row.get(prefix + "valid") in (True, "True") for row in finished]
         entry["valid"] = (sum(valid) / len(valid)) if valid else None
         for stage in TIMED_STAGES:
             values = _numbers(finished, f"{stage}_s")
@@ -179,19 +205,40 @@ def summary_markdown(rows: Sequence[dict[str, Any]], summary: Sequence[dict[str,
         "| method | CD ×1000 ↓ | ECD ×100 ↓ | NC ↑ | #P ↓ | IoU ↑ | valid ↑ |",
         "|---|---|---|---|---|---|---|",
     ]
-    for entry in [*summary, *PAPER_FUSION360]:
-        cells = [_cell(entry.get(key)) for key in ("cd", "ecd", "nc")]
-        cells.append(_cell(entry.get("num_primitives"), 2))
-        cells += [_cell(entry.get("iou")), _cell(entry.get("valid"), 2)]
-        lines.append(f"| {entry['method']} | " + " | ".join(cells) + " |")
+    network = summarize(rows, "network_", "network only (--refine none)")
+    for entry in [*summary, *network, *PAPER_FUSION360]:
+        lines.append(_metric_row(entry))
+    groups = sorted({row.get("group") for row in rows if row.get("group")})
+    if groups:
+        lines += ["", "By complexity group (means; CD also as a median):", ""]
+        lines += ["| group | shapes | CD | median CD | ECD | NC | #P | IoU | valid |", "|---" * 9 + "|"]
+        for group in groups:
+            members = [row for row in rows if row.get("group") == group]
+            mean, median = summarize(members)
+            lines.append(
+                f"| {group} | {len(members)} | {_cell(mean.get('cd'))} | {_cell(median.get('cd'))} | "
+                f"{_cell(mean.get('ecd'))} | {_cell(mean.get('nc'))} | {_cell(mean.get('num_primitives'), 2)} | "
+                f"{_cell(mean.get('iou'))} | {_cell(mean.get('valid'), 2)} |"
+            )
     stage_header = "| | " + " | ".join(TIMED_STAGES) + " |"
     lines += ["", "Seconds per shape:", "", stage_header, "|---|" + "---|" * len(TIMED_STAGES)]
     for entry in summary:
         lines.append(f"| {entry['method']} | " + " | ".join(_cell(entry.get(f"{s}_s"), 1) for s in TIMED_STAGES) + " |")
+    mean_total = summary[0].get("total_s") if summary else None
+    if mean_total:
+        shares = [_cell(100 * (summary[0].get(f"{s}_s") or 0.0) / mean_total, 0) + " %" for s in TIMED_STAGES]
+        lines.append("| share of the mean total | " + " | ".join(shares) + " |")
     if failed:
         lines += ["", "Failed shapes:", ""]
         lines += [f"- {row['name']}: {row['error']}" for row in failed]
     return "\n".join(lines) + "\n"
+
+
+def _metric_row(entry: dict[str, Any]) -> str:
+    cells = [_cell(entry.get(key)) for key in ("cd", "ecd", "nc")]
+    cells.append(_cell(entry.get("num_primitives"), 2))
+    cells += [_cell(entry.get("iou")), _cell(entry.get("valid"), 2)]
+    return f"| {entry['method']} | " + " | ".join(cells) + " |"
 
 
 def write_plots(out_dir: Path, rows: Sequence[dict[str, Any]]) -> list[Path]:
@@ -224,7 +271,7 @@ def write_plots(out_dir: Path, rows: Sequence[dict[str, Any]]) -> list[Path]:
     axes = figure.add_subplot()
     names = [row["name"] for row in finished]
     bottom = [0.0] * len(finished)
-    for stage, colour in zip(TIMED_STAGES[:-1], ("#76b7b2", "#4e79a7", "#f28e2b", "#59a14f"), strict=True):
+    for stage, colour in zip(TIMED_STAGES[:-1], ("#76b7b2", "#4e79a7", "#f28e2b", "#edc948", "#59a14f"), strict=True):
         heights = [float(row.get(f"{stage}_s") or 0.0) for row in finished]
         axes.bar(range(len(finished)), heights, bottom=bottom, color=colour, label=stage)
         bottom = [b + h for b, h in zip(bottom, heights, strict=True)]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +19,7 @@ log = logging.getLogger(__name__)
 
 HDF5_SUFFIXES = (".h5", ".hdf5")
 # The stages report.json times, and the columns of the batch and benchmark summaries.
-TIMED_STAGES = ("prepare", "finetune", "convert", "evaluate", "total")
+TIMED_STAGES = ("prepare", "finetune", "convert", "refine", "evaluate", "total")
 
 
 def voxel_surface(shape: Any, normalized: bool) -> Any:
@@ -36,26 +37,136 @@ def voxel_surface(shape: Any, normalized: bool) -> Any:
     return trimesh.Trimesh(vertices, faces[:, ::-1], process=True)
 
 
-def load_input(input_path: Path, index: int | None = None, name: str | None = None) -> Any:
-    """The PreparedShape of a mesh, STEP or point-cloud file, or of one entry of a prepared .h5 file
-    (by `index` or `name`)."""
+@dataclass
+class LoadedInput:
+    """A prepared input and what the refinement reads of it: the mesh or the cleaned scan it came from
+    (in the input's units), or neither for an entry of a prepared dataset."""
+
+    shape: Any  # PreparedShape
+    mesh: Any = None  # trimesh.Trimesh
+    scan: Any = None  # secad.data.scan.Scan
+
+
+def load_input(input_path: Path, index: int | None = None, name: str | None = None) -> LoadedInput:
+    """A mesh, STEP or point-cloud file prepared as `secad prepare` does, or one entry of a prepared
+    .h5 file (by `index` or `name`)."""
     if input_path.suffix.lower() in HDF5_SUFFIXES:
         from secad.data.dataset import read_shape
 
-        return read_shape(input_path, index=index, name=name)
+        return LoadedInput(read_shape(input_path, index=index, name=name))
     if index is not None or name is not None:
         raise InputError(input_path, "--index and --name select an entry of a prepared .h5 file, not of a mesh")
-    from secad.data.prepare import prepare_shape
+    from secad.data.pointcloud import is_point_cloud_file
+    from secad.data.prepare import PrepareConfig, prepare_mesh, shape_seed
 
-    return prepare_shape(input_path)
+    config = PrepareConfig()
+    if is_point_cloud_file(input_path):
+        from secad.data.scan import load_scan, prepare_scan
+
+        scan = load_scan(input_path, seed=shape_seed(input_path.stem, config.seed))
+        return LoadedInput(prepare_scan(scan, input_path.stem, config), scan=scan)
+    from secad.data.mesh import load_mesh
+
+    mesh = load_mesh(input_path)
+    return LoadedInput(prepare_mesh(mesh, input_path.stem, config), mesh=mesh)
+
+
+def refinement_surface(loaded: LoadedInput) -> Any:
+    """The input as the refinement reads it (secad.cad.refine.surface.Surface), in normalized units:
+    the mesh; for a scan, the surface of its winding number with the scan's own inside test; for a
+    dataset entry, the surface of its voxels."""
+    import trimesh
+
+    from secad.cad.refine.surface import MeshSurface
+    from secad.data import geometry
+
+    shape = loaded.shape
+    center, scale = np.asarray(shape.center, dtype=np.float64), float(shape.scale)
+    if loaded.scan is not None:
+        from secad.data.scan import scan_surface_mesh
+
+        unit = loaded.scan.normalized(center, scale)
+        return MeshSurface(scan_surface_mesh(unit), inside=unit.inside)
+    if loaded.mesh is not None:
+        vertices = (np.asarray(loaded.mesh.vertices, dtype=np.float64) - center) / scale
+        mesh = trimesh.Trimesh(vertices, np.asarray(loaded.mesh.faces), process=False)
+    else:
+        mesh = voxel_surface(shape, normalized=True)
+    return MeshSurface(mesh, inside=lambda points: geometry.inside(mesh, points))
 
 
 def convert_state(state: Any, options: RunOptions) -> Any:
-    """The CAD conversion of a fine-tuned state (a ConversionResult)."""
+    """The paper's CAD conversion of a fine-tuned state (a ConversionResult). When it is to be refined,
+    in normalized units (the refinement's) and not yet built (a refined program replaces it)."""
     from secad.cad.convert import convert_field
     from secad.train.finetune import shape_field
 
-    return convert_field(shape_field(state), options.convert)
+    if options.refine.mode == "none":
+        return convert_field(shape_field(state), options.convert)
+    return convert_field(shape_field(state), dataclasses.replace(options.convert, normalized=True), build=False)
+
+
+def conversion(state: Any, options: RunOptions, loaded: LoadedInput | None = None) -> tuple[Any, dict[str, Any]]:
+    """A fine-tuned state converted to CAD and refined against the input when it is known
+    (`refine_conversion`): the ConversionResult in the output's units and the refinement's report."""
+    surface = refinement_surface(loaded) if loaded is not None and options.refine.mode != "none" else None
+    return refine_conversion(convert_state(state, options), surface, options)
+
+
+def refine_conversion(result: Any, surface: Any, options: RunOptions) -> tuple[Any, dict[str, Any]]:
+    """The conversion with its program refined from the input (secad.cad.refine), in the output's units
+    and built, and report.json's "refinement". Without a surface (nothing to refine against) or when the
+    refinement does not fit better, the network's program, built."""
+    from secad.cad.convert import build_conversion
+    from secad.cad.refine.refine import in_input_units, refine_program
+    from secad.cad.solid import build_solid
+
+    if options.refine.mode == "none":
+        return result, {"mode": "none"}
+
+    def in_output_units(program: dict[str, Any]) -> dict[str, Any]:
+        return program if options.convert.normalized else in_input_units(program)
+
+    entry: dict[str, Any] = {"mode": options.refine.mode, "applied": False, "kept_network_because": "no input"}
+    if surface is not None:
+        refined = refine_program(result.program, surface, options.refine)
+        entry = {"mode": options.refine.mode, **refined.report}
+        if entry.get("applied"):
+            program = in_output_units(refined.program)
+            built = build_solid(program)
+            if built.valid:
+                # the learned SDF under a refined sketch would show the network's sketch, not this one:
+                # the sketch drawings are drawn from the curves alone
+                refined_result = dataclasses.replace(
+                    result, program=program, built=built, sketches={}, config=options.convert
+                )
+                return refined_result, entry
+            # in the output's units OpenCascade can still reject what it built in normalized units
+            entry.update(applied=False, kept_network_because=f"invalid in the output's units: {built.problems}")
+    network = build_conversion(result)
+    if options.convert.normalized:
+        return dataclasses.replace(network, config=options.convert), entry
+    program = in_input_units(network.program)
+    return dataclasses.replace(network, program=program, built=build_solid(program), config=options.convert), entry
+
+
+def network_metrics(network: Any, ground_truth: Any, options: RunOptions) -> dict[str, Any] | None:
+    """The metrics of the network's own conversion (what `--refine none` would have written), scored
+    from its triangulation; None when it gives no valid solid."""
+    from secad.cad import exporters
+    from secad.cad.convert import build_conversion
+    from secad.cad.refine.refine import in_input_units
+    from secad.cad.solid import build_solid
+    from secad.eval.metrics import evaluate
+
+    built = build_conversion(network)
+    program = built.program if options.convert.normalized else in_input_units(built.program)
+    solid = build_solid(program)
+    if not solid.valid:
+        return None
+    size = float(program["normalization"]["scale"]) if program["units"] == "input" else 1.0
+    mesh = exporters.tessellate(solid.shape, options.convert.mesh_tolerance * size)
+    return evaluate(mesh, ground_truth, program=program, pred_normalized=options.convert.normalized)
 
 
 def write_conversion(
@@ -112,11 +223,13 @@ def reconstruct(
     name: str | None = None,
     progress: bool = False,
     report_assets: Path | None = None,
+    compare_network: bool = False,
 ) -> dict[str, Any]:
     """Reconstruct one mesh (or one entry of a prepared .h5 file, by `index` or `name`) as a CAD
     model in `out_dir`, with report.html; returns the report, which is also out_dir/report.json.
     `report_assets`: a folder whose copy of the viewer's scripts the page shares (a batch's) instead
-    of holding its own."""
+    of holding its own. `compare_network`: also score the paper's conversion of the network's
+    sketches, unrefined, into report.json's "network_metrics" (the benchmark shows both)."""
     from secad.atomic import check_writable
     from secad.eval.metrics import evaluate
     from secad.eval.report import write_report
@@ -136,7 +249,8 @@ def reconstruct(
     total_started = time.perf_counter()
     started = time.perf_counter()
     is_dataset = input_path.suffix.lower() in HDF5_SUFFIXES
-    shape = load_input(input_path, index, name)
+    loaded = load_input(input_path, index, name)
+    shape = loaded.shape
     timings["prepare"] = time.perf_counter() - started
 
     started = time.perf_counter()
@@ -144,8 +258,13 @@ def reconstruct(
     timings["finetune"] = time.perf_counter() - started
 
     started = time.perf_counter()
-    result = convert_state(state, options)
+    network = convert_state(state, options)
     timings["convert"] = time.perf_counter() - started
+
+    started = time.perf_counter()
+    surface = refinement_surface(loaded) if options.refine.mode != "none" else None
+    result, refinement = refine_conversion(network, surface, options)
+    timings["refine"] = time.perf_counter() - started
 
     def evaluate_and_time(folder: Path, report: dict[str, Any]) -> None:
         evaluate_started = time.perf_counter()
@@ -160,6 +279,8 @@ def reconstruct(
             )
             if is_dataset:
                 report["metrics_note"] = "ground truth: the surface of the entry's voxels"
+            if compare_network and refinement.get("applied"):
+                report["network_metrics"] = network_metrics(network, ground_truth, options)
         else:
             report["metrics_note"] = "not evaluated: no valid solid"
         timings["evaluate"] = time.perf_counter() - evaluate_started
@@ -179,6 +300,7 @@ def reconstruct(
         report_extra["input_entry"] = shape.name
     if shape.preparation is not None:
         report_extra["preparation"] = shape.preparation
+    report_extra["refinement"] = refinement
     report = write_conversion(
         result, out_dir, options, state=state, report_extra=report_extra, before_commit=evaluate_and_time
     )

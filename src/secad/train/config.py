@@ -35,17 +35,20 @@ class TrainConfig:
     inside_fraction: float | None = 0.5
 
 
-# Fine-tune steps when none are asked for (benchmarks/results/model.md, "Fine-tune steps"): from the
-# shipped weights the IoU on a shape's samples no longer rises after STEPS_FROM_WEIGHTS steps; from
-# initialization it rises for longer.
-STEPS_FROM_WEIGHTS = 300
+# Fine-tune steps when none are asked for. From the shipped weights the fit is the proposal that the
+# refinement (secad.cad.refine) makes exact from the input, and on tuning shapes the refined models
+# came out the same after 100 steps as after two fits of 300 (benchmarks/results/model.md, "Fine-tune
+# steps"); the paper-faithful schedule for `--refine none` comparisons is `--steps 300 --weighting
+# guarded` or the authors' 12,000. From initialization the IoU rises for longer.
+STEPS_FROM_WEIGHTS = 100
 STEPS_FROM_INIT = 2000
 
 # Loss weighting when none is asked for (FinetuneConfig.weighting; benchmarks/results/model.md, "Fine-tune
-# loss weighting"): from the weights "guarded", since the importance weights fix the outgrown parts of
-# most shapes but lose the thinnest plates; from initialization the balanced draw.
+# loss weighting"): one balanced fit. "guarded" (the balanced and the importance-weighted fit, keeping
+# the latter unless it collapsed) fits the network better on most shapes at twice the time, which the
+# refined model does not need.
 WEIGHTINGS = ("balanced", "reweighted", "guarded")
-WEIGHTING_FROM_WEIGHTS = "guarded"
+WEIGHTING_FROM_WEIGHTS = "balanced"
 WEIGHTING_FROM_INIT = "balanced"
 
 

@@ -8,13 +8,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from secad.errors import SecadError
+from secad.errors import ConfigError
+
+REFINE_MODES = ("sections", "none")
 
 
 @dataclass
 class RefineConfig:
-    """Settings of `refine_program`."""
+    """Settings of `refine_program`. `mode`: "sections" refines the network's program from the input's
+    sections (the default), "none" keeps the paper's conversion as it is."""
 
+    mode: str = "sections"
     # --- directions and levels
     # a planar direction is dominant when its planar faces hold at least this share of the surface area
     direction_min_area: float = 0.002
@@ -102,6 +106,8 @@ class RefineConfig:
     build_budget: float = 30.0
 
     def __post_init__(self) -> None:
+        if self.mode not in REFINE_MODES:
+            raise ConfigError("RefineConfig", "mode", f"one of {', '.join(REFINE_MODES)}, not {self.mode!r}")
         for name in (
             "direction_min_area",
             "level_tolerance",
@@ -113,9 +119,9 @@ class RefineConfig:
             "surface_offset",
         ):
             if not getattr(self, name) > 0:
-                raise SecadError(f"RefineConfig.{name} must be positive, not {getattr(self, name)!r}")
+                raise ConfigError("RefineConfig", name, f"must be positive, not {getattr(self, name)!r}")
         for name in ("max_axes", "max_section_heights", "occupancy_uniform", "max_extrusions", "max_slabs"):
             if getattr(self, name) < 1:
-                raise SecadError(f"RefineConfig.{name} must be at least 1, not {getattr(self, name)!r}")
+                raise ConfigError("RefineConfig", name, f"must be at least 1, not {getattr(self, name)!r}")
         if not 0 < self.corner_degrees < 180:
-            raise SecadError(f"RefineConfig.corner_degrees must be in (0, 180), not {self.corner_degrees!r}")
+            raise ConfigError("RefineConfig", "corner_degrees", f"must be in (0, 180), not {self.corner_degrees!r}")
