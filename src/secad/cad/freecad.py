@@ -292,6 +292,11 @@ def constrain(sketch, cylinder, curves, size, report):
         kind = "Tangent" if frozenset((a, b)) in tangent_joints else "Coincident"
         first, second = curves[a], curves[b]
         status = attempt(sketch, Sketcher.Constraint(kind, first[0], first[2], second[0], second[1]), size)
+        if status < 0 and kind == "Tangent":
+            # the joint must stay closed even where the tangency does not hold closely enough
+            report["skipped"].append(f"Tangent of curves {a} and {b}: {REFUSED[status]}")
+            kind = "Coincident"
+            status = attempt(sketch, Sketcher.Constraint(kind, first[0], first[2], second[0], second[1]), size)
         if status < 0:
             report["skipped"].append(f"{kind} of curves {a} and {b}: {REFUSED[status]}")
     # lines that are exactly horizontal or vertical

@@ -128,6 +128,8 @@ def write_model_folder(
         if freecad:
             started = time.perf_counter()
             report["freecad"] = write_freecad_files(folder, program, built)
+            if "error" in report["freecad"]:  # name the file where it will be, not the temporary folder
+                report["freecad"]["error"] = report["freecad"]["error"].replace(str(folder), str(out_dir))
             files += report["freecad"]["files"]
             stages["freecad"] = round(time.perf_counter() - started, 4)
         started = time.perf_counter()
