@@ -11,9 +11,11 @@ and identical to the reference's:
 - prepare: the HDF5 file's datasets and attributes bit for bit, and no work folder or temporary left.
 - reconstruct: the same shape folders and failure records, every file in each folder byte for byte,
   except what records when it was made: report.json is compared without its timings (`timings`,
-  `convert_stages`), report.html not at all (it shows those timings), model.step without its header's
-  FILE_NAME line (a time stamp), sketches/*.dxf by their ENTITIES section (the header holds creation
-  times and random GUIDs); summary.csv without its seconds columns; no temporary left.
+  `convert_stages`, FreeCAD's and the refinement's seconds), report.html not at all (it shows those
+  timings), model.step without its header's FILE_NAME line (a time stamp), sketches/*.dxf by their
+  ENTITIES section (the header holds creation times and random GUIDs), model.FCStd member by member
+  without what Document.xml records of the FreeCAD session (dates, saved path, UUID, object ids);
+  summary.csv without its seconds columns; no temporary left.
 
 Before comparing, the reference itself is checked to be deterministic where it matters: reconstruct of
 the same shape with the same seed gives the same program.json (fine-tuning is seeded).
@@ -23,11 +25,14 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import json
 import random
+import re
 import sys
 import tempfile
 import time
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -100,7 +105,24 @@ def _without_timings(text: bytes) -> object:
     report = json.loads(text)
     for key in ("timings", "convert_stages"):
         report.pop(key, None)
+    for key in ("seconds", "stages"):
+        (report.get("freecad") or {}).pop(key, None)
+    (report.get("refinement") or {}).pop("timings", None)
     return report
+
+
+# What Document.xml records of the session that saved it: dates, the path it was saved to, a random
+# UUID, and object ids that count on from what FreeCAD created at start-up.
+_FREECAD_SESSION = re.compile(
+    rb'(name="(CreationDate|LastModifiedDate|FileName|Uid)"[^>]*>\s*<(String|Uuid) value=")[^"]*"|\bid="[0-9]+"'
+)
+
+
+def _freecad_document(data: bytes) -> object:
+    with zipfile.ZipFile(io.BytesIO(data)) as archive:
+        members = {name: archive.read(name) for name in archive.namelist()}
+    members["Document.xml"] = _FREECAD_SESSION.sub(rb"\1", members.get("Document.xml", b""))
+    return members
 
 
 def _step_without_time_stamp(text: bytes) -> bytes:
@@ -122,6 +144,7 @@ FILE_RULES: dict[str, Callable[[bytes], object] | None] = {
     "report.json": _without_timings,
     "report.html": None,
     "model.step": _step_without_time_stamp,
+    "model.FCStd": _freecad_document,
     ".dxf": _dxf_entities,
 }
 

@@ -15,7 +15,7 @@ Part 3: the floor those kernels put under a step: per hidden layer (the paper's 
 three products, plus the element-wise passes of one step (first layer, hidden layer with transpose,
 last layer with the output product, and the three backward passes), against the step time at which
 the heads' FLOPs (`secad.train.bench.sketch_head_flops`) would reach 40 % of the bf16 peak measured by
-`secad bench step`'s own `bf16_matmul_peak`.
+`secad bench step`'s own `matmul_peak`.
 """
 
 from __future__ import annotations
@@ -34,9 +34,9 @@ from secad.train.bench import (
     FINETUNE_POINTS,
     PAPER_WIDTH,
     bench_state,
-    bf16_matmul_peak,
     default_shape_paths,
     finetune_draws,
+    matmul_peak,
     prepare_bench_shapes,
     project_finetune_step,
     sketch_head_flops,
@@ -134,7 +134,7 @@ def step_floor(kernels: dict[str, float], config: ModelConfig) -> tuple[float, f
         kernels[name] for name in ("matmul forward", "matmul input gradient", "matmul weight gradient, transposed copy")
     )
     floor = hidden_layers * products + sum(kernels[name] for name in PASSES)
-    peak, _ = bf16_matmul_peak()
+    peak, _ = matmul_peak("bf16")
     budget = sketch_head_flops(config, FINETUNE_POINTS) / (0.4 * peak) * 1000.0
     return floor, budget, peak
 

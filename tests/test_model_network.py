@@ -7,7 +7,7 @@ import torch
 
 from secad.errors import SecadError
 from secad.model.config import ModelConfig, tiny_config
-from secad.model.network import SECADNet
+from secad.model.network import SECADNet, resolve_impl, resolve_precision
 from secad.train.losses import secad_loss
 
 
@@ -104,3 +104,33 @@ def test_network_shapes_and_invalid_settings() -> None:
     with pytest.raises(SecadError, match="voxels"):
         ModelConfig(voxel_resolution=32)
     assert ModelConfig.from_dict(ModelConfig().to_dict()) == ModelConfig()
+
+
+@pytest.mark.parametrize(
+    ("amx", "avx512_bf16", "expected"), [(True, False, "bf16"), (False, True, "bf16"), (False, False, "fp32")]
+)
+def test_auto_precision_is_bf16_only_where_the_cpu_has_bf16_units(
+    monkeypatch: pytest.MonkeyPatch, amx: bool, avx512_bf16: bool, expected: str
+) -> None:
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: amx)
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: avx512_bf16)
+    cpu = torch.device("cpu")
+    assert resolve_precision("auto", cpu) == expected
+    assert resolve_precision("bf16", cpu) == "bf16" and resolve_precision("fp32", cpu) == "fp32"
+    with pytest.raises(SecadError, match="unknown precision 'fp8'"):
+        resolve_precision("fp8", cpu)
+
+
+@pytest.mark.parametrize(("kernels", "expected"), [(object(), "fast"), (None, "reference")])
+def test_auto_impl_is_the_fast_path_only_where_its_kernels_build_on_a_cpu(
+    monkeypatch: pytest.MonkeyPatch, kernels: object, expected: str
+) -> None:
+    import secad.model.network as network_module
+
+    monkeypatch.setattr(network_module, "load_extension", lambda: kernels)
+    cpu = torch.device("cpu")
+    assert resolve_impl("auto", cpu) == expected
+    assert resolve_impl("auto", torch.device("cuda")) == "fast"
+    assert resolve_impl("reference", cpu) == "reference" and resolve_impl("fast", cpu) == "fast"
+    with pytest.raises(SecadError, match="unknown implementation 'turbo'"):
+        resolve_impl("turbo", cpu)

@@ -108,14 +108,16 @@ def test_a_rerun_skips_finished_shapes(torchrun_batch: tuple[Path, str], meshes:
     # Other settings would mix two kinds of results in one folder: refused, nothing changed.
     with pytest.raises(SecadError, match=r"other settings \(finetune.steps 2 here, 3 now\)"):
         reconstruct_batch([meshes], out, options_from(["--steps", "3", "--grid", "32", "--mc-resolution", "0"]))
-    # The weighting is recorded as resolved (the default from the shipped weights is "guarded"), so a
+    # The weighting is recorded as resolved (the default from the shipped weights is "balanced"), so a
     # folder made with the default refuses a run that asks for another one.
     settings = json.loads((out / "batch.json").read_text())
-    assert settings["finetune"]["weighting"] == "guarded"
-    assert json.loads((out / "a_plate" / "report.json").read_text())["finetune"]["weighting"] == "guarded"
-    # trimmed by default, which a resumed run must share too (an untrimmed run is another experiment)
+    assert settings["finetune"]["weighting"] == "balanced"
+    assert json.loads((out / "a_plate" / "report.json").read_text())["finetune"]["weighting"] == "balanced"
+    # trimmed by default, which a resumed run must share too (an untrimmed run is another experiment);
+    # the refined plate lies inside the input's box, so it needed no trim
     assert settings["convert"]["trim"] is True
-    assert json.loads((out / "a_plate" / "report.json").read_text())["trim"]["applied"] is True
+    report = json.loads((out / "a_plate" / "report.json").read_text())
+    assert report["refinement"]["applied"] is True and report["trim"]["applied"] is False
 
 
 def options_from(flags: list[str]) -> Any:
@@ -129,7 +131,7 @@ def options_from(flags: list[str]) -> Any:
     ("flag", "setting"),
     [
         (["--steps", "7"], "finetune.steps"),
-        (["--weighting", "balanced"], "finetune.weighting"),
+        (["--weighting", "guarded"], "finetune.weighting"),
         (["--weights", "none"], "weights"),
         (["--curves", "bspline"], "convert.curves"),
         (["--normalized"], "convert.normalized"),
@@ -137,6 +139,7 @@ def options_from(flags: list[str]) -> Any:
         (["--no-trim"], "convert.trim"),
         (["--no-freecad"], "convert.freecad"),
         (["--mc-resolution", "16"], "field_mesh.resolution"),
+        (["--refine", "none"], "refine.mode"),
     ],
 )
 def test_a_rerun_with_any_other_setting_is_refused(tmp_path: Path, flag: list[str], setting: str) -> None:

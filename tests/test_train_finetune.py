@@ -244,11 +244,12 @@ def test_reweighted_draws_fit_a_thin_plate_without_growing_it() -> None:
     assert volume_ratio["guarded"] == volume_ratio["reweighted"]
 
 
-def test_default_weighting_is_guarded_from_weights_and_balanced_from_initialization() -> None:
-    assert FinetuneConfig().weighting_for(pretrained=True) == "guarded"
+def test_default_weighting_is_balanced_and_an_asked_one_is_kept() -> None:
+    assert FinetuneConfig().weighting_for(pretrained=True) == "balanced"
+    assert FinetuneConfig(weighting="guarded").weighting_for(pretrained=True) == "guarded"
     assert FinetuneConfig().weighting_for(pretrained=False) == "balanced"
-    with pytest.raises(SecadError, match="unknown fine-tune weighting 'uniform'"):
-        FinetuneConfig(weighting="uniform").weighting_for(pretrained=True)
+    with pytest.raises(SecadError, match="FinetuneConfig.weighting: one of balanced, .* not 'uniform'"):
+        FinetuneConfig(weighting="uniform")
 
 
 def test_snapshots_give_the_states_of_shorter_runs() -> None:

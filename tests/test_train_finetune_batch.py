@@ -29,7 +29,8 @@ def test_a_batch_gives_each_shape_its_own_fine_tune(one_thread, precision: str) 
     # "guarded" from initialization: both candidate fits of both shapes share the batch, and the
     # reweighted ones switch to importance weights half-way.
     config = FinetuneConfig(
-        steps=40, points_per_step=512, learning_rate=2e-3, weighting="guarded", precision=precision, record_iou_at=(20,)
+        steps=40, points_per_step=512, learning_rate=2e-3, weighting="guarded", precision=precision, impl="fast",
+        record_iou_at=(20,),
     )
     together = finetune_shapes(shapes, config=config, progress=False, model_config=MODEL)
     for shape, batched in zip(shapes, together, strict=True):

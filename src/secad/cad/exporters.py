@@ -4,6 +4,7 @@ through secad.atomic, so it is whole or absent."""
 from __future__ import annotations
 
 import colorsys
+import errno
 import os
 from pathlib import Path
 from typing import Any
@@ -26,6 +27,21 @@ def primitive_colour(index: int) -> tuple[int, int, int, int]:
 STEP_VOLUME_TOLERANCE = 0.05
 
 
+def _write_failure(written: Path, error: Exception | None) -> str:
+    """Why OpenCascade's STEP writer failed on `written`: it reports only that it did, so the reasons
+    an operating system gives for a short write are checked here (the process's file size limit, a
+    full file system)."""
+    import resource
+
+    size = written.stat().st_size if written.exists() else 0
+    limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    if limit != resource.RLIM_INFINITY and size >= limit:
+        return f"{os.strerror(errno.EFBIG)}: the file size limit is {limit} bytes"
+    if os.statvfs(written.parent).f_bavail == 0:
+        return os.strerror(errno.ENOSPC)
+    return str(error) if error is not None else "OpenCascade's writer failed"
+
+
 def write_step(shape: Any, path: str | os.PathLike[str]) -> None:
     """The TopoDS shape as STEP (AP214 through build123d)."""
     import build123d
@@ -37,10 +53,11 @@ def write_step(shape: Any, path: str | os.PathLike[str]) -> None:
         for attempt in (shape, shape.Reversed()):
             try:
                 written = build123d.export_step(as_build123d(attempt), str(temporary))
-            except RuntimeError as error:  # OpenCascade's writer says only "Failed to write STEP file"
-                raise OutputError(path, f"could not write the STEP file ({error})") from error
+            except RuntimeError as error:
+                reason = _write_failure(temporary, error)
+                raise OutputError(path, f"could not write the STEP file ({reason})") from error
             if written is False:
-                raise OutputError(path, "could not write the STEP file (OpenCascade's writer failed)")
+                raise OutputError(path, f"could not write the STEP file ({_write_failure(temporary, None)})")
             if not step_needs_reversing(shape, str(temporary)):
                 break
         # OpenCascade's writer can also turn a solid that BRepCheck passes into one that reads back as

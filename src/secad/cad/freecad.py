@@ -605,16 +605,20 @@ def write_freecad(
     if found is None:
         return result
     started = time.perf_counter()
-    with atomic_path(folder / layout.FREECAD_DOCUMENT, suffix=".FCStd") as fcstd:
-        fcstd.unlink()  # FreeCAD saving over a file keeps the old one as a backup (.FCStd1)
-        report, output = run_macro(freecad_macro(program, fcstd.resolve()), folder, found, timeout)
-        target = folder / layout.FREECAD_DOCUMENT
+    target = folder / layout.FREECAD_DOCUMENT
+    # FreeCAD names the document after the file it saves, so it saves under the final name in a
+    # scratch folder rather than under a temporary name beside the target.
+    with tempfile.TemporaryDirectory(dir=folder, prefix=".freecad.") as scratch:
+        saved = Path(scratch).resolve() / layout.FREECAD_DOCUMENT
+        report, output = run_macro(freecad_macro(program, saved), folder, found, timeout)
         if report["errors"] or not report["valid"]:
             problems = "; ".join(report["errors"]) or f"the model ({report['model']}) is no valid solid"
             raise FreeCADError(f"{target}: FreeCAD could not rebuild the model: {problems} ({_last_lines(output)})")
         unsolved = [s["sketch"] for s in report["sketches"] if s["status"] != 0 or s["conflicting"] or s["redundant"]]
         if unsolved:
             raise FreeCADError(f"{target}: FreeCAD's solver finds conflicting or redundant constraints in {unsolved}")
+        with atomic_path(target, suffix=".FCStd") as fcstd:
+            os.replace(saved, fcstd)
     result.update(
         files=[layout.FREECAD_MACRO, layout.FREECAD_DOCUMENT],
         freecad=str(found),

@@ -10,6 +10,14 @@ from secad.errors import SecadError
 
 IMPLEMENTATIONS = ("fast", "reference")
 
+# What a run may ask for: an implementation of the sketch heads, or "auto": the fast one where it is
+# the faster (secad.model.network.resolve_impl).
+IMPLEMENTATION_CHOICES = ("auto", *IMPLEMENTATIONS)
+
+# What a run may ask for: an arithmetic of the network (secad.model.network.PRECISIONS), or "auto":
+# bf16 where the hardware has it, else fp32 (secad.model.network.resolve_precision).
+PRECISION_CHOICES = ("auto", "bf16", "fp32")
+
 
 @dataclass(frozen=True)
 class ModelConfig:

@@ -11,11 +11,11 @@ from torch import nn
 
 from secad.errors import SecadError
 from secad.model.box_head import Boxes, BoxHead, world_to_box
-from secad.model.config import IMPLEMENTATIONS, ModelConfig
+from secad.model.config import IMPLEMENTATION_CHOICES, IMPLEMENTATIONS, PRECISION_CHOICES, ModelConfig
 from secad.model.encoder import VoxelEncoder
 from secad.model.extrusion import extrusion_sdf, occupancy_from_sdf, union_occupancy
 from secad.model.sketch_heads import SketchHeads
-from secad.model.sketch_mlp import flush_worker_threads
+from secad.model.sketch_mlp import flush_worker_threads, load_extension
 
 PRECISIONS = ("bf16", "fp32")
 
@@ -116,3 +116,35 @@ def flush_denormals(enabled: bool) -> Iterator[None]:
 def select_device() -> torch.device:
     """CUDA when there is a GPU, else the CPU."""
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def native_bf16(device: torch.device) -> bool:
+    """Whether bf16 matrix products run on bf16 hardware on `device`: a GPU that supports them, or a
+    CPU with AMX or AVX-512 BF16. Elsewhere (AVX2 laptops and servers) PyTorch converts each bf16
+    product to fp32 and back, which makes the bf16 path several times slower than plain fp32."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    if device.type != "cpu":
+        return False
+    return torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported()
+
+
+def resolve_impl(impl: str, device: torch.device) -> str:
+    """The implementation to run: `impl`, or for "auto" the fast one on a GPU and on a CPU where its
+    fused kernels build (AVX-512), else the reference. On other CPUs the fast path's element-wise
+    passes run as separate PyTorch operators, which makes its step slower than the reference's
+    (PyTorch's own fused softplus and its backward; BENCHMARKS.md, "Network step")."""
+    if impl not in IMPLEMENTATION_CHOICES:
+        raise SecadError(f"unknown implementation {impl!r}; choose one of {', '.join(IMPLEMENTATION_CHOICES)}")
+    if impl == "auto":
+        return "fast" if device.type != "cpu" or load_extension() is not None else "reference"
+    return impl
+
+
+def resolve_precision(precision: str, device: torch.device) -> str:
+    """The precision to run: `precision`, or for "auto" bf16 where `native_bf16`, else fp32."""
+    if precision not in PRECISION_CHOICES:
+        raise SecadError(f"unknown precision {precision!r}; choose one of {', '.join(PRECISION_CHOICES)}")
+    if precision == "auto":
+        return "bf16" if native_bf16(device) else "fp32"
+    return precision

@@ -233,6 +233,7 @@ def reconstruct(
     from secad.atomic import check_writable
     from secad.eval.metrics import evaluate
     from secad.eval.report import write_report
+    from secad.model.network import resolve_impl, resolve_precision, select_device
     from secad.train.finetune import finetune_shape
     from secad.train.weights import resolve_weights
 
@@ -288,10 +289,13 @@ def reconstruct(
         timings["convert"] += sum(report["convert_stages"].get(stage, 0.0) for stage in writing)
         timings["total"] = time.perf_counter() - total_started
         report["timings"] = {key: round(value, 3) for key, value in timings.items()}
+        device = select_device()
         report["finetune"] = {
             "steps": state.steps,
             "weights": str(weights) if weights else None,
             "weighting": options.finetune.weighting_for(pretrained=weights is not None),
+            "impl": resolve_impl(options.finetune.impl, device),
+            "precision": resolve_precision(options.finetune.precision, device),
             **state.metrics,
         }
 

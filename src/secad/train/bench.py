@@ -10,15 +10,16 @@ inside), optimizing z, the box head and the sketch heads; every implementation s
 draws, in interleaved rounds, and each figure is the median over rounds of the mean step time.
 `reference` is the authors' computation done their way (fp32, per-head loops over [z, x, y]
 concatenated per point, PyTorch's default Adam, IEEE subnormals); `reference_flushed` is the same with
-subnormals flushed to zero; `fast` is the default path (bf16, subnormals flushed, fused kernels).
+subnormals flushed to zero; `fast` is the default path (bf16 where the CPU has AMX or AVX-512 BF16,
+else fp32; subnormals flushed; fused kernels where the CPU has AVX-512).
 With `--authors-code DIR` (a checkout of the authors' repository) their own modules run the same steps
 (`secad.train.bench_authors`), as published and with subnormals flushed: that calibrates `reference`.
 
 Pre-train: batch 24 x 8,192 points (the paper's) of the example shapes through the whole network, each
 implementation in a fresh process so that its peak resident memory can be reported.
 
-The achieved FLOP/s of the sketch-head matrix products (the bulk of the work) is compared with the bf16
-matrix-product peak measured here.
+The achieved FLOP/s of the sketch-head matrix products (the bulk of the work) is compared with the
+matrix-product peak measured here in the fast path's precision.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ import torch
 from secad.allocator import configure_allocator
 from secad.errors import SecadError
 from secad.model.config import ModelConfig
-from secad.model.network import SECADNet, flush_denormals
+from secad.model.network import SECADNet, flush_denormals, resolve_impl, resolve_precision
 from secad.train.checkpoints import checkpoint_model_config, read_checkpoint
 from secad.train.config import FinetuneConfig, TrainConfig
 from secad.train.losses import secad_loss
@@ -52,7 +53,7 @@ PAPER_WIDTH = ModelConfig().sketch_width
 EXAMPLES = Path(__file__).resolve().parents[3] / "examples"
 
 
-# Shapes for the bf16 peak: the classic large square product, a mid-size one, and the sketch heads'
+# Shapes for the matrix-product peak: the classic large square product, a mid-size one, and the sketch heads'
 # own (4 heads, 4,096 points, 512 wide). On this project's CPU the last is the fastest, so a peak taken
 # from 4096^3 alone sits below what the heads' own products reach and overstates the roofline fraction.
 PEAK_SHAPES = ((1, 4096, 4096, 4096), (1, 2048, 2048, 2048), (4, 4096, 512, 512))
@@ -64,14 +65,20 @@ def step_clock() -> Callable[[], float]:
     return time.thread_time if torch.get_num_threads() == 1 else time.perf_counter
 
 
-def bf16_matmul_peak(repeats: int = 6) -> tuple[float, str]:
-    """(FLOP/s, shape) of the fastest bf16 (batch, m x k) @ (batch, k x n) product over `PEAK_SHAPES`,
-    timed by `step_clock`, as the steps it is compared with."""
+def fast_precision() -> str:
+    """The precision the fast path runs in on this machine (its default, "auto")."""
+    return resolve_precision("auto", torch.device("cpu"))
+
+
+def matmul_peak(precision: str, repeats: int = 6) -> tuple[float, str]:
+    """(FLOP/s, shape) of the fastest (batch, m x k) @ (batch, k x n) product in `precision` over
+    `PEAK_SHAPES`, timed by `step_clock`, as the steps it is compared with."""
     clock = step_clock()
+    dtype = torch.bfloat16 if precision == "bf16" else torch.float32
     best_flops, best_shape = 0.0, ""
     for batch, m, k, n in PEAK_SHAPES:
-        a = torch.randn(batch, m, k, dtype=torch.bfloat16)
-        b = torch.randn(batch, k, n, dtype=torch.bfloat16)
+        a = torch.randn(batch, m, k, dtype=dtype)
+        b = torch.randn(batch, k, n, dtype=dtype)
         torch.bmm(a, b)  # warm-up: oneDNN picks and JITs its kernel on first use
         fastest = float("inf")
         for _ in range(repeats):
@@ -183,7 +190,7 @@ def project_finetune_step(
     config: ModelConfig, state: dict[str, torch.Tensor], voxels: torch.Tensor, impl: str, flush: bool
 ) -> Step:
     """One fine-tune step of the project's network, as `secad finetune` runs it (paper's Adam)."""
-    network = SECADNet(config, impl=impl, precision="bf16" if impl == "fast" else "fp32")
+    network = SECADNet(config, impl=impl, precision=fast_precision() if impl == "fast" else "fp32")
     network.load_state_dict(state)
     finetune = FinetuneConfig()
     with flush_denormals(flush), torch.no_grad():
@@ -303,7 +310,7 @@ def _pretrain_worker(
         torch.set_num_threads(threads)
     config = inputs.config
     torch.manual_seed(0)
-    network = SECADNet(config, impl=impl, precision="bf16" if impl == "fast" else "fp32")
+    network = SECADNet(config, impl=impl, precision=fast_precision() if impl == "fast" else "fp32")
     if inputs.state is not None:
         network.load_state_dict(inputs.state)
     train = TrainConfig()
@@ -368,11 +375,16 @@ def run_step_benchmark(
     weights = Path(weights) if weights is not None else shipped_weights_path()
     config, state = bench_state(weights, width)
     bench_shapes = prepare_bench_shapes(list(shapes) if shapes else default_shape_paths())
+    precision = fast_precision()
     with flush_denormals(True):
-        peak, peak_shape = bf16_matmul_peak()
+        peak, peak_shape = matmul_peak(precision)
     details: dict[str, Any] = {
-        "bf16_peak_tflops": round(peak / 1e12, 3),
-        "bf16_peak_shape": peak_shape,
+        # what a fine-tune runs by default here (FinetuneConfig's "auto"): on a CPU without the fused
+        # kernels that is the reference path with subnormals flushed, `reference_flushed`
+        "default_impl": resolve_impl("auto", torch.device("cpu")),
+        "fast_precision": precision,
+        "matmul_peak_tflops": round(peak / 1e12, 3),
+        "matmul_peak_shape": peak_shape,
         "threads": torch.get_num_threads(),
         "finetune_clock": "thread CPU time" if step_clock() is time.thread_time else "wall time",
         "allocator": allocator,
@@ -415,9 +427,12 @@ def run_step_benchmark(
 def format_results(results: dict[str, Any], details: dict[str, Any]) -> str:
     """The step benchmark's figures as lines for the terminal."""
     lines = [
-        f"bf16 matmul peak: {details['bf16_peak_tflops']:.3f} TFLOP/s ({details['bf16_peak_shape']}, "
+        f"fast path in {details['fast_precision']}; its matmul peak: {details['matmul_peak_tflops']:.3f} TFLOP/s "
+        f"({details['matmul_peak_shape']}, "
         f"{details['threads']:.0f} threads); malloc policy {details['allocator']}"
     ]
+    if details.get("default_impl") == "reference":
+        lines.append("the default path here is the reference (no fused kernels on this CPU), with subnormals flushed")
     if "finetune_clock" in details:
         lines.append(f"fine-tune steps timed by {details['finetune_clock']}")
     if "weights" in details:
@@ -431,7 +446,7 @@ def format_results(results: dict[str, Any], details: dict[str, Any]) -> str:
         r = results[name]
         line = (
             f"{name}: reference {r['reference_ms']:.1f} ms/step, fast {r['fast_ms']:.1f} ms/step, "
-            f"speedup {r['speedup']:.1f}x, sketch-head matmuls at {100 * r['roofline_fraction']:.0f}% of the bf16 peak"
+            f"speedup {r['speedup']:.1f}x, sketch-head matmuls at {100 * r['roofline_fraction']:.0f}% of the peak"
         )
         if "reference_flushed_ms" in r:
             line += (

@@ -10,8 +10,11 @@ from pathlib import Path
 from typing import Any
 
 from secad.errors import SecadError
+from secad.model.config import IMPLEMENTATION_CHOICES, PRECISION_CHOICES
 from secad.train.config import WEIGHTINGS
 
+IMPL_HELP = "fast, reference (the authors' computation), or auto (the default): fast on a GPU or an AVX-512 CPU"
+PRECISION_HELP = "bf16, fp32, or auto (the default): bf16 where the CPU has AMX or AVX-512 BF16 or the GPU has bf16"
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add `secad train`, `finetune` and `export-weights`."""
@@ -25,8 +28,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--batch-size", type=int, help="shapes per step over all processes (default 24)")
     train.add_argument("--points-per-shape", type=int, help="occupancy samples per shape per step (8192)")
     train.add_argument("--resume", action="store_true", help="continue from RUN_DIR/last.pt")
-    train.add_argument("--precision", choices=("bf16", "fp32"))
-    train.add_argument("--impl", choices=("fast", "reference"))
+    train.add_argument("--precision", choices=PRECISION_CHOICES, help=PRECISION_HELP)
+    train.add_argument("--impl", choices=IMPLEMENTATION_CHOICES, help=IMPL_HELP)
     train.add_argument("--seed", type=int)
     train.add_argument("--config", help='JSON file: {"model": {...}, "train": {...}}')
     train.add_argument("--no-progress", action="store_true")
@@ -41,13 +44,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     finetune.add_argument("-o", "--output", required=True, help="fine-tuned state file (.pt)")
     finetune.add_argument("--steps", type=int)
     finetune.add_argument("--points-per-step", type=int)
-    finetune.add_argument("--precision", choices=("bf16", "fp32"))
-    finetune.add_argument("--impl", choices=("fast", "reference"))
+    finetune.add_argument("--precision", choices=PRECISION_CHOICES, help=PRECISION_HELP)
+    finetune.add_argument("--impl", choices=IMPLEMENTATION_CHOICES, help=IMPL_HELP)
     finetune.add_argument("--seed", type=int)
     finetune.add_argument(
         "--weighting",
         choices=WEIGHTINGS,
-        help="loss weighting of the balanced draws (default guarded from --weights, balanced without)",
+        help="loss weighting of the balanced draws (default balanced)",
     )
     finetune.add_argument("--config", help='JSON file: {"model": {...}, "finetune": {...}}')
     finetune.add_argument("--no-progress", action="store_true")

@@ -24,8 +24,8 @@ class TrainConfig:
     learning_rate: float = 1e-4
     betas: tuple[float, float] = (0.5, 0.99)
     sketch_loss_weight: float = 0.01  # lambda
-    precision: str = "bf16"
-    impl: str = "fast"
+    precision: str = "auto"  # "bf16", "fp32", or "auto": bf16 where the hardware has it (resolve_precision)
+    impl: str = "auto"  # "fast", "reference" (the authors' computation), or "auto" (resolve_impl)
     seed: int = 0
     log_every: int = 10  # steps between TensorBoard scalars
     checkpoint_every: int = 200  # steps between last.pt writes (also written at each epoch end)
@@ -64,8 +64,8 @@ class FinetuneConfig:
     learning_rate: float = 1e-4
     betas: tuple[float, float] = (0.5, 0.99)
     sketch_loss_weight: float = 0.01
-    precision: str = "bf16"
-    impl: str = "fast"
+    precision: str = "auto"  # "bf16", "fp32", or "auto": bf16 where the hardware has it (resolve_precision)
+    impl: str = "auto"  # "fast", "reference" (the authors' computation), or "auto" (resolve_impl)
     seed: int = 0
     inside_fraction: float | None = 0.5  # as TrainConfig.inside_fraction
     # How the balanced draw's loss is weighted (secad/train/sampling.py): "balanced" (unweighted, which

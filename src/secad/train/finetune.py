@@ -20,7 +20,7 @@ from torch import nn
 
 from secad.errors import InputError, SecadError
 from secad.model.config import ModelConfig
-from secad.model.network import SECADNet, flush_denormals, select_device
+from secad.model.network import SECADNet, flush_denormals, resolve_impl, resolve_precision, select_device
 from secad.shape_field import ExtrusionField, ShapeField
 from secad.train.checkpoints import (
     FINETUNED_FORMAT,
@@ -185,8 +185,8 @@ def _finetune_once(
     torch.manual_seed(config.seed)
     device = select_device()
     network = _network_for(weights, model_config).to(device)
-    network.impl = config.impl
-    network.precision = config.precision
+    network.impl = resolve_impl(config.impl, device)
+    network.precision = resolve_precision(config.precision, device)
     resolution = network.config.voxel_resolution
     if shape.voxels.shape != (resolution,) * 3:
         raise SecadError(f"shape {shape.name!r}: voxels of {shape.voxels.shape} do not fit the model ({resolution}^3)")
@@ -195,12 +195,13 @@ def _finetune_once(
     voxels = torch.from_numpy(np.asarray(shape.voxels, dtype=np.float32)).to(device)[None, None]
     generator = torch.Generator().manual_seed(config.seed)
 
-    with flush_denormals(config.impl == "fast"):
+    # subnormals keep IEEE arithmetic only where the authors' computation is asked for by name
+    with flush_denormals(config.impl != "reference"):
         with torch.no_grad():
             latent = nn.Parameter(network.encode(voxels).detach().clone())
         network.encoder.requires_grad_(False)
         parameters = [latent, *network.box_head.parameters(), *network.sketch_heads.parameters()]
-        optimizer = make_adam(parameters, config.learning_rate, config.betas, config.impl)
+        optimizer = make_adam(parameters, config.learning_rate, config.betas, network.impl)
         sampler = PointSampler(target.cpu(), config.inside_fraction)
         label = f"fine-tune {shape.name}" + (f" ({weighting})" if config.weighting_for(pretrained) == "guarded" else "")
         bar = tqdm(range(steps), desc=label, disable=not progress, unit="step")

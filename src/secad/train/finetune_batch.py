@@ -20,7 +20,7 @@ import torch
 
 from secad.errors import SecadError
 from secad.model.config import ModelConfig
-from secad.model.network import flush_denormals, select_device
+from secad.model.network import flush_denormals, resolve_impl, resolve_precision, select_device
 from secad.model.shape_batch import ShapeBatch
 from secad.train.config import FinetuneConfig
 from secad.train.finetune import (
@@ -71,14 +71,14 @@ def finetune_shapes(
         raise SecadError(f"invalid fine-tune config: {config}")
     check_inside_fraction(config.inside_fraction)
     weighting = config.weighting_for(pretrained)
-    if config.impl != "fast" or len(shapes) == 0:
+    if resolve_impl(config.impl, select_device()) != "fast" or len(shapes) == 0:
         return [finetune_shape(s, weights, config, progress=progress, model_config=model_config) for s in shapes]
     from tqdm import tqdm
 
     torch.manual_seed(config.seed)
     device = select_device()
     network = _network_for(weights, model_config).to(device)
-    network.impl, network.precision = "fast", config.precision
+    network.impl, network.precision = "fast", resolve_precision(config.precision, device)
     resolution = network.config.voxel_resolution
     candidates = ("balanced", "reweighted") if weighting == "guarded" else (weighting,)
     fits: list[_Fit] = []

@@ -28,7 +28,7 @@ import torch.distributed as dist
 from secad.atomic import check_writable
 from secad.errors import InputError, OutputError, SecadError
 from secad.model.config import ModelConfig
-from secad.model.network import SECADNet, flush_denormals, select_device
+from secad.model.network import SECADNet, flush_denormals, resolve_impl, resolve_precision, select_device
 from secad.train.checkpoints import checkpoint_model_config, load_module_state, read_checkpoint, save_checkpoint
 from secad.train.config import TrainConfig, config_from_dict, config_to_dict
 from secad.train.losses import secad_loss
@@ -248,8 +248,9 @@ def train(
     total_steps = _total_steps(config, batches)
     points_per_shape = config.points_per_shape
 
-    network = SECADNet(model_config, impl=config.impl, precision=config.precision).to(group.device)
-    optimizer = make_adam(network.parameters(), config.learning_rate, config.betas, config.impl)
+    impl, precision = resolve_impl(config.impl, group.device), resolve_precision(config.precision, group.device)
+    network = SECADNet(model_config, impl=impl, precision=precision).to(group.device)
+    optimizer = make_adam(network.parameters(), config.learning_rate, config.betas, impl)
     step, best = 0, math.inf
     if checkpoint is not None:
         load_module_state(network, checkpoint["model"], last_path, "model")
@@ -288,7 +289,7 @@ def train(
         bar = tqdm(total=total_steps, initial=step, desc="train", unit="step", disable=not progress)
     window_start, window_steps = time.perf_counter(), 0
     try:
-        with flush_denormals(config.impl == "fast"):
+        with flush_denormals(config.impl != "reference"):
             while step < total_steps:
                 indices = batches.shapes(step)
                 voxels, points, target = load_batch(

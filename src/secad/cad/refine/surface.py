@@ -159,22 +159,42 @@ class MeshSurface:
         keep = (areas > 0) & (np.linalg.norm(normals, axis=1) > 0.5)
         normals, areas = normals[keep], areas[keep]
         order = np.argsort(-areas)
+        normals, areas = normals[order], areas[order]
         threshold = np.cos(np.radians(cluster_degrees))
-        centers: list[np.ndarray] = []
-        sums: list[np.ndarray] = []
-        totals: list[float] = []
-        for index in order:
+        # Largest region first, each region joins the closest direction (by |cos|, within the cone) of
+        # the regions before it that lead one, or else leads a new one. A scan's surface has a hundred
+        # thousand single faces and as many directions, so the leaders are kept in a grid of cells one
+        # cone wide: only those in the cells around the normal and around its opposite can be in reach.
+        cell = 2.0 * np.sin(np.radians(cluster_degrees) / 2.0)
+        keys = np.floor(normals / cell).astype(np.int64).tolist()
+        opposite_keys = np.floor(-normals / cell).astype(np.int64).tolist()
+        offsets = [(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)]
+        grid: dict[tuple[int, int, int], list[int]] = {}
+        leaders: list[int] = []
+        assigned = np.empty(len(normals), dtype=np.int64)
+        signs = np.ones(len(normals))
+        for index in range(len(normals)):
             normal = normals[index]
-            if centers:
-                dots = np.asarray(centers) @ normal
+            near = sorted(
+                {
+                    leader
+                    for key in (keys[index], opposite_keys[index])
+                    for offset in offsets
+                    for leader in grid.get((key[0] + offset[0], key[1] + offset[1], key[2] + offset[2]), ())
+                }
+            )
+            if near:
+                dots = normals[[leaders[i] for i in near]] @ normal
                 best = int(np.argmax(np.abs(dots)))
                 if abs(dots[best]) >= threshold:
-                    sums[best] = sums[best] + np.sign(dots[best]) * areas[index] * normal
-                    totals[best] += areas[index]
+                    assigned[index], signs[index] = near[best], np.sign(dots[best])
                     continue
-            centers.append(normal)
-            sums.append(areas[index] * normal)
-            totals.append(areas[index])
+            assigned[index] = len(leaders)
+            grid.setdefault(tuple(keys[index]), []).append(len(leaders))
+            leaders.append(index)
+        sums = np.zeros((len(leaders), 3))
+        np.add.at(sums, assigned, (signs * areas)[:, None] * normals)
+        totals = np.bincount(assigned, weights=areas, minlength=len(leaders))
         found = [
             PlanarDirection(canonical(total_vector), total / self._total_area)
             for total_vector, total in zip(sums, totals, strict=True)
