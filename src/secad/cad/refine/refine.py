@@ -419,7 +419,7 @@ def _build(
     best: tuple[dict[str, Any], Any] | None = None
     started = time.perf_counter()
     for position in range(len(extrusions)):
-        if best is not None and time.perf_counter() - started > config.build_budget:
+        if time.perf_counter() - started > config.build_budget:
             notes["budget_spent"] = True  # the rest are left out: each trial is a full build
             break
         trial = kept + [position]
