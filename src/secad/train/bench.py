@@ -10,8 +10,9 @@ inside), optimizing z, the box head and the sketch heads; every implementation s
 draws, in interleaved rounds, and each figure is the median over rounds of the mean step time.
 `reference` is the authors' computation done their way (fp32, per-head loops over [z, x, y]
 concatenated per point, PyTorch's default Adam, IEEE subnormals); `reference_flushed` is the same with
-subnormals flushed to zero; `fast` is the default path (bf16 where the CPU has AMX or AVX-512 BF16,
-else fp32; subnormals flushed; fused kernels where the CPU has AVX-512).
+subnormals flushed to zero; `fast` is the project's own path (bf16 where the CPU has AMX or AVX-512
+BF16, else fp32; subnormals flushed; fused kernels where the CPU has AVX-512). A fine-tune runs `fast`
+by default where its fused kernels build and `reference_flushed` elsewhere (`default_impl`).
 With `--authors-code DIR` (a checkout of the authors' repository) their own modules run the same steps
 (`secad.train.bench_authors`), as published and with subnormals flushed: that calibrates `reference`.
 
