@@ -14,9 +14,12 @@ IMPLEMENTATIONS = ("fast", "reference")
 # the faster (secad.model.network.resolve_impl).
 IMPLEMENTATION_CHOICES = ("auto", *IMPLEMENTATIONS)
 
-# What a run may ask for: an arithmetic of the network (secad.model.network.PRECISIONS), or "auto":
-# bf16 where the hardware has it, else fp32 (secad.model.network.resolve_precision).
-PRECISION_CHOICES = ("auto", "bf16", "fp32")
+# The network's arithmetic (secad.model.network.SECADNet.precision).
+PRECISIONS = ("bf16", "fp32")
+
+# What a run may ask for: an arithmetic, or "auto": bf16 where the hardware has it, else fp32
+# (secad.model.network.resolve_precision).
+PRECISION_CHOICES = ("auto", *PRECISIONS)
 
 
 @dataclass(frozen=True)

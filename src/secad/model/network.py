@@ -11,13 +11,11 @@ from torch import nn
 
 from secad.errors import SecadError
 from secad.model.box_head import Boxes, BoxHead, world_to_box
-from secad.model.config import IMPLEMENTATION_CHOICES, IMPLEMENTATIONS, PRECISION_CHOICES, ModelConfig
+from secad.model.config import IMPLEMENTATION_CHOICES, IMPLEMENTATIONS, PRECISION_CHOICES, PRECISIONS, ModelConfig
 from secad.model.encoder import VoxelEncoder
 from secad.model.extrusion import extrusion_sdf, occupancy_from_sdf, union_occupancy
 from secad.model.sketch_heads import SketchHeads
 from secad.model.sketch_mlp import flush_worker_threads, load_extension
-
-PRECISIONS = ("bf16", "fp32")
 
 
 @dataclass
