@@ -100,8 +100,17 @@ class Scan:
         return point_winding_numbers(self.points, self.normals, self.areas, queries, self.config)
 
     def inside(self, queries: np.ndarray) -> np.ndarray:
-        """The inside test of preparation: winding number >= 0.5."""
-        return self.winding_numbers(queries) >= 0.5
+        """The inside test of preparation: winding number >= 0.5, within the points' bounding box (grown
+        by half a point spacing). Where a side was not scanned the winding number can stay high beyond
+        the points, but nothing was seen there."""
+        queries = np.asarray(queries, dtype=np.float64)
+        margin = 0.5 * math.sqrt(float(np.median(self.areas)))
+        within = np.all((queries >= self.points.min(axis=0) - margin) & (queries <= self.points.max(axis=0) + margin),
+                        axis=1)
+        inside = np.zeros(len(queries), dtype=bool)
+        if within.any():
+            inside[within] = self.winding_numbers(queries[within]) >= 0.5
+        return inside
 
     def normalized(self, center: np.ndarray, scale: float) -> Scan:
         """The scan moved and scaled by (x - center) / scale."""
@@ -529,7 +538,10 @@ def prepare_scan(scan: Scan, name: str, config: Any):  # noqa: ANN201 (PreparedS
     )
 
 
-def scan_surface_mesh(unit: Scan, resolution: int = 128):  # noqa: ANN201 (trimesh.Trimesh)
+SCAN_SURFACE_RESOLUTION = 128  # the grid that a scan's surface is meshed on, per unit of its largest extent
+
+
+def scan_surface_mesh(unit: Scan, resolution: int = SCAN_SURFACE_RESOLUTION):  # noqa: ANN201 (trimesh.Trimesh)
     """The level 0.5 of a normalized scan's winding number, by marching cubes on a resolution^3 grid over
     [-0.5, 0.5]^3 (closed at the cube's faces): a surface of the scan for what needs a mesh (sections,
     planar directions). The winding number is evaluated only in a band around the points; beyond it
@@ -549,6 +561,12 @@ def scan_surface_mesh(unit: Scan, resolution: int = 128):  # noqa: ANN201 (trime
     # off the band the field is flat: the value of the nearest band voxel
     _, nearest = ndimage.distance_transform_edt(~band, return_indices=True)
     values = values[tuple(nearest)]
+    # as the inside test, nothing beyond the points' bounding box
+    margin = 0.5 * math.sqrt(float(np.median(unit.areas)))
+    centres = (np.arange(resolution) + 0.5) * pitch - 0.5
+    for axis in range(3):
+        outside = (centres < unit.points[:, axis].min() - margin) | (centres > unit.points[:, axis].max() + margin)
+        values[(slice(None),) * axis + (outside,)] = 0.0
     if not values.min() < 0.5 < values.max():
         raise SecadError("the scan's inside test finds no surface to mesh")
     padded = np.pad(values, 1, constant_values=0.0)

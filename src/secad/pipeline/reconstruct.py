@@ -73,20 +73,22 @@ def load_input(input_path: Path, index: int | None = None, name: str | None = No
 
 def refinement_surface(loaded: LoadedInput) -> Any:
     """The input as the refinement reads it (secad.cad.refine.surface.Surface), in normalized units:
-    the mesh; for a scan, the surface of its winding number with the scan's own inside test; for a
-    dataset entry, the surface of its voxels."""
+    the mesh; for a scan, its oriented points, the surface of its winding number for sections and the
+    scan's own inside test; for a dataset entry, the surface of its voxels."""
     import trimesh
 
-    from secad.cad.refine.surface import MeshSurface
+    from secad.cad.refine.surface import MeshSurface, ScanSurface
     from secad.data import geometry
 
     shape = loaded.shape
     center, scale = np.asarray(shape.center, dtype=np.float64), float(shape.scale)
     if loaded.scan is not None:
-        from secad.data.scan import scan_surface_mesh
+        from secad.data.scan import SCAN_SURFACE_RESOLUTION, scan_surface_mesh
 
         unit = loaded.scan.normalized(center, scale)
-        return MeshSurface(scan_surface_mesh(unit), inside=unit.inside)
+        spacing = float(np.sqrt(np.median(unit.areas)))
+        resolution = max(spacing, 1.0 / SCAN_SURFACE_RESOLUTION)
+        return ScanSurface(scan_surface_mesh(unit), unit.points, unit.normals, unit.areas, unit.inside, resolution)
     if loaded.mesh is not None:
         vertices = (np.asarray(loaded.mesh.vertices, dtype=np.float64) - center) / scale
         mesh = trimesh.Trimesh(vertices, np.asarray(loaded.mesh.faces), process=False)

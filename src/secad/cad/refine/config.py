@@ -6,11 +6,39 @@ here is a fraction of that extent and an angle is in degrees.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 from secad.errors import ConfigError
 
 REFINE_MODES = ("sections", "none")
+
+
+@dataclass
+class ScanTolerances:
+    """What the refinement can tell apart on a scan. A scan resolves lengths only down to its resolution
+    r (the surface's `resolution`: the larger of its point spacing and the pitch of the grid its surface
+    is meshed on) and its normals, estimated from neighbours, only to a few degrees; the lengths here
+    are multiples of r (areas of r squared), and each tolerance of `RefineConfig` grows to at least them."""
+
+    # planar directions, caps and walls: normals within this angle (degrees) of each other or of an axis
+    normal_degrees: float = 8.0
+    # a planar direction within this angle of a world axis is that axis
+    world_axis_degrees: float = 1.0
+    # sketch lines within this angle of horizontal, vertical, parallel or perpendicular are snapped
+    snap_degrees: float = 2.0
+    level_tolerance: float = 1.0
+    min_slab: float = 1.0
+    # the noise reaches about three of its standard deviations past a cap
+    end_cap_distance: float = 3.0
+    # the edges of a scan's surface are rounded by about r: sections keep this far from the caps
+    section_inset: float = 2.0
+    section_simplify: float = 0.5
+    fit_tolerance: float = 1.0
+    min_edge: float = 0.5
+    tessellation_sagitta: float = 1.0
+    snap_distance: float = 1.0
+    share_distance: float = 1.0
+    min_area: float = 4.0
 
 
 @dataclass
@@ -38,6 +66,8 @@ class RefineConfig:
     level_tolerance: float = 2e-5
     # slabs thinner than this are merged into their neighbour
     min_slab: float = 1e-4
+    # an end of the input's extent with a cap plane this near is that plane
+    end_cap_distance: float = 1e-4
 
     # --- sections
     # sections of a slab start this far inside its bounding cap planes
@@ -48,6 +78,8 @@ class RefineConfig:
     # `subdivisions` thinner ones (a staircase that follows a tapered or slanted wall)
     subdivide_mismatch: float = 0.05
     subdivisions: int = 10
+    # section outlines are simplified within this distance (0: as they are; a scan's are noisy)
+    section_simplify: float = 0.0
     # polygon coordinates are snapped to this grid so that sections at several heights combine cleanly
     grid: float = 1e-7
     # section pieces (and profile parts) enclosing less area than this are dropped
@@ -104,6 +136,8 @@ class RefineConfig:
     check_step: bool = True
     # seconds that adding extrusions one at a time (the last fallback of the build) may take
     build_budget: float = 30.0
+    # the tolerances for an input that resolves lengths only down to some resolution (a scan)
+    scan: ScanTolerances = field(default_factory=ScanTolerances)
 
     def __post_init__(self) -> None:
         if self.mode not in REFINE_MODES:
@@ -112,6 +146,7 @@ class RefineConfig:
             "direction_min_area",
             "level_tolerance",
             "min_slab",
+            "end_cap_distance",
             "section_inset",
             "grid",
             "fit_tolerance",
@@ -123,5 +158,33 @@ class RefineConfig:
         for name in ("max_axes", "max_section_heights", "occupancy_uniform", "max_extrusions", "max_slabs"):
             if getattr(self, name) < 1:
                 raise ConfigError("RefineConfig", name, f"must be at least 1, not {getattr(self, name)!r}")
+        if self.section_simplify < 0:
+            raise ConfigError("RefineConfig", "section_simplify", f"must be >= 0, not {self.section_simplify!r}")
         if not 0 < self.corner_degrees < 180:
             raise ConfigError("RefineConfig", "corner_degrees", f"must be in (0, 180), not {self.corner_degrees!r}")
+
+    def for_resolution(self, resolution: float) -> RefineConfig:
+        """These settings for an input that resolves lengths down to `resolution` (0: an exact mesh, the
+        settings as they are): every tolerance at least what `scan` asks for it."""
+        if resolution <= 0:
+            return self
+        scan = self.scan
+        lengths = (
+            "level_tolerance",
+            "min_slab",
+            "end_cap_distance",
+            "section_inset",
+            "section_simplify",
+            "fit_tolerance",
+            "min_edge",
+            "tessellation_sagitta",
+            "snap_distance",
+            "share_distance",
+        )
+        grown = {name: max(getattr(self, name), getattr(scan, name) * resolution) for name in lengths}
+        grown["min_area"] = max(self.min_area, scan.min_area * resolution**2)
+        for name in ("direction_cluster_degrees", "face_axis_degrees"):
+            grown[name] = max(getattr(self, name), scan.normal_degrees)
+        grown["world_axis_degrees"] = max(self.world_axis_degrees, scan.world_axis_degrees)
+        grown["snap_degrees"] = max(self.snap_degrees, scan.snap_degrees)
+        return replace(self, **grown)

@@ -450,7 +450,7 @@ def refine_program(program: dict[str, Any], surface: Surface, config: RefineConf
     box: every extrusion lies within the input's extent) and a report: per network cylinder what
     changed, the extrusions added and cut, the fit on occupancy samples before and after, timings.
     """
-    config = config or RefineConfig()
+    config = (config or RefineConfig()).for_resolution(surface.resolution)
     if program.get("units", "normalized") != "normalized":
         raise ValueError("refine_program takes a program in normalized units")
     timings: dict[str, float] = {}

@@ -47,11 +47,17 @@ class Decomposition:
 
 
 def slab_levels(surface: Surface, axis: Axis, config: RefineConfig) -> np.ndarray:
-    """The slab boundaries: the input's extent along the axis and its cap planes between."""
+    """The slab boundaries: the input's extent along the axis and its cap planes between. An end of the
+    extent with a cap plane within `end_cap_distance` is that plane (a scan's noise reaches past its caps)."""
     low, high = surface.extent(axis.normal)
     heights = [
         level.height for level in surface.cap_levels(axis.normal, config.face_axis_degrees, config.level_tolerance)
     ]
+    if heights:
+        if min(heights) - low < config.end_cap_distance:
+            low = min(heights)
+        if high - max(heights) < config.end_cap_distance:
+            high = max(heights)
     inner = sorted(h for h in heights if low + config.min_slab < h < high - config.min_slab)
     levels = [low]
     for height in inner:
@@ -90,7 +96,7 @@ def _sectioned(
     """The slabs between consecutive levels with their sections."""
     plans = [section_heights(lo, hi, spans, features, config) for lo, hi in zip(levels[:-1], levels[1:], strict=True)]
     flat = np.array([h for plan in plans for h in plan])
-    sections = surface.sections(axis.frame, flat, config.grid, config.min_area)
+    sections = surface.sections(axis.frame, flat, config.grid, config.min_area, config.section_simplify)
     slabs = []
     position = 0
     for (low, high), plan in zip(zip(levels[:-1], levels[1:], strict=True), plans, strict=True):

@@ -16,8 +16,10 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
+import scipy.sparse
 import shapely
 import trimesh
+from scipy.spatial import cKDTree
 from shapely.geometry import MultiPolygon, Polygon
 
 
@@ -41,6 +43,7 @@ class Surface(Protocol):
     """What the refinement asks of the input shape (normalized coordinates)."""
 
     bounds: np.ndarray  # (2, 3) lower and upper corner
+    resolution: float  # the smallest length the input resolves: 0 for an exact mesh
 
     def inside(self, points: np.ndarray) -> np.ndarray:
         """Boolean (M,): which of the (M, 3) points lie inside the shape."""
@@ -72,8 +75,11 @@ class Surface(Protocol):
         """(K, 2) height ranges along `axis` of the faces that are neither caps nor walls to it."""
         ...
 
-    def sections(self, frame: np.ndarray, heights: np.ndarray, grid: float, min_area: float) -> list[MultiPolygon]:
-        """The shape's sections at the heights, each as polygons in the frame's 2D coordinates."""
+    def sections(
+        self, frame: np.ndarray, heights: np.ndarray, grid: float, min_area: float, simplify: float = 0.0
+    ) -> list[MultiPolygon]:
+        """The shape's sections at the heights, each as polygons in the frame's 2D coordinates, their
+        outlines simplified within `simplify` (0: as they are)."""
         ...
 
     def surface_samples(self, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -125,6 +131,7 @@ class MeshSurface:
         self._vertices = np.asarray(mesh.vertices, dtype=np.float64)
         self._faces = np.asarray(mesh.faces, dtype=np.int64)
         self._inside = inside or winding_inside(mesh)
+        self.resolution = 0.0
 
     @classmethod
     def from_input(
@@ -258,10 +265,15 @@ class MeshSurface:
 
     # --------------------------------------------------------------------------------- sections
 
-    def sections(self, frame: np.ndarray, heights: np.ndarray, grid: float, min_area: float) -> list[MultiPolygon]:
+    def sections(
+        self, frame: np.ndarray, heights: np.ndarray, grid: float, min_area: float, simplify: float = 0.0
+    ) -> list[MultiPolygon]:
         frame = np.asarray(frame, dtype=np.float64)
         lifted = self._vertices @ frame.T  # (V, 3): sketch u, v and the height along the normal
-        return [self._section(lifted, float(height), grid, min_area) for height in np.atleast_1d(heights)]
+        found = [self._section(lifted, float(height), grid, min_area) for height in np.atleast_1d(heights)]
+        if simplify > 0:
+            found = [clean_region(shapely.simplify(f, simplify, preserve_topology=True), grid, min_area) for f in found]
+        return found
 
     def _section(self, lifted: np.ndarray, height: float, grid: float, min_area: float) -> MultiPolygon:
         levels = lifted[:, 2] - height
@@ -302,6 +314,15 @@ class MeshSurface:
             corners[:, 0] + r1 * (1 - r2) * (corners[:, 1] - corners[:, 0]) + r1 * r2 * (corners[:, 2] - corners[:, 0])
         )
         return points, self._normals[face]
+
+
+def fibonacci_sphere(count: int) -> np.ndarray:
+    """(count, 3) unit vectors spread evenly over the sphere."""
+    index = np.arange(count) + 0.5
+    z = 1.0 - 2.0 * index / count
+    angle = np.pi * (1.0 + 5**0.5) * index
+    radius = np.sqrt(1.0 - z**2)
+    return np.stack([radius * np.cos(angle), radius * np.sin(angle), z], axis=1)
 
 
 def rings_to_region(segments: np.ndarray, grid: float, min_area: float) -> MultiPolygon:
@@ -371,3 +392,128 @@ def clean_region(region: shapely.Geometry, grid: float, min_area: float) -> Mult
         holes = [h for h in polygon.interiors if Polygon(h).area >= min_area]
         kept.append(Polygon(polygon.exterior, holes))
     return MultiPolygon(kept) if kept else MultiPolygon()
+
+
+class ScanSurface(MeshSurface):
+    """`Surface` of a scan (normalized coordinates): the planar statistics come from its oriented
+    points, each standing for its area, because a surface meshed from a scan's inside test turns its
+    planes into facets of the meshing grid; the sections and the extent come from that mesh.
+
+    `resolution` is the smallest length the scan resolves (the larger of its point spacing and the
+    meshing grid's pitch); the refinement's tolerances grow to it (`RefineConfig.for_resolution`).
+    """
+
+    def __init__(
+        self,
+        mesh: trimesh.Trimesh,
+        points: np.ndarray,
+        normals: np.ndarray,
+        areas: np.ndarray,
+        inside: InsideTest,
+        resolution: float,
+    ) -> None:
+        super().__init__(mesh, inside)
+        self.resolution = float(resolution)
+        self._points = np.asarray(points, dtype=np.float64)
+        normals = np.asarray(normals, dtype=np.float64)
+        self._point_normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+        self._point_areas = np.asarray(areas, dtype=np.float64)
+        self._point_area = float(self._point_areas.sum())
+
+    def planar_directions(self, cluster_degrees: float) -> list[PlanarDirection]:
+        # Mean shift on the sphere of (sign-free) normals: from the densest normal still unassigned, the
+        # area-weighted mean of the normals within the cone, until it settles; then its members leave.
+        # The density is kept on a fine lattice of directions (a Fibonacci sphere): each normal adds its
+        # area to its nearest lattice direction, and a direction's density is the area within its cone.
+        normals, areas = self._point_normals, self._point_areas
+        cosine = np.cos(np.radians(cluster_degrees))
+        lattice = fibonacci_sphere(_DIRECTION_LATTICE)
+        nearest = cKDTree(np.vstack([lattice, -lattice])).query(normals)[1] % len(lattice)
+        cones = cKDTree(np.vstack([lattice, -lattice])).query_ball_point(
+            lattice, 2.0 * np.sin(np.radians(cluster_degrees) / 2.0)
+        )
+        rows = np.concatenate([np.full(len(c), i) for i, c in enumerate(cones)])
+        columns = np.concatenate([np.asarray(c, dtype=np.int64) for c in cones]) % len(lattice)
+        within = scipy.sparse.csr_matrix((np.ones(len(rows)), (rows, columns)), shape=(len(lattice),) * 2)
+        remaining = np.ones(len(normals), dtype=bool)
+        found: list[PlanarDirection] = []
+        for _ in range(_MAX_SCAN_DIRECTIONS):
+            held = np.bincount(nearest[remaining], weights=areas[remaining], minlength=len(lattice))
+            if not held.any():
+                break
+            direction = lattice[int(np.argmax(within @ held))]
+            for _ in range(_MEAN_SHIFT_STEPS):
+                dots = normals @ direction
+                members = remaining & (np.abs(dots) >= cosine)
+                total = (np.sign(dots[members]) * areas[members]) @ normals[members]
+                if np.linalg.norm(total) == 0:
+                    break
+                direction = total / np.linalg.norm(total)
+            members = remaining & (np.abs(normals @ direction) >= cosine)
+            if not members.any():
+                break
+            remaining &= ~members
+            share = float(areas[members].sum() / self._point_area)
+            if share >= _MIN_SCAN_DIRECTION_SHARE:
+                found.append(PlanarDirection(canonical(direction), share))
+        return sorted(found, key=lambda d: -d.area)
+
+    def _point_alignment(self, axis: np.ndarray) -> np.ndarray:
+        return np.abs(self._point_normals @ (np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)))
+
+    def _point_explained(self, axis: np.ndarray, angle_degrees: float) -> np.ndarray:
+        alignment = self._point_alignment(axis)
+        return (alignment >= np.cos(np.radians(angle_degrees))) | (alignment <= np.sin(np.radians(angle_degrees)))
+
+    def _heights(self, axis: np.ndarray) -> np.ndarray:
+        return self._points @ (np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis))
+
+    def explained_area(self, axis: np.ndarray, angle_degrees: float, others: Sequence[np.ndarray] = ()) -> float:
+        explained = self._point_explained(axis, angle_degrees)
+        for other in others:
+            explained &= ~self._point_explained(other, angle_degrees)
+        return float(self._point_areas[explained].sum() / self._point_area)
+
+    def cap_levels(self, axis: np.ndarray, angle_degrees: float, tolerance: float) -> list[CapLevel]:
+        # Points facing along the axis, grouped where their heights follow each other within the
+        # tolerance. A group is a plane when it is thin (its heights within a few tolerances: noise) and
+        # holds enough points to be a face; a curved wall touching the cone leaves wide or tiny groups.
+        caps = np.flatnonzero(self._point_alignment(axis) >= np.cos(np.radians(angle_degrees)))
+        if not len(caps):
+            return []
+        heights = self._heights(axis)[caps]
+        weights = self._point_areas[caps]
+        order = np.argsort(heights)
+        heights, weights = heights[order], weights[order]
+        breaks = np.flatnonzero(np.diff(heights) > tolerance) + 1
+        levels: list[CapLevel] = []
+        for chunk_heights, chunk_weights in zip(np.split(heights, breaks), np.split(weights, breaks), strict=True):
+            if len(chunk_heights) < _MIN_CAP_POINTS or np.ptp(chunk_heights) > _CAP_THICKNESS * tolerance:
+                continue
+            height = float(np.average(chunk_heights, weights=chunk_weights))
+            levels.append(CapLevel(height, float(chunk_weights.sum() / self._point_area)))
+        return levels
+
+    def _slanted_points(self, axis: np.ndarray, angle_degrees: float) -> np.ndarray:
+        return np.flatnonzero(~self._point_explained(axis, angle_degrees))
+
+    def feature_levels(self, axis: np.ndarray, angle_degrees: float) -> np.ndarray:
+        return np.unique(self._heights(axis)[self._slanted_points(axis, angle_degrees)])
+
+    def slanted_spans(self, axis: np.ndarray, angle_degrees: float) -> np.ndarray:
+        heights = self._heights(axis)[self._slanted_points(axis, angle_degrees)]
+        return np.stack([heights, heights], axis=1)
+
+    def surface_samples(self, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        chosen = rng.choice(len(self._points), count, p=self._point_areas / self._point_area)
+        return self._points[chosen], self._point_normals[chosen]
+
+
+_MAX_SCAN_DIRECTIONS = 32  # mean-shift searches
+_DIRECTION_LATTICE = 20_000  # directions on the sphere, about 1.6 degrees apart
+_MEAN_SHIFT_STEPS = 6
+# a direction holding less of the scan's area is not reported (the dominant ones need 0.2 %)
+_MIN_SCAN_DIRECTION_SHARE = 1e-3
+# a cap level holds at least this many points, with heights spanning at most this many tolerances
+_MIN_CAP_POINTS = 12
+_CAP_THICKNESS = 8.0
