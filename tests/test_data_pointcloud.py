@@ -169,6 +169,16 @@ def test_inside_of_a_noisy_box_with_outliers_and_a_missing_side() -> None:
     assert _iou(voxels, geometry.conservative_voxels(normalized, 16).astype(bool)) > 0.85
 
 
+def test_nothing_is_inside_beyond_the_points() -> None:
+    # with the bottom unseen, the winding number stays high below the box; the scanner saw nothing there
+    points, _ = synthetic_scan(BOX, points=8000, noise=0.0, missing_side="-z", normals=False, seed=2)
+    scan = clean_scan(PointCloud(points, None, "xyz"), "scan")
+    below = np.array([[0.0, 0.0, -0.15 - 0.05], [0.2, 0.1, -0.15 - 0.1]])
+    within = np.array([[0.0, 0.0, -0.1], [0.2, 0.1, 0.1]])
+    assert not scan.inside(below).any()
+    assert scan.inside(within).all()
+
+
 def test_outlier_removal_keeps_the_sparse_side_of_an_uneven_scan() -> None:
     points, _ = synthetic_scan(BOX, points=8000, noise=0.0, density_ratio=10.0, normals=False, seed=4)
     scan = clean_scan(PointCloud(points, None, "xyz"), "scan")

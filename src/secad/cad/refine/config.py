@@ -32,9 +32,11 @@ class ScanTolerances:
     end_cap_distance: float = 3.0
     # the edges of a scan's surface are rounded by about r: sections keep this far from the caps
     section_inset: float = 2.0
+    section_change: float = 1.0
     section_simplify: float = 0.5
     fit_tolerance: float = 1.0
     min_edge: float = 0.5
+    line_tolerance: float = 1.0
     tessellation_sagitta: float = 1.0
     snap_distance: float = 1.0
     share_distance: float = 1.0
@@ -72,6 +74,9 @@ class RefineConfig:
     # --- sections
     # sections of a slab start this far inside its bounding cap planes
     section_inset: float = 2e-5
+    # a slab whose sections differ by at most this much area per length of outline is prismatic: its
+    # middle section stands for it (0: only identical sections; a scan's differ by its noise)
+    section_change: float = 0.0
     # most section heights per slab where the section changes within it (mesh vertices inside the slab)
     max_section_heights: int = 12
     # a slab whose section at some height exceeds that at every height by this share is cut into
@@ -99,6 +104,8 @@ class RefineConfig:
     share_distance: float = 1e-3
     # section vertices closer than this are one (shorter edges trouble the STEP round trip)
     min_edge: float = 1e-5
+    # largest distance of a section vertex from the line it is drawn as (a straight wall's are on it)
+    line_tolerance: float = 1e-5
     # largest distance of a section vertex from its fitted line or arc
     fit_tolerance: float = 2e-4
     # largest sagitta of a tessellated arc's chords (the inputs are meshed to 0.1 % of their size)
@@ -174,9 +181,11 @@ class RefineConfig:
             "min_slab",
             "end_cap_distance",
             "section_inset",
+            "section_change",
             "section_simplify",
             "fit_tolerance",
             "min_edge",
+            "line_tolerance",
             "tessellation_sagitta",
             "snap_distance",
             "share_distance",

@@ -262,12 +262,15 @@ def _cover(
                 pieces.append(known)
                 begin = known.last
                 continue
-        if good is None:
-            end = _grow(lambda trial, b=begin: _line_fits(points, b, trial, config.min_edge), begin + 1, last)
-            pieces.append(Piece("line", begin, end))
-            begin = end
+        line_end = _grow(lambda trial, b=begin: _line_fits(points, b, trial, config.line_tolerance), begin + 1, last)
+        if good is not None:
+            good = _grown_arc(points, turning, good, last, config)
+        # a line where it reaches as far as the arc: a scanned wall's vertices scatter within the
+        # line tolerance, and any three of them turn a little
+        if good is None or line_end >= good.last:
+            pieces.append(Piece("line", begin, line_end))
+            begin = line_end
             continue
-        good = _grown_arc(points, turning, good, last, config)
         pieces.append(good)
         begin = good.last
     return pieces

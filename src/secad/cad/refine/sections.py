@@ -111,6 +111,11 @@ def _sectioned(
             union = overlay("union", parts, None, config.grid)
         inter = clean_region(inter, config.grid, config.min_area)
         union = clean_region(union, config.grid, config.min_area)
+        if len(plan) > 1 and union.area - inter.area <= config.section_change * union.length:
+            middle = len(plan) // 2
+            parts[middle] = clean_region(parts[middle], config.grid, config.min_area)
+            slabs.append(Slab(float(low), float(high), parts[middle], parts[middle], [plan[middle]]))
+            continue
         slabs.append(Slab(float(low), float(high), inter, union, plan))
     return slabs
 

@@ -316,6 +316,91 @@ class MeshSurface:
         return points, self._normals[face]
 
 
+def smooth_ring(coordinates: np.ndarray, sigma: float) -> np.ndarray:
+    """A closed ring resampled evenly (four samples per `sigma`) and smoothed along its length by a
+    Gaussian of standard deviation `sigma`."""
+    from scipy.ndimage import gaussian_filter1d
+
+    ring = np.asarray(coordinates, dtype=np.float64)
+    if np.allclose(ring[0], ring[-1]):
+        ring = ring[:-1]
+    closed = np.vstack([ring, ring[:1]])
+    along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(closed, axis=0), axis=1))])
+    count = max(int(np.ceil(along[-1] / (0.25 * sigma))), 8)
+    stations = np.linspace(0.0, along[-1], count, endpoint=False)
+    resampled = np.stack([np.interp(stations, along, closed[:, k]) for k in range(2)], axis=1)
+    return gaussian_filter1d(resampled, sigma=count * sigma / along[-1], axis=0, mode="wrap")
+
+
+def sharpen_corners(coordinates: np.ndarray, span: float) -> np.ndarray:
+    """A closed ring with each rounded corner made sharp: a run of edges shorter than `span` between two
+    longer ones, turning by more than 45 degrees in all, is replaced by the point where the two longer
+    edges' lines meet, when that lies no farther from the run's ends than the run is long."""
+    ring = np.asarray(coordinates, dtype=np.float64)
+    if np.allclose(ring[0], ring[-1]):
+        ring = ring[:-1]
+    count = len(ring)
+    if count < 5:
+        return ring
+    edges = np.roll(ring, -1, axis=0) - ring  # edge i runs from vertex i to vertex i + 1
+    lengths = np.linalg.norm(edges, axis=1)
+    short = lengths < span
+    if short.all() or not short.any():
+        return ring
+    heading = np.arctan2(edges[:, 1], edges[:, 0])
+    start = int(np.flatnonzero(~short)[0])
+    replaced: dict[int, np.ndarray] = {}  # first vertex of a run -> its corner
+    dropped: set[int] = set()
+    run: list[int] = []
+    for offset in range(1, count + 1):
+        edge = (start + offset) % count
+        if short[edge]:
+            run.append(edge)
+            continue
+        if run:
+            before, after = (run[0] - 1) % count, edge
+            turn = np.angle(np.exp(1j * (heading[after] - heading[before])))
+            corner = _line_meet(ring[before], edges[before], ring[after], edges[after])
+            first = run[0]
+            reach = max(float(lengths[run].sum()), span)
+            if (
+                abs(turn) > np.radians(45.0)
+                and corner is not None
+                and np.linalg.norm(corner - ring[first]) <= reach
+                and np.linalg.norm(corner - ring[after]) <= reach
+            ):
+                replaced[first] = corner
+                dropped.update((e + 1) % count for e in run)
+        run = []
+    kept = [replaced.get(i, ring[i]) for i in range(count) if i not in dropped]
+    return np.asarray(kept) if len(kept) >= 3 else ring
+
+
+def _line_meet(a: np.ndarray, da: np.ndarray, b: np.ndarray, db: np.ndarray) -> np.ndarray | None:
+    """Where the line through a along da meets the line through b along db (None if parallel)."""
+    cross = da[0] * db[1] - da[1] * db[0]
+    if abs(cross) < 1e-12 * np.linalg.norm(da) * np.linalg.norm(db):
+        return None
+    t = ((b[0] - a[0]) * db[1] - (b[1] - a[1]) * db[0]) / cross
+    return a + t * da
+
+
+def map_rings(
+    region: MultiPolygon, function: Callable[[np.ndarray], np.ndarray], grid: float, min_area: float
+) -> MultiPolygon:
+    """The region with `function` applied to the coordinates of every outline."""
+    polygons = []
+    for polygon in region.geoms:
+        holes = [function(np.asarray(h.coords)) for h in polygon.interiors]
+        polygons.append(Polygon(function(np.asarray(polygon.exterior.coords)), holes))
+    return clean_region(MultiPolygon(polygons) if polygons else MultiPolygon(), grid, min_area)
+
+
+def smooth_region(region: MultiPolygon, sigma: float, grid: float, min_area: float) -> MultiPolygon:
+    """The region with every outline smoothed by `smooth_ring`."""
+    return map_rings(region, lambda ring: smooth_ring(ring, sigma), grid, min_area)
+
+
 def fibonacci_sphere(count: int) -> np.ndarray:
     """(count, 3) unit vectors spread evenly over the sphere."""
     index = np.arange(count) + 0.5
@@ -504,11 +589,31 @@ class ScanSurface(MeshSurface):
         heights = self._heights(axis)[self._slanted_points(axis, angle_degrees)]
         return np.stack([heights, heights], axis=1)
 
+    def sections(
+        self, frame: np.ndarray, heights: np.ndarray, grid: float, min_area: float, simplify: float = 0.0
+    ) -> list[MultiPolygon]:
+        # The meshed surface follows the scan's noise: each outline is smoothed along its length over
+        # the scan's resolution (which rounds a corner no more than the meshing did) before it is
+        # simplified, so that a straight wall's outline is straight within the noise, not zigzag.
+        # Its corners come out rounded over a few resolutions: they are made sharp again where the two
+        # walls meeting there, extended, meet nearby.
+        found = super().sections(frame, heights, grid, min_area)
+        smoothed = [smooth_region(region, self.resolution, grid, min_area) for region in found]
+        if simplify > 0:
+            smoothed = [
+                clean_region(shapely.simplify(region, simplify, preserve_topology=True), grid, min_area)
+                for region in smoothed
+            ]
+        span = _ROUNDED_CORNER_SPAN * self.resolution
+        return [map_rings(region, lambda ring: sharpen_corners(ring, span), grid, min_area) for region in smoothed]
+
     def surface_samples(self, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         chosen = rng.choice(len(self._points), count, p=self._point_areas / self._point_area)
         return self._points[chosen], self._point_normals[chosen]
 
 
+# a scan's corners are rounded over up to this many resolutions
+_ROUNDED_CORNER_SPAN = 4.0
 _MAX_SCAN_DIRECTIONS = 32  # mean-shift searches
 _DIRECTION_LATTICE = 20_000  # directions on the sphere, about 1.6 degrees apart
 _MEAN_SHIFT_STEPS = 6

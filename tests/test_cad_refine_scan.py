@@ -1,0 +1,156 @@
+"""The refinement stage on a scan: a drawn part scanned with noise and no normals comes back as drawn."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import igl
+import numpy as np
+import pytest
+import trimesh
+
+from secad.cad.refine.axes import candidate_axes
+from secad.cad.refine.config import RefineConfig
+from secad.cad.refine.occupancy import program_inside
+from secad.cad.refine.refine import refine_program
+from secad.cad.refine.surface import ScanSurface, sharpen_corners, smooth_ring
+from secad.data.pointcloud import write_ply
+from secad.data.synthetic import synthetic_scan
+from secad.pipeline.reconstruct import load_input, refinement_surface
+
+# the part: an 80 x 50 x 8 plate with a hole of radius 7 at x = -22 and a boss of radius 10, 12 high, at x = 18
+PLATE, HOLE, BOSS = (80.0, 50.0, 8.0), 7.0, (10.0, 12.0)
+
+
+def _plate_mesh() -> trimesh.Trimesh:
+    from build123d import Align, Box, BuildPart, Cylinder, Locations, Mode
+
+    bottom = (Align.CENTER, Align.CENTER, Align.MIN)
+    with BuildPart() as part:
+        Box(*PLATE, align=bottom)
+        with Locations((-22, 0, 0)):
+            Cylinder(HOLE, PLATE[2], align=bottom, mode=Mode.SUBTRACT)
+        with Locations((18, 0, PLATE[2])):
+            Cylinder(*BOSS, align=bottom)
+    vertices, triangles = part.part.tessellate(0.08, 0.5)
+    return trimesh.Trimesh(np.array([[v.X, v.Y, v.Z] for v in vertices]), np.asarray(triangles))
+
+
+@pytest.fixture(scope="module")
+def scanned(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    mesh = _plate_mesh()
+    points, _ = synthetic_scan(mesh, points=30_000, noise=0.0025, normals=False, seed=1)
+    path = tmp_path_factory.mktemp("scan") / "plate.ply"
+    write_ply(path, points)
+    loaded = load_input(path)
+    surface = refinement_surface(loaded)
+    center, scale = np.asarray(loaded.shape.center), float(loaded.shape.scale)
+    empty = {"cylinders": [], "normalization": {"center": [0.0, 0.0, 0.0], "scale": 1.0}}
+    return {
+        "mesh": mesh,
+        "surface": surface,
+        "center": center,
+        "scale": scale,
+        "refined": refine_program(empty, surface),
+        "normalized": lambda z: (z - center[2]) / scale,
+    }
+
+
+def test_a_scan_is_read_by_its_points(scanned: dict[str, Any]) -> None:
+    surface = scanned["surface"]
+    assert isinstance(surface, ScanSurface)
+    assert 0 < surface.resolution < 0.02
+    config = RefineConfig().for_resolution(surface.resolution)
+    axes = candidate_axes(surface, config)
+    # the three walls' directions, exactly the world axes (within a degree, they are snapped)
+    assert sorted(tuple(np.abs(axis.normal)) for axis in axes[:3]) == [(0, 0, 1), (0, 1, 0), (1, 0, 0)]
+    heights = [level.height for level in surface.cap_levels(np.array([0.0, 0.0, 1.0]), 8.0, config.level_tolerance)]
+    truth = [scanned["normalized"](z) for z in (0.0, PLATE[2], PLATE[2] + BOSS[1])]
+    assert len(heights) == 3
+    np.testing.assert_allclose(heights, truth, atol=0.25 * surface.resolution)
+
+
+def test_the_refined_scan_is_the_drawn_part(scanned: dict[str, Any]) -> None:
+    refined, surface, scale = scanned["refined"], scanned["surface"], scanned["scale"]
+    report = refined.report
+    assert report["applied"] and report["valid"]
+    cylinders = refined.program["cylinders"]
+    assert len(cylinders) == 2
+    # both extrusions along z, with exact frames, and their caps where the part's are
+    for cylinder in cylinders:
+        rotation = np.asarray(cylinder["rotation"])
+        assert set(np.abs(rotation).ravel().tolist()) <= {0.0, 1.0}
+        assert abs(rotation[2, 2]) == 1.0
+    spans = sorted((e["low"], e["high"]) for e in report["extrusions"])
+    truth = [(0.0, PLATE[2]), (PLATE[2], PLATE[2] + BOSS[1])]
+    for (low, high), (true_low, true_high) in zip(spans, truth, strict=True):
+        assert abs(low - scanned["normalized"](true_low)) < 0.5 * surface.resolution
+        assert abs(high - scanned["normalized"](true_high)) < 0.5 * surface.resolution
+    # the plate is drawn with lines and a circle for the hole; the boss is a circle
+    kinds = [[curve["type"] for curve in loop["curves"]] for c in cylinders for loop in c["loops"]]
+    circles = sorted(
+        curve["radius"] * scale for c in cylinders for loop in c["loops"] for curve in loop["curves"]
+        if curve["type"] == "circle"
+    )
+    assert ["circle"] in kinds and sum(kind == ["circle"] for kind in kinds) == 2
+    outline = next(kind for kind in kinds if kind != ["circle"])
+    assert set(outline) == {"line"} and 4 <= len(outline) <= 6
+    np.testing.assert_allclose(circles, [HOLE, BOSS[0]], rtol=0.03)
+
+
+def test_the_refined_scan_fills_the_part(scanned: dict[str, Any]) -> None:
+    mesh, center, scale = scanned["mesh"], scanned["center"], scanned["scale"]
+    queries = np.random.default_rng(0).uniform(-0.5, 0.5, (60_000, 3))
+    vertices = (np.asarray(mesh.vertices) - center) / scale
+    truth = np.asarray(igl.winding_number(vertices, np.asarray(mesh.faces, dtype=np.int64), queries)) >= 0.5
+    model = program_inside(scanned["refined"].program, queries)
+    assert np.count_nonzero(truth & model) / np.count_nonzero(truth | model) > 0.95
+
+
+def test_tolerances_grow_to_the_resolution() -> None:
+    config = RefineConfig()
+    assert config.for_resolution(0.0) is config
+    grown = config.for_resolution(0.01)
+    scan = config.scan
+    assert grown.fit_tolerance == pytest.approx(scan.fit_tolerance * 0.01)
+    assert grown.section_simplify == pytest.approx(scan.section_simplify * 0.01)
+    assert grown.min_area == pytest.approx(scan.min_area * 1e-4)
+    assert grown.face_axis_degrees == scan.normal_degrees
+    # a tolerance already larger than the scan asks for stays
+    assert grown.cap_snap_distance == config.cap_snap_distance
+    assert config.for_resolution(1e-9).fit_tolerance == config.fit_tolerance
+
+
+def test_rounded_corners_are_made_sharp() -> None:
+    # a square of side 1 with corners rounded to radius 0.05, as a scan's section comes out
+    angles = np.linspace(0, np.pi / 2, 6)
+    ring = []
+    for cx, cy, start in ((0.95, 0.95, 0), (0.05, 0.95, np.pi / 2), (0.05, 0.05, np.pi), (0.95, 0.05, 1.5 * np.pi)):
+        ring += [(cx + 0.05 * np.cos(start + a), cy + 0.05 * np.sin(start + a)) for a in angles]
+    sharp = sharpen_corners(np.asarray(ring), span=0.05)
+    assert len(sharp) == 4
+    np.testing.assert_allclose(sorted(map(tuple, sharp)), [(0, 0), (0, 1), (1, 0), (1, 1)], atol=1e-9)
+    # a small circle has no longer edges: it stays as it is
+    circle = np.stack([np.cos(np.linspace(0, 2 * np.pi, 24, endpoint=False)), np.sin(np.linspace(0, 2 * np.pi, 24,
+                       endpoint=False))], axis=1) * 0.05
+    assert len(sharpen_corners(circle, span=0.05)) == 24
+
+
+def test_smoothing_keeps_a_circle() -> None:
+    rng = np.random.default_rng(0)
+    angles = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    noisy = np.stack([np.cos(angles), np.sin(angles)], axis=1) * (0.3 + rng.normal(0, 0.003, (400, 1)))
+    smoothed = smooth_ring(noisy, 0.01)
+    radii = np.linalg.norm(smoothed, axis=1)
+    assert abs(radii.mean() - 0.3) < 1e-3
+    assert radii.std() < 0.5 * np.linalg.norm(noisy, axis=1).std()
+
+
+def test_a_mesh_is_read_exactly(tmp_path: Path) -> None:
+    """A mesh input is still read as a mesh: exact, with no resolution."""
+    mesh = _plate_mesh()
+    path = tmp_path / "plate.stl"
+    mesh.export(path)
+    surface = refinement_surface(load_input(path))
+    assert not isinstance(surface, ScanSurface) and surface.resolution == 0.0
