@@ -32,6 +32,7 @@ class ScanTolerances:
     end_cap_distance: float = 3.0
     # the edges of a scan's surface are rounded by about r: sections keep this far from the caps
     section_inset: float = 2.0
+    # sections of one slab differ by about r along their outlines where the part does not change
     section_change: float = 1.0
     section_simplify: float = 0.5
     fit_tolerance: float = 1.0
@@ -157,6 +158,7 @@ class RefineConfig:
             "section_inset",
             "grid",
             "fit_tolerance",
+            "line_tolerance",
             "snap_distance",
             "surface_offset",
         ):
@@ -165,8 +167,9 @@ class RefineConfig:
         for name in ("max_axes", "max_section_heights", "occupancy_uniform", "max_extrusions", "max_slabs"):
             if getattr(self, name) < 1:
                 raise ConfigError("RefineConfig", name, f"must be at least 1, not {getattr(self, name)!r}")
-        if self.section_simplify < 0:
-            raise ConfigError("RefineConfig", "section_simplify", f"must be >= 0, not {self.section_simplify!r}")
+        for name in ("section_change", "section_simplify"):
+            if getattr(self, name) < 0:
+                raise ConfigError("RefineConfig", name, f"must be >= 0, not {getattr(self, name)!r}")
         if not 0 < self.corner_degrees < 180:
             raise ConfigError("RefineConfig", "corner_degrees", f"must be in (0, 180), not {self.corner_degrees!r}")
 

@@ -531,6 +531,7 @@ def refine_program(program: dict[str, Any], surface: Surface, config: RefineConf
         "fit_before": {"iou": round(fit_before, 5)},
         "fit_after": {"iou": round(fit_after, 5)},
         "samples": int(len(samples.inside)),
+        "input_resolution": float(surface.resolution),
         "selection_log": selection.log,
         "build": notes,
         "timings": {key: round(value, 4) for key, value in timings.items()},

@@ -1,8 +1,9 @@
 """The input surface as the refinement sees it: sections, inside tests and planar statistics.
 
 `Surface` is what the refinement needs of the input; `MeshSurface` implements it for a closed (or
-nearly closed) triangle mesh in normalized coordinates. A point-cloud implementation can stand in for
-it later: nothing outside this module knows that the input is a mesh.
+nearly closed) triangle mesh in normalized coordinates, and `ScanSurface` for a scan (its oriented
+points, and a mesh of its inside test for the sections). Nothing outside this module knows which the
+input is, except through `resolution`, the smallest length it resolves.
 
 A frame is a (3, 3) array whose rows are the sketch x axis, the sketch y axis and the normal (a
 proper rotation); a section at height t is the set {x : frame[2] . x = t}, described in the 2D
