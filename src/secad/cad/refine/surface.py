@@ -23,6 +23,8 @@ import trimesh
 from scipy.spatial import cKDTree
 from shapely.geometry import MultiPolygon, Polygon
 
+from secad.cad.curves import line_intersection
+
 
 @dataclass
 class PlanarDirection:
@@ -93,6 +95,27 @@ def canonical(direction: np.ndarray) -> np.ndarray:
     direction = np.asarray(direction, dtype=np.float64)
     direction = direction / np.linalg.norm(direction)
     return direction if direction[np.argmax(np.abs(direction))] > 0 else -direction
+
+
+def axis_alignment(normals: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """|cos| of the angle between each unit normal (M, 3) and the axis."""
+    return np.abs(normals @ (np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)))
+
+
+def cap_or_wall(normals: np.ndarray, axis: np.ndarray, angle_degrees: float) -> np.ndarray:
+    """Whether each unit normal is within the angle of the axis (a cap) or of perpendicular to it (a wall)."""
+    alignment = axis_alignment(normals, axis)
+    return (alignment >= np.cos(np.radians(angle_degrees))) | (alignment <= np.sin(np.radians(angle_degrees)))
+
+
+def explained_share(
+    normals: np.ndarray, areas: np.ndarray, axis: np.ndarray, angle_degrees: float, others: Sequence[np.ndarray]
+) -> float:
+    """Share of the area whose normals are cap or wall to the axis and to none of the others."""
+    explained = cap_or_wall(normals, axis, angle_degrees)
+    for other in others:
+        explained &= ~cap_or_wall(normals, other, angle_degrees)
+    return float(areas[explained].sum() / areas.sum())
 
 
 InsideTest = Callable[[np.ndarray], np.ndarray]
@@ -210,17 +233,10 @@ class MeshSurface:
         return sorted(found, key=lambda d: -d.area)
 
     def _alignment(self, axis: np.ndarray) -> np.ndarray:
-        return np.abs(self._normals @ (np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)))
-
-    def _explained(self, axis: np.ndarray, angle_degrees: float) -> np.ndarray:
-        alignment = self._alignment(axis)
-        return (alignment >= np.cos(np.radians(angle_degrees))) | (alignment <= np.sin(np.radians(angle_degrees)))
+        return axis_alignment(self._normals, axis)
 
     def explained_area(self, axis: np.ndarray, angle_degrees: float, others: Sequence[np.ndarray] = ()) -> float:
-        explained = self._explained(axis, angle_degrees)
-        for other in others:
-            explained &= ~self._explained(other, angle_degrees)
-        return float(self._areas[explained].sum() / self._total_area)
+        return explained_share(self._normals, self._areas, axis, angle_degrees, others)
 
     def cap_levels(self, axis: np.ndarray, angle_degrees: float, tolerance: float) -> list[CapLevel]:
         axis = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
@@ -361,7 +377,7 @@ def sharpen_corners(coordinates: np.ndarray, span: float) -> np.ndarray:
         if run:
             before, after = (run[0] - 1) % count, edge
             turn = np.angle(np.exp(1j * (heading[after] - heading[before])))
-            corner = _line_meet(ring[before], edges[before], ring[after], edges[after])
+            corner = line_intersection(ring[before], edges[before], ring[after], edges[after])
             first = run[0]
             reach = max(float(lengths[run].sum()), span)
             if (
@@ -375,15 +391,6 @@ def sharpen_corners(coordinates: np.ndarray, span: float) -> np.ndarray:
         run = []
     kept = [replaced.get(i, ring[i]) for i in range(count) if i not in dropped]
     return np.asarray(kept) if len(kept) >= 3 else ring
-
-
-def _line_meet(a: np.ndarray, da: np.ndarray, b: np.ndarray, db: np.ndarray) -> np.ndarray | None:
-    """Where the line through a along da meets the line through b along db (None if parallel)."""
-    cross = da[0] * db[1] - da[1] * db[0]
-    if abs(cross) < 1e-12 * np.linalg.norm(da) * np.linalg.norm(db):
-        return None
-    t = ((b[0] - a[0]) * db[1] - (b[1] - a[1]) * db[0]) / cross
-    return a + t * da
 
 
 def map_rings(
@@ -545,20 +552,13 @@ class ScanSurface(MeshSurface):
         return sorted(found, key=lambda d: -d.area)
 
     def _point_alignment(self, axis: np.ndarray) -> np.ndarray:
-        return np.abs(self._point_normals @ (np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)))
-
-    def _point_explained(self, axis: np.ndarray, angle_degrees: float) -> np.ndarray:
-        alignment = self._point_alignment(axis)
-        return (alignment >= np.cos(np.radians(angle_degrees))) | (alignment <= np.sin(np.radians(angle_degrees)))
+        return axis_alignment(self._point_normals, axis)
 
     def _heights(self, axis: np.ndarray) -> np.ndarray:
         return self._points @ (np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis))
 
     def explained_area(self, axis: np.ndarray, angle_degrees: float, others: Sequence[np.ndarray] = ()) -> float:
-        explained = self._point_explained(axis, angle_degrees)
-        for other in others:
-            explained &= ~self._point_explained(other, angle_degrees)
-        return float(self._point_areas[explained].sum() / self._point_area)
+        return explained_share(self._point_normals, self._point_areas, axis, angle_degrees, others)
 
     def cap_levels(self, axis: np.ndarray, angle_degrees: float, tolerance: float) -> list[CapLevel]:
         # Points facing along the axis, grouped where their heights follow each other within the
@@ -581,7 +581,7 @@ class ScanSurface(MeshSurface):
         return levels
 
     def _slanted_points(self, axis: np.ndarray, angle_degrees: float) -> np.ndarray:
-        return np.flatnonzero(~self._point_explained(axis, angle_degrees))
+        return np.flatnonzero(~cap_or_wall(self._point_normals, axis, angle_degrees))
 
     def feature_levels(self, axis: np.ndarray, angle_degrees: float) -> np.ndarray:
         return np.unique(self._heights(axis)[self._slanted_points(axis, angle_degrees)])
