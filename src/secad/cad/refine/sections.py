@@ -54,10 +54,10 @@ def slab_levels(surface: Surface, axis: Axis, config: RefineConfig) -> np.ndarra
         level.height for level in surface.cap_levels(axis.normal, config.face_axis_degrees, config.level_tolerance)
     ]
     if heights:
-        if min(heights) - low < config.end_cap_distance:
-            low = min(heights)
-        if high - max(heights) < config.end_cap_distance:
-            high = max(heights)
+        ends = (min(heights) if min(heights) - low < config.end_cap_distance else low,
+                max(heights) if high - max(heights) < config.end_cap_distance else high)
+        if ends[1] - ends[0] >= config.min_slab:
+            low, high = ends
     inner = sorted(h for h in heights if low + config.min_slab < h < high - config.min_slab)
     levels = [low]
     for height in inner:

@@ -409,6 +409,17 @@ def smooth_region(region: MultiPolygon, sigma: float, grid: float, min_area: flo
     return map_rings(region, lambda ring: smooth_ring(ring, sigma), grid, min_area)
 
 
+def _best_split(values: np.ndarray) -> int:
+    """Where to cut sorted values in two so that the summed variance of the two sides is least."""
+    count = len(values)
+    prefix, squares = np.cumsum(values), np.cumsum(values**2)
+    left = np.arange(1, count)
+    right = count - left
+    left_var = squares[:-1] - prefix[:-1] ** 2 / left
+    right_var = (squares[-1] - squares[:-1]) - (prefix[-1] - prefix[:-1]) ** 2 / right
+    return int(np.argmin(left_var + right_var)) + 1
+
+
 def fibonacci_sphere(count: int) -> np.ndarray:
     """(count, 3) unit vectors spread evenly over the sphere."""
     index = np.arange(count) + 0.5
@@ -546,10 +557,42 @@ class ScanSurface(MeshSurface):
             if not members.any():
                 break
             remaining &= ~members
-            share = float(areas[members].sum() / self._point_area)
-            if share >= _MIN_SCAN_DIRECTION_SHARE:
-                found.append(PlanarDirection(canonical(direction), share))
-        return sorted(found, key=lambda d: -d.area)
+            fitted = self._fitted_planes(direction, np.flatnonzero(members))
+            if fitted is None:
+                continue
+            # scattered normals of one face's points can lead a search of their own: the same planes
+            same = [d for d in found if abs(float(d.direction @ fitted.direction)) >= cosine]
+            if same:
+                same[0].area += fitted.area
+            else:
+                found.append(fitted)
+        return sorted((d for d in found if d.area >= _MIN_SCAN_DIRECTION_SHARE), key=lambda d: -d.area)
+
+    def _fitted_planes(self, direction: np.ndarray, members: np.ndarray) -> PlanarDirection | None:
+        """The direction of the planes that points facing `direction` lie in: the members grouped by
+        height (a gap of more than the resolution parts two planes), a plane fitted to each group (its
+        least principal direction), their normals averaged by area. Mean normals lean towards the
+        rounded edges next to a face; the points of the face do not. A group narrower than the
+        resolution across is the rounded strip along an edge, not a face; with no face left the
+        direction is none (None)."""
+        points, areas = self._points[members], self._point_areas[members]
+        order = np.argsort(points @ direction)
+        groups = np.split(order, np.flatnonzero(np.diff((points @ direction)[order]) > self.resolution) + 1)
+        total, held = np.zeros(3), 0.0
+        for group in groups:
+            if len(group) < _MIN_PLANE_POINTS:
+                continue
+            centred = points[group] - points[group].mean(axis=0)
+            variances, vectors = np.linalg.eigh(centred.T @ centred / len(group))
+            if np.sqrt(max(variances[1], 0.0)) < self.resolution:
+                continue
+            normal = vectors[:, 0] * np.sign(vectors[:, 0] @ direction)
+            weight = float(areas[group].sum())
+            total += weight * normal
+            held += weight
+        if held == 0.0:
+            return None
+        return PlanarDirection(canonical(total), held / self._point_area)
 
     def _point_alignment(self, axis: np.ndarray) -> np.ndarray:
         return axis_alignment(self._point_normals, axis)
@@ -572,13 +615,25 @@ class ScanSurface(MeshSurface):
         order = np.argsort(heights)
         heights, weights = heights[order], weights[order]
         breaks = np.flatnonzero(np.diff(heights) > tolerance) + 1
+        chunks = list(zip(np.split(heights, breaks), np.split(weights, breaks), strict=True))
         levels: list[CapLevel] = []
-        for chunk_heights, chunk_weights in zip(np.split(heights, breaks), np.split(weights, breaks), strict=True):
-            if len(chunk_heights) < _MIN_CAP_POINTS or np.ptp(chunk_heights) > _CAP_THICKNESS * tolerance:
+        while chunks:
+            chunk_heights, chunk_weights = chunks.pop(0)
+            if len(chunk_heights) < _MIN_CAP_POINTS:
+                continue
+            if np.std(chunk_heights) > tolerance:
+                # two planes that stray points join (the faces of a thin wall): part them where the
+                # two sides' spread is least, or drop a group that is no plane at all
+                if np.ptp(chunk_heights) <= _CAP_THICKNESS * tolerance:
+                    cut = _best_split(chunk_heights)
+                    chunks[:0] = [
+                        (chunk_heights[:cut], chunk_weights[:cut]),
+                        (chunk_heights[cut:], chunk_weights[cut:]),
+                    ]
                 continue
             height = float(np.average(chunk_heights, weights=chunk_weights))
             levels.append(CapLevel(height, float(chunk_weights.sum() / self._point_area)))
-        return levels
+        return sorted(levels, key=lambda level: level.height)
 
     def _slanted_points(self, axis: np.ndarray, angle_degrees: float) -> np.ndarray:
         return np.flatnonzero(~cap_or_wall(self._point_normals, axis, angle_degrees))
@@ -622,4 +677,6 @@ _MEAN_SHIFT_STEPS = 6
 _MIN_SCAN_DIRECTION_SHARE = 1e-3
 # a cap level holds at least this many points, with heights spanning at most this many tolerances
 _MIN_CAP_POINTS = 12
+# a plane fitted to fewer points does not set a direction
+_MIN_PLANE_POINTS = 30
 _CAP_THICKNESS = 8.0
