@@ -532,10 +532,9 @@ class ScanSurface(MeshSurface):
         normals, areas = self._point_normals, self._point_areas
         cosine = np.cos(np.radians(cluster_degrees))
         lattice = fibonacci_sphere(_DIRECTION_LATTICE)
-        nearest = cKDTree(np.vstack([lattice, -lattice])).query(normals)[1] % len(lattice)
-        cones = cKDTree(np.vstack([lattice, -lattice])).query_ball_point(
-            lattice, 2.0 * np.sin(np.radians(cluster_degrees) / 2.0)
-        )
+        both_ways = cKDTree(np.vstack([lattice, -lattice]))
+        nearest = both_ways.query(normals)[1] % len(lattice)
+        cones = both_ways.query_ball_point(lattice, 2.0 * np.sin(np.radians(cluster_degrees) / 2.0))
         rows = np.concatenate([np.full(len(c), i) for i, c in enumerate(cones)])
         columns = np.concatenate([np.asarray(c, dtype=np.int64) for c in cones]) % len(lattice)
         within = scipy.sparse.csr_matrix((np.ones(len(rows)), (rows, columns)), shape=(len(lattice),) * 2)
