@@ -132,7 +132,7 @@ def test_rounded_corners_are_made_sharp() -> None:
     sharp = sharpen_corners(np.asarray(ring), span=0.05)
     assert len(sharp) == 4
     np.testing.assert_allclose(sorted(map(tuple, sharp)), [(0, 0), (0, 1), (1, 0), (1, 1)], atol=1e-9)
-    # a small circle has no longer edges: it stays as it is
+    # without longer edges there are no walls to extend, so nothing is sharpened
     circle = np.stack([np.cos(np.linspace(0, 2 * np.pi, 24, endpoint=False)), np.sin(np.linspace(0, 2 * np.pi, 24,
                        endpoint=False))], axis=1) * 0.05
     assert len(sharpen_corners(circle, span=0.05)) == 24

@@ -193,8 +193,8 @@ class MeshSurface:
         normals, areas = normals[order], areas[order]
         threshold = np.cos(np.radians(cluster_degrees))
         # Largest region first, each region joins the closest direction (by |cos|, within the cone) of
-        # the regions before it that lead one, or else leads a new one. A scan's surface has a hundred
-        # thousand single faces and as many directions, so the leaders are kept in a grid of cells one
+        # the regions before it that lead one, or else leads a new one. A finely tessellated or noisy
+        # surface has nearly as many directions as faces, so the leaders are kept in a grid of cells one
         # cone wide: only those in the cells around the normal and around its opposite can be in reach.
         cell = 2.0 * np.sin(np.radians(cluster_degrees) / 2.0)
         keys = np.floor(normals / cell).astype(np.int64).tolist()
