@@ -1,11 +1,11 @@
 """How well point-cloud preparation recovers a mesh's inside, per synthetic-scan variant.
 
-    python benchmarks/scan_inside.py [--shapes 15] [--points 100000] [--poisson] > table.md
+    python benchmarks/scan_inside.py [--shapes 15] [--points 100000] [--poisson] [--names A,B,...] > table.md
 
 For each of SHAPES train meshes (every STRIDE-th of the sorted train split, so not the benchmark's val
-shapes) and each variant of `secad.data.synthetic.SCAN_VARIANTS`, a synthetic scan is written as PLY
-and prepared as `secad.data.scan.prepare_point_cloud` (what `secad prepare` runs) prepares it. Compared with the mesh's
-own preparation (generalized winding number of the mesh):
+shapes; or the train meshes named by --names) and each variant of `secad.data.synthetic.SCAN_VARIANTS`,
+a synthetic scan is written as PLY and prepared as `secad.data.scan.prepare_point_cloud` (what `secad
+prepare` runs) prepares it. Compared with the mesh's own preparation (generalized winding number of the mesh):
 
 - occupancy IoU: the cloud's occupancy labels against the mesh's winding number at the same points
   (mapped through both normalizations into the mesh's frame);
@@ -70,8 +70,12 @@ def main() -> None:
     parser.add_argument("--poisson", action="store_true")
     parser.add_argument("--poisson-shapes", type=int, default=4, help="the first N shapes get the Poisson test")
     parser.add_argument("--train", type=Path, default=TRAIN)
+    parser.add_argument("--names", default="", help="comma-separated train shapes instead of every STRIDE-th")
     args = parser.parse_args()
-    files = sorted(args.train.glob("*.ply"))[:: args.stride][: args.shapes]
+    if args.names:
+        files = [args.train / f"{name}.ply" for name in args.names.split(",")]
+    else:
+        files = sorted(args.train.glob("*.ply"))[:: args.stride][: args.shapes]
     config = PrepareConfig()
     rows: dict[str, list[tuple[float, ...]]] = {name: [] for name in args.variants}
     mesh_seconds = []
