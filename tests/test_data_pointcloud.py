@@ -179,34 +179,6 @@ def test_nothing_is_inside_beyond_the_points() -> None:
     assert scan.inside(within).all()
 
 
-PLATE = trimesh.creation.box(extents=(1.0, 0.75, 0.0125))  # a wall 5 noise deviations thick
-
-
-def test_a_noisy_thin_plate_keeps_both_faces_and_its_inside() -> None:
-    # 48 neighbours reach across the plate: without the walls, denoising flattens its two faces into one
-    # and the signs pass from face to face at random
-    points, _ = synthetic_scan(PLATE, points=30000, noise=0.0025, normals=False, seed=5)
-    interior = np.random.default_rng(0).uniform([-0.5, -0.375, -0.00625], [0.5, 0.375, 0.00625], size=(20000, 3))
-    scan = clean_scan(PointCloud(points, None, "xyz"), "plate")
-    assert "a thin-walled part" in scan.report["thin_walls"]
-    assert "signed from the wall" in scan.report["normal_estimation"]
-    assert abs(np.median(np.abs(scan.points[:, 2])) - 0.00625) < 0.001
-    assert np.mean(np.einsum("ij,ij->i", scan.normals, _true_normals(PLATE, scan.points)) > 0) > 0.85
-    without = clean_scan(PointCloud(points, None, "xyz"), "plate", ScanConfig(thin_walled_share=1.0))
-    assert np.median(np.abs(without.points[:, 2])) < 0.004
-    found, missed = scan.inside(interior).mean(), without.inside(interior).mean()
-    assert found > 0.35 and found > 3 * missed
-
-
-def test_a_thick_part_is_oriented_by_the_spanning_tree_alone() -> None:
-    points, _ = synthetic_scan(BOX, points=8000, noise=0.0025, normals=False, seed=2)
-    scan = clean_scan(PointCloud(points, None, "xyz"), "box")
-    assert "not a thin-walled part" in scan.report["thin_walls"]
-    alone = clean_scan(PointCloud(points, None, "xyz"), "box", ScanConfig(thin_walled_share=1.0))
-    np.testing.assert_array_equal(scan.normals, alone.normals)
-    np.testing.assert_array_equal(scan.points, alone.points)
-
-
 def test_outlier_removal_keeps_the_sparse_side_of_an_uneven_scan() -> None:
     points, _ = synthetic_scan(BOX, points=8000, noise=0.0, density_ratio=10.0, normals=False, seed=4)
     scan = clean_scan(PointCloud(points, None, "xyz"), "scan")

@@ -69,27 +69,6 @@ class ScanConfig:
     # Points are moved onto their neighbours' planes when their median distance from those planes is
     # above this share of the point spacing (a noise-free scan is left as it is, its edges sharp).
     noise_to_denoise: float = 0.05
-    # A neighbourhood of `wall_neighbours` straddles a thin wall where its offsets along the normal split
-    # into two layers more than `wall_separation` times their spread apart (or the scan's noise, if
-    # more), the smaller layer holding at least `wall_min_share` of it; where the layers' centroids
-    # lie less than `wall_lateral` times the neighbourhood's radius apart sideways (not a step); and
-    # where both layers spread as wide, within `wall_radii` (not the middle and rim of a curved patch).
-    wall_neighbours: int = 48
-    wall_separation: float = 3.0
-    wall_min_share: float = 0.25
-    wall_lateral: float = 0.5
-    wall_radii: float = 0.8
-    # A part is thin-walled, its normals signed from its walls, where at least this share of the points'
-    # neighbourhoods straddle a wall. On a thick part the few that seem to are mostly narrow slots,
-    # noise or fillets, and the spanning tree alone orients it better.
-    thin_walled_share: float = 0.12
-    # A wall point's sign is trusted where this share of its nearest wall points agree with it, in a
-    # patch of at least this many such points.
-    wall_agreement: float = 0.875
-    wall_patch: int = 64
-    # How much nearer to 0 or 1 the winding numbers midway across a patch must come for it to be turned
-    # as a slot (`_turn_slots`).
-    slot_evidence: float = 0.15
     winding_expansion_order: int = 1  # order 2 is 3x slower for the same IoU on train shapes
     winding_accuracy: float = 2.0  # libigl's beta: near/far-field split of the Barnes-Hut sum
 
@@ -98,15 +77,11 @@ class ScanConfig:
             raise SecadError(f"min_points must be at least 4, got {self.min_points}")
         if self.max_points < self.min_points:
             raise SecadError("max_points must be at least min_points")
-        for name in ("outlier_neighbours", "normal_neighbours", "area_neighbours", "wall_neighbours"):
+        for name in ("outlier_neighbours", "normal_neighbours", "area_neighbours"):
             if getattr(self, name) < 3:
                 raise SecadError(f"{name} must be at least 3, got {getattr(self, name)}")
         if not (self.outlier_distance > 1.0 and self.outlier_local_distance > 1.0):
             raise SecadError("outlier_distance and outlier_local_distance must be above 1")
-        if not (0.0 < self.wall_min_share <= 0.5 and 0.0 < self.wall_radii <= 1.0 and 0.0 < self.wall_agreement <= 1.0):
-            raise SecadError("wall_min_share must be in (0, 0.5], wall_radii and wall_agreement in (0, 1]")
-        if not (self.wall_separation > 0.0 and self.wall_lateral > 0.0 and self.wall_patch >= 1):
-            raise SecadError("wall_separation and wall_lateral must be positive, wall_patch at least 1")
 
 
 @dataclass
@@ -204,144 +179,35 @@ def _check_not_flat(points: np.ndarray, config: ScanConfig, path: object) -> Non
 # Normals
 
 
-@dataclass
-class LocalPlanes:
-    """Each point's neighbourhood as a plane, and where it straddles a thin wall.
-
-    Across a wall thinner than the neighbourhood is wide, the neighbours lie in two parallel layers, the
-    wall's two faces. There the plane is fitted to the point's own layer, the two layers' spreads
-    pooled for its direction, and the normal's sign is known: it points from the other layer to the
-    point's own, away from the material between them. (A slot as narrow looks the same from within,
-    with the sign the other way round; `orient_normals` turns such a patch.) Two layers side by side,
-    as at a step, are not a wall.
-    """
-
-    centroids: np.ndarray  # (N, 3): of the point's own layer where it is on a wall, else of all neighbours
-    normals: np.ndarray  # (N, 3) unit; on walls pointing away from the other layer, elsewhere unoriented
-    on_wall: np.ndarray  # (N,) bool
-    thickness: np.ndarray  # (N,): on walls, how far apart the two faces are; elsewhere 0
-
-
-def _two_layers(offsets: np.ndarray, min_size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Split each row of offsets (N, k) into a lower and an upper layer, as 1-D two-means does: the
-    split with the least sum of squares within the layers, each at least `min_size` long. Returns
-    the upper layer as a mask (N, k), the gap between the layers' means and their pooled spread."""
-    count, k = offsets.shape
-    order = np.argsort(offsets, axis=1)
-    ordered = np.take_along_axis(offsets, order, axis=1)
-    sums, squares = np.cumsum(ordered, axis=1), np.cumsum(ordered**2, axis=1)
-    lower = np.arange(1, k)
-    upper = k - lower
-    low_sum, low_squares = sums[:, :-1], squares[:, :-1]
-    high_sum, high_squares = sums[:, -1:] - low_sum, squares[:, -1:] - low_squares
-    within = low_squares - low_sum**2 / lower + high_squares - high_sum**2 / upper
-    within = np.where((lower >= min_size) & (upper >= min_size), within, np.inf)
-    best = np.argmin(within, axis=1)
-    rows = np.arange(count)
-    gap = high_sum[rows, best] / upper[best] - low_sum[rows, best] / lower[best]
-    spread = np.sqrt(np.maximum(within[rows, best], 0.0) / (k - 2))
-    rank = np.empty_like(order)
-    np.put_along_axis(rank, order, np.broadcast_to(np.arange(k), order.shape), axis=1)
-    return rank >= lower[best][:, None], gap, spread
-
-
-def _least_direction(centred: np.ndarray) -> np.ndarray:
-    """The least principal direction of each row's centred points (N, k, 3)."""
-    _, vectors = np.linalg.eigh(np.einsum("nki,nkj->nij", centred, centred))
-    return vectors[:, :, 0]
-
-
-def local_planes(points: np.ndarray, neighbours: np.ndarray, walls: LocalPlanes | None = None) -> LocalPlanes:
-    """Each point's neighbourhood (N, k, the point itself first) as a plane, the planes of `walls` (from
-    `wall_planes`) taken where they found a wall."""
+def local_planes(points: np.ndarray, neighbours: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's neighbourhood (N, k) as a plane: its centroid and unoriented unit normal (the least
+    principal direction)."""
     local = points[neighbours]
     centroids = local.mean(axis=1)
-    normals = _least_direction(local - centroids[:, None, :])
-    if walls is None:
-        return LocalPlanes(centroids, normals, np.zeros(len(points), dtype=bool), np.zeros(len(points)))
-    centroids[walls.on_wall] = walls.centroids[walls.on_wall]
-    normals[walls.on_wall] = walls.normals[walls.on_wall]
-    return LocalPlanes(centroids, normals, walls.on_wall, walls.thickness)
+    local = local - centroids[:, None, :]
+    covariance = np.einsum("nki,nkj->nij", local, local)
+    _, vectors = np.linalg.eigh(covariance)
+    return centroids, vectors[:, :, 0]
 
 
-def wall_planes(points: np.ndarray, neighbours: np.ndarray, config: ScanConfig) -> LocalPlanes:
-    """Where the points' neighbourhoods (N, k) straddle thin walls, and the planes of their faces; see
-    `LocalPlanes`. The neighbourhoods are wider than a normal's: a wall's two faces are told apart by
-    many points, and a neighbourhood no wider than the wall is thick has no direction of its own.
-    Walls are looked for before denoising: the noise left after it varies slowly along the surface,
-    and the few nearest neighbours would no longer show how far it reaches."""
-    local = points[neighbours]
-    centroids = local.mean(axis=1)
-    normals = _least_direction(local - centroids[:, None, :])
-    count, k = neighbours.shape
-    on_wall = np.zeros(count, dtype=bool)
-    thickness = np.zeros(count)
-    if k < 2 * _WALL_LAYER_MIN + 1:
-        return LocalPlanes(centroids, normals, on_wall, thickness)
-    min_size = max(_WALL_LAYER_MIN, int(math.ceil(config.wall_min_share * k)))
-    own_centroids, upper = centroids, np.zeros((count, k), dtype=bool)
-    # The scan's noise across the surface: the spread of each point's few nearest neighbours, which lie
-    # on one face unless the wall is thinner than the point spacing.
-    nearest = local[:, :_NOISE_NEIGHBOURS + 1]
-    across_nearest = np.einsum("nkd,nd->nk", nearest - nearest.mean(axis=1, keepdims=True), normals)
-    noise = float(np.median(np.sqrt(np.mean(across_nearest**2, axis=1))))
-    # Twice: the layers' pooled spread gives a better direction, and that direction better layers.
-    for _ in range(2):
-        centred = local - centroids[:, None, :]
-        offsets = np.einsum("nkd,nd->nk", centred, normals)
-        upper, gap, spread = _two_layers(offsets, min_size)
-        layer = upper[:, :, None]
-        high = (local * layer).sum(axis=1) / layer.sum(axis=1)
-        low = (local * ~layer).sum(axis=1) / (~layer).sum(axis=1)
-        between = high - low
-        lateral = np.linalg.norm(between - np.einsum("ij,ij->i", between, normals)[:, None] * normals, axis=1)
-        in_plane = centred - offsets[:, :, None] * normals[:, None, :]
-        squared = np.einsum("nkd,nkd->nk", in_plane, in_plane)
-        radius = np.sqrt(np.mean(squared, axis=1))
-        # Across a curved patch the layers are its middle and its rim; a wall's two faces both fill it.
-        high_radius = np.sqrt((squared * upper).sum(axis=1) / upper.sum(axis=1))
-        low_radius = np.sqrt((squared * ~upper).sum(axis=1) / (~upper).sum(axis=1))
-        spread_alike = np.minimum(high_radius, low_radius) >= config.wall_radii * np.maximum(high_radius, low_radius)
-        on_wall = ((gap > config.wall_separation * np.maximum(spread, noise)) & (lateral < config.wall_lateral * radius)
-                   & spread_alike)
-        own_centroids = centroids
-        if not on_wall.any():
-            break
-        own_upper = upper[on_wall, :1]
-        own = np.where(own_upper, high[on_wall], low[on_wall])
-        wall_normals = _least_direction(local[on_wall] - np.where(layer[on_wall], high[on_wall, None, :],
-                                                                  low[on_wall, None, :]))
-        away = np.einsum("ij,ij->i", wall_normals, np.where(own_upper, between[on_wall], -between[on_wall]))
-        wall_normals[away < 0] *= -1.0
-        normals = normals.copy()
-        normals[on_wall] = wall_normals
-        own_centroids = centroids.copy()
-        own_centroids[on_wall] = own
-        thickness = np.where(on_wall, gap, 0.0)
-    return LocalPlanes(own_centroids, normals, on_wall, thickness)
+def estimate_normals(points: np.ndarray, neighbours: np.ndarray) -> np.ndarray:
+    """Unoriented unit normals: the least principal direction of each point's neighbours (N, k)."""
+    return local_planes(points, neighbours)[1]
 
 
-_WALL_LAYER_MIN = 4  # points in a layer of a wall, at the least
-_NOISE_NEIGHBOURS = 8
+def project_to_planes(points: np.ndarray, neighbours: np.ndarray) -> np.ndarray:
+    """Each point moved onto the plane of its neighbours: scanner noise across the surface is averaged
+    over the neighbourhood, at the price of rounding edges by about the neighbourhood's size."""
+    centroids, normals = local_planes(points, neighbours)
+    return points - np.einsum("ij,ij->i", points - centroids, normals)[:, None] * normals
 
 
-def project_to_planes(points: np.ndarray, neighbours: np.ndarray, walls: LocalPlanes | None = None) -> np.ndarray:
-    """Each point moved onto the plane of its neighbours (of its own face, on a thin wall): scanner noise
-    across the surface is averaged over the neighbourhood, at the price of rounding edges by about the
-    neighbourhood's size."""
-    planes = local_planes(points, neighbours, walls)
-    return points - np.einsum("ij,ij->i", points - planes.centroids, planes.normals)[:, None] * planes.normals
-
-
-def _spanning_forest(points: np.ndarray, normals: np.ndarray, neighbours: np.ndarray,
-                     oriented: np.ndarray):  # noqa: ANN202 (scipy)
-    """Minimum spanning forest of the symmetric k-neighbour graph, with one more node (the last) joined
-    to every point whose normal is oriented already (where there are such points).
+def _spanning_forest(points: np.ndarray, normals: np.ndarray, neighbours: np.ndarray):  # noqa: ANN202 (scipy)
+    """Minimum spanning forest of the symmetric k-neighbour graph.
 
     An edge costs 1 - |n_i . n_j| (propagating a sign between parallel normals is safe) plus the product
     of how much each normal points along the edge: neighbours across a thin wall face each other
-    along their normals, and a sign passed across the wall would turn one side inside out. The edges
-    to the extra node cost next to nothing, so each sign passed on comes from an oriented point.
+    along their normals, and a sign passed across the wall would turn one side inside out.
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import minimum_spanning_tree
@@ -352,7 +218,8 @@ def _spanning_forest(points: np.ndarray, normals: np.ndarray, neighbours: np.nda
     keep = rows != cols
     rows, cols = rows[keep], cols[keep]
     low, high = np.minimum(rows, cols), np.maximum(rows, cols)
-    pairs = np.unique(low.astype(np.int64) * count + high)
+    pairs = np.sort(low.astype(np.int64) * count + high)
+    pairs = pairs[np.concatenate([[True], pairs[1:] != pairs[:-1]])]
     low, high = pairs // count, pairs % count
     direction = points[high] - points[low]
     direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-300)
@@ -360,120 +227,34 @@ def _spanning_forest(points: np.ndarray, normals: np.ndarray, neighbours: np.nda
     across = (np.abs(np.einsum("ij,ij->i", normals[low], direction))
               * np.abs(np.einsum("ij,ij->i", normals[high], direction)))
     weight = (1.0 - parallel) + across + 1e-9  # a zero would read as no edge
-    if not oriented.any():
-        return minimum_spanning_tree(coo_matrix((weight, (low, high)), shape=(count, count)).tocsr())
-    anchors = np.flatnonzero(oriented)
-    low = np.concatenate([low, anchors])
-    high = np.concatenate([high, np.full(len(anchors), count)])
-    weight = np.concatenate([weight, np.full(len(anchors), 1e-12)])
-    return minimum_spanning_tree(coo_matrix((weight, (low, high)), shape=(count + 1, count + 1)).tocsr())
+    graph = coo_matrix((weight, (low, high)), shape=(count, count)).tocsr()
+    return minimum_spanning_tree(graph)
 
 
-def wall_anchors(points: np.ndarray, planes: LocalPlanes, config: ScanConfig) -> np.ndarray:
-    """The points on walls whose sign can be trusted, by patch: (N,) int, the patch or -1.
-
-    On a noisy face, two layers can appear by chance; the sign of such a point follows its own noise,
-    so its nearest neighbours disagree with it about as often as not. On a real wall the nearest
-    neighbours lie on the same face and agree. Trusted points must also form a patch of at least
-    `wall_patch` points whose neighbours agree.
-    """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    candidates = np.flatnonzero(planes.on_wall)
-    anchors = np.full(len(points), -1)
-    if len(candidates) < config.wall_patch:
-        return anchors
-    nearest = min(_WALL_AGREEMENT_NEIGHBOURS, len(candidates) - 1)
-    _, index = cKDTree(points[candidates]).query(points[candidates], k=nearest + 1)
-    normals = planes.normals[candidates]
-    agree = np.einsum("nd,nkd->nk", normals, normals[index[:, 1:]]) > 0
-    trusted = agree.mean(axis=1) >= config.wall_agreement
-    rows = np.repeat(np.arange(len(candidates)), nearest)
-    cols = index[:, 1:].reshape(-1)
-    link = agree.reshape(-1) & trusted[rows] & trusted[cols]
-    graph = coo_matrix((np.ones(int(link.sum())), (rows[link], cols[link])), shape=(len(candidates),) * 2)
-    _, patch = connected_components(graph, directed=False)
-    kept = trusted & (np.bincount(patch)[patch] >= config.wall_patch)
-    anchors[candidates[kept]] = np.unique(patch[kept], return_inverse=True)[1]
-    return anchors
-
-
-_WALL_AGREEMENT_NEIGHBOURS = 8
-
-
-def orient_normals(points: np.ndarray, planes: LocalPlanes, neighbours: np.ndarray, areas: np.ndarray,
+def orient_normals(points: np.ndarray, normals: np.ndarray, neighbours: np.ndarray, areas: np.ndarray,
                    config: ScanConfig) -> tuple[np.ndarray, int]:
-    """Consistently oriented normals, and the number of separately oriented parts of the cloud.
-
-    The points of `wall_anchors` keep the sign their wall gives them; the others take theirs along a
-    minimum spanning tree, from the nearest patch of anchors where their part of the cloud has one.
-    A narrow slot looks like a wall from within, with every sign the other way round, so each patch
-    with the points it oriented is turned where the winding number midway between its two faces says
-    so; each part of the cloud is then turned as a whole where the winding number says so.
-    """
+    """Consistently oriented normals, and the number of separately oriented parts of the cloud."""
     from scipy.sparse.csgraph import breadth_first_order, connected_components
 
-    count = len(points)
-    normals = planes.normals
-    patches = wall_anchors(points, planes, config)
-    anchored = patches >= 0
-    forest = _spanning_forest(points, normals, neighbours, anchored)
+    forest = _spanning_forest(points, normals, neighbours)
     parts, labels = connected_components(forest, directed=False)
-    extra = count if anchored.any() else -1  # the node joined to the anchors
     by_part = np.argsort(labels, kind="stable")
     starts = np.searchsorted(labels[by_part], np.arange(parts + 1))
-    sign = np.ones(count + 1)
-    source = np.append(patches, -1)  # the patch each sign comes from
-    unit = np.concatenate([normals, np.zeros((1, 3))])
+    sign = np.ones(len(points))
     for part in range(parts):
         members = by_part[starts[part]:starts[part + 1]]
         if len(members) == 1:
             continue
-        root = extra if extra >= 0 and labels[extra] == part else members[np.argmax(points[members, 2])]
+        root = members[np.argmax(points[members, 2])]
         order, parent = breadth_first_order(forest, root, directed=False, return_predecessors=True)
         children = order[1:]
-        up = parent[children]
-        step = np.where(np.einsum("ij,ij->i", unit[children], unit[up]) < 0, -1.0, 1.0)
-        step[up == extra] = 1.0  # an anchor keeps its sign
+        step = np.where(np.einsum("ij,ij->i", normals[children], normals[parent[children]]) < 0, -1.0, 1.0)
         sign[children] = step
         # sign[node] *= sign[parent]: breadth-first order visits every parent before its children
-        for node, above in zip(children.tolist(), up.tolist(), strict=True):
-            sign[node] *= sign[above]
-            if above != extra:
-                source[node] = source[above]
-    oriented = normals * sign[:count, None]
-    if extra >= 0:
-        oriented = _turn_slots(points, oriented, areas, planes.thickness, patches, source[:count], config)
-    return _orient_parts(points, oriented, areas, labels[:count], parts, config), parts
-
-
-def _turn_slots(points: np.ndarray, normals: np.ndarray, areas: np.ndarray, thickness: np.ndarray,
-                patches: np.ndarray, source: np.ndarray, config: ScanConfig) -> np.ndarray:
-    """Turn each patch of wall anchors, with the points that took their sign from it, where it is a slot.
-
-    Midway between a wall's faces the winding number is 1, as the material is there; midway across a
-    slot oriented as a wall it is 2 (the rest of the part, plus the slot's faces turned the wrong way
-    round), and 0 once the patch is turned. A patch is turned where that brings the winding numbers
-    there nearer to 0 or 1 by `slot_evidence` on average (elsewhere on a thin part they are far from
-    both either way).
-    """
-    rng = np.random.default_rng(0)
-    normals = normals.copy()
-    for patch in range(int(patches.max()) + 1):
-        anchors = np.flatnonzero(patches == patch)
-        probe = anchors if len(anchors) <= _PROBES else rng.choice(anchors, _PROBES, replace=False)
-        middle = points[probe] - normals[probe] * (thickness[probe] / 2.0)[:, None]
-        members = np.flatnonzero(source == patch)
-        total = point_winding_numbers(points, normals, areas, middle, config)
-        own = point_winding_numbers(points[members], normals[members], areas[members], middle, config)
-
-        def miss(winding: np.ndarray) -> float:
-            return float(np.mean(np.minimum(np.abs(winding), np.abs(winding - 1.0))))
-
-        if miss(total - 2.0 * own) < miss(total) - config.slot_evidence:
-            normals[members] *= -1.0
-    return normals
+        for node, up in zip(children.tolist(), parent[children].tolist(), strict=True):
+            sign[node] *= sign[up]
+    oriented = normals * sign[:, None]
+    return _orient_parts(points, oriented, areas, labels, parts, config), parts
 
 
 def _probe_offsets(points: np.ndarray, normals: np.ndarray, areas: np.ndarray, index: np.ndarray) -> np.ndarray:
@@ -579,14 +360,8 @@ def clean_scan(cloud: PointCloud, path: object, config: ScanConfig | None = None
     _check_not_flat(points, config, path)
 
     k = min(config.normal_neighbours, len(points) - 1)
-    k_wall = min(config.wall_neighbours, len(points) - 1)
-    _, wide = cKDTree(points).query(points, k=max(k, k_wall) + 1)
-    neighbours = wide[:, :k + 1]
-    walls: LocalPlanes | None = wall_planes(points, wide[:, :k_wall + 1], config)
-    wall_share = float(walls.on_wall.mean())
-    if wall_share < config.thin_walled_share:
-        walls = None
-    projected = project_to_planes(points, neighbours, walls)
+    _, neighbours = cKDTree(points).query(points, k=k + 1)
+    projected = project_to_planes(points, neighbours)
     spacing = math.sqrt(float(np.median(point_areas(points, config.area_neighbours))))
     residual = float(np.median(np.linalg.norm(projected - points, axis=1)))
     denoised = residual > config.noise_to_denoise * spacing
@@ -607,9 +382,6 @@ def clean_scan(cloud: PointCloud, path: object, config: ScanConfig | None = None
         "points_used": len(points),
         "denoised": (f"projected onto the planes of their {k} nearest neighbours (median distance from them "
                      f"{residual / spacing:.2f} x the point spacing)") if denoised else False,
-        "thin_walls": (f"{wall_share:.1%} of the points' {k_wall} nearest neighbours lie in two layers, a wall's two "
-                       "faces" + (": a thin-walled part, each wall point denoised on its own face" if walls is not None
-                                  else f" (under {config.thin_walled_share:.0%}: not a thin-walled part)")),
     }
     if normals is not None:
         report["normals"] = "given"
@@ -619,14 +391,12 @@ def clean_scan(cloud: PointCloud, path: object, config: ScanConfig | None = None
             report["normals_note"] = "the file's normals pointed inwards; turned outwards"
         parts = 1
     else:
-        normals, parts = orient_normals(points, local_planes(points, neighbours, walls), neighbours, areas, config)
+        normals = estimate_normals(points, neighbours)
+        normals, parts = orient_normals(points, normals, neighbours, areas, config)
         report["normals"] = "estimated"
         report["normal_estimation"] = (f"least principal direction of the {k} nearest neighbours, oriented along a "
                                        "minimum spanning tree of the neighbour graph, each part outwards by the "
                                        "winding number")
-        if walls is not None:
-            report["normal_estimation"] += (f"; on the walls, of their {k_wall} nearest neighbours' own face, signed "
-                                            "from the wall and passed on from there")
         report["oriented_parts"] = int(parts)
         if normals_note:
             report["normals_note"] = normals_note
