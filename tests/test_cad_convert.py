@@ -563,6 +563,41 @@ def test_a_solid_with_faces_the_mesher_cannot_fill_is_not_valid() -> None:
     assert built.unmeshable == [0]
 
 
+def test_a_face_the_mesher_leaves_empty_at_the_stl_tolerance_is_meshed_finer(tmp_path: Path) -> None:
+    """A real fixture: the solid reconstructed from a scan of val 147082 with a side missing, as the
+    pipeline handed it to the STL writer (a BREP). At the STL's chordal tolerance OpenCascade's mesher
+    leaves one of its faces without triangles; at half of it, the face is filled."""
+    import gzip
+
+    import trimesh
+    from OCP.BRep import BRep_Builder, BRep_Tool
+    from OCP.BRepMesh import BRepMesh_IncrementalMesh
+    from OCP.BRepTools import BRepTools
+    from OCP.TopAbs import TopAbs_FACE
+    from OCP.TopExp import TopExp_Explorer
+    from OCP.TopLoc import TopLoc_Location
+    from OCP.TopoDS import TopoDS, TopoDS_Shape
+
+    from secad.cad import exporters
+
+    unpacked = tmp_path / "solid.brep"
+    packed = Path(__file__).parent / "data" / "breps" / "face_left_empty.brep.gz"
+    unpacked.write_bytes(gzip.decompress(packed.read_bytes()))
+    shape = TopoDS_Shape()
+    BRepTools.Read_s(shape, str(unpacked), BRep_Builder())
+    tolerance = 0.018137  # what the pipeline asked for: 1e-3 of the input's size
+    BRepMesh_IncrementalMesh(shape, tolerance, False, 0.2, True)
+    explorer, empty = TopExp_Explorer(shape, TopAbs_FACE), 0
+    while explorer.More():
+        empty += BRep_Tool.Triangulation_s(TopoDS.Face(explorer.Current()), TopLoc_Location()) is None
+        explorer.Next()
+    assert empty == 1  # the case this test is about
+    exporters.write_stl(shape, tmp_path / "model.stl", tolerance)
+    mesh = trimesh.load(tmp_path / "model.stl")
+    assert mesh.is_watertight
+    assert abs(mesh.volume - brep.volume(shape)) < 1e-3 * abs(brep.volume(shape))
+
+
 # ------------------------------------------------------------------ loops that cross themselves
 
 

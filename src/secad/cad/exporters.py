@@ -71,26 +71,36 @@ def write_step(shape: Any, path: str | os.PathLike[str]) -> None:
 
 
 def tessellate(shape: Any, tolerance: float, angular_tolerance: float = 0.2) -> Any:
-    """A trimesh of the shape's triangulation."""
+    """A trimesh of the shape's triangulation, at the chordal `tolerance` or, where OpenCascade's mesher
+    leaves a face without triangles there, at the first of a few finer ones that fills every face."""
     import trimesh
     from OCP.BRepMesh import BRepMesh_IncrementalMesh
     from OCP.BRepTools import BRepTools
 
     from secad.cad.solid import as_build123d
 
-    try:
-        # meshed first with an absolute deflection, as the solid's meshability check meshes it:
-        # build123d's own meshing is relative to each edge and can leave a face without triangles
-        BRepTools.Clean_s(shape)
-        BRepMesh_IncrementalMesh(shape, tolerance, False, angular_tolerance, True)
-        vertices, triangles = as_build123d(shape).tessellate(tolerance, angular_tolerance)
-    except AttributeError as error:
-        # OpenCascade's mesher can leave a face without triangles, and build123d then fails on the
-        # None triangulation; other deflections do not mesh such a face either. A SecadError, so that
-        # `secad` reports it as a message and a non-zero exit, not a traceback.
-        raise SecadError(f"OpenCascade could not triangulate the solid for the STL ({error})") from error
+    deflections = [tolerance / 2**halving for halving in range(_FINER_DEFLECTIONS + 1)]
+    for deflection in deflections:
+        try:
+            # meshed first with an absolute deflection, as the solid's meshability check meshes it:
+            # build123d's own meshing is relative to each edge and can leave a face without triangles
+            BRepTools.Clean_s(shape)
+            BRepMesh_IncrementalMesh(shape, deflection, False, angular_tolerance, True)
+            vertices, triangles = as_build123d(shape).tessellate(deflection, angular_tolerance)
+            break
+        except AttributeError as error:
+            # build123d fails on the None triangulation of a face the mesher left empty; a face that
+            # one deflection leaves empty (a sliver between nearly tangent edges) another can fill
+            failure = error
+    else:
+        # A SecadError, so that `secad` reports it as a message and a non-zero exit, not a traceback.
+        raise SecadError(f"OpenCascade could not triangulate the solid for the STL at chordal tolerances "
+                         f"{deflections[-1]:.3g} to {tolerance:.3g} ({failure})") from failure
     points = np.array([[v.X, v.Y, v.Z] for v in vertices], dtype=np.float64)
     return trimesh.Trimesh(points, np.asarray(triangles, dtype=np.int64), process=True)
+
+
+_FINER_DEFLECTIONS = 4  # halvings of the chordal tolerance tried where a face is left without triangles
 
 
 def write_stl(shape: Any, path: str | os.PathLike[str], tolerance: float) -> None:
