@@ -80,6 +80,7 @@ def tessellate(shape: Any, tolerance: float, angular_tolerance: float = 0.2) -> 
     from secad.cad.solid import as_build123d
 
     deflections = [tolerance / 2**halving for halving in range(_FINER_DEFLECTIONS + 1)]
+    failure: AttributeError | None = None
     for deflection in deflections:
         try:
             # meshed first with an absolute deflection, as the solid's meshability check meshes it:
@@ -90,7 +91,7 @@ def tessellate(shape: Any, tolerance: float, angular_tolerance: float = 0.2) -> 
             break
         except AttributeError as error:
             # build123d fails on the None triangulation of a face the mesher left empty; a face that
-            # one deflection leaves empty (a sliver between nearly tangent edges) another can fill
+            # one deflection leaves empty, a finer one can fill
             failure = error
     else:
         # A SecadError, so that `secad` reports it as a message and a non-zero exit, not a traceback.
