@@ -132,6 +132,7 @@ def options_from(flags: list[str]) -> Any:
     [
         (["--steps", "7"], "finetune.steps"),
         (["--weighting", "guarded"], "finetune.weighting"),
+        (["--finetune", "always"], "finetune.when"),
         (["--weights", "none"], "weights"),
         (["--curves", "bspline"], "convert.curves"),
         (["--normalized"], "convert.normalized"),

@@ -14,7 +14,7 @@ from secad.cad.convert import ConvertConfig, convert_field
 from secad.cad.refine.config import RefineConfig
 from secad.pipeline.field_mesh import FieldMeshConfig
 from secad.pipeline.options import RunOptions
-from secad.pipeline.reconstruct import reconstruct
+from secad.pipeline.reconstruct import reconstruct, settled_without_finetune
 from secad.train import finetune
 from secad.train.config import FinetuneConfig
 
@@ -90,6 +90,15 @@ def test_reconstruct_refines_the_network_into_the_part_the_designer_drew(tmp_pat
         assert dx == 0.0 or dy == 0.0  # exactly horizontal or vertical
     assert {"horizontal", "vertical"} <= {relation["type"] for relation in cylinder["relations"]}
     assert (report["network_metrics"] or {"iou": 0.0})["iou"] < metrics["iou"]  # None: no valid solid
+    assert report["finetune"]["fine_tuned"] is True
+    assert report["finetune"]["because"] == "10 fine-tune steps were asked for"
+
+    # by default the refined proposal of the pre-trained network settles this plate: no fine-tune, the
+    # same model
+    needed = reconstruct(l_plate_mesh, tmp_path / "needed", RunOptions(convert=options.convert))
+    assert needed["finetune"]["fine_tuned"] is False and needed["finetune"]["steps"] == 0
+    assert "keeps no network cylinder" in needed["finetune"]["because"]
+    assert json.loads((tmp_path / "needed" / "program.json").read_text()) == program
 
     # --refine none writes the network's conversion: the same program as converting the state unrefined
     unrefined_options = dataclasses.replace(options, refine=RefineConfig(mode="none"))
@@ -98,6 +107,31 @@ def test_reconstruct_refines_the_network_into_the_part_the_designer_drew(tmp_pat
     state = finetune.load_finetuned(tmp_path / "unrefined" / "state.pt")
     own = convert_field(finetune.shape_field(state), options.convert)
     assert json.loads((tmp_path / "unrefined" / "program.json").read_text()) == own.program
+
+
+def _refinement(applied: bool = True, kept: tuple[bool, ...] = (False,), fit: float = 0.99) -> dict:
+    report: dict = {"applied": applied, "cylinders": [{"index": i, "kept": k} for i, k in enumerate(kept)]}
+    report["fit_after"] = {"iou": fit}
+    if not applied:
+        report["kept_network_because"] = "the network's program fits better"
+    return report
+
+
+@pytest.mark.parametrize(
+    ("refinement", "settled", "because"),
+    [
+        (_refinement(), True, "no network cylinder and fits the input's occupancy samples with IoU 0.9900 >= 0.95"),
+        (_refinement(fit=0.95), True, "IoU 0.9500 >= 0.95"),
+        (_refinement(fit=0.9499), False, "fits the input's occupancy samples with IoU 0.9499 < 0.95"),
+        (_refinement(kept=(False, True)), False, "keeps the network's cylinder 1"),
+        (_refinement(applied=False), False, "not applied: the network's program fits better"),
+    ],
+)
+def test_the_refined_proposal_settles_the_model_only_without_network_cylinders_and_above_the_fit(
+    refinement: dict, settled: bool, because: str
+) -> None:
+    decision = settled_without_finetune(refinement, 0.95)
+    assert decision[0] is settled and because in decision[1]
 
 
 @pytest.mark.slow

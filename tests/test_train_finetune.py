@@ -252,6 +252,18 @@ def test_default_weighting_is_balanced_and_an_asked_one_is_kept() -> None:
         FinetuneConfig(weighting="uniform")
 
 
+def test_only_the_default_steps_from_weights_with_the_refinement_may_leave_the_fine_tune_out() -> None:
+    assert FinetuneConfig().only_when_needed(pretrained=True, refined=True)
+    assert not FinetuneConfig(when="always").only_when_needed(pretrained=True, refined=True)
+    assert not FinetuneConfig(steps=100).only_when_needed(pretrained=True, refined=True)
+    assert not FinetuneConfig().only_when_needed(pretrained=False, refined=True)
+    assert not FinetuneConfig().only_when_needed(pretrained=True, refined=False)
+    with pytest.raises(SecadError, match="FinetuneConfig.when: one of needed, always, not 'never'"):
+        FinetuneConfig(when="never")
+    with pytest.raises(SecadError, match="FinetuneConfig.settled_fit: 1.5 is not an IoU"):
+        FinetuneConfig(settled_fit=1.5)
+
+
 def test_snapshots_give_the_states_of_shorter_runs() -> None:
     """A snapshot after k steps is the state a k-step run ends in (same seed, same draws)."""
     model = tiny_config(latent_dim=8, sketch_width=16, encoder_channels=(2, 2, 4, 4, 8))

@@ -19,7 +19,7 @@ from secad.cad.refine.config import REFINE_MODES, RefineConfig
 from secad.errors import ConfigError, SecadError
 from secad.pipeline.field_mesh import FieldMeshConfig
 from secad.pipeline.options import RunOptions
-from secad.train.config import WEIGHTINGS
+from secad.train.config import FINETUNE_WHEN, WEIGHTING_FROM_INIT, WEIGHTING_FROM_WEIGHTS, WEIGHTINGS, FinetuneConfig
 
 # (config class, field) -> the flag that sets it, so that a config's error names what the user typed.
 FLAGS = {
@@ -100,8 +100,11 @@ def add_conversion_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def add_finetune_options(parser: argparse.ArgumentParser, steps_flag: str = "--steps") -> None:
-    """The pre-trained weights and the fine-tune's flags (FinetuneConfig)."""
+def add_finetune_options(
+    parser: argparse.ArgumentParser, steps_flag: str = "--steps", reconstructs: bool = True
+) -> None:
+    """The pre-trained weights and the fine-tune's flags (FinetuneConfig); `reconstructs`: the command
+    refines its models, so the fine-tune may be left out where it cannot change them (`--finetune`)."""
     parser.add_argument(
         "--weights",
         metavar="CKPT",
@@ -114,8 +117,20 @@ def add_finetune_options(parser: argparse.ArgumentParser, steps_flag: str = "--s
     parser.add_argument(
         "--weighting",
         choices=WEIGHTINGS,
-        help="fine-tune loss weighting (default: guarded from weights, balanced from initialization)",
+        help=f"fine-tune loss weighting (default: {WEIGHTING_FROM_WEIGHTS} from weights, "
+        f"{WEIGHTING_FROM_INIT} from initialization)",
     )
+    if reconstructs:
+        parser.add_argument(
+            "--finetune",
+            dest="finetune_when",
+            choices=FINETUNE_WHEN,
+            default=FinetuneConfig.when,
+            help="needed: refine the pre-trained network's proposal first and fine-tune only where that "
+            "refined model keeps a network cylinder, was not applied or fits the input below an IoU of "
+            f"{FinetuneConfig.settled_fit} (from the pre-trained weights with the default steps; --steps "
+            "always fine-tunes); always: fine-tune every shape (%(default)s)",
+        )
 
 
 def run_options(args: argparse.Namespace) -> RunOptions:
@@ -136,6 +151,8 @@ def run_options(args: argparse.Namespace) -> RunOptions:
         finetune = defaults.finetune
         if hasattr(args, "finetune_steps"):
             finetune = dataclasses.replace(finetune, steps=args.finetune_steps, weighting=args.weighting)
+        if hasattr(args, "finetune_when"):
+            finetune = dataclasses.replace(finetune, when=args.finetune_when)
     return RunOptions(
         weights=getattr(args, "weights", None),
         finetune=finetune,
@@ -216,7 +233,7 @@ def register(subparsers: Any) -> None:
     interpolate.add_argument("--steps", type=int, default=5, metavar="K", help="states from A to B, both included (5)")
     add_output_option(interpolate)
     add_conversion_options(interpolate)
-    add_finetune_options(interpolate, steps_flag="--finetune-steps")
+    add_finetune_options(interpolate, steps_flag="--finetune-steps", reconstructs=False)
     interpolate.set_defaults(handler=run_interpolate)
 
 

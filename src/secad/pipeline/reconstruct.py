@@ -171,6 +171,34 @@ def network_metrics(network: Any, ground_truth: Any, options: RunOptions) -> dic
     return evaluate(mesh, ground_truth, program=program, pred_normalized=options.convert.normalized)
 
 
+def settled_without_finetune(refinement: dict[str, Any], settled_fit: float) -> tuple[bool, str]:
+    """Whether the refined model of the pre-trained network's proposal is the model, so that no
+    fine-tune can change it (FinetuneConfig.when), and why or why not, for report.json."""
+    if not refinement.get("applied"):
+        return False, f"the refinement was not applied: {refinement.get('kept_network_because', 'unknown')}"
+    kept = [str(entry["index"]) for entry in refinement.get("cylinders", []) if entry.get("kept")]
+    if kept:
+        return False, f"the refined model keeps the network's cylinder {', '.join(kept)}"
+    fit = float(refinement["fit_after"]["iou"])
+    if fit < settled_fit:
+        return False, f"the refined model fits the input's occupancy samples with IoU {fit:.4f} < {settled_fit}"
+    return True, (
+        f"the refined proposal keeps no network cylinder and fits the input's occupancy samples with IoU "
+        f"{fit:.4f} >= {settled_fit}"
+    )
+
+
+def always_finetuned_because(options: RunOptions, pretrained: bool, refined: bool) -> str:
+    """Why a reconstruction fine-tunes without first refining the pre-trained proposal."""
+    if options.finetune.when == "always":
+        return "fine-tuning every shape (when: always)"
+    if not pretrained:
+        return "no pre-trained weights: the initialization proposes nothing"
+    if not refined:
+        return "no refinement: the network's own conversion is the model"
+    return f"{options.finetune.steps} fine-tune steps were asked for"
+
+
 def write_conversion(
     result: Any,
     out_dir: str | Path,
@@ -257,17 +285,31 @@ def reconstruct(
     timings["prepare"] = time.perf_counter() - started
 
     started = time.perf_counter()
-    state = finetune_shape(shape, weights, options.finetune, progress=progress)
-    timings["finetune"] = time.perf_counter() - started
-
-    started = time.perf_counter()
-    network = convert_state(state, options)
-    timings["convert"] = time.perf_counter() - started
-
-    started = time.perf_counter()
     surface = refinement_surface(loaded) if options.refine.mode != "none" else None
-    result, refinement = refine_conversion(network, surface, options)
     timings["refine"] = time.perf_counter() - started
+    timings["finetune"] = timings["convert"] = 0.0
+
+    def fit_and_refine(config: Any) -> tuple[Any, Any, Any, dict[str, Any]]:
+        started = time.perf_counter()
+        state = finetune_shape(shape, weights, config, progress=progress)
+        timings["finetune"] += time.perf_counter() - started
+        started = time.perf_counter()
+        network = convert_state(state, options)
+        timings["convert"] += time.perf_counter() - started
+        started = time.perf_counter()
+        result, refinement = refine_conversion(network, surface, options)
+        timings["refine"] += time.perf_counter() - started
+        return state, network, result, refinement
+
+    pretrained = weights is not None
+    if options.finetune.only_when_needed(pretrained, refined=surface is not None):
+        proposal = dataclasses.replace(options.finetune, steps=0, weighting="balanced")
+        state, network, result, refinement = fit_and_refine(proposal)
+        settled, because = settled_without_finetune(refinement, options.finetune.settled_fit)
+    else:
+        settled, because = False, always_finetuned_because(options, pretrained, refined=surface is not None)
+    if not settled:
+        state, network, result, refinement = fit_and_refine(options.finetune)
 
     def evaluate_and_time(folder: Path, report: dict[str, Any]) -> None:
         evaluate_started = time.perf_counter()
@@ -293,6 +335,8 @@ def reconstruct(
         report["timings"] = {key: round(value, 3) for key, value in timings.items()}
         device = select_device()
         report["finetune"] = {
+            "fine_tuned": not settled,
+            "because": because,
             "steps": state.steps,
             "weights": str(weights) if weights else None,
             "weighting": options.finetune.weighting_for(pretrained=weights is not None),

@@ -48,6 +48,13 @@ STEPS_FROM_INIT = 2000
 # the latter unless it collapsed) fits the network better on most shapes at twice the time, which the
 # refined model does not need.
 WEIGHTINGS = ("balanced", "reweighted", "guarded")
+
+# When `secad reconstruct` fine-tunes (FinetuneConfig.when). With the refinement the network is the
+# proposal, and where the refinement keeps none of its cylinders the fine-tune cannot reach the output:
+# on tuning shapes the refined model of the pre-trained network's proposal was the fine-tuned one's,
+# number for number (benchmarks/results/model.md, "Fine-tune when needed"). "needed" refines that
+# proposal first and fine-tunes only where it does not settle the model; "always" fine-tunes every shape.
+FINETUNE_WHEN = ("needed", "always")
 WEIGHTING_FROM_WEIGHTS = "balanced"
 WEIGHTING_FROM_INIT = "balanced"
 
@@ -75,6 +82,13 @@ class FinetuneConfig:
     # WEIGHTING_FROM_WEIGHTS or WEIGHTING_FROM_INIT.
     weighting: str | None = None
     record_iou_at: tuple[int, ...] = ()  # steps after which the IoU on all samples goes into the metrics
+    # One of FINETUNE_WHEN. "needed" holds only from pre-trained weights, with the default steps and
+    # with the refinement on; an explicit `steps`, the initialization or `--refine none` always fine-tune.
+    when: str = "needed"
+    # The refined proposal settles the model when the refinement was applied, kept no network cylinder
+    # and fits the input's occupancy samples with at least this IoU: below it a fine-tuned cylinder
+    # may yet explain what the input's slabs do not (chosen in benchmarks/results/model.md).
+    settled_fit: float = 0.95
 
     def __post_init__(self) -> None:
         if self.steps is not None and self.steps < 0:
@@ -85,6 +99,11 @@ class FinetuneConfig:
             raise ConfigError(
                 "FinetuneConfig", "weighting", f"one of {', '.join(WEIGHTINGS)}, not {self.weighting!r}"
             )
+
+        if self.when not in FINETUNE_WHEN:
+            raise ConfigError("FinetuneConfig", "when", f"one of {', '.join(FINETUNE_WHEN)}, not {self.when!r}")
+        if not 0.0 <= self.settled_fit <= 1.0:
+            raise ConfigError("FinetuneConfig", "settled_fit", f"{self.settled_fit} is not an IoU in [0, 1]")
 
     def weighting_for(self, pretrained: bool) -> str:
         """The weighting to run: `weighting`, or the default for a start from weights or initialization."""
@@ -102,6 +121,11 @@ class FinetuneConfig:
         if self.steps is not None:
             return self.steps
         return STEPS_FROM_WEIGHTS if pretrained else STEPS_FROM_INIT
+
+    def only_when_needed(self, pretrained: bool, refined: bool) -> bool:
+        """Whether a reconstruction may keep the refined model of the pre-trained proposal unfine-tuned
+        (see `when`)."""
+        return self.when == "needed" and pretrained and refined and self.steps is None
 
 
 def config_to_dict(config: object) -> dict[str, Any]:
