@@ -233,3 +233,23 @@ def test_in_input_units_keeps_the_solid(refined: dict[str, Any]) -> None:
     assert [c.get("relations") for c in converted["cylinders"]] == [c.get("relations") for c in program["cylinders"]]
     scale = program["normalization"]["scale"]
     assert build_solid(converted).volume() == pytest.approx(refined["built"].volume() * scale**3, rel=1e-3)
+
+
+def test_a_loop_of_two_lines_encloses_nothing() -> None:
+    """A network loop that runs out along a line and back (two lines, as a fit of a sliver contour can
+    give) holds no points; the cylinder's other loops still do."""
+    from secad.cad.refine.occupancy import cylinder_inside
+
+    def line(start: tuple[float, float], end: tuple[float, float]) -> dict[str, Any]:
+        return {"type": "line", "start": list(start), "end": list(end)}
+
+    square = [line((-0.2, -0.2), (0.2, -0.2)), line((0.2, -0.2), (0.2, 0.2))]
+    square += [line((0.2, 0.2), (-0.2, 0.2)), line((-0.2, 0.2), (-0.2, -0.2))]
+    sliver = [line((0.3, 0.0), (0.35, 0.01)), line((0.35, 0.01), (0.3, 0.0))]
+    cylinder = {"rotation": np.eye(3).tolist(), "origin": [0.0, 0.0, 0.0], "half_height": 0.1}
+    points = np.array([[0.0, 0.0, 0.0], [0.32, 0.004, 0.0], [0.5, 0.5, 0.0]])
+    only_sliver = {**cylinder, "loops": [{"depth": 0, "parent": None, "curves": sliver}]}
+    assert not cylinder_inside(only_sliver, points).any()
+    loops = [{"depth": 0, "parent": None, "curves": curves} for curves in (square, sliver)]
+    both = {**cylinder, "loops": loops}
+    assert cylinder_inside(both, points).tolist() == [True, False, False]

@@ -99,6 +99,7 @@ def test_benchmark_resumes_and_writes_its_aggregates(tmp_path: Path) -> None:
         "valid": False,
         "timings": {"prepare": 1.0, "finetune": 10.0, "convert": 1.0, "evaluate": 1.0, "total": 13.0},
         "metrics": {"cd": 4.0, "ecd": 6.0, "nc": 0.5, "num_primitives": 2, "iou": 0.25, "valid": False},
+        "finetune": {"fine_tuned": False, "because": "the refined proposal keeps no network cylinder"},
     }
     (done / "report.json").write_text(json.dumps(earlier))
 
@@ -115,6 +116,7 @@ def test_benchmark_resumes_and_writes_its_aggregates(tmp_path: Path) -> None:
     assert float(table[1]["cd"]) == hull_of_l["cd"]
     assert float(table[1]["iou"]) == hull_of_l["iou"] and hull_of_l["iou"] < 0.6  # the hull fills the L's corner
     assert table[2]["num_primitives"] == "1" and table[3]["error"]
+    assert table[0]["fine_tuned"] == "False" and table[1]["fine_tuned"] == ""  # the stand-in does not say
 
     summary = (out / "summary.md").read_text()
     mean_cd = statistics.fmean(float(row["cd"]) for row in table[:3])
@@ -125,6 +127,7 @@ def test_benchmark_resumes_and_writes_its_aggregates(tmp_path: Path) -> None:
     assert "| ExtrudeNet (paper, Fusion 360) | 2.263 | 3.558 | 0.819 | 15.72 |" in summary
     assert "d_broken" in summary.split("Failed shapes:")[1]
     assert "0.67" in summary  # valid share: 2 of the 3 finished shapes
+    assert "Fine-tuned: 0 of 1 shapes" in summary
 
     for plot in ("cd_histogram.png", "time_per_shape.png", "num_primitives.png"):
         with Image.open(out / plot) as image:

@@ -29,7 +29,9 @@ from secad.pipeline.reconstruct import TIMED_STAGES
 log = logging.getLogger(__name__)
 
 NETWORK_KEYS = tuple(f"network_{key}" for key in METRIC_KEYS)  # the unrefined conversion's metrics
-CSV_COLUMNS = ("name", "group", *METRIC_KEYS, *NETWORK_KEYS, *(f"{stage}_s" for stage in TIMED_STAGES), "error")
+CSV_COLUMNS = (
+    "name", "group", *METRIC_KEYS, *NETWORK_KEYS, *(f"{stage}_s" for stage in TIMED_STAGES), "fine_tuned", "error"
+)  # fmt: skip
 
 # Paper, table 2 (Fusion 360 Gallery): CD x1000, ECD x100, NC, #P.
 PAPER_FUSION360 = (
@@ -83,6 +85,7 @@ def row_from_report(name: str, report: dict[str, Any] | None, error: str | None 
         timings = report.get("timings") or {}
         for stage in TIMED_STAGES:
             row[f"{stage}_s"] = timings.get(stage)
+        row["fine_tuned"] = (report.get("finetune") or {}).get("fine_tuned")
     row["error"] = error
     return row
 
@@ -228,6 +231,13 @@ def summary_markdown(rows: Sequence[dict[str, Any]], summary: Sequence[dict[str,
     if mean_total:
         shares = [_cell(100 * (summary[0].get(f"{s}_s") or 0.0) / mean_total, 0) + " %" for s in TIMED_STAGES]
         lines.append("| share of the mean total | " + " | ".join(shares) + " |")
+    decided = [row["fine_tuned"] for row in rows if row.get("fine_tuned") in (True, False)]
+    if decided:
+        lines += [
+            "",
+            f"Fine-tuned: {sum(decided)} of {len(decided)} shapes; the others kept the refined model of the "
+            "pre-trained network's proposal (report.json's `finetune` says why for each).",
+        ]
     if failed:
         lines += ["", "Failed shapes:", ""]
         lines += [f"- {row['name']}: {row['error']}" for row in failed]

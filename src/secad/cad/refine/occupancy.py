@@ -16,6 +16,8 @@ def loop_polygon(curves: list[dict[str, Any]], samples: int = 24) -> Polygon:
     points = np.vstack(
         [sample_curve(curve, samples)[:-1] if curve["type"] != "line" else [curve["start"]] for curve in curves]
     )
+    if len(points) < 3:
+        return Polygon()  # a loop of one or two lines (a sliver the conversion let through) encloses nothing
     polygon = Polygon(points)
     if not polygon.is_valid:
         polygon = shapely.make_valid(polygon)
