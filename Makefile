@@ -23,7 +23,8 @@ test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/python -m pytest -q
 
-# Each example with the defaults: the shipped weights (weights/secad-f360.pt) and their fine-tune steps.
+# Each example with the defaults: the shipped weights (weights/secad-f360.pt), fine-tuned where the
+# refined proposal needs it.
 demo: $(STAMP)
 	@made=0; for mesh in examples/*.ply; do \
 	  name=$$(basename $$mesh .ply); \

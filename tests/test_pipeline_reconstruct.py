@@ -38,7 +38,8 @@ def test_reconstruct_with_the_shipped_weights_gives_the_plate(tmp_path: Path, bo
     report = json.loads((out / "report.json").read_text())
     assert code == 0 and report["valid"] is True
     assert report["name"] == "plate"
-    assert set(report["timings"]) >= {"prepare", "finetune", "convert", "evaluate", "total"}
+    assert set(report["timings"]) == {"prepare", "finetune", "convert", "refine", "freecad", "evaluate", "total"}
+    assert report["timings"]["freecad"] == pytest.approx(report["convert_stages"].get("freecad", 0.0), abs=1e-3)
     metrics = report["metrics"]
     assert metrics["valid"] is True and metrics["iou"] > 0.8 and metrics["cd"] < 2.0
     program = json.loads((out / "program.json").read_text())

@@ -281,7 +281,8 @@ def write_plots(out_dir: Path, rows: Sequence[dict[str, Any]]) -> list[Path]:
     axes = figure.add_subplot()
     names = [row["name"] for row in finished]
     bottom = [0.0] * len(finished)
-    for stage, colour in zip(TIMED_STAGES[:-1], ("#76b7b2", "#4e79a7", "#f28e2b", "#edc948", "#59a14f"), strict=True):
+    colours = ("#76b7b2", "#4e79a7", "#f28e2b", "#edc948", "#b07aa1", "#59a14f")
+    for stage, colour in zip(TIMED_STAGES[:-1], colours, strict=True):
         heights = [float(row.get(f"{stage}_s") or 0.0) for row in finished]
         axes.bar(range(len(finished)), heights, bottom=bottom, color=colour, label=stage)
         bottom = [b + h for b, h in zip(bottom, heights, strict=True)]

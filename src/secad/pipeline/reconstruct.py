@@ -19,7 +19,8 @@ log = logging.getLogger(__name__)
 
 HDF5_SUFFIXES = (".h5", ".hdf5")
 # The stages report.json times, and the columns of the batch and benchmark summaries.
-TIMED_STAGES = ("prepare", "finetune", "convert", "refine", "evaluate", "total")
+# "convert" includes writing the model's files; "freecad" is the FreeCAD document (FreeCAD's own time)
+TIMED_STAGES = ("prepare", "finetune", "convert", "refine", "freecad", "evaluate", "total")
 
 
 def voxel_surface(shape: Any, normalized: bool) -> Any:
@@ -178,7 +179,7 @@ def settled_without_finetune(refinement: dict[str, Any], settled_fit: float) -> 
         return False, f"the refinement was not applied: {refinement.get('kept_network_because', 'unknown')}"
     kept = [str(entry["index"]) for entry in refinement.get("cylinders", []) if entry.get("kept")]
     if kept:
-        return False, f"the refined model keeps the network's cylinder {', '.join(kept)}"
+        return False, f"the refined model keeps the network's cylinder{'s' if len(kept) > 1 else ''} {', '.join(kept)}"
     fit = float(refinement["fit_after"]["iou"])
     if fit < settled_fit:
         return False, f"the refined model fits the input's occupancy samples with IoU {fit:.4f} < {settled_fit}"
@@ -331,6 +332,7 @@ def reconstruct(
         timings["evaluate"] = time.perf_counter() - evaluate_started
         writing = ("export", "sketch_files", "marching_cubes")
         timings["convert"] += sum(report["convert_stages"].get(stage, 0.0) for stage in writing)
+        timings["freecad"] = report["convert_stages"].get("freecad", 0.0)
         timings["total"] = time.perf_counter() - total_started
         report["timings"] = {key: round(value, 3) for key, value in timings.items()}
         device = select_device()

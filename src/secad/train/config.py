@@ -48,15 +48,15 @@ STEPS_FROM_INIT = 2000
 # the latter unless it collapsed) fits the network better on most shapes at twice the time, which the
 # refined model does not need.
 WEIGHTINGS = ("balanced", "reweighted", "guarded")
-
-# When `secad reconstruct` fine-tunes (FinetuneConfig.when). With the refinement the network is the
-# proposal, and where the refinement keeps none of its cylinders the fine-tune cannot reach the output:
-# on tuning shapes the refined model of the pre-trained network's proposal was the fine-tuned one's,
-# number for number (benchmarks/results/model.md, "Fine-tune when needed"). "needed" refines that
-# proposal first and fine-tunes only where it does not settle the model; "always" fine-tunes every shape.
-FINETUNE_WHEN = ("needed", "always")
 WEIGHTING_FROM_WEIGHTS = "balanced"
 WEIGHTING_FROM_INIT = "balanced"
+
+# When `secad reconstruct` fine-tunes (FinetuneConfig.when). With the refinement on, the network's program
+# is the proposal, and where the refinement keeps none of its cylinders and fits the input, the fine-tune
+# cannot reach the output (benchmarks/results/model.md, "Fine-tune when needed"). "needed" refines the
+# pre-trained network's proposal first and fine-tunes only where that does not settle the model;
+# "always" fine-tunes every shape.
+FINETUNE_WHEN = ("needed", "always")
 
 
 @dataclass
@@ -99,7 +99,6 @@ class FinetuneConfig:
             raise ConfigError(
                 "FinetuneConfig", "weighting", f"one of {', '.join(WEIGHTINGS)}, not {self.weighting!r}"
             )
-
         if self.when not in FINETUNE_WHEN:
             raise ConfigError("FinetuneConfig", "when", f"one of {', '.join(FINETUNE_WHEN)}, not {self.when!r}")
         if not 0.0 <= self.settled_fit <= 1.0:
