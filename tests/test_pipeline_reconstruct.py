@@ -100,6 +100,12 @@ def test_reconstruct_refines_the_network_into_the_part_the_designer_drew(tmp_pat
     assert needed["finetune"]["fine_tuned"] is False and needed["finetune"]["steps"] == 0
     assert "keeps no network cylinder" in needed["finetune"]["because"]
     assert json.loads((tmp_path / "needed" / "program.json").read_text()) == program
+    # the folder keeps the state its model came from: converting it again (refined against its input)
+    # gives the same model
+    from secad.cli import main
+
+    assert main(["convert", str(tmp_path / "needed"), "-o", str(tmp_path / "again"), "--no-freecad"]) == 0
+    assert json.loads((tmp_path / "again" / "program.json").read_text()) == program
 
     # --refine none writes the network's conversion: the same program as converting the state unrefined
     unrefined_options = dataclasses.replace(options, refine=RefineConfig(mode="none"))
