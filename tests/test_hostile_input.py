@@ -244,7 +244,7 @@ print("ready", flush=True)
 for line in sys.stdin:
     try:
         built = build_solid(load_program(json.loads(line)))
-        outcome = {"ok": [built.valid, [f.as_dict() for f in built.failures], built.volume()]}
+        outcome = {"ok": [built.valid, [f.as_dict() for f in built.failures], built.volume(), built.problems]}
     except InputError as error:
         outcome = {"input_error": [error.path, error.problem]}
     except Exception as error:
@@ -259,7 +259,9 @@ class ProgramBuilder:
     def __init__(self) -> None:
         self.process: subprocess.Popen[str] | None = None
 
-    def build(self, path: Path, timeout: int = BUILD_TIMEOUT_S) -> tuple[bool, list[dict[str, Any]], float]:
+    def build(
+        self, path: Path, timeout: int = BUILD_TIMEOUT_S
+    ) -> tuple[bool, list[dict[str, Any]], float, list[str]]:
         if self.process is None or self.process.poll() is not None:
             self.process = subprocess.Popen([sys.executable, "-c", _BUILDER], stdin=subprocess.PIPE,
                                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
@@ -361,7 +363,7 @@ def _read(path: Path) -> Any:
         assert occupancy.shape == (5,) and np.isfinite(occupancy).all()
         return state
     if name.startswith("program"):
-        valid, failures, volume = BUILDER.build(path)
+        valid, failures, volume, _ = BUILDER.build(path)
         if name in UNBUILDABLE:
             assert not valid and failures and failures[0]["stage"] == "build"
         else:
@@ -598,11 +600,11 @@ def _load_and_build(program: Any) -> None:
         path = Path(folder) / "program.json"
         path.write_text(json.dumps(program, allow_nan=True), encoding="utf-8")
         try:
-            valid, failures, _ = BUILDER.build(path)
+            valid, failures, _, problems = BUILDER.build(path)
         except InputError as error:
             assert str(path) in str(error)
         else:
-            assert valid or failures
+            assert valid or failures or problems  # an invalid solid says why (a program without cylinders)
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
