@@ -570,13 +570,9 @@ def test_a_face_the_mesher_leaves_empty_at_the_stl_tolerance_is_meshed_finer(tmp
     import gzip
 
     import trimesh
-    from OCP.BRep import BRep_Builder, BRep_Tool
-    from OCP.BRepMesh import BRepMesh_IncrementalMesh
+    from OCP.BRep import BRep_Builder
     from OCP.BRepTools import BRepTools
-    from OCP.TopAbs import TopAbs_FACE
-    from OCP.TopExp import TopExp_Explorer
-    from OCP.TopLoc import TopLoc_Location
-    from OCP.TopoDS import TopoDS, TopoDS_Shape
+    from OCP.TopoDS import TopoDS_Shape
 
     from secad.cad import exporters
 
@@ -586,12 +582,7 @@ def test_a_face_the_mesher_leaves_empty_at_the_stl_tolerance_is_meshed_finer(tmp
     shape = TopoDS_Shape()
     BRepTools.Read_s(shape, str(unpacked), BRep_Builder())
     tolerance = 0.018137  # what the pipeline asked for: 1e-3 of the input's size
-    BRepMesh_IncrementalMesh(shape, tolerance, False, 0.2, True)
-    explorer, empty = TopExp_Explorer(shape, TopAbs_FACE), 0
-    while explorer.More():
-        empty += BRep_Tool.Triangulation_s(TopoDS.Face(explorer.Current()), TopLoc_Location()) is None
-        explorer.Next()
-    assert empty == 1  # the case this test is about
+    assert brep.untriangulated_faces(shape, tolerance / 1e-3) == 1  # the case this test is about (at 1e-3 of size)
     exporters.write_stl(shape, tmp_path / "model.stl", tolerance)
     mesh = trimesh.load(tmp_path / "model.stl")
     assert mesh.is_watertight

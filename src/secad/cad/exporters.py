@@ -70,6 +70,9 @@ def write_step(shape: Any, path: str | os.PathLike[str]) -> None:
             )
 
 
+_FINER_DEFLECTIONS = 4  # halvings of the chordal tolerance tried where a face is left without triangles
+
+
 def tessellate(shape: Any, tolerance: float, angular_tolerance: float = 0.2) -> Any:
     """A trimesh of the shape's triangulation, at the chordal `tolerance` or, where OpenCascade's mesher
     leaves a face without triangles there, at the first of a few finer ones that fills every face."""
@@ -99,9 +102,6 @@ def tessellate(shape: Any, tolerance: float, angular_tolerance: float = 0.2) -> 
                          f"{deflections[-1]:.3g} to {tolerance:.3g} ({failure})") from failure
     points = np.array([[v.X, v.Y, v.Z] for v in vertices], dtype=np.float64)
     return trimesh.Trimesh(points, np.asarray(triangles, dtype=np.int64), process=True)
-
-
-_FINER_DEFLECTIONS = 4  # halvings of the chordal tolerance tried where a face is left without triangles
 
 
 def write_stl(shape: Any, path: str | os.PathLike[str], tolerance: float) -> None:
