@@ -13,7 +13,16 @@ from secad.cli import main
 from secad.data import geometry
 from secad.data.pointcloud import PointCloud, is_point_cloud_file, read_point_cloud, write_ply, write_xyz
 from secad.data.prepare import PrepareConfig, prepare_shape
-from secad.data.scan import ScanConfig, clean_scan, load_scan, scan_normalization, scan_voxels
+from secad.data.scan import (
+    ScanConfig,
+    clean_scan,
+    load_scan,
+    scan_normalization,
+    scan_surface_mesh,
+    scan_surface_resolution,
+    scan_voxels,
+    wall_half_thickness,
+)
 from secad.data.synthetic import synthetic_scan
 from secad.errors import InputError
 
@@ -177,6 +186,45 @@ def test_nothing_is_inside_beyond_the_points() -> None:
     within = np.array([[0.0, 0.0, -0.1], [0.2, 0.1, 0.1]])
     assert not scan.inside(below).any()
     assert scan.inside(within).all()
+
+
+def test_two_layers_give_the_wall_thickness_whatever_the_noise() -> None:
+    rng = np.random.default_rng(0)
+    for half, noise in [(0.01, 0.0), (0.01, 0.005), (0.009, 0.01)]:
+        offsets = rng.choice([-half, half], 200_000) + rng.normal(scale=noise, size=200_000) if noise else \
+            rng.choice([-half, half], 200_000)
+        estimate, two_layers = wall_half_thickness(np.array([[np.mean(offsets**2), np.mean(offsets**4)]]))
+        assert estimate[0] == pytest.approx(half, rel=0.1) and two_layers[0] > 0.1
+    one_face = rng.normal(scale=0.01, size=200_000)
+    estimate, two_layers = wall_half_thickness(np.array([[np.mean(one_face**2), np.mean(one_face**4)]]))
+    assert abs(two_layers[0]) < 0.02
+
+
+PLATE = trimesh.creation.box(extents=(1.0, 0.7, 0.012))
+
+
+@pytest.mark.parametrize("with_normals", [False, True], ids=["points", "normals"])
+def test_a_noisy_thin_plate_keeps_its_inside(with_normals: bool) -> None:
+    # Walls 1.2 % of the part, noise 0.25 %: denoising puts both faces on the mid-plane, which the winding
+    # number alone reads as empty; the wall is rebuilt as two faces from the measured points.
+    points, normals = synthetic_scan(PLATE, points=30000, noise=0.0025, normals=with_normals, seed=5)
+    scan = clean_scan(PointCloud(points, normals, "xyz"), "plate")
+    walls = scan.report["thin_walls"]
+    assert walls and walls["share"] > 0.8
+    assert walls["median_thickness"] == pytest.approx(0.012, rel=0.25)
+    queries = np.random.default_rng(1).uniform(-0.5, 0.5, size=(40000, 3)) * [1.0, 0.7, 0.03]
+    assert _iou(scan.inside(queries), geometry.inside(PLATE, queries)) > 0.75
+    if not with_normals:
+        # the surface that the refinement takes sections of: a grid with cells thinner than the wall
+        unit = scan.normalized(*scan_normalization(scan))
+        assert scan_surface_resolution(unit) >= 2 / 0.012
+        assert scan_surface_mesh(unit).volume == pytest.approx(PLATE.volume, rel=0.3)
+
+
+def test_thick_parts_and_unseen_sides_are_no_walls() -> None:
+    for missing_side in (None, "-z"):
+        points, _ = synthetic_scan(BOX, points=8000, noise=0.0025, missing_side=missing_side, normals=False, seed=2)
+        assert clean_scan(PointCloud(points, None, "xyz"), "scan").report["thin_walls"] is False
 
 
 def test_outlier_removal_keeps_the_sparse_side_of_an_uneven_scan() -> None:

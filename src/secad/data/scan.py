@@ -21,12 +21,18 @@ so a point cloud is prepared into exactly those:
    oriented by propagation along a minimum spanning tree of the neighbour graph (Hoppe et al. 1992),
    whose edges avoid crossing thin walls; each connected part is then turned so that the winding
    number of the whole cloud is near 0 ahead of its normals and near 1 behind them.
-6. Inside/outside: libigl's fast winding number of the oriented points, each point carrying the area
+6. Thin walls: on a wall thinner than a neighbourhood, the denoising of step 4 puts both faces' points
+   on the mid-plane, and the winding number of the result is about 0.5 or 0 everywhere (the wall's
+   inside is lost). Where the winding number just behind the points says so and the measured points
+   around them form two layers, each such point is replaced by two, on the wall's two faces, whose
+   mid-plane and thickness come from the moments of the measured points' distances (the thickness
+   is read apart from the noise).
+7. Inside/outside: libigl's fast winding number of the oriented points, each point carrying the area
    of the disc that holds its k nearest neighbours divided by k (so sparse and dense regions weigh the
    same; capped, so that a stray point left over cannot outweigh the surface); inside where it is
    >= 0.5. Unlike a fitted surface it needs no watertight result: a side that the scanner never saw
    leaves the winding number near 0.5 across the gap, which closes it.
-7. Normalization: the bounding box of the cleaned points, as for meshes.
+8. Normalization: the bounding box of the cleaned points, as for meshes.
 """
 
 from __future__ import annotations
@@ -71,6 +77,18 @@ class ScanConfig:
     noise_to_denoise: float = 0.05
     winding_expansion_order: int = 1  # order 2 is 3x slower for the same IoU on train shapes
     winding_accuracy: float = 2.0  # libigl's beta: near/far-field split of the Barnes-Hut sum
+    # Thin walls: a point is on a wall the inside test cannot see when, a point spacing behind it, the
+    # winding number (median over its normal_neighbours) stays below sheet_inside (a wall that the
+    # denoising collapsed reads about 0.5 there, the rim of a side never scanned 0.6-0.75) and the
+    # measured points around it form two layers (`wall_half_thickness`: 0 for one noisy face, with a
+    # spread of about 0.1 over 256 points; 0.23 for faces 2.4 noise deviations apart). Such walls are
+    # rebuilt as two faces where they hold at least sheet_min_share of the points.
+    sheet_inside: float = 0.7
+    sheet_two_layers: float = 0.15
+    sheet_min_share: float = 0.01
+    # A wall's mid-plane and thickness are read from this many of the uncollapsed points around each
+    # wall point: enough that the neighbourhood is far wider than the wall and its noise.
+    sheet_neighbours: int = 256
 
     def __post_init__(self) -> None:
         if self.min_points < 4:
@@ -80,6 +98,12 @@ class ScanConfig:
         for name in ("outlier_neighbours", "normal_neighbours", "area_neighbours"):
             if getattr(self, name) < 3:
                 raise SecadError(f"{name} must be at least 3, got {getattr(self, name)}")
+        if self.sheet_neighbours < 8:
+            raise SecadError(f"sheet_neighbours must be at least 8, got {self.sheet_neighbours}")
+        if not 0.5 < self.sheet_inside <= 1.0:
+            raise SecadError(f"sheet_inside must be in (0.5, 1], got {self.sheet_inside}")
+        if not 0.0 <= self.sheet_min_share <= 1.0:
+            raise SecadError(f"sheet_min_share must be in [0, 1], got {self.sheet_min_share}")
         if not (self.outlier_distance > 1.0 and self.outlier_local_distance > 1.0):
             raise SecadError("outlier_distance and outlier_local_distance must be above 1")
 
@@ -94,6 +118,7 @@ class Scan:
     report: dict[str, Any]
     normals_given: bool
     config: ScanConfig = field(default_factory=ScanConfig)
+    wall_thickness: float = 0.0  # median thickness of the thin walls rebuilt (`rebuild_thin_walls`); 0: none
 
     def winding_numbers(self, queries: np.ndarray) -> np.ndarray:
         """Fast winding number of the oriented points at each query (about 1 inside, 0 outside)."""
@@ -115,7 +140,7 @@ class Scan:
     def normalized(self, center: np.ndarray, scale: float) -> Scan:
         """The scan moved and scaled by (x - center) / scale."""
         return Scan((self.points - center) / scale, self.normals, self.areas / scale**2, self.report,
-                    self.normals_given, self.config)
+                    self.normals_given, self.config, self.wall_thickness / scale)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -328,6 +353,102 @@ def point_winding_numbers(points: np.ndarray, normals: np.ndarray, areas: np.nda
 
 
 # ---------------------------------------------------------------------------------------------
+# Thin walls
+
+
+def points_on_unseen_walls(points: np.ndarray, normals: np.ndarray, areas: np.ndarray, neighbours: np.ndarray,
+                           config: ScanConfig) -> np.ndarray:
+    """Points whose inside the winding number cannot see: a point spacing behind each, the winding number
+    (median over its neighbours (N, k), so a wall is found as a region) stays below `sheet_inside`.
+
+    On a wall thinner than a neighbourhood, the denoising moves both faces' points onto the mid-plane,
+    whose normals then cancel or make an open sheet (winding number about 0.5 on both sides, or 0); on
+    a closed surface the point behind is inside (about 1).
+    """
+    spacing = math.sqrt(float(np.median(areas)))
+    behind = point_winding_numbers(points, normals, areas, points - spacing * normals, config)
+    return np.median(behind[neighbours], axis=1) < config.sheet_inside
+
+
+def wall_planes(measured: np.ndarray, centres: np.ndarray, neighbours: int,
+                chunk: int = 4096) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each centre, the plane of its `neighbours` nearest measured points (centroid, unit normal) and
+    the second and fourth moments of their distances from it, (M, 2)."""
+    tree = cKDTree(measured)
+    k = min(neighbours, len(measured))
+    centroids, normals = np.empty_like(centres), np.empty_like(centres)
+    moments = np.empty((len(centres), 2))
+    for start in range(0, len(centres), chunk):
+        _, index = tree.query(centres[start:start + chunk], k=k)
+        local = measured[index]
+        centroid = local.mean(axis=1)
+        local = local - centroid[:, None, :]
+        _, vectors = np.linalg.eigh(np.einsum("nki,nkj->nij", local, local))
+        normal = vectors[:, :, 0]
+        offset = np.einsum("nkj,nj->nk", local, normal)
+        centroids[start:start + chunk], normals[start:start + chunk] = centroid, normal
+        moments[start:start + chunk] = np.stack([(offset**2).mean(axis=1), (offset**4).mean(axis=1)], axis=1)
+    return centroids, normals, moments
+
+
+def wall_half_thickness(moments: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Half the thickness of walls whose two faces were measured with the same Gaussian noise, from the
+    moments (M, 2) of the points' distances from the mid-plane, and how clearly the points form two
+    layers rather than one (0 for one noisy face, 2/3 for two noise-free faces).
+
+    Two layers at +-a with noise sigma have m2 = sigma^2 + a^2 and m4 = 3 sigma^4 + 6 sigma^2 a^2 + a^4,
+    so a^4 = (3 m2^2 - m4) / 2 whatever the noise; one layer (a = 0) has m4 = 3 m2^2.
+    """
+    m2, m4 = moments[:, 0], moments[:, 1]
+    two_layers = 1.0 - m4 / np.maximum(3.0 * m2**2, 1e-300)
+    return np.clip((3.0 * m2**2 - m4) / 2.0, 0.0, None) ** 0.25, two_layers
+
+
+def rebuild_thin_walls(points: np.ndarray, normals: np.ndarray, areas: np.ndarray, measured: np.ndarray,
+                       neighbours: np.ndarray, config: ScanConfig
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any] | None]:
+    """Walls the inside test cannot see, rebuilt as their two faces.
+
+    Each point on such a wall (`points_on_unseen_walls`) is replaced by two, on the faces of the wall
+    read from the measured (not denoised) points around it (`wall_planes`, `wall_half_thickness`, both
+    pooled by median over the point's neighbours), each with the point's area and the face's outward
+    normal. The winding number of the result is then about 1 between the faces. Returns the points,
+    normals and areas, and a report (None where no wall was found).
+    """
+    wall = points_on_unseen_walls(points, normals, areas, neighbours, config)
+    enough = max(1, math.ceil(config.sheet_min_share * len(points)))
+    if wall.sum() < enough:
+        return points, normals, areas, None
+    candidates = np.flatnonzero(wall)
+    centroids, plane_normals, moments = wall_planes(measured, points[candidates], config.sheet_neighbours)
+    _, near = cKDTree(points[candidates]).query(points[candidates], k=min(config.normal_neighbours + 1,
+                                                                           len(candidates)))
+    half, two_layers = wall_half_thickness(np.median(moments[near], axis=1))
+    # One noisy face (as at the rim of a side the scanner never saw) is no wall.
+    layered = two_layers >= config.sheet_two_layers
+    wall[candidates[~layered]] = False
+    count = int(wall.sum())
+    if count < enough:
+        return points, normals, areas, None
+    on_wall, centroids, plane_normals, half = (points[wall], centroids[layered], plane_normals[layered],
+                                               half[layered])
+    mid = on_wall - np.einsum("ij,ij->i", on_wall - centroids, plane_normals)[:, None] * plane_normals
+    offset = half[:, None] * plane_normals
+    points = np.concatenate([points[~wall], mid + offset, mid - offset])
+    normals = np.concatenate([normals[~wall], plane_normals, -plane_normals])
+    areas = np.concatenate([areas[~wall], areas[wall], areas[wall]])
+    report = {
+        "points": count,
+        "share": round(count / len(wall), 4),
+        "median_thickness": float(2.0 * np.median(half)),
+        "rule": (f"winding number one point spacing behind the point below {config.sheet_inside:g} (median over "
+                 f"its neighbours) and its {config.sheet_neighbours} nearest measured points in two layers "
+                 f"(at least {config.sheet_two_layers:g}); each such point replaced by two, on the wall's faces"),
+    }
+    return points, normals, areas, report
+
+
+# ---------------------------------------------------------------------------------------------
 # The whole cleaning
 
 
@@ -365,6 +486,7 @@ def clean_scan(cloud: PointCloud, path: object, config: ScanConfig | None = None
     spacing = math.sqrt(float(np.median(point_areas(points, config.area_neighbours))))
     residual = float(np.median(np.linalg.norm(projected - points, axis=1)))
     denoised = residual > config.noise_to_denoise * spacing
+    measured = points
     if denoised:
         points = projected
         _, neighbours = cKDTree(points).query(points, k=k + 1)
@@ -400,10 +522,13 @@ def clean_scan(cloud: PointCloud, path: object, config: ScanConfig | None = None
         report["oriented_parts"] = int(parts)
         if normals_note:
             report["normals_note"] = normals_note
+    points, normals, areas, walls = rebuild_thin_walls(points, normals, areas, measured, neighbours, config)
+    report["thin_walls"] = walls or False
     report["inside_test"] = (f"fast winding number of the oriented points (libigl, order "
                              f"{config.winding_expansion_order}), area per point from its "
                              f"{config.area_neighbours} nearest neighbours; inside where >= 0.5")
-    return Scan(points, normals, areas, report, normals_given=report["normals"] == "given", config=config)
+    return Scan(points, normals, areas, report, normals_given=report["normals"] == "given", config=config,
+                wall_thickness=walls["median_thickness"] if walls else 0.0)
 
 
 def _point_inwards(points: np.ndarray, normals: np.ndarray, areas: np.ndarray, config: ScanConfig) -> bool:
@@ -539,17 +664,33 @@ def prepare_scan(scan: Scan, name: str, config: Any):  # noqa: ANN201 (PreparedS
 
 
 SCAN_SURFACE_RESOLUTION = 128  # the grid that a scan's surface is meshed on, per unit of its largest extent
+# Where thin walls were rebuilt the grid is made finer, to this many cells across the median wall, up to
+# MAX_SCAN_SURFACE_RESOLUTION (the distance transform of a 320^3 grid takes about 1 GB).
+CELLS_ACROSS_WALL = 2
+MAX_SCAN_SURFACE_RESOLUTION = 320
 
 
-def scan_surface_mesh(unit: Scan, resolution: int = SCAN_SURFACE_RESOLUTION):  # noqa: ANN201 (trimesh.Trimesh)
-    """The level 0.5 of a normalized scan's winding number, by marching cubes on a resolution^3 grid over
-    [-0.5, 0.5]^3 (closed at the cube's faces): a surface of the scan for what needs a mesh (sections,
-    planar directions). The winding number is evaluated only in a band around the points; beyond it
-    each voxel takes the side of the band voxel nearest to it."""
+def scan_surface_resolution(unit: Scan) -> int:
+    """The meshing grid for a normalized scan's surface: `SCAN_SURFACE_RESOLUTION`, finer where thin walls
+    were rebuilt so that a wall spans `CELLS_ACROSS_WALL` cells (a wall thinner than a cell meshes as
+    scattered fragments, and its sections come out empty)."""
+    if unit.wall_thickness <= 0.0:
+        return SCAN_SURFACE_RESOLUTION
+    wanted = math.ceil(CELLS_ACROSS_WALL / unit.wall_thickness)
+    return int(min(max(SCAN_SURFACE_RESOLUTION, wanted), MAX_SCAN_SURFACE_RESOLUTION))
+
+
+def scan_surface_mesh(unit: Scan, resolution: int | None = None):  # noqa: ANN201 (trimesh.Trimesh)
+    """The level 0.5 of a normalized scan's winding number, by marching cubes on a resolution^3 grid
+    (`scan_surface_resolution` unless given) over [-0.5, 0.5]^3 (closed at the cube's faces): a surface
+    of the scan for what needs a mesh (sections, planar directions). The winding number is evaluated
+    only in a band around the points; beyond it each voxel takes the side of the band voxel nearest to
+    it."""
     import trimesh
     from scipy import ndimage
     from skimage.measure import marching_cubes
 
+    resolution = resolution or scan_surface_resolution(unit)
     pitch = 1.0 / resolution
     cells = np.clip(np.floor((unit.points + 0.5) * resolution).astype(np.int64), 0, resolution - 1)
     band = np.zeros((resolution,) * 3, dtype=bool)

@@ -84,11 +84,11 @@ def refinement_surface(loaded: LoadedInput) -> Any:
     shape = loaded.shape
     center, scale = np.asarray(shape.center, dtype=np.float64), float(shape.scale)
     if loaded.scan is not None:
-        from secad.data.scan import SCAN_SURFACE_RESOLUTION, scan_surface_mesh
+        from secad.data.scan import scan_surface_mesh, scan_surface_resolution
 
         unit = loaded.scan.normalized(center, scale)
         spacing = float(np.sqrt(np.median(unit.areas)))
-        resolution = max(spacing, 1.0 / SCAN_SURFACE_RESOLUTION)
+        resolution = max(spacing, 1.0 / scan_surface_resolution(unit))
         return ScanSurface(scan_surface_mesh(unit), unit.points, unit.normals, unit.areas, unit.inside, resolution)
     if loaded.mesh is not None:
         vertices = (np.asarray(loaded.mesh.vertices, dtype=np.float64) - center) / scale
