@@ -24,7 +24,7 @@ from secad.data.scan import (
     wall_half_thickness,
 )
 from secad.data.synthetic import synthetic_scan
-from secad.errors import InputError
+from secad.errors import InputError, SecadError
 
 SMALL = PrepareConfig(resolution=16, points=512, surface_points=256)
 BOX = trimesh.creation.box(extents=(1.0, 0.6, 0.3))
@@ -225,6 +225,13 @@ def test_thick_parts_and_unseen_sides_are_no_walls() -> None:
     for missing_side in (None, "-z"):
         points, _ = synthetic_scan(BOX, points=8000, noise=0.0025, missing_side=missing_side, normals=False, seed=2)
         assert clean_scan(PointCloud(points, None, "xyz"), "scan").report["thin_walls"] is False
+
+
+@pytest.mark.parametrize("setting", [{"sheet_inside": 0.5}, {"sheet_two_layers": 0.7}, {"sheet_min_share": 1.5},
+                                     {"sheet_neighbours": 4}])
+def test_wall_settings_are_checked(setting: dict) -> None:
+    with pytest.raises(SecadError, match=next(iter(setting))):
+        ScanConfig(**setting)
 
 
 def test_outlier_removal_keeps_the_sparse_side_of_an_uneven_scan() -> None:

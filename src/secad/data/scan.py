@@ -102,6 +102,8 @@ class ScanConfig:
             raise SecadError(f"sheet_neighbours must be at least 8, got {self.sheet_neighbours}")
         if not 0.5 < self.sheet_inside <= 1.0:
             raise SecadError(f"sheet_inside must be in (0.5, 1], got {self.sheet_inside}")
+        if not 0.0 < self.sheet_two_layers < 2.0 / 3.0:
+            raise SecadError(f"sheet_two_layers must be in (0, 2/3), got {self.sheet_two_layers}")
         if not 0.0 <= self.sheet_min_share <= 1.0:
             raise SecadError(f"sheet_min_share must be in [0, 1], got {self.sheet_min_share}")
         if not (self.outlier_distance > 1.0 and self.outlier_local_distance > 1.0):
@@ -410,9 +412,9 @@ def rebuild_thin_walls(points: np.ndarray, normals: np.ndarray, areas: np.ndarra
     """Walls the inside test cannot see, rebuilt as their two faces.
 
     Each point on such a wall (`points_on_unseen_walls`) is replaced by two, on the faces of the wall
-    read from the measured (not denoised) points around it (`wall_planes`, `wall_half_thickness`, both
-    pooled by median over the point's neighbours), each with the point's area and the face's outward
-    normal. The winding number of the result is then about 1 between the faces. Returns the points,
+    read from the measured (not denoised) points around it (`wall_planes`; `wall_half_thickness` of the
+    moments pooled by median over the point's neighbours), each with the point's area and the face's
+    outward normal. The winding number of the result is then about 1 between the faces. Returns the points,
     normals and areas, and a report (None where no wall was found).
     """
     wall = points_on_unseen_walls(points, normals, areas, neighbours, config)
@@ -665,7 +667,7 @@ def prepare_scan(scan: Scan, name: str, config: Any):  # noqa: ANN201 (PreparedS
 
 SCAN_SURFACE_RESOLUTION = 128  # the grid that a scan's surface is meshed on, per unit of its largest extent
 # Where thin walls were rebuilt the grid is made finer, to this many cells across the median wall, up to
-# MAX_SCAN_SURFACE_RESOLUTION (the distance transform of a 320^3 grid takes about 1 GB).
+# MAX_SCAN_SURFACE_RESOLUTION (filling a 320^3 grid from its band takes about 1.6 GB).
 CELLS_ACROSS_WALL = 2
 MAX_SCAN_SURFACE_RESOLUTION = 320
 
