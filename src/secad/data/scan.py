@@ -382,12 +382,8 @@ def wall_planes(measured: np.ndarray, centres: np.ndarray, neighbours: int,
     moments = np.empty((len(centres), 2))
     for start in range(0, len(centres), chunk):
         _, index = tree.query(centres[start:start + chunk], k=k)
-        local = measured[index]
-        centroid = local.mean(axis=1)
-        local = local - centroid[:, None, :]
-        _, vectors = np.linalg.eigh(np.einsum("nki,nkj->nij", local, local))
-        normal = vectors[:, :, 0]
-        offset = np.einsum("nkj,nj->nk", local, normal)
+        centroid, normal = local_planes(measured, index)
+        offset = np.einsum("nkj,nj->nk", measured[index] - centroid[:, None, :], normal)
         centroids[start:start + chunk], normals[start:start + chunk] = centroid, normal
         moments[start:start + chunk] = np.stack([(offset**2).mean(axis=1), (offset**4).mean(axis=1)], axis=1)
     return centroids, normals, moments
@@ -667,7 +663,7 @@ def prepare_scan(scan: Scan, name: str, config: Any):  # noqa: ANN201 (PreparedS
 
 SCAN_SURFACE_RESOLUTION = 128  # the grid that a scan's surface is meshed on, per unit of its largest extent
 # Where thin walls were rebuilt the grid is made finer, to this many cells across the median wall, up to
-# MAX_SCAN_SURFACE_RESOLUTION (filling a 320^3 grid from its band takes about 1.6 GB).
+# MAX_SCAN_SURFACE_RESOLUTION (filling the grid from its band holds several arrays of the grid's size).
 CELLS_ACROSS_WALL = 2
 MAX_SCAN_SURFACE_RESOLUTION = 320
 
