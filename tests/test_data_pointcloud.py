@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from scipy.spatial import cKDTree
 
 from secad.cli import main
 from secad.data import geometry
@@ -17,6 +18,7 @@ from secad.data.scan import (
     ScanConfig,
     clean_scan,
     load_scan,
+    pooled_moments,
     scan_normalization,
     scan_surface_mesh,
     scan_surface_resolution,
@@ -221,6 +223,38 @@ def test_a_noisy_thin_plate_keeps_its_inside(with_normals: bool) -> None:
         assert scan_surface_mesh(unit).volume == pytest.approx(PLATE.volume, rel=0.3)
 
 
+THIN_PLATE = trimesh.creation.box(extents=(1.0, 0.7, 0.005))
+
+
+def test_pooling_along_a_wall_narrows_the_two_layer_measure() -> None:
+    # 2,500 neighbourhoods on a grid, each of 256 distances from one noisy face or from two faces 1.8
+    # noise deviations apart: one neighbourhood's measures overlap; pooled, they part.
+    rng = np.random.default_rng(0)
+    side = 50
+    grid = np.stack(np.meshgrid(np.arange(side), np.arange(side), indexing="ij"), axis=-1).reshape(-1, 2)
+    _, near = cKDTree(grid).query(grid, k=25)
+    for half, expected in [(0.0, 0.0), (0.9, 2 * 0.9**4 / (3 * (1 + 0.9**2) ** 2))]:
+        offsets = rng.choice([-half, half], (len(grid), 256)) + rng.normal(size=(len(grid), 256))
+        moments = np.stack([np.mean(offsets**2, axis=1), np.mean(offsets**4, axis=1)], axis=1)
+        _, single = wall_half_thickness(moments)
+        _, pooled = wall_half_thickness(pooled_moments(moments, near, 128))
+        assert np.std(single) > 0.05 and np.std(pooled) < 0.02
+        assert np.mean(pooled) == pytest.approx(expected, abs=0.02)
+
+
+THIN_PLATE = trimesh.creation.box(extents=(1.0, 0.7, 0.005))
+
+
+def test_a_wall_two_noise_deviations_thick_keeps_its_inside() -> None:
+    points, _ = synthetic_scan(THIN_PLATE, points=30000, noise=0.0025, normals=False, seed=6)
+    scan = clean_scan(PointCloud(points, None, "xyz"), "plate")
+    walls = scan.report["thin_walls"]
+    assert walls and walls["share"] > 0.8
+    assert walls["median_thickness"] == pytest.approx(0.005, rel=0.3)
+    queries = np.random.default_rng(1).uniform(-0.5, 0.5, size=(40000, 3)) * [1.0, 0.7, 0.012]
+    assert _iou(scan.inside(queries), geometry.inside(THIN_PLATE, queries)) > 0.6
+
+
 def test_thick_parts_and_unseen_sides_are_no_walls() -> None:
     for missing_side in (None, "-z"):
         points, _ = synthetic_scan(BOX, points=8000, noise=0.0025, missing_side=missing_side, normals=False, seed=2)
@@ -228,7 +262,7 @@ def test_thick_parts_and_unseen_sides_are_no_walls() -> None:
 
 
 @pytest.mark.parametrize("setting", [{"sheet_inside": 0.5}, {"sheet_two_layers": 0.7}, {"sheet_min_share": 1.5},
-                                     {"sheet_neighbours": 4}])
+                                     {"sheet_neighbours": 4}, {"sheet_pooling": -1}])
 def test_wall_settings_are_checked(setting: dict) -> None:
     with pytest.raises(SecadError, match=next(iter(setting))):
         ScanConfig(**setting)

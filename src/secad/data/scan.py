@@ -24,9 +24,10 @@ so a point cloud is prepared into exactly those:
 6. Thin walls: on a wall thinner than a neighbourhood, the denoising of step 4 puts both faces' points
    on the mid-plane, and the winding number of the result is about 0.5 or 0 everywhere (the wall's
    inside is lost). Where the winding number just behind the points says so and the measured points
-   around them form two layers, each such point is replaced by two, on the wall's two faces, whose
-   mid-plane and thickness come from the moments of the measured points' distances (the thickness
-   is read apart from the noise).
+   around them form two layers (their moments averaged along the wall, so that a wall under three
+   noise deviations thick is told from one noisy face), each such point is replaced by two, on the
+   wall's two faces, whose mid-plane and thickness come from the moments of the measured points'
+   distances (the thickness is read apart from the noise).
 7. Inside/outside: libigl's fast winding number of the oriented points, each point carrying the area
    of the disc that holds its k nearest neighbours divided by k (so sparse and dense regions weigh the
    same; capped, so that a stray point left over cannot outweigh the surface); inside where it is
@@ -45,6 +46,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import scipy.sparse
 from scipy.spatial import cKDTree
 
 from secad.data.pointcloud import PointCloud, read_point_cloud
@@ -81,11 +83,14 @@ class ScanConfig:
     # winding number (median over its normal_neighbours) stays below sheet_inside (a wall that the
     # denoising collapsed reads about 0.5 there, the rim of a side never scanned 0.6-0.75) and the
     # measured points around it form two layers (`wall_half_thickness`: 0 for one noisy face, with a
-    # spread of about 0.1 over 256 points; 0.23 for faces 2.4 noise deviations apart). Such walls are
-    # rebuilt as two faces where they hold at least sheet_min_share of the points.
+    # standard deviation of about 0.07 over 256 points; 0.13 for faces 1.8 noise deviations apart,
+    # 0.23 for 2.4), their moments pooled over sheet_pooling steps along the wall (`pooled_moments`),
+    # which narrows that spread. Such walls are rebuilt as two faces where they hold at least
+    # sheet_min_share of the points.
     sheet_inside: float = 0.7
-    sheet_two_layers: float = 0.15
+    sheet_two_layers: float = 0.06
     sheet_min_share: float = 0.01
+    sheet_pooling: int = 128
     # A wall's mid-plane and thickness are read from this many of the uncollapsed points around each
     # wall point: enough that the neighbourhood is far wider than the wall and its noise.
     sheet_neighbours: int = 256
@@ -106,6 +111,8 @@ class ScanConfig:
             raise SecadError(f"sheet_two_layers must be in (0, 2/3), got {self.sheet_two_layers}")
         if not 0.0 <= self.sheet_min_share <= 1.0:
             raise SecadError(f"sheet_min_share must be in [0, 1], got {self.sheet_min_share}")
+        if self.sheet_pooling < 0:
+            raise SecadError(f"sheet_pooling must be at least 0, got {self.sheet_pooling}")
         if not (self.outlier_distance > 1.0 and self.outlier_local_distance > 1.0):
             raise SecadError("outlier_distance and outlier_local_distance must be above 1")
 
@@ -402,16 +409,30 @@ def wall_half_thickness(moments: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.clip((3.0 * m2**2 - m4) / 2.0, 0.0, None) ** 0.25, two_layers
 
 
+def pooled_moments(moments: np.ndarray, neighbours: np.ndarray, steps: int) -> np.ndarray:
+    """The moments (M, 2) averaged over the neighbour graph (M, k) `steps` times: each step replaces a
+    point's by the mean of its neighbours', so that after n steps a point's moments stand for a region
+    about sqrt(n) neighbourhoods across, of wall points only."""
+    count, k = neighbours.shape
+    mean_of_neighbours = scipy.sparse.csr_matrix(
+        (np.full(count * k, 1.0 / k), neighbours.reshape(-1), np.arange(0, count * k + 1, k)), shape=(count, count))
+    pooled = moments
+    for _ in range(steps):
+        pooled = mean_of_neighbours @ pooled
+    return pooled
+
+
 def rebuild_thin_walls(points: np.ndarray, normals: np.ndarray, areas: np.ndarray, measured: np.ndarray,
                        neighbours: np.ndarray, config: ScanConfig
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any] | None]:
     """Walls the inside test cannot see, rebuilt as their two faces.
 
-    Each point on such a wall (`points_on_unseen_walls`) is replaced by two, on the faces of the wall
-    read from the measured (not denoised) points around it (`wall_planes`; `wall_half_thickness` of the
-    moments pooled by median over the point's neighbours), each with the point's area and the face's
-    outward normal. The winding number of the result is then about 1 between the faces. Returns the points,
-    normals and areas, and a report (None where no wall was found).
+    Each point on such a wall (`points_on_unseen_walls`) whose measured (not denoised) points around it
+    form two layers is replaced by two, on the wall's faces (`wall_planes`; `wall_half_thickness` of the
+    moments pooled along the wall by `pooled_moments`: one neighbourhood's measure is too noisy to tell
+    a wall under three noise deviations thick from one noisy face, a region's is not), each with the
+    point's area and the face's outward normal. The winding number of the result is then about 1
+    between the faces. Returns the points, normals and areas, and a report (None where no wall was found).
     """
     wall = points_on_unseen_walls(points, normals, areas, neighbours, config)
     enough = max(1, math.ceil(config.sheet_min_share * len(points)))
@@ -421,7 +442,7 @@ def rebuild_thin_walls(points: np.ndarray, normals: np.ndarray, areas: np.ndarra
     centroids, plane_normals, moments = wall_planes(measured, points[candidates], config.sheet_neighbours)
     _, near = cKDTree(points[candidates]).query(points[candidates], k=min(config.normal_neighbours + 1,
                                                                            len(candidates)))
-    half, two_layers = wall_half_thickness(np.median(moments[near], axis=1))
+    half, two_layers = wall_half_thickness(pooled_moments(moments, near, config.sheet_pooling))
     # One noisy face (as at the rim of a side the scanner never saw) is no wall.
     layered = two_layers >= config.sheet_two_layers
     wall[candidates[~layered]] = False
@@ -441,7 +462,8 @@ def rebuild_thin_walls(points: np.ndarray, normals: np.ndarray, areas: np.ndarra
         "median_thickness": float(2.0 * np.median(half)),
         "rule": (f"winding number one point spacing behind the point below {config.sheet_inside:g} (median over "
                  f"its neighbours) and its {config.sheet_neighbours} nearest measured points in two layers "
-                 f"(at least {config.sheet_two_layers:g}); each such point replaced by two, on the wall's faces"),
+                 f"(at least {config.sheet_two_layers:g}, pooled over {config.sheet_pooling} steps along the "
+                 "wall); each such point replaced by two, on the wall's faces"),
     }
     return points, normals, areas, report
 
