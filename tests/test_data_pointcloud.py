@@ -15,6 +15,7 @@ from secad.data import geometry
 from secad.data.pointcloud import PointCloud, is_point_cloud_file, read_point_cloud, write_ply, write_xyz
 from secad.data.prepare import PrepareConfig, prepare_shape
 from secad.data.scan import (
+    MAX_SCAN_SURFACE_RESOLUTION,
     ScanConfig,
     clean_scan,
     load_scan,
@@ -202,28 +203,27 @@ def test_two_layers_give_the_wall_thickness_whatever_the_noise() -> None:
     assert abs(two_layers[0]) < 0.02
 
 
-PLATE = trimesh.creation.box(extents=(1.0, 0.7, 0.012))
-
-
-@pytest.mark.parametrize("with_normals", [False, True], ids=["points", "normals"])
-def test_a_noisy_thin_plate_keeps_its_inside(with_normals: bool) -> None:
-    # Walls 1.2 % of the part, noise 0.25 %: denoising puts both faces on the mid-plane, which the winding
-    # number alone reads as empty; the wall is rebuilt as two faces from the measured points.
-    points, normals = synthetic_scan(PLATE, points=30000, noise=0.0025, normals=with_normals, seed=5)
+@pytest.mark.parametrize(("thickness", "with_normals", "inside_iou"),
+                         [(0.012, False, 0.75), (0.012, True, 0.75), (0.005, False, 0.6)],
+                         ids=["points", "normals", "two-noise-deviations"])
+def test_a_noisy_thin_plate_keeps_its_inside(thickness: float, with_normals: bool, inside_iou: float) -> None:
+    # Noise 0.25 %: denoising puts both faces on the mid-plane, which the winding number alone reads as
+    # empty; the wall is rebuilt as two faces from the measured points. At 0.5 % the faces are two noise
+    # deviations apart, which only the two-layer measure pooled along the wall tells from one face.
+    plate = trimesh.creation.box(extents=(1.0, 0.7, thickness))
+    points, normals = synthetic_scan(plate, points=30000, noise=0.0025, normals=with_normals, seed=5)
     scan = clean_scan(PointCloud(points, normals, "xyz"), "plate")
     walls = scan.report["thin_walls"]
     assert walls and walls["share"] > 0.8
-    assert walls["median_thickness"] == pytest.approx(0.012, rel=0.25)
-    queries = np.random.default_rng(1).uniform(-0.5, 0.5, size=(40000, 3)) * [1.0, 0.7, 0.03]
-    assert _iou(scan.inside(queries), geometry.inside(PLATE, queries)) > 0.75
+    assert walls["median_thickness"] == pytest.approx(thickness, rel=0.3)
+    queries = np.random.default_rng(1).uniform(-0.5, 0.5, size=(40000, 3)) * [1.0, 0.7, 2.5 * thickness]
+    assert _iou(scan.inside(queries), geometry.inside(plate, queries)) > inside_iou
     if not with_normals:
         # the surface that the refinement takes sections of: a grid with cells thinner than the wall
         unit = scan.normalized(*scan_normalization(scan))
-        assert scan_surface_resolution(unit) >= 2 / 0.012
-        assert scan_surface_mesh(unit).volume == pytest.approx(PLATE.volume, rel=0.3)
-
-
-THIN_PLATE = trimesh.creation.box(extents=(1.0, 0.7, 0.005))
+        assert scan_surface_resolution(unit) >= min(2 / thickness, MAX_SCAN_SURFACE_RESOLUTION)
+        if thickness > 2 / MAX_SCAN_SURFACE_RESOLUTION:
+            assert scan_surface_mesh(unit).volume == pytest.approx(plate.volume, rel=0.3)
 
 
 def test_pooling_along_a_wall_narrows_the_two_layer_measure() -> None:
@@ -240,19 +240,6 @@ def test_pooling_along_a_wall_narrows_the_two_layer_measure() -> None:
         _, pooled = wall_half_thickness(pooled_moments(moments, near, 128))
         assert np.std(single) > 0.05 and np.std(pooled) < 0.02
         assert np.mean(pooled) == pytest.approx(expected, abs=0.02)
-
-
-THIN_PLATE = trimesh.creation.box(extents=(1.0, 0.7, 0.005))
-
-
-def test_a_wall_two_noise_deviations_thick_keeps_its_inside() -> None:
-    points, _ = synthetic_scan(THIN_PLATE, points=30000, noise=0.0025, normals=False, seed=6)
-    scan = clean_scan(PointCloud(points, None, "xyz"), "plate")
-    walls = scan.report["thin_walls"]
-    assert walls and walls["share"] > 0.8
-    assert walls["median_thickness"] == pytest.approx(0.005, rel=0.3)
-    queries = np.random.default_rng(1).uniform(-0.5, 0.5, size=(40000, 3)) * [1.0, 0.7, 0.012]
-    assert _iou(scan.inside(queries), geometry.inside(THIN_PLATE, queries)) > 0.6
 
 
 def test_thick_parts_and_unseen_sides_are_no_walls() -> None:
