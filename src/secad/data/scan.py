@@ -719,9 +719,15 @@ def scan_surface_mesh(unit: Scan, resolution: int | None = None):  # noqa: ANN20
     values = np.zeros((resolution,) * 3, dtype=np.float32)
     near = np.argwhere(band)
     values[band] = unit.winding_numbers((near + 0.5) * pitch - 0.5).astype(np.float32)
-    # off the band the field is flat: the value of the nearest band voxel
-    _, nearest = ndimage.distance_transform_edt(~band, return_indices=True)
-    values = values[tuple(nearest)]
+    # off the band the field is flat: the value of the nearest band voxel (gathered a slab at a time,
+    # so that no index array of the grid's size is made beyond the transform's own)
+    nearest = ndimage.distance_transform_edt(~band, return_distances=False, return_indices=True)
+    flat = values.reshape(-1)
+    filled = np.empty_like(values)
+    for x in range(resolution):
+        filled[x] = flat[np.ravel_multi_index(tuple(nearest[:, x]), values.shape)]
+    del nearest
+    values = filled
     # as the inside test, nothing beyond the points' bounding box
     margin = 0.5 * math.sqrt(float(np.median(unit.areas)))
     centres = (np.arange(resolution) + 0.5) * pitch - 0.5
