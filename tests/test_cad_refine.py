@@ -139,10 +139,8 @@ def _surface_chamfer(a: trimesh.Trimesh, b: trimesh.Trimesh, count: int = 3000) 
     return 1000.0 * total
 
 
-@pytest.fixture(scope="module", params=sorted(PARTS))
-def refined(request: pytest.FixtureRequest) -> dict[str, Any]:
-    pytest.importorskip("build123d")
-    name = request.param
+def _proposal_of(name: str) -> tuple[trimesh.Trimesh, MeshSurface, dict[str, Any]]:
+    """A part's mesh, its surface and a network-like proposal for it."""
     mesh = _mesh_of(PARTS[name]())
     center, scale = geometry.normalization(mesh)
     surface = MeshSurface.from_input(mesh, center, scale)
@@ -155,11 +153,33 @@ def refined(request: pytest.FixtureRequest) -> dict[str, Any]:
         "cylinders": _proposal(kind, *surface.bounds),
         "boolean": "union",
     }
+    return mesh, surface, program
+
+
+@pytest.fixture(scope="module", params=sorted(PARTS))
+def refined(request: pytest.FixtureRequest) -> dict[str, Any]:
+    pytest.importorskip("build123d")
+    name = request.param
+    _, surface, program = _proposal_of(name)
     result = refine_program(copy.deepcopy(program), surface, RefineConfig())
     built = build_solid(result.program)
     vertices, triangles = as_build123d(built.shape).tessellate(1e-3, 0.5)
     output = trimesh.Trimesh(np.array([[v.X, v.Y, v.Z] for v in vertices]), np.asarray(triangles))
     return {"name": name, "result": result, "built": built, "mesh": surface.mesh, "output": output}
+
+
+def test_the_refined_solid_is_built_in_the_units_asked_for() -> None:
+    # the output is written in the input's units, where OpenCascade may reject what it accepts
+    # normalized: the refinement builds and checks its solid there
+    pytest.importorskip("build123d")
+    mesh, surface, program = _proposal_of("l_plate")
+    result = refine_program(copy.deepcopy(program), surface, RefineConfig(), units="input")
+    assert result.report["applied"] and result.solid.valid
+    box = as_build123d(result.solid.shape).bounding_box()
+    np.testing.assert_allclose([box.min.X, box.min.Y, box.min.Z], mesh.bounds[0], atol=1e-3 * mesh.extents.max())
+    np.testing.assert_allclose([box.max.X, box.max.Y, box.max.Z], mesh.bounds[1], atol=1e-3 * mesh.extents.max())
+    with pytest.raises(ValueError, match="units"):
+        refine_program(program, surface, units="millimetres")
 
 
 def test_refined_part_is_the_drawn_part(refined: dict[str, Any]) -> None:

@@ -132,20 +132,15 @@ def refine_conversion(result: Any, surface: Any, options: RunOptions) -> tuple[A
 
     entry: dict[str, Any] = {"mode": options.refine.mode, "applied": False, "kept_network_because": "no input"}
     if surface is not None:
-        refined = refine_program(result.program, surface, options.refine)
+        refined = refine_program(result.program, surface, options.refine,
+                                 units="normalized" if options.convert.normalized else "input")
         entry = {"mode": options.refine.mode, **refined.report}
         if entry.get("applied"):
-            program = in_output_units(refined.program)
-            built = build_solid(program)
-            if built.valid:
-                # the learned SDF under a refined sketch would show the network's sketch, not this one:
-                # the sketch drawings are drawn from the curves alone
-                refined_result = dataclasses.replace(
-                    result, program=program, built=built, sketches={}, config=options.convert
-                )
-                return refined_result, entry
-            # in the output's units OpenCascade can still reject what it built in normalized units
-            entry.update(applied=False, kept_network_because=f"invalid in the output's units: {built.problems}")
+            # the refinement built and checked the solid in the output's units (a valid one, as applied).
+            # The learned SDF under a refined sketch would show the network's sketch, not this one:
+            # the sketch drawings are drawn from the curves alone.
+            return dataclasses.replace(result, program=in_output_units(refined.program), built=refined.solid,
+                                       sketches={}, config=options.convert), entry
     network = build_conversion(result)
     if options.convert.normalized:
         return dataclasses.replace(network, config=options.convert), entry

@@ -45,10 +45,12 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class RefinementResult:
-    """The refined program (normalized units) and what the refinement did."""
+    """The refined program (normalized units), what the refinement did and, where it was applied, the
+    solid built from the program in the units `refine_program` was asked for (a BuiltSolid)."""
 
     program: dict[str, Any]
     report: dict[str, Any] = field(default_factory=dict)
+    solid: Any = None
 
 
 # ------------------------------------------------------------------------------ network cylinders
@@ -384,9 +386,10 @@ def step_problems(shape: Any) -> list[str]:
         return [f"after a STEP round trip: {problem}" for problem in brep.problems(read)]
 
 
-def _acceptable(program: dict[str, Any], config: RefineConfig) -> tuple[Any, list[str]]:
-    """The built solid and what is wrong with it (nothing: a valid solid of every cylinder)."""
-    built = build_solid(program)
+def _acceptable(program: dict[str, Any], config: RefineConfig, units: str) -> tuple[Any, list[str]]:
+    """The solid of a normalized program built in `units` and what is wrong with it (nothing: a valid
+    solid of every cylinder)."""
+    built = build_solid(in_input_units(program) if units == "input" else program)
     found = list(built.problems) + [f"cylinder {f.index}: {f.stage}: {f.reason}" for f in built.failures]
     if not found and config.check_step:
         found = step_problems(built.shape)
@@ -399,6 +402,7 @@ def _build(
     first_index: int,
     config: RefineConfig,
     bounds: np.ndarray | None = None,
+    units: str = "normalized",
 ) -> tuple[dict[str, Any] | None, Any, dict[str, Any]]:
     """Assemble and build the extrusions: with fitted curves; else with the exact section polygons
     where cylinders failed (or everywhere); else one extrusion at a time, leaving out those that
@@ -407,7 +411,7 @@ def _build(
     exact: set[int] = set()
     for attempt, shared in (("fitted", True), ("exact", True), ("exact, unshared", False)):
         refined, indices = _assemble(extrusions, program, first_index, config, exact, bounds, shared)
-        built, found = _acceptable(refined, config)
+        built, found = _acceptable(refined, config, units)
         notes["attempts"].append({"curves": attempt, "problems": found[:3]})
         if not found:
             notes["exact_polygons"] = sorted(indices[p] for p in exact)
@@ -429,7 +433,7 @@ def _build(
         every = set(range(len(trial)))
         for exact_positions, shared in ((set(), True), (every, True), (every, False)):
             refined, _ = _assemble(chosen, program, first_index, config, exact_positions, bounds, shared)
-            built, found = _acceptable(refined, config)
+            built, found = _acceptable(refined, config, units)
             if not found:
                 kept, best = trial, (refined, built)
                 break
@@ -443,13 +447,19 @@ def _build(
 # ------------------------------------------------------------------------------------- entry point
 
 
-def refine_program(program: dict[str, Any], surface: Surface, config: RefineConfig | None = None) -> RefinementResult:
+def refine_program(program: dict[str, Any], surface: Surface, config: RefineConfig | None = None,
+                   units: str = "normalized") -> RefinementResult:
     """Refine a program in normalized units against the input surface (see the module docstring).
 
     Returns the refined program (normalized units, a boolean tree of unions and differences, no trim
     box: every extrusion lies within the input's extent) and a report: per network cylinder what
     changed, the extrusions added and cut, the fit on occupancy samples before and after, timings.
+    `units` ("normalized" or "input", by the program's normalization) are those the solid will be
+    built in: each attempt to build it is checked there, as OpenCascade can reject in one what it
+    accepts in the other (a face it cannot triangulate).
     """
+    if units not in ("normalized", "input"):
+        raise ValueError(f"units must be 'normalized' or 'input', not {units!r}")
     config = (config or RefineConfig()).for_resolution(surface.resolution)
     if program.get("units", "normalized") != "normalized":
         raise ValueError("refine_program takes a program in normalized units")
@@ -506,7 +516,7 @@ def refine_program(program: dict[str, Any], surface: Surface, config: RefineConf
     first_index = 1 + max([int(c.get("index", p)) for p, c in enumerate(program["cylinders"])], default=-1)
     extrusions = _extrusions(selection.choices, pool, config)
     refined, built, notes = (
-        _build(extrusions, program, first_index, config, surface.bounds) if extrusions else (None, None, {})
+        _build(extrusions, program, first_index, config, surface.bounds, units) if extrusions else (None, None, {})
     )
     timings["build"] = time.perf_counter() - started
 
@@ -553,7 +563,7 @@ def refine_program(program: dict[str, Any], surface: Surface, config: RefineConf
         report["kept_network_because"] = reason
         log.info("refinement not applied: %s", reason)
         return RefinementResult(program, report)
-    return RefinementResult(refined, report)
+    return RefinementResult(refined, report, built)
 
 
 def in_input_units(program: dict[str, Any]) -> dict[str, Any]:
