@@ -401,8 +401,8 @@ def _build(
     program: dict[str, Any],
     first_index: int,
     config: RefineConfig,
-    bounds: np.ndarray | None = None,
-    units: str = "normalized",
+    bounds: np.ndarray | None,
+    units: str,
 ) -> tuple[dict[str, Any] | None, Any, dict[str, Any]]:
     """Assemble and build the extrusions: with fitted curves; else with the exact section polygons
     where cylinders failed (or everywhere); else one extrusion at a time, leaving out those that
