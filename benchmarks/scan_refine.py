@@ -1,9 +1,10 @@
 """The refinement stage alone on synthetic scans: how close it comes to the part, per scan variant.
 
     python benchmarks/scan_refine.py [--shapes 12] [--seed 7] [--variants noise_0.25_no_normals,missing_side]
+    python benchmarks/scan_refine.py --names 131463_e4a55cfe_0004,87155_a31e9102_0000
 
 For SHAPES train meshes (drawn with SEED from the sorted train split, so not the benchmark's val
-shapes) and each variant, a synthetic scan of 100,000 points is written as PLY, read as
+shapes), or the train meshes NAMES, and each variant, a synthetic scan of 100,000 points is written as PLY, read as
 `secad reconstruct` reads it (`load_input`, `refinement_surface`) and refined from an empty network
 program, so the figure is the refinement's own, not the network's. Per shape and variant:
 
@@ -47,13 +48,20 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--points", type=int, default=100_000)
     parser.add_argument("--variants", default="noise_0.25_no_normals,missing_side")
+    parser.add_argument("--names", default="", help="comma-separated train shapes instead of a random draw")
     args = parser.parse_args()
     variants = args.variants.split(",")
     unknown = [v for v in variants if v not in SCAN_VARIANTS]
     if unknown:
         sys.exit(f"unknown variants {unknown}; choose from {', '.join(SCAN_VARIANTS)}")
     train = sorted(TRAIN.glob("*.ply"))
-    chosen = [train[i] for i in np.random.default_rng(args.seed).choice(len(train), args.shapes, replace=False)]
+    if args.names:
+        chosen = [TRAIN / f"{name}.ply" for name in args.names.split(",")]
+        missing = [path.stem for path in chosen if not path.is_file()]
+        if missing:
+            sys.exit(f"not train shapes: {', '.join(missing)}")
+    else:
+        chosen = [train[i] for i in np.random.default_rng(args.seed).choice(len(train), args.shapes, replace=False)]
     queries = np.random.default_rng(0).uniform(-0.5, 0.5, (100_000, 3))
     results: dict[str, list[float]] = {variant: [] for variant in variants}
     print("| shape | variant | refined IoU | inside-test IoU | extrusions | refine s |")

@@ -604,9 +604,27 @@ class ScanSurface(MeshSurface):
 
     def cap_levels(self, axis: np.ndarray, angle_degrees: float, tolerance: float) -> list[CapLevel]:
         # Points facing along the axis, grouped where their heights follow each other within the
-        # tolerance. A group is a plane when it is thin (its heights within a few tolerances: noise) and
-        # holds enough points to be a face; a curved wall touching the cone leaves wide or tiny groups.
-        caps = np.flatnonzero(self._point_alignment(axis) >= np.cos(np.radians(angle_degrees)))
+        # tolerance, those facing up apart from those facing down: the two faces of a wall thinner than
+        # the noise overlap in height but not in the way they face. A level of each way closer than the
+        # tolerance is one plane.
+        alignment = self._point_normals @ (np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis))
+        cosine = np.cos(np.radians(angle_degrees))
+        levels = self._levels_of(np.flatnonzero(alignment >= cosine), axis, tolerance)
+        levels += self._levels_of(np.flatnonzero(alignment <= -cosine), axis, tolerance)
+        levels.sort(key=lambda level: level.height)
+        merged: list[CapLevel] = []
+        for level in levels:
+            if merged and level.height - merged[-1].height <= tolerance:
+                last = merged.pop()
+                area = last.area + level.area
+                height = (last.height * last.area + level.height * level.area) / area
+                level = CapLevel(float(height), area)
+            merged.append(level)
+        return merged
+
+    def _levels_of(self, caps: np.ndarray, axis: np.ndarray, tolerance: float) -> list[CapLevel]:
+        # A group is a plane when it is thin (its heights within a few tolerances: noise) and holds
+        # enough points to be a face; a curved wall touching the cone leaves wide or tiny groups.
         if not len(caps):
             return []
         heights = self._heights(axis)[caps]
@@ -621,8 +639,8 @@ class ScanSurface(MeshSurface):
             if len(chunk_heights) < _MIN_CAP_POINTS:
                 continue
             if np.std(chunk_heights) > tolerance:
-                # two planes that stray points join (the faces of a thin wall): part them where the
-                # two sides' spread is least, or drop a group that is no plane at all
+                # two planes that stray points join: part them where the two sides' spread is least,
+                # or drop a group that is no plane at all
                 if np.ptp(chunk_heights) <= _CAP_THICKNESS * tolerance:
                     cut = _best_split(chunk_heights)
                     chunks[:0] = [
@@ -632,7 +650,7 @@ class ScanSurface(MeshSurface):
                 continue
             height = float(np.average(chunk_heights, weights=chunk_weights))
             levels.append(CapLevel(height, float(chunk_weights.sum() / self._point_area)))
-        return sorted(levels, key=lambda level: level.height)
+        return levels
 
     def _slanted_points(self, axis: np.ndarray, angle_degrees: float) -> np.ndarray:
         return np.flatnonzero(~cap_or_wall(self._point_normals, axis, angle_degrees))
