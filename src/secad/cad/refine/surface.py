@@ -593,9 +593,6 @@ class ScanSurface(MeshSurface):
             return None
         return PlanarDirection(canonical(total), held / self._point_area)
 
-    def _point_alignment(self, axis: np.ndarray) -> np.ndarray:
-        return axis_alignment(self._point_normals, axis)
-
     def _heights(self, axis: np.ndarray) -> np.ndarray:
         return self._points @ (np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis))
 
