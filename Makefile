@@ -19,9 +19,11 @@ $(STAMP): $(BIN)/python pyproject.toml
 
 install: $(STAMP)
 
+# Two test processes, one thread each: the suite is mostly single-threaded work, so this uses both
+# cores of a 2-core machine without the two processes' thread pools competing.
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
-	$(BIN)/python -m pytest -q
+	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n 2
 
 # Each example with the defaults: the shipped weights (weights/secad-f360.pt), fine-tuned where the
 # refined proposal needs it.
