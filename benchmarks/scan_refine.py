@@ -4,9 +4,9 @@
     python benchmarks/scan_refine.py --names 131463_e4a55cfe_0004,87155_a31e9102_0000
 
 For SHAPES train meshes (drawn with SEED from the sorted train split, so not the benchmark's val
-shapes), or the train meshes NAMES, and each variant, a synthetic scan of 100,000 points is written as PLY, read as
-`secad reconstruct` reads it (`load_input`, `refinement_surface`) and refined from an empty network
-program, so the figure is the refinement's own, not the network's. Per shape and variant:
+shapes), or the train meshes NAMES, and each variant, a synthetic scan of 100,000 points is written as
+PLY, read as `secad reconstruct` reads it (`load_input`, `refinement_surface`) and refined from an
+empty network program, so the figure is the refinement's own, not the network's. Per shape and variant:
 
 - refined IoU: the refined program's inside against the mesh's winding number at 100,000 points
   uniform in the normalized cube (as `secad evaluate`'s IoU);
