@@ -18,6 +18,7 @@ from secad.data.scan import (
     MAX_SCAN_SURFACE_RESOLUTION,
     ScanConfig,
     clean_scan,
+    enclosed_cells,
     load_scan,
     pooled_moments,
     scan_normalization,
@@ -191,6 +192,52 @@ def test_nothing_is_inside_beyond_the_points() -> None:
     assert scan.inside(within).all()
 
 
+def _plate_with_a_hole() -> trimesh.Trimesh:
+    """A plate 0.03 thick with a round through-hole, tessellated as the data set's meshes are."""
+    from build123d import Box, Cylinder, Pos
+
+    part = Box(1.0, 0.7, 0.03) - Pos(0.2, 0.0, 0.0) * Cylinder(0.12, 0.1)
+    vertices, triangles = part.tessellate(1e-3, 0.5)
+    return trimesh.Trimesh(np.array([[v.X, v.Y, v.Z] for v in vertices]), np.asarray(triangles))
+
+
+def test_a_plate_scanned_from_above_is_closed_by_the_plane_of_its_rim() -> None:
+    # Its bottom face unseen, the plate is an open sheet: the winding number is about 0.5 all through
+    # it. Closed by the plane its walls end at, it has an inside again, and its hole stays open.
+    plate = _plate_with_a_hole()
+    points, _ = synthetic_scan(plate, points=30000, noise=0.0025, missing_side="-z", normals=False, seed=5)
+    queries = np.random.default_rng(1).uniform(-0.5, 0.5, size=(40000, 3)) * [1.0, 0.7, 0.08]
+    truth = geometry.inside(plate, queries)
+    in_hole = np.array([[0.2, 0.0, 0.0], [0.25, 0.05, -0.01]])
+    scan = clean_scan(PointCloud(points, None, "xyz"), "plate")
+    closing = scan.report["unseen_side"]
+    assert closing["closed"] and closing["direction"] == pytest.approx([0.0, 0.0, -1.0], abs=0.01)
+    assert closing["level"] == pytest.approx(0.015, abs=0.003)  # the bottom face, at z = -0.015
+    assert closing["plane_area_share"] == pytest.approx(1.0, abs=0.1)
+    assert scan.closing_points == closing["points_added"] > 0
+    assert _iou(scan.inside(queries), truth) > 0.9 and not scan.inside(in_hole).any()
+    left_open = clean_scan(PointCloud(points, None, "xyz"), "plate", ScanConfig(unseen_side_share=1.0))
+    assert left_open.report["unseen_side"] is False and _iou(left_open.inside(queries), truth) < 0.8
+
+
+def test_closed_scans_are_not_closed_again() -> None:
+    points, _ = synthetic_scan(BOX, points=8000, noise=0.0025, normals=False, seed=2)
+    scan = clean_scan(PointCloud(points, None, "xyz"), "scan")
+    assert scan.report["unseen_side"] is False and scan.closing_points == 0
+
+
+def test_enclosed_cells_count_the_loops_around_them() -> None:
+    # a square loop holding a smaller one: inside the first once, inside the second twice
+    outline = np.zeros((40, 40), dtype=bool)
+    for low, high in ((4, 35), (14, 25)):
+        outline[low:high + 1, [low, high]] = True
+        outline[[low, high], low:high + 1] = True
+    enclosed = enclosed_cells(outline)
+    assert enclosed[8, 8] and enclosed[30, 20] and not enclosed[20, 20] and not enclosed[1, 1]
+    assert not enclosed[outline].any()
+    assert enclosed.sum() == (35 - 4 - 1) ** 2 - (25 - 14 + 1) ** 2
+
+
 def test_two_layers_give_the_wall_thickness_whatever_the_noise() -> None:
     rng = np.random.default_rng(0)
     for half, noise in [(0.01, 0.0), (0.01, 0.005), (0.009, 0.01)]:
@@ -249,7 +296,8 @@ def test_thick_parts_and_unseen_sides_are_no_walls() -> None:
 
 
 @pytest.mark.parametrize("setting", [{"sheet_inside": 0.5}, {"sheet_two_layers": 0.7}, {"sheet_min_share": 1.5},
-                                     {"sheet_neighbours": 4}, {"sheet_pooling": -1}])
+                                     {"sheet_neighbours": 4}, {"sheet_pooling": -1}, {"unseen_side_share": 0.0},
+                                     {"rim_shift": 1.0}, {"rim_window": 0.0}, {"unseen_side_area_tolerance": -0.1}])
 def test_wall_settings_are_checked(setting: dict) -> None:
     with pytest.raises(SecadError, match=next(iter(setting))):
         ScanConfig(**setting)

@@ -28,12 +28,15 @@ so a point cloud is prepared into exactly those:
    noise deviations thick is told from one noisy face), each such point is replaced by two, on the
    wall's two faces, whose mid-plane and thickness come from the moments of the measured points'
    distances (the thickness is read apart from the noise).
-7. Inside/outside: libigl's fast winding number of the oriented points, each point carrying the area
+7. A side never scanned: where the area-weighted normals sum to much more than zero, the hole they
+   point away from is closed by a plane where its rim lies on one (`close_unseen_side`).
+8. Inside/outside: libigl's fast winding number of the oriented points, each point carrying the area
    of the disc that holds its k nearest neighbours divided by k (so sparse and dense regions weigh the
    same; capped, so that a stray point left over cannot outweigh the surface); inside where it is
-   >= 0.5. Unlike a fitted surface it needs no watertight result: a side that the scanner never saw
-   leaves the winding number near 0.5 across the gap, which closes it.
-8. Normalization: the bounding box of the cleaned points, as for meshes.
+   >= 0.5. Unlike a fitted surface it needs no watertight result: a hole left open (its rim not on
+   one plane) leaves the winding number near 0.5 across the gap, which closes it where the part is
+   thick.
+9. Normalization: the bounding box of the cleaned points, as for meshes.
 """
 
 from __future__ import annotations
@@ -47,6 +50,7 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse
+from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from secad.data.pointcloud import PointCloud, read_point_cloud
@@ -94,6 +98,17 @@ class ScanConfig:
     # A wall's mid-plane and thickness are read from this many of the uncollapsed points around each
     # wall point: enough that the neighbourhood is far wider than the wall and its noise.
     sheet_neighbours: int = 256
+    # A side never scanned (`close_unseen_side`): the points' area-weighted normals sum to more than
+    # this share of their area (a closed scan's sum to about 0).
+    unseen_side_share: float = 0.2
+    # Rim points (`rim_points`): their neighbours' centroid this share of the neighbours' mean distance
+    # away, in a direction whose cosine with the hole's is at least rim_alignment.
+    rim_shift: float = 0.3
+    rim_alignment: float = 0.9
+    # The walls' points within this many point spacings below the rim points give the rim's level.
+    rim_window: float = 1.5
+    # The plane across the rim closes the hole when its area is the hole's within this share.
+    unseen_side_area_tolerance: float = 0.25
 
     def __post_init__(self) -> None:
         if self.min_points < 4:
@@ -113,6 +128,12 @@ class ScanConfig:
             raise SecadError(f"sheet_min_share must be in [0, 1], got {self.sheet_min_share}")
         if self.sheet_pooling < 0:
             raise SecadError(f"sheet_pooling must be at least 0, got {self.sheet_pooling}")
+        if not 0.0 < self.unseen_side_share <= 1.0:
+            raise SecadError(f"unseen_side_share must be in (0, 1], got {self.unseen_side_share}")
+        if not (0.0 < self.rim_shift < 1.0 and -1.0 <= self.rim_alignment <= 1.0 and self.rim_window > 0.0):
+            raise SecadError("rim_shift must be in (0, 1), rim_alignment in [-1, 1] and rim_window above 0")
+        if not self.unseen_side_area_tolerance >= 0.0:
+            raise SecadError(f"unseen_side_area_tolerance must be at least 0, got {self.unseen_side_area_tolerance}")
         if not (self.outlier_distance > 1.0 and self.outlier_local_distance > 1.0):
             raise SecadError("outlier_distance and outlier_local_distance must be above 1")
 
@@ -128,6 +149,8 @@ class Scan:
     normals_given: bool
     config: ScanConfig = field(default_factory=ScanConfig)
     wall_thickness: float = 0.0  # median thickness of the thin walls rebuilt (`rebuild_thin_walls`); 0: none
+    # the last points, which no scanner measured: the plane closing a side never scanned (`close_unseen_side`)
+    closing_points: int = 0
 
     def winding_numbers(self, queries: np.ndarray) -> np.ndarray:
         """Fast winding number of the oriented points at each query (about 1 inside, 0 outside)."""
@@ -149,7 +172,7 @@ class Scan:
     def normalized(self, center: np.ndarray, scale: float) -> Scan:
         """The scan moved and scaled by (x - center) / scale."""
         return Scan((self.points - center) / scale, self.normals, self.areas / scale**2, self.report,
-                    self.normals_given, self.config, self.wall_thickness / scale)
+                    self.normals_given, self.config, self.wall_thickness / scale, self.closing_points)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -469,6 +492,159 @@ def rebuild_thin_walls(points: np.ndarray, normals: np.ndarray, areas: np.ndarra
 
 
 # ---------------------------------------------------------------------------------------------
+# A side never scanned
+
+
+def rim_points(points: np.ndarray, neighbours: np.ndarray, open_towards: np.ndarray, shift: float,
+               alignment: float) -> np.ndarray:
+    """Boolean mask of the points on the rim of a hole that opens towards `open_towards` (unit): the
+    centroid of each point's neighbours (N, k) lies away from the point by more than `shift` times their
+    mean distance (so there are neighbours on one side only), and away from the hole (the direction from
+    the centroid to the point within arccos(`alignment`) of `open_towards`). The direction tells a rim
+    from a sharp edge, where the neighbours of the other face also shift the centroid, but sideways or
+    up the wall."""
+    offsets = points[neighbours[:, 1:]] - points[:, None, :]
+    away = -offsets.mean(axis=1)
+    length = np.linalg.norm(away, axis=1)
+    spread = np.linalg.norm(offsets, axis=2).mean(axis=1)
+    return (length > shift * spread) & (away @ open_towards > alignment * np.maximum(length, 1e-300))
+
+
+def rim_level(heights: np.ndarray, rim: np.ndarray, near_rim: np.ndarray, window: float) -> float:
+    """Height at which the walls around a rim end (heights along the hole's direction).
+
+    The rim points themselves lie up to a neighbourhood short of the end, and the noise spreads the
+    walls' points past it. From a height `lo` a window below the rim points' median to as far past it,
+    the walls' points (`near_rim`) are uniform up to the end blurred by the noise, which is symmetric:
+    their mean is halfway between `lo` and the end."""
+    middle = float(np.median(heights[rim]))
+    lo = middle - window
+    above = heights[near_rim & (heights >= lo) & (heights <= middle + 2.0 * window)]
+    return 2.0 * float(above.mean()) - lo if len(above) else middle
+
+
+def _plane_axes(direction: np.ndarray) -> np.ndarray:
+    """Two unit vectors (2, 3) spanning the plane perpendicular to `direction`."""
+    helper = np.eye(3)[int(np.argmin(np.abs(direction)))]
+    first = np.cross(direction, helper)
+    first /= np.linalg.norm(first)
+    return np.stack([first, np.cross(direction, first)])
+
+
+def enclosed_cells(outline: np.ndarray) -> np.ndarray:
+    """Cells of a grid enclosed by the outline cells (a boolean image) an odd number of times: regions
+    outside every outline loop count 0, those within one loop 1, a hole in them 2, and so on."""
+    regions, region_count = ndimage.label(~outline)
+    loops, _ = ndimage.label(outline, structure=np.ones((3, 3), dtype=bool))
+    # which regions touch which outline loops, from the cells side by side along either grid axis
+    pairs = []
+    for region_side, loop_side in ((regions[1:, :], loops[:-1, :]), (regions[:-1, :], loops[1:, :]),
+                                   (regions[:, 1:], loops[:, :-1]), (regions[:, :-1], loops[:, 1:])):
+        touching = (region_side > 0) & (loop_side > 0)
+        pairs.append(np.stack([region_side[touching], loop_side[touching]], axis=1))
+    pairs = np.unique(np.concatenate(pairs), axis=0)
+    border = np.unique(np.concatenate([regions[0], regions[-1], regions[:, 0], regions[:, -1]]))
+    depth = np.full(region_count + 1, -1)
+    depth[border[border > 0]] = 0
+    frontier, level, seen_loops = set(border[border > 0].tolist()), 0, set()
+    while frontier:
+        loops_next = {loop for region, loop in pairs if region in frontier and loop not in seen_loops}
+        seen_loops |= loops_next
+        level += 1
+        frontier = {region for region, loop in pairs if loop in loops_next and depth[region] < 0}
+        depth[list(frontier)] = level
+    return (depth[regions] % 2 == 1) & (regions > 0)
+
+
+def close_unseen_side(points: np.ndarray, normals: np.ndarray, areas: np.ndarray, config: ScanConfig
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any] | bool]:
+    """A side the scanner never saw, closed by a plane where its rim lies on one.
+
+    The area-weighted normals of a closed surface sum to zero; those of a scan missing a side sum to
+    the hole's area (projected across that sum's direction) facing away from it. Where that is more
+    than `unseen_side_share` of the scanned area, the hole's rim (`rim_points`, `rim_level`) is taken
+    as the outline of a plane across the hole's direction: the cells of a grid that the rim encloses
+    (`enclosed_cells`) get a point each, facing out of the hole. A thin plate whose bottom face was not
+    scanned otherwise has a winding number near 0.5 all through it. The plane is kept only where its
+    area matches the hole's within `unseen_side_area_tolerance`, so a hole whose rim is not one plane
+    (or not found whole) is left open. Returns the points, normals and areas with the plane's points
+    added, and a report (False where no side is missing).
+    """
+    area_vector = (normals * areas[:, None]).sum(axis=0)
+    hole_area = float(np.linalg.norm(area_vector))
+    if hole_area <= config.unseen_side_share * float(areas.sum()):
+        return points, normals, areas, False
+    direction = -area_vector / hole_area
+    report: dict[str, Any] = {"direction": [round(float(c), 4) for c in direction],
+                              "hole_area_share": round(hole_area / float(areas.sum()), 4)}
+    spacing = math.sqrt(float(np.median(areas)))
+    k = min(config.area_neighbours, len(points) - 1)
+    _, neighbours = cKDTree(points).query(points, k=k + 1)
+    rim = rim_points(points, neighbours, direction, config.rim_shift, config.rim_alignment)
+    if rim.sum() < _MIN_RIM_POINTS:
+        return points, normals, areas, {**report, "closed": False, "why": "no rim found around the hole"}
+    axes = _plane_axes(direction)
+    heights, plane = points @ direction, points @ axes.T
+    window = config.rim_window * spacing
+    # the rim's walls: points facing sideways within `_RIM_REACH` point spacings of a rim point, across
+    # the plane
+    sideways = np.abs(normals @ direction) < 0.5
+    near_rim = sideways & (cKDTree(plane[rim]).query(plane, k=1)[0] <= _RIM_REACH * spacing)
+    level = rim_level(heights, rim, near_rim, window)
+    # The outline: every point from two windows before the level to one past it. The part lies behind
+    # the plane, so these are the walls where they end at it (the rim points alone leave gaps of a few
+    # point spacings, and the normals of a wall only a few point spacings tall are not all sideways).
+    outline = (heights >= level - 2.0 * window) & (heights <= level + window)
+    low = plane.min(axis=0) - (_MAX_RIM_CLOSING + 2) * spacing
+    shape = tuple(np.ceil((plane.max(axis=0) - low) / spacing).astype(int) + _MAX_RIM_CLOSING + 3)
+
+    def cells_of(mask: np.ndarray) -> np.ndarray:
+        drawing = np.zeros(shape, dtype=bool)
+        cells = np.floor((plane[mask] - low) / spacing).astype(int)
+        drawing[cells[:, 0], cells[:, 1]] = True
+        return drawing
+
+    drawn, rim_cells = cells_of(outline), cells_of(rim & (np.abs(heights - level) <= 2.0 * window))
+
+    def supported(fill: np.ndarray, closing: int) -> bool:
+        # Walls that pass the level (where the rim is not one plane) enclose the part's section there
+        # too; walls that end at it have rim points along the outline of what they enclose.
+        edge = fill & ~ndimage.binary_erosion(fill)
+        near_edge = ndimage.binary_dilation(edge, iterations=closing + 1)
+        return bool(edge.any()) and (rim_cells & near_edge).sum() >= _MIN_RIM_SUPPORT * edge.sum()
+
+    # The drawn outline is widened, a cell at a time, until the cells it encloses (grown back to the
+    # middle of the widened outline, where the walls end) hold the hole's area.
+    fill, filled_area = None, 0.0
+    for closing in range(1, _MAX_RIM_CLOSING + 1):
+        enclosed = enclosed_cells(ndimage.binary_dilation(drawn, iterations=closing))
+        candidate = ndimage.binary_dilation(enclosed, iterations=closing)
+        filled_area = float(candidate.sum()) * spacing**2
+        if abs(filled_area - hole_area) <= config.unseen_side_area_tolerance * hole_area:
+            fill = candidate if supported(candidate, closing) else None
+            break
+    report.update({"level": round(level, 6), "plane_area_share": round(filled_area / hole_area, 4)})
+    if fill is None:
+        return points, normals, areas, {**report, "closed": False,
+                                        "why": "the rim does not enclose the hole's area on one plane"}
+    added = ((np.argwhere(fill) + 0.5) * spacing + low) @ axes + level * direction
+    report.update({"closed": True, "points_added": len(added),
+                   "rule": (f"a point per cell of {spacing:.4g} that the points from "
+                            f"{2.0 * config.rim_window:g} point spacings before the level to "
+                            f"{config.rim_window:g} past it enclose an odd number of times, on the plane "
+                            "points . direction = level, facing along direction")})
+    return (np.concatenate([points, added]), np.concatenate([normals, np.tile(direction, (len(added), 1))]),
+            np.concatenate([areas, np.full(len(added), spacing**2)]), report)
+
+
+_MIN_RIM_POINTS = 32
+_RIM_REACH = 1.5  # point spacings across the plane from a rim point to the walls that end there
+_MAX_RIM_CLOSING = 6  # cells the drawn rim is widened by at most, to close the gaps between its points
+# rim cells along the outline of what the level's points enclose, per cell of that outline
+_MIN_RIM_SUPPORT = 0.2
+
+
+# ---------------------------------------------------------------------------------------------
 # The whole cleaning
 
 
@@ -544,11 +720,13 @@ def clean_scan(cloud: PointCloud, path: object, config: ScanConfig | None = None
             report["normals_note"] = normals_note
     points, normals, areas, walls = rebuild_thin_walls(points, normals, areas, measured, neighbours, config)
     report["thin_walls"] = walls or False
+    measured_count = len(points)
+    points, normals, areas, report["unseen_side"] = close_unseen_side(points, normals, areas, config)
     report["inside_test"] = (f"fast winding number of the oriented points (libigl, order "
                              f"{config.winding_expansion_order}), area per point from its "
                              f"{config.area_neighbours} nearest neighbours; inside where >= 0.5")
     return Scan(points, normals, areas, report, normals_given=report["normals"] == "given", config=config,
-                wall_thickness=walls["median_thickness"] if walls else 0.0)
+                wall_thickness=walls["median_thickness"] if walls else 0.0, closing_points=len(points) - measured_count)
 
 
 def _point_inwards(points: np.ndarray, normals: np.ndarray, areas: np.ndarray, config: ScanConfig) -> bool:

@@ -30,8 +30,10 @@ from secad.eval import sampling
 
 
 def _draw(scan: Scan, count: int, rng: np.random.Generator) -> np.ndarray:
-    """Indices of `count` points drawn with probability proportional to their areas."""
-    return rng.choice(len(scan.points), count, p=scan.areas / scan.areas.sum())
+    """Indices of `count` measured points (not those closing an unseen side) drawn with probability
+    proportional to their areas."""
+    areas = scan.areas[:len(scan.points) - scan.closing_points]
+    return rng.choice(len(areas), count, p=areas / areas.sum())
 
 
 def evaluate_against_points(

@@ -245,14 +245,15 @@ INPUT_POINTS_SHOWN = 30_000  # at most this many of a point cloud's points go in
 
 
 def _input_points(path: Path, normalized: bool):  # noqa: ANN202 (trimesh.PointCloud)
-    """The cleaned points of a scan (as preparation cleaned them), thinned for the page."""
+    """The cleaned points of a scan (as preparation cleaned them, without the plane closing a side
+    never scanned), thinned for the page."""
     import trimesh
 
     from secad.data.prepare import shape_seed
     from secad.data.scan import load_scan, scan_normalization
 
     scan = load_scan(path, seed=shape_seed(path.stem, 0))
-    points = scan.points
+    points = scan.points[:len(scan.points) - scan.closing_points]
     if normalized:
         center, scale = scan_normalization(scan)
         points = (points - center) / scale
