@@ -297,7 +297,8 @@ def test_thick_parts_and_unseen_sides_are_no_walls() -> None:
 
 @pytest.mark.parametrize("setting", [{"sheet_inside": 0.5}, {"sheet_two_layers": 0.7}, {"sheet_min_share": 1.5},
                                      {"sheet_neighbours": 4}, {"sheet_pooling": -1}, {"unseen_side_share": 0.0},
-                                     {"rim_shift": 1.0}, {"rim_window": 0.0}, {"unseen_side_area_tolerance": -0.1}])
+                                     {"rim_shift": 1.0}, {"rim_window": 0.0}, {"unseen_side_area_tolerance": -0.1},
+                                     {"unseen_side_past_share": 1.5}])
 def test_wall_settings_are_checked(setting: dict) -> None:
     with pytest.raises(SecadError, match=next(iter(setting))):
         ScanConfig(**setting)

@@ -107,8 +107,10 @@ class ScanConfig:
     rim_alignment: float = 0.9
     # The walls' points within this many point spacings below the rim points give the rim's level.
     rim_window: float = 1.5
-    # The plane across the rim closes the hole when its area is the hole's within this share.
+    # The plane across the rim closes the hole when its area is the hole's within this share, and no
+    # more than unseen_side_past_share of the points lie more than two windows past it.
     unseen_side_area_tolerance: float = 0.25
+    unseen_side_past_share: float = 0.01
 
     def __post_init__(self) -> None:
         if self.min_points < 4:
@@ -132,6 +134,8 @@ class ScanConfig:
             raise SecadError(f"unseen_side_share must be in (0, 1], got {self.unseen_side_share}")
         if not (0.0 < self.rim_shift < 1.0 and -1.0 <= self.rim_alignment <= 1.0 and self.rim_window > 0.0):
             raise SecadError("rim_shift must be in (0, 1), rim_alignment in [-1, 1] and rim_window above 0")
+        if not 0.0 <= self.unseen_side_past_share <= 1.0:
+            raise SecadError(f"unseen_side_past_share must be in [0, 1], got {self.unseen_side_past_share}")
         if not self.unseen_side_area_tolerance >= 0.0:
             raise SecadError(f"unseen_side_area_tolerance must be at least 0, got {self.unseen_side_area_tolerance}")
         if not (self.outlier_distance > 1.0 and self.outlier_local_distance > 1.0):
@@ -565,9 +569,10 @@ def close_unseen_side(points: np.ndarray, normals: np.ndarray, areas: np.ndarray
     than `unseen_side_share` of the scanned area, the hole's rim (`rim_points`, `rim_level`) is taken
     as the outline of a plane across the hole's direction: the cells of a grid that the rim encloses
     (`enclosed_cells`) get a point each, facing out of the hole. A thin plate whose bottom face was not
-    scanned otherwise has a winding number near 0.5 all through it. The plane is kept only where its
-    area matches the hole's within `unseen_side_area_tolerance`, so a hole whose rim is not one plane
-    (or not found whole) is left open. Returns the points, normals and areas with the plane's points
+    scanned otherwise has a winding number near 0.5 all through it. The plane is kept only where no
+    more than `unseen_side_past_share` of the points lie past it, its area matches the hole's within
+    `unseen_side_area_tolerance` and rim points run along its outline, so a hole whose rim is not one
+    plane (or not found whole) is left open. Returns the points, normals and areas with the plane's points
     added, and a report (False where no side is missing).
     """
     area_vector = (normals * areas[:, None]).sum(axis=0)
@@ -591,6 +596,12 @@ def close_unseen_side(points: np.ndarray, normals: np.ndarray, areas: np.ndarray
     sideways = np.abs(normals @ direction) < 0.5
     near_rim = sideways & (cKDTree(plane[rim]).query(plane, k=1)[0] <= _RIM_REACH * spacing)
     level = rim_level(heights, rim, near_rim, window)
+    # The part lies behind the plane: a level with points well past it is inside the part (the rim
+    # points were found elsewhere too), not where its walls end.
+    past = float(np.mean(heights > level + 2.0 * window))
+    if past > config.unseen_side_past_share:
+        return points, normals, areas, {**report, "level": round(level, 6), "points_past_level": round(past, 4),
+                                        "closed": False, "why": "points lie past the plane of the rim"}
     # The outline: every point from two windows before the level to one past it. The part lies behind
     # the plane, so these are the walls where they end at it (the rim points alone leave gaps of a few
     # point spacings, and the normals of a wall only a few point spacings tall are not all sideways).
