@@ -123,13 +123,14 @@ def test_tolerances_grow_to_the_resolution() -> None:
     assert config.for_resolution(1e-9).fit_tolerance == config.fit_tolerance
 
 
-def _scanned_faces(faces: list[tuple[float, float, int]], noise: float) -> ScanSurface:
-    """A ScanSurface of square faces across z: (height, +1 or -1 for a normal facing +z or -z, points)."""
+def _scanned_faces(heights_and_signs: list[tuple[float, float]], noise: float) -> ScanSurface:
+    """A ScanSurface of square faces across z, each at a height with its normal facing +z or -z."""
     rng = np.random.default_rng(0)
     points, normals = [], []
-    for height, sign, count in faces:
-        points.append(np.column_stack([rng.uniform(-0.4, 0.4, (count, 2)), height + rng.normal(0, noise, count)]))
-        normals.append(np.tile([0.0, 0.0, sign], (count, 1)))
+    for height, sign in heights_and_signs:
+        face = np.column_stack([rng.uniform(-0.4, 0.4, (5000, 2)), height + rng.normal(0, noise, 5000)])
+        points.append(face)
+        normals.append(np.tile([0.0, 0.0, sign], (5000, 1)))
     points, normals = np.vstack(points), np.vstack(normals)
     return ScanSurface(trimesh.creation.box(), points, normals, np.full(len(points), 1e-4), lambda q: q[:, 0] > 0, 0.01)
 
@@ -137,21 +138,14 @@ def _scanned_faces(faces: list[tuple[float, float, int]], noise: float) -> ScanS
 def test_a_wall_thinner_than_the_noise_keeps_its_two_caps() -> None:
     # the two faces of a plate 0.008 thick, each scanned with a noise of 0.005: their heights overlap,
     # but the points of one face up and those of the other face down
-    tolerance, z = 0.006, np.array([0.0, 0.0, 1.0])
-    plate = _scanned_faces([(-0.004, -1.0, 5000), (0.004, 1.0, 5000)], noise=0.005)
-    levels = plate.cap_levels(z, 10.0, tolerance)
+    tolerance = 0.006
+    plate = _scanned_faces([(-0.004, -1.0), (0.004, 1.0)], noise=0.005)
+    levels = plate.cap_levels(np.array([0.0, 0.0, 1.0]), 10.0, tolerance)
     assert [round(level.height, 3) for level in levels] == [-0.004, 0.004]
     assert sum(level.area for level in levels) == pytest.approx(1.0)
-    # points of a face whose normals came out flipped, a little way in from it, are that face's
-    inwards = 1.5 * tolerance
-    faces = [(-0.02, -1.0, 5000), (-0.02 + inwards, 1.0, 800), (0.02, 1.0, 5000), (0.02 - inwards, -1.0, 800)]
-    flipped = _scanned_faces(faces, noise=0.0005)
-    levels = flipped.cap_levels(z, 10.0, tolerance)
-    assert [round(level.height, 3) for level in levels] == [-0.02, 0.02]
-    assert [level.area for level in levels] == pytest.approx([0.5, 0.5])
     # faces of either way closer than the tolerance are one plane (a step whose faces are flush)
-    flush = _scanned_faces([(0.1, -1.0, 5000), (0.1 + 0.5 * tolerance, 1.0, 5000)], noise=0.0005)
-    levels = flush.cap_levels(z, 10.0, tolerance)
+    flush = _scanned_faces([(0.1, -1.0), (0.1 + 0.5 * tolerance, 1.0)], noise=0.0005)
+    levels = flush.cap_levels(np.array([0.0, 0.0, 1.0]), 10.0, tolerance)
     assert len(levels) == 1 and levels[0].height == pytest.approx(0.1 + 0.25 * tolerance, abs=1e-4)
 
 

@@ -404,28 +404,6 @@ def map_rings(
     return clean_region(MultiPolygon(polygons) if polygons else MultiPolygon(), grid, min_area)
 
 
-def _without_strays(up: list[CapLevel], down: list[CapLevel], tolerance: float) -> list[CapLevel]:
-    """The cap levels of both ways, each stray level (see `ScanSurface.cap_levels`) counted in the level
-    it stands beside."""
-    ways = [(level, 1) for level in up] + [(level, -1) for level in down]
-
-    def host(level: CapLevel, way: int) -> int | None:
-        beside = [
-            index for index, (other, other_way) in enumerate(ways)
-            if other_way != way
-            and abs(other.height - level.height) <= _STRAY_CAP_REACH * tolerance
-            and other.area >= _STRAY_CAP_RATIO * level.area
-        ]
-        return min(beside, key=lambda index: abs(ways[index][0].height - level.height)) if beside else None
-
-    hosts = [host(level, way) for level, way in ways]
-    areas = [level.area if hosts[index] is None else 0.0 for index, (level, _) in enumerate(ways)]
-    for index, (level, _) in enumerate(ways):
-        if hosts[index] is not None:
-            areas[hosts[index]] += level.area
-    return [CapLevel(level.height, areas[index]) for index, (level, _) in enumerate(ways) if hosts[index] is None]
-
-
 def smooth_region(region: MultiPolygon, sigma: float, grid: float, min_area: float) -> MultiPolygon:
     """The region with every outline smoothed by `smooth_ring`."""
     return map_rings(region, lambda ring: smooth_ring(ring, sigma), grid, min_area)
@@ -625,15 +603,11 @@ class ScanSurface(MeshSurface):
         # Points facing along the axis, grouped where their heights follow each other within the
         # tolerance, those facing up apart from those facing down: the two faces of a wall thinner than
         # the noise overlap in height but not in the way they face. A level of each way closer than the
-        # tolerance is one plane. The few points of a face whose normals came out flipped make a small
-        # level of the other way next to it: a level within `_STRAY_CAP_REACH` tolerances of one facing
-        # the other way and holding `_STRAY_CAP_RATIO` times its area is such points (the two faces
-        # of a thin wall hold about the same area), and counts in that level.
+        # tolerance is one plane.
         alignment = self._point_normals @ (np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis))
         cosine = np.cos(np.radians(angle_degrees))
-        up = self._levels_of(np.flatnonzero(alignment >= cosine), axis, tolerance)
-        down = self._levels_of(np.flatnonzero(alignment <= -cosine), axis, tolerance)
-        levels = _without_strays(up, down, tolerance)
+        levels = self._levels_of(np.flatnonzero(alignment >= cosine), axis, tolerance)
+        levels += self._levels_of(np.flatnonzero(alignment <= -cosine), axis, tolerance)
         levels.sort(key=lambda level: level.height)
         merged: list[CapLevel] = []
         for level in levels:
@@ -720,7 +694,3 @@ _MIN_CAP_POINTS = 12
 # a plane fitted to fewer points does not set a direction
 _MIN_PLANE_POINTS = 30
 _CAP_THICKNESS = 8.0
-# a cap level next to one facing the other way with this many times its area, within this many
-# tolerances, is that face's points with flipped normals
-_STRAY_CAP_RATIO = 2.0
-_STRAY_CAP_REACH = 2.0
