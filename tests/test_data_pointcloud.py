@@ -379,6 +379,17 @@ def test_evaluate_against_a_point_cloud(tmp_path: Path) -> None:
     worse = evaluate(other, tmp_path / "bare.ply")
     assert worse["iou"] < 0.6 and worse["cd"] > 10 * bare["cd"]
 
+    # a reconstruction folder (its model.step, read once for the mesh and the validity)
+    from build123d import Box, export_step
+
+    folder = tmp_path / "reconstruction"
+    folder.mkdir()
+    extents = BOX.extents
+    export_step(Box(*extents).translate(tuple(BOX.bounds.mean(axis=0))), str(folder / "model.step"))
+    (folder / "report.json").write_text('{"name": "box", "normalized": false}')
+    from_folder = evaluate(folder, tmp_path / "given.ply")
+    assert from_folder["valid"] is True and from_folder["iou"] > 0.97 and from_folder["cd"] < 0.3
+
 
 def test_report_shows_a_point_cloud_input(tmp_path: Path) -> None:
     from secad.eval.report import write_input_glb

@@ -30,18 +30,21 @@ EXACT_WINDING_PAIRS = 1_000_000_000
 FAST_WINDING_EDGE = 0.05
 
 
-def winding_numbers(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
+def winding_numbers(
+    mesh: trimesh.Trimesh, points: np.ndarray, exact_pairs: int = EXACT_WINDING_PAIRS
+) -> np.ndarray:
     """Generalized winding number of each point (libigl).
 
     About 1 inside a closed surface and 0 outside; on meshes with small holes it degrades gracefully,
-    which is why inside/outside is decided by it rather than by ray parity.
+    which is why inside/outside is decided by it rather than by ray parity. Up to `exact_pairs`
+    triangle-point pairs it is libigl's exact sum, above that its fast (tree-based) one.
     """
     import igl
 
     vertices = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
     faces = np.ascontiguousarray(mesh.faces, dtype=np.int64)
     queries = np.ascontiguousarray(points, dtype=np.float64)
-    if len(faces) * len(queries) <= EXACT_WINDING_PAIRS:
+    if len(faces) * len(queries) <= exact_pairs:
         return np.asarray(igl.winding_number(vertices, faces, queries))
     vertices, faces = trimesh.remesh.subdivide_to_size(vertices, faces, FAST_WINDING_EDGE)
     return np.asarray(igl.fast_winding_number(

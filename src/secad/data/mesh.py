@@ -9,6 +9,7 @@ from __future__ import annotations
 import logging
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -58,15 +59,22 @@ def find_shape_files(inputs: list[str | os.PathLike[str]]) -> tuple[list[Path], 
     return found, problems
 
 
-def _load_step(path: Path, tolerance: float) -> trimesh.Trimesh:
-    """Tessellate a STEP file through OpenCascade."""
+def read_step(path: str | os.PathLike[str]) -> Any:
+    """The shape of a STEP file (a build123d Shape), or InputError when it cannot be read."""
     from build123d import import_step
-    from OCP.BRepMesh import BRepMesh_IncrementalMesh
 
     try:
-        shape = import_step(str(path))
+        return import_step(str(path))
     except Exception as error:  # OCP raises a variety of types for unreadable files
         raise InputError(path, f"not a readable STEP file ({error})") from error
+
+
+def _load_step(path: Path, tolerance: float, shape: Any = None) -> trimesh.Trimesh:
+    """Tessellate a STEP file (or its shape, where the caller has read it already) through OpenCascade."""
+    from OCP.BRepMesh import BRepMesh_IncrementalMesh
+
+    if shape is None:
+        shape = read_step(path)
     bounding_box = shape.bounding_box()
     extent = max(bounding_box.size.X, bounding_box.size.Y, bounding_box.size.Z)
     if not extent > 0:
@@ -87,7 +95,11 @@ def _load_step(path: Path, tolerance: float) -> trimesh.Trimesh:
 
 
 def load_mesh(
-    path: str | os.PathLike[str], step_tolerance: float = 1e-3, *, fix_orientation: bool = True
+    path: str | os.PathLike[str],
+    step_tolerance: float = 1e-3,
+    *,
+    fix_orientation: bool = True,
+    step_shape: Any = None,
 ) -> trimesh.Trimesh:
     """Load a mesh (OBJ, STL, PLY, OFF, GLB/GLTF) or a STEP solid as one checked triangle mesh.
 
@@ -96,6 +108,8 @@ def load_mesh(
     An open mesh is kept with a warning (inside is then decided by the generalized winding number).
     With `fix_orientation`, a consistently wound mesh with inward normals (negative volume) is turned
     inside out with a warning; otherwise its winding number would be -1 inside and it would read as empty.
+    `step_shape`: the STEP file's shape as `read_step` gave it, so that a caller who needs both reads the
+    file once.
     """
     path = Path(path)
     if not path.exists():
@@ -114,7 +128,7 @@ def load_mesh(
     if suffix == ".ply" and is_point_cloud_file(path):
         raise InputError(path, "PLY file holds points without faces (a point cloud), not a mesh")
     if suffix in STEP_SUFFIXES:
-        mesh = _load_step(path, step_tolerance)
+        mesh = _load_step(path, step_tolerance, step_shape)
     elif suffix in MESH_SUFFIXES:
         try:
             # Unprocessed first: trimesh's clean-up would silently drop NaN vertices.

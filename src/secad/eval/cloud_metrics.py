@@ -57,18 +57,16 @@ def evaluate_against_points(
     cloud_path = Path(cloud)
     if not cloud_path.exists():
         raise InputError(cloud_path, "ground truth does not exist")
-    pred_step: Path | None = None
     if isinstance(pred, trimesh.Trimesh):
         pred_mesh = metrics._load(pred, "prediction")
+        valid = metrics.mesh_is_valid_solid(pred_mesh)
     else:
         pred_path, folder_program = metrics.resolve_prediction(pred)
         if program is None:
             program = folder_program
         if pred_normalized is None and Path(pred).is_dir():
-            pred_normalized = metrics._folder_is_normalized(Path(pred))
-        pred_mesh = metrics._load(pred_path, "prediction")
-        if pred_path.suffix.lower() in metrics.STEP_SUFFIXES:
-            pred_step = pred_path
+            pred_normalized = metrics.folder_is_normalized(Path(pred))
+        pred_mesh, valid = metrics.load_prediction(pred_path)
     # The same cleaning (and, for a very dense cloud, the same thinning) as preparation gave this shape.
     scan = load_scan(cloud_path, seed=shape_seed(cloud_path.stem, 0))
     num_primitives = metrics.count_primitives(program) if program is not None else None
@@ -100,8 +98,8 @@ def evaluate_against_points(
         note = "ground truth: the cleaned input points; they have no normals, so NC and ECD are not measured"
 
     queries = sampling.occupancy_points(config.occupancy_points, sampling.generator(seed, sampling.OCCUPANCY_STREAM))
-    iou = metrics.occupancy_iou(metrics.inside_by_winding_number(pred_unit, queries), gt.inside(queries))
-    valid = metrics.step_is_valid_solid(pred_step) if pred_step is not None else metrics.mesh_is_valid_solid(pred_mesh)
+    pred_inside = metrics.inside_by_winding_number(pred_unit, queries, config.exact_winding_pairs)
+    iou = metrics.occupancy_iou(pred_inside, gt.inside(queries))
     return {
         "cd": chamfer * config.cd_scale,
         "ecd": None if edge_chamfer is None else edge_chamfer * config.ecd_scale,

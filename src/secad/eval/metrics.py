@@ -46,6 +46,10 @@ class EvaluationConfig:
     edge_radius: float = 0.01
     edge_normal_dot: float = 0.1
     occupancy_points: int = 100_000
+    # the IoU's inside test sums the winding number exactly up to this many triangle-point pairs and uses
+    # libigl's fast, tree-based sum above it, where the exact one takes seconds on the long thin
+    # triangles of tessellated cylinders; on closed meshes both give the same IoU (secad.data.geometry)
+    exact_winding_pairs: int = 200_000_000
     cd_scale: float = 1000.0
     ecd_scale: float = 100.0
 
@@ -160,7 +164,13 @@ def mesh_is_valid_solid(mesh: trimesh.Trimesh) -> bool:
 
 def step_is_valid_solid(path: str | os.PathLike[str]) -> bool:
     """At least one solid; OpenCascade's BRepCheck_Analyzer passes; every shell is closed; volume > 0."""
-    from build123d import import_step
+    from secad.data.mesh import read_step
+
+    return shape_is_valid_solid(read_step(path).wrapped)
+
+
+def shape_is_valid_solid(shape: Any) -> bool:
+    """`step_is_valid_solid` of an OpenCascade shape (a TopoDS_Shape) already read."""
     from OCP.BRep import BRep_Tool
     from OCP.BRepCheck import BRepCheck_Analyzer
     from OCP.BRepGProp import BRepGProp
@@ -168,10 +178,6 @@ def step_is_valid_solid(path: str | os.PathLike[str]) -> bool:
     from OCP.TopAbs import TopAbs_SHELL, TopAbs_SOLID
     from OCP.TopExp import TopExp_Explorer
 
-    try:
-        shape = import_step(str(path)).wrapped
-    except Exception as error:  # OCP raises a variety of types for unreadable files
-        raise InputError(path, f"not a readable STEP file ({error})") from error
     solids = TopExp_Explorer(shape, TopAbs_SOLID)
     if not solids.More():
         return False
@@ -187,10 +193,30 @@ def step_is_valid_solid(path: str | os.PathLike[str]) -> bool:
     return bool(properties.Mass() > 0)
 
 
-def inside_by_winding_number(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
+def inside_by_winding_number(
+    mesh: trimesh.Trimesh, points: np.ndarray, exact_pairs: int = geometry.EXACT_WINDING_PAIRS
+) -> np.ndarray:
     """Generalized winding number >= 0.5 of each point: robust to the small gaps and overlaps of real
-    tessellations."""
-    return geometry.inside(mesh, points)
+    tessellations (the exact sum up to `exact_pairs` triangle-point pairs, libigl's fast one above)."""
+    return geometry.winding_numbers(mesh, points, exact_pairs) >= 0.5
+
+
+def folder_is_normalized(folder: Path) -> bool:
+    """Whether a `secad reconstruct` folder's model is in normalized units (its report.json says so)."""
+    return bool((layout.read_report(folder) or {}).get("normalized", False))
+
+
+def load_prediction(path: Path) -> tuple[trimesh.Trimesh, bool]:
+    """The prediction's mesh and whether it is a valid solid; a STEP file is read once for both."""
+    if path.suffix.lower() in STEP_SUFFIXES:
+        from secad.data.mesh import load_mesh, read_step
+
+        shape = read_step(path)
+        # An inside-out prediction is the model's fault and must count as invalid: no orientation fix.
+        mesh = load_mesh(path, fix_orientation=False, step_shape=shape)
+        return mesh, shape_is_valid_solid(shape.wrapped)
+    mesh = _load(path, "prediction")
+    return mesh, mesh_is_valid_solid(mesh)
 
 
 def _transformed(mesh: trimesh.Trimesh, center: np.ndarray, scale: float) -> trimesh.Trimesh:
@@ -229,18 +255,16 @@ def evaluate(
         from secad.eval.cloud_metrics import evaluate_against_points
 
         return evaluate_against_points(pred, gt, program, seed=seed, pred_normalized=pred_normalized, config=config)
-    pred_step: Path | None = None
     if isinstance(pred, trimesh.Trimesh):
         pred_mesh = _load(pred, "prediction")
+        valid = mesh_is_valid_solid(pred_mesh)
     else:
         pred_path, folder_program = resolve_prediction(pred)
         if program is None:
             program = folder_program
         if pred_normalized is None and Path(pred).is_dir():
-            pred_normalized = bool((layout.read_report(pred) or {}).get("normalized", False))
-        pred_mesh = _load(pred_path, "prediction")
-        if pred_path.suffix.lower() in STEP_SUFFIXES:
-            pred_step = pred_path
+            pred_normalized = folder_is_normalized(Path(pred))
+        pred_mesh, valid = load_prediction(pred_path)
     if not isinstance(gt, trimesh.Trimesh) and not Path(gt).exists():
         raise InputError(gt, "ground truth does not exist")
     gt_mesh = _load(gt, "ground truth")
@@ -272,9 +296,10 @@ def evaluate(
     edge_chamfer = edge_chamfer_distance(edge_sets[0], edge_sets[1])
 
     queries = sampling.occupancy_points(config.occupancy_points, sampling.generator(seed, sampling.OCCUPANCY_STREAM))
-    iou = occupancy_iou(inside_by_winding_number(pred_unit, queries), inside_by_winding_number(gt_unit, queries))
-
-    valid = step_is_valid_solid(pred_step) if pred_step is not None else mesh_is_valid_solid(pred_mesh)
+    pairs = config.exact_winding_pairs
+    iou = occupancy_iou(
+        inside_by_winding_number(pred_unit, queries, pairs), inside_by_winding_number(gt_unit, queries, pairs)
+    )
     return {
         "cd": chamfer * config.cd_scale,
         "ecd": edge_chamfer * config.ecd_scale,
