@@ -273,3 +273,28 @@ def test_a_loop_of_two_lines_encloses_nothing() -> None:
     loops = [{"depth": 0, "parent": None, "curves": curves} for curves in (square, sliver)]
     both = {**cylinder, "loops": loops}
     assert cylinder_inside(both, points).tolist() == [True, False, False]
+
+
+def test_the_build_fallback_is_bounded_by_a_count_of_builds(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Where every build fails, the one-at-a-time fallback stops after `fallback_builds` builds: a count,
+    the same on every machine, not seconds."""
+    from secad.cad.refine import refine as refine_module
+
+    pytest.importorskip("build123d")
+    _, surface, program = _proposal_of("plate_holes_boss")
+    real = refine_module._acceptable
+    calls: list[int] = []
+
+    def always_fails(refined: dict[str, Any], config: RefineConfig, units: str) -> tuple[Any, list[str]]:
+        calls.append(len(refined["cylinders"]))
+        built, _ = real(refined, config, units)
+        return built, ["a problem every build has"]
+
+    monkeypatch.setattr(refine_module, "_acceptable", always_fails)
+    result = refine_program(copy.deepcopy(program), surface, RefineConfig(fallback_builds=4))
+    notes = result.report["build"]
+    assert len(notes["attempts"]) == 3 and len(calls) == 3 + 4
+    assert notes["fallback_builds"] == 4 and notes["builds_spent"] is True
+    assert not result.report["applied"] and result.report["kept_network_because"] == "no extrusion fits the input"
+    with pytest.raises(Exception, match="fallback_builds"):
+        RefineConfig(fallback_builds=0)

@@ -27,6 +27,7 @@ from typing import Any
 import pytest
 
 from secad.errors import OutputError, SecadError
+from secad.pipeline.options import RunOptions
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 MODEL = {"latent_dim": 16, "sketch_width": 32, "encoder_channels": [4, 4, 8, 8, 16]}
@@ -243,6 +244,10 @@ def disk_full_for(monkeypatch: pytest.MonkeyPatch) -> Any:
     return arm
 
 
+# The batch runs its shapes here, not in workers: the full disk is a patch of this process.
+IN_PROCESS = RunOptions(shape_timeout=None)
+
+
 def _stand_in_inputs(folder: Path, names: list[str]) -> Path:
     folder.mkdir()
     for name in names:
@@ -259,7 +264,7 @@ def test_full_disk_stops_a_batch_and_keeps_what_was_done(tmp_path: Path, disk_fu
     out = tmp_path / "out"
     disk_full_for("/.b.")  # the temporary folder of shape b's outputs
     with pytest.raises(OutputError, match=rf"^{out / 'b'}/.*: could not be written \(No space left on device\)"):
-        reconstruct_batch([data], out, runner=stand_in_reconstruction, echo=False)
+        reconstruct_batch([data], out, IN_PROCESS, runner=stand_in_reconstruction, echo=False)
     # Not a failure of shape b (the next run redoes it), and c was not started: it would fail the same way.
     assert sorted(p.name for p in out.iterdir()) == ["a", "batch.json", "summary.csv"]
     assert [line.split(",")[0] for line in (out / "summary.csv").read_text().splitlines()] == ["shape", "a"]
@@ -267,12 +272,12 @@ def test_full_disk_stops_a_batch_and_keeps_what_was_done(tmp_path: Path, disk_fu
 
     disk_full_for("/.summary.csv.")
     with pytest.raises(OutputError, match=rf"^{out / 'summary.csv'}: could not be written"):
-        reconstruct_batch([data], out, runner=stand_in_reconstruction, echo=False)
+        reconstruct_batch([data], out, IN_PROCESS, runner=stand_in_reconstruction, echo=False)
     assert [line.split(",")[0] for line in (out / "summary.csv").read_text().splitlines()] == ["shape", "a"]
     assert _leftovers(out) == []
 
     disk_full_for("no file has this name")  # room again: the run completes
-    assert reconstruct_batch([data], out, runner=stand_in_reconstruction, echo=False).ok == 3
+    assert reconstruct_batch([data], out, IN_PROCESS, runner=stand_in_reconstruction, echo=False).ok == 3
 
 
 def test_full_disk_quality_results(tmp_path: Path, disk_full_for: Any) -> None:
@@ -288,7 +293,7 @@ def test_full_disk_quality_results(tmp_path: Path, disk_full_for: Any) -> None:
     data = _stand_in_inputs(tmp_path / "data", ["a"])
     disk_full_for("/.results.csv.")
     with pytest.raises(SecadError, match=rf"^{tmp_path / 'out' / 'results.csv'}: could not be written"):
-        run_quality_benchmark([data], tmp_path / "out", QualityConfig(n=1), shape_runner=stand_in)
+        run_quality_benchmark([data], tmp_path / "out", QualityConfig(n=1, options=IN_PROCESS), shape_runner=stand_in)
     assert not (tmp_path / "out" / "results.csv").exists() and _leftovers(tmp_path / "out") == []
 
 

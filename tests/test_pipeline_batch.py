@@ -25,6 +25,7 @@ from secad.cli import main
 from secad.errors import InputError, SecadError
 from secad.pipeline.batch import SUMMARY_COLUMNS, ShapeJob, collect_jobs, reconstruct_batch
 from secad.pipeline.commands import run_options
+from secad.pipeline.options import RunOptions
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 FAST = ["--steps", "2", "--grid", "32", "--mc-resolution", "0"]
@@ -238,7 +239,8 @@ def test_failures_are_recorded_and_retried_and_the_others_go_on(tmp_path: Path) 
 
 def test_workers_give_the_same_summary(tmp_path: Path) -> None:
     data = _inputs(tmp_path / "data", ["a", "b_broken", "c", "d"])
-    serial = reconstruct_batch([data], tmp_path / "serial", runner=stand_in_reconstruction, echo=False)
+    in_process = RunOptions(shape_timeout=None)
+    serial = reconstruct_batch([data], tmp_path / "serial", in_process, runner=stand_in_reconstruction, echo=False)
     parallel = reconstruct_batch([data], tmp_path / "parallel", runner=stand_in_reconstruction, workers=2, echo=False)
     # A failed shape's total_s is the wall time it took to fail (ms, more on a loaded machine): not compared.
     def same_in_both(rows: list[dict]) -> list[dict]:

@@ -20,6 +20,7 @@ from PIL import Image
 
 from secad.errors import InputError
 from secad.eval.metrics import evaluate
+from secad.pipeline.options import RunOptions
 from secad.pipeline.quality import (
     CSV_COLUMNS,
     QualityConfig,
@@ -148,7 +149,10 @@ def test_parallel_workers_give_the_same_rows(tmp_path: Path) -> None:
     data = tmp_path / "data"
     _shapes(data)
     serial = run_quality_benchmark(
-        [data], tmp_path / "serial", QualityConfig(n=2), shape_runner=convex_hull_reconstruction
+        [data],
+        tmp_path / "serial",
+        QualityConfig(n=2, options=RunOptions(shape_timeout=None)),
+        shape_runner=convex_hull_reconstruction,
     )
     parallel = run_quality_benchmark(
         [data], tmp_path / "parallel", QualityConfig(n=2, workers=2), shape_runner=convex_hull_reconstruction

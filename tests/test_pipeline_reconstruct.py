@@ -217,3 +217,20 @@ def test_normalized_output_is_evaluated_in_the_normalized_frame(tmp_path: Path, 
     assert normalized["units"] == "normalized" and in_units["units"] == "input"
     for key in ("cd", "iou"):
         assert normalized["metrics"][key] == pytest.approx(in_units["metrics"][key], rel=0.05, abs=1e-3)
+
+
+@pytest.mark.slow
+def test_the_model_is_the_same_beside_a_busy_process(tmp_path: Path, l_plate_mesh: Path) -> None:
+    """Every budget of the reconstruction is a count, so a loaded machine gives the same program."""
+    options = RunOptions(finetune=FinetuneConfig(steps=5), convert=ConvertConfig(freecad=False))
+    reconstruct(l_plate_mesh, tmp_path / "quiet", options)
+    hog = subprocess.Popen(
+        [sys.executable, "-c", "import time\nend = time.monotonic() + 600\nwhile time.monotonic() < end: pass"]
+    )
+    try:
+        reconstruct(l_plate_mesh, tmp_path / "busy", options)
+    finally:
+        hog.kill()
+        hog.wait()
+    quiet = (tmp_path / "quiet" / "program.json").read_bytes()
+    assert (tmp_path / "busy" / "program.json").read_bytes() == quiet

@@ -18,6 +18,10 @@ class InputError(SecadError):
         self.problem = problem
         super().__init__(f"{self.path}: {problem}")
 
+    def __reduce__(self) -> tuple[type[InputError], tuple[str, str]]:
+        # Raised in worker processes too: pickle the arguments, not the formatted message.
+        return (type(self), (self.path, self.problem))
+
 
 class OutputError(SecadError):
     """An output file or folder could not be written; nothing partial was left in its place.
@@ -45,3 +49,6 @@ class ConfigError(SecadError):
         self.field = field
         self.problem = problem
         super().__init__(f"{config}.{field}: {problem}")
+
+    def __reduce__(self) -> tuple[type[ConfigError], tuple[str, str, str]]:
+        return (type(self), (self.config, self.field, self.problem))

@@ -31,7 +31,6 @@ import os
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -54,6 +53,8 @@ from secad.pipeline.reconstruct import HDF5_SUFFIXES, TIMED_STAGES
 log = logging.getLogger(__name__)
 
 SUMMARY_COLUMNS = ("shape", "status", "reason", *METRIC_KEYS, *(f"{stage}_s" for stage in TIMED_STAGES))
+# how the reason of a shape stopped at its time limit names the limit
+SHAPE_LIMIT = "the time limit per shape (--shape-timeout)"
 # The gloo group only synchronizes the end of a run; ranks may finish hours apart on uneven shapes, and a
 # rank that dies is ended by torchrun, so the barrier's wait may be long.
 BARRIER_TIMEOUT = datetime.timedelta(days=7)
@@ -230,48 +231,43 @@ def run_jobs(
     on_outcome: Callable[[ShapeOutcome], None],
     workers: int = 1,
     processes_per_machine: int = 1,
+    timeout: float | None = None,
+    shapes_folder: Path | None = None,
 ) -> None:
     """Run `runner(job, out_dir, options)` on every job, calling `on_outcome` here, in this process, as
-    each one finishes. `workers` > 1 runs them in spawned processes (the runner must then be a module-
-    level function), each limited to its share of the cores, which `processes_per_machine` such runs
-    (torchrun ranks) split first.
+    each one finishes. With `workers` > 1 or a `timeout` the jobs run in spawned worker processes (the
+    runner must then be a module-level function), each limited to its share of the cores, which
+    `processes_per_machine` such runs (torchrun ranks) split first; a job that runs past `timeout`
+    seconds is stopped with its worker (secad.pipeline.bounded) and fails with that reason, and the
+    others go on; what a stopped worker was writing into `shapes_folder`/<name> (default `out_dir`) is
+    removed. Without either they run here, one after the other.
 
     Raises `OutputError` when a shape's output could not be written (disk full, read-only folder); the
     shapes finished before are kept, the queued ones are not started.
     """
-    if workers <= 1 or len(jobs) <= 1:
+    if timeout is None and (workers <= 1 or len(jobs) <= 1):
         for job in jobs:
             outcome = run_shape_safely(runner, job, out_dir, options)
             outcome.raise_output_failure()
             on_outcome(outcome)
         return
 
-    import multiprocessing
+    from secad.pipeline.bounded import BoundedWorkers
 
+    workers = max(1, min(workers, len(jobs)))
     threads = max(1, available_cores() // (workers * max(1, processes_per_machine)))
-    with ProcessPoolExecutor(
-        max_workers=workers,
-        # Spawned, not forked: a fork of a process that has started torch's or OpenMP's threads can hang.
-        mp_context=multiprocessing.get_context("spawn"),
-        initializer=limit_threads,
-        initargs=(threads,),
-    ) as pool:
-        futures = {pool.submit(run_shape_safely, runner, job, out_dir, options): job for job in jobs}
-        started = time.perf_counter()
-        try:
-            for future in as_completed(futures):
-                job = futures[future]
-                try:
-                    outcome = future.result()
-                except Exception as error:  # the worker died (out of memory, killed): this shape failed
-                    reason = f"{type(error).__name__}: {error}"
-                    outcome = ShapeOutcome(job, None, reason, time.perf_counter() - started)
-                outcome.raise_output_failure()
-                on_outcome(outcome)
-        except BaseException:
-            for future in futures:  # leaving the pool would otherwise wait for every queued shape
-                future.cancel()
-            raise
+    pool = BoundedWorkers(workers, timeout, limit_threads, (threads,), limit=SHAPE_LIMIT)
+    tasks = [(job, run_shape_safely, (runner, job, out_dir, options)) for job in jobs]
+    for task in pool.run(tasks):
+        job = task.key
+        if task.error is None:
+            outcome = task.value
+        else:  # stopped at the time limit, or the worker died (out of memory, killed)
+            outcome = ShapeOutcome(job, None, task.error, task.seconds)
+            # what the stopped worker was writing is a temporary that no finished shape owns
+            remove_stale_temporaries(shapes_folder or out_dir, job.name)
+        outcome.raise_output_failure()
+        on_outcome(outcome)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -595,6 +591,7 @@ def reconstruct_batch(
                 on_outcome=record,
                 workers=workers,
                 processes_per_machine=ranks.local_world_size,
+                timeout=options.shape_timeout,
             )
         finally:
             bar.close()

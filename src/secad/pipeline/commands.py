@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import logging
 import os
 import shlex
 import sys
@@ -29,6 +30,7 @@ FLAGS = {
     ("RefineConfig", "mode"): "--refine",
     ("FinetuneConfig", "steps"): "--steps / --finetune-steps",
     ("FinetuneConfig", "weighting"): "--weighting",
+    ("RunOptions", "shape_timeout"): "--shape-timeout",
 }
 
 
@@ -133,6 +135,19 @@ def add_finetune_options(
         )
 
 
+def add_limit_options(parser: argparse.ArgumentParser) -> None:
+    """The time limit per shape (RunOptions.shape_timeout)."""
+    default = RunOptions().shape_timeout
+    parser.add_argument(
+        "--shape-timeout",
+        type=float,
+        default=default,
+        metavar="S",
+        help="stop a shape's reconstruction after S seconds and record it as failed, with that reason "
+        f"(a batch goes on with the next shape); 0: no limit ({default:g})",
+    )
+
+
 def run_options(args: argparse.Namespace) -> RunOptions:
     """The RunOptions that the parsed flags of `add_conversion_options` (and, where the command has
     them, `add_finetune_options`) describe."""
@@ -153,13 +168,15 @@ def run_options(args: argparse.Namespace) -> RunOptions:
             finetune = dataclasses.replace(finetune, steps=args.finetune_steps, weighting=args.weighting)
         if hasattr(args, "finetune_when"):
             finetune = dataclasses.replace(finetune, when=args.finetune_when)
-    return RunOptions(
-        weights=getattr(args, "weights", None),
-        finetune=finetune,
-        convert=convert,
-        refine=refine,
-        field_mesh=field_mesh,
-    )
+        shape_timeout = getattr(args, "shape_timeout", defaults.shape_timeout)
+        return RunOptions(
+            weights=getattr(args, "weights", None),
+            finetune=finetune,
+            convert=convert,
+            refine=refine,
+            field_mesh=field_mesh,
+            shape_timeout=shape_timeout or None,
+        )
 
 
 def register(subparsers: Any) -> None:
@@ -193,6 +210,7 @@ def register(subparsers: Any) -> None:
     add_output_option(reconstruct)
     add_conversion_options(reconstruct)
     add_finetune_options(reconstruct)
+    add_limit_options(reconstruct)
     selection = reconstruct.add_mutually_exclusive_group()
     selection.add_argument("--index", type=int, metavar="I", help="entry of the .h5 file by position")
     selection.add_argument("--name", metavar="N", help="entry of the .h5 file by name")
@@ -265,6 +283,7 @@ def register_bench(bench_subparsers: Any) -> None:
     )
     add_conversion_options(quality)
     add_finetune_options(quality)
+    add_limit_options(quality)
     quality.set_defaults(handler=run_bench_quality)
 
     from secad.pipeline.scan_bench import ScanBenchConfig
@@ -289,6 +308,7 @@ def register_bench(bench_subparsers: Any) -> None:
     scan.add_argument("-o", "--output", type=Path, required=True, help="output folder")
     add_conversion_options(scan)
     add_finetune_options(scan)
+    add_limit_options(scan)
     scan.set_defaults(handler=run_bench_scan)
 
 
@@ -385,8 +405,6 @@ def _is_batch(args: argparse.Namespace) -> bool:
 
 def run_reconstruct(args: argparse.Namespace) -> int:
     """`secad reconstruct`: one shape, or many (a batch)."""
-    from secad.pipeline.reconstruct import reconstruct
-
     options = run_options(args)
     if _is_batch(args):
         return run_reconstruct_batch(args, options)
@@ -398,10 +416,50 @@ def run_reconstruct(args: argparse.Namespace) -> int:
     (input_path,) = args.input
     if not sys.stderr.isatty():  # no progress bar then; say what the next minutes are spent on
         print(f"secad: reconstructing {input_path} ...", file=sys.stderr, flush=True)
-    report = reconstruct(
-        input_path, args.output, options, index=args.index, name=args.name, progress=sys.stderr.isatty()
-    )
+    arguments = (input_path, args.output, options, args.index, args.name, sys.stderr.isatty())
+    if options.shape_timeout is None:
+        report = reconstruct_one(*arguments)
+    else:
+        report = _reconstruct_bounded(arguments, options.shape_timeout)
     return _reconstruct_summary(report, args.output)
+
+
+def reconstruct_one(
+    input_path: str, output: str, options: RunOptions, index: int | None, name: str | None, progress: bool
+) -> dict[str, Any]:
+    """One shape's `secad reconstruct` (in this process or in a bounded worker)."""
+    from secad.pipeline.reconstruct import reconstruct
+
+    return reconstruct(input_path, output, options, index=index, name=name, progress=progress)
+
+
+def _worker_logging(level: int) -> None:
+    """A worker logs and tunes malloc as the command that started it."""
+    from secad.allocator import configure_allocator
+
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    configure_allocator()
+
+
+def _reconstruct_bounded(arguments: tuple, timeout: float) -> dict[str, Any]:
+    """`reconstruct_one` in a worker process that is stopped after `timeout` seconds; then the output
+    folder is left as it was and the error names the input and the limit."""
+    from secad.atomic import remove_stale_temporaries
+    from secad.pipeline.batch import SHAPE_LIMIT
+    from secad.pipeline.bounded import TaskTimeout, call_bounded
+
+    output = Path(arguments[1])
+    level = logging.getLogger().getEffectiveLevel()
+    try:
+        # Forked, so that the worker starts with the modules imported here instead of importing torch
+        # and OpenCascade again (seconds): this command has run no parallel work yet.
+        return call_bounded(reconstruct_one, arguments, timeout, _worker_logging, (level,), SHAPE_LIMIT, "fork")
+    except TaskTimeout as error:
+        remove_stale_temporaries(output.parent, output.name)
+        raise SecadError(f"{arguments[0]}: {error}") from error
+    except KeyboardInterrupt:
+        remove_stale_temporaries(output.parent, output.name)  # the worker was stopped mid-write
+        raise
 
 
 def run_reconstruct_batch(args: argparse.Namespace, options: RunOptions) -> int:

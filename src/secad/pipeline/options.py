@@ -8,6 +8,7 @@ from typing import Any
 
 from secad.cad.convert import ConvertConfig
 from secad.cad.refine.config import RefineConfig
+from secad.errors import ConfigError
 from secad.pipeline.field_mesh import FieldMeshConfig
 from secad.train.config import FinetuneConfig
 
@@ -20,6 +21,12 @@ class RunOptions:
 
     `weights`: the pre-trained weights to fine-tune from; None takes the shipped weights (or
     $SECAD_WEIGHTS), "none" the initialization.
+
+    `shape_timeout`: seconds one shape's reconstruction may take before its worker process is stopped
+    and the shape fails with that reason (None: no limit, and the shape runs in this process). It
+    guards against the work that counts cannot bound (one OpenCascade boolean can run for many
+    minutes); the default lies far above the slowest shape measured, so that it never decides a
+    result that the counts would have reached. It is not one of the `settings`: it changes no model.
     """
 
     weights: str | None = None
@@ -27,6 +34,11 @@ class RunOptions:
     convert: ConvertConfig = field(default_factory=ConvertConfig)
     refine: RefineConfig = field(default_factory=RefineConfig)
     field_mesh: FieldMeshConfig = field(default_factory=FieldMeshConfig)
+    shape_timeout: float | None = 600.0
+
+    def __post_init__(self) -> None:
+        if self.shape_timeout is not None and not self.shape_timeout > 0:
+            raise ConfigError("RunOptions", "shape_timeout", f"must be positive or None, not {self.shape_timeout!r}")
 
     def settings(self) -> dict[str, Any]:
         """The settings as plain data with the defaults resolved (the weights file actually used, the

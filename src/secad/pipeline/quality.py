@@ -126,7 +126,16 @@ def run_quality_benchmark(
             finished = sum(report is not None for report, _ in results.values())
             log.info("%s done (%d/%d)", outcome.job.name, finished, len(jobs))
 
-    run_jobs(pending, shape_runner or run_shape, out_dir, config, on_outcome=record, workers=config.workers)
+    run_jobs(
+        pending,
+        shape_runner or run_shape,
+        out_dir,
+        config,
+        on_outcome=record,
+        workers=config.workers,
+        timeout=config.options.shape_timeout,
+        shapes_folder=out_dir / layout.BENCH_SHAPES,
+    )
 
     rows = [row_from_report(job.name, *results[job.name]) for job in jobs]
     groups = complexity_groups(config.manifest, data)

@@ -150,7 +150,16 @@ def run_scan_benchmark(
         results[outcome.job.name] = (outcome.report, outcome.error)
         log.info("%s: %s", outcome.job.name, outcome.error or "done")
 
-    run_jobs(pending, run_scan_job, out_dir, config, on_outcome=record, workers=config.workers)
+    run_jobs(
+        pending,
+        run_scan_job,
+        out_dir,
+        config,
+        on_outcome=record,
+        workers=config.workers,
+        timeout=config.options.shape_timeout,
+        shapes_folder=out_dir / layout.BENCH_SHAPES,
+    )
     rows = []
     for job in jobs:
         shape, variant = job.name.rsplit("__", 1)

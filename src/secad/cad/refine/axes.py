@@ -80,12 +80,31 @@ def frame_for(normal: np.ndarray, directions: list[np.ndarray], config: RefineCo
     return frame
 
 
+def ruling_axes(surface: Surface, config: RefineConfig) -> list[np.ndarray]:
+    """The directions along which the input's curved faces run straight (cylinder axes, arc bands,
+    fillets) with at least `ruling_min_turning`, snapped to the world axes within float noise."""
+    rulings = surface.ruling_directions(
+        config.direction_cluster_degrees, config.corner_degrees, config.ruling_directions
+    )
+    return [
+        canonical(snap_to_world(ruling.direction, config.world_axis_degrees))
+        for ruling in rulings
+        if ruling.turning >= config.ruling_min_turning
+    ]
+
+
 def candidate_axes(surface: Surface, config: RefineConfig, hints: list[np.ndarray] | None = None) -> list[Axis]:
-    """Extrusion axes worth a decomposition: the dominant planar directions (and `hints`, e.g. the
-    network's axes, that are not near one), ranked by how much of the surface they explain."""
+    """Extrusion axes worth a decomposition: the dominant planar directions, the rulings of curved
+    faces (and `hints`, e.g. the network's axes) that are not near one, ranked by how much of the
+    surface they explain."""
     directions = dominant_directions(surface, config)
     vectors = [d.direction for d in directions]
     pool = list(vectors)
+    # A ruling is the exact axis of its curved faces, while the planar directions near it may be the
+    # facets of those faces: it joins unless it is one of the directions already there.
+    for ruling in ruling_axes(surface, config):
+        if all(angle_between_lines(ruling, v) > config.direction_cluster_degrees for v in pool):
+            pool.append(ruling)
     for hint in hints or []:
         hint = canonical(snap_to_world(hint, config.world_axis_degrees))
         if all(angle_between_lines(hint, v) > config.axis_snap_degrees for v in pool):

@@ -59,6 +59,12 @@ class RefineConfig:
     world_axis_degrees: float = 0.01
     # most candidate extrusion axes tried, best explained first
     max_axes: int = 5
+    # directions along which curved faces run straight (a cylinder's axis, an arc band's) are axes too:
+    # at most this many of them, each where its rulings' length times the angle they turn through is
+    # at least `ruling_min_turning` (normalized units x radians: a hole through a twentieth of the part
+    # turns 2 pi over 0.05, 0.31; the stray edges of an irregular tessellation add up to about 0.1)
+    ruling_directions: int = 8
+    ruling_min_turning: float = 0.25
     # an axis is tried when it explains (as caps and walls) this share of what the best one explains...
     axis_explained_share: float = 0.9
     # ... or this share of the surface that no better axis explains
@@ -142,8 +148,10 @@ class RefineConfig:
     trim_margin: float = 1e-4
     # the built solid must also pass BRepCheck after a STEP write and read
     check_step: bool = True
-    # seconds that adding extrusions one at a time (the last fallback of the build) may take
-    build_budget: float = 30.0
+    # builds that adding extrusions one at a time (the last fallback of the build) may try: a count, not
+    # seconds, so that the model does not depend on the machine or its load; each checks a whole model
+    # (BRepCheck, a STEP round trip), which takes up to a minute on a part of twenty extrusions
+    fallback_builds: int = 12
     # the tolerances for an input that resolves lengths only down to some resolution (a scan)
     scan: ScanTolerances = field(default_factory=ScanTolerances)
 
@@ -164,7 +172,14 @@ class RefineConfig:
         ):
             if not getattr(self, name) > 0:
                 raise ConfigError("RefineConfig", name, f"must be positive, not {getattr(self, name)!r}")
-        for name in ("max_axes", "max_section_heights", "occupancy_uniform", "max_extrusions", "max_slabs"):
+        for name in (
+            "max_axes",
+            "max_section_heights",
+            "occupancy_uniform",
+            "max_extrusions",
+            "max_slabs",
+            "fallback_builds",
+        ):
             if getattr(self, name) < 1:
                 raise ConfigError("RefineConfig", name, f"must be at least 1, not {getattr(self, name)!r}")
         for name in ("section_change", "section_simplify"):

@@ -421,22 +421,26 @@ def _build(
         exact = exact | positions if positions and attempt == "fitted" else set(range(len(extrusions)))
     kept: list[int] = []
     best: tuple[dict[str, Any], Any] | None = None
-    started = time.perf_counter()
+    builds = 0
     for position in range(len(extrusions)):
-        if time.perf_counter() - started > config.build_budget:
-            notes["budget_spent"] = True  # the rest are left out: each trial is a full build
-            break
         trial = kept + [position]
         if not any(extrusions[p].operation == ADD for p in trial):
             continue
         chosen = [extrusions[p] for p in trial]
         every = set(range(len(trial)))
         for exact_positions, shared in ((set(), True), (every, True), (every, False)):
+            if builds == config.fallback_builds:
+                break
+            builds += 1
             refined, _ = _assemble(chosen, program, first_index, config, exact_positions, bounds, shared)
             built, found = _acceptable(refined, config, units)
             if not found:
                 kept, best = trial, (refined, built)
                 break
+        if builds == config.fallback_builds:
+            notes["builds_spent"] = True  # the rest are left out: each trial is a full build
+            break
+    notes["fallback_builds"] = builds
     left_out = [p for p in range(len(extrusions)) if p not in kept]
     notes["left_out_extrusions"] = left_out
     if best is None:

@@ -35,6 +35,16 @@ class PlanarDirection:
 
 
 @dataclass
+class RulingDirection:
+    """A direction along which curved faces of the input run straight: the axis of a cylinder or a
+    cone's rulings, the extrusion direction of a band whose section is an arc or a fillet between two
+    walls."""
+
+    direction: np.ndarray  # (3,) unit vector, its largest component positive
+    turning: float  # length of the rulings times the angle they turn through (normalized units x radians)
+
+
+@dataclass
 class CapLevel:
     """A plane perpendicular to an axis that holds faces of the input."""
 
@@ -54,6 +64,11 @@ class Surface(Protocol):
 
     def planar_directions(self, cluster_degrees: float) -> list[PlanarDirection]:
         """Directions of the planar faces, largest area first."""
+        ...
+
+    def ruling_directions(self, cluster_degrees: float, corner_degrees: float, count: int) -> list[RulingDirection]:
+        """Up to `count` directions of the straight lines that run along curved faces, most turning
+        first (faces that meet at `corner_degrees` or more are not one curved face)."""
         ...
 
     def explained_area(self, axis: np.ndarray, angle_degrees: float, others: Sequence[np.ndarray] = ()) -> float:
@@ -231,6 +246,44 @@ class MeshSurface:
             for total_vector, total in zip(sums, totals, strict=True)
         ]
         return sorted(found, key=lambda d: -d.area)
+
+    def ruling_directions(self, cluster_degrees: float, corner_degrees: float, count: int) -> list[RulingDirection]:
+        # A curved face that is straight along some direction (a cylinder, a cone, an extruded arc or
+        # fillet) is tessellated by every CAD program into strips whose shared edges are its rulings: an
+        # edge between two faces that turn by less than a corner is a line on the surface. Each such
+        # edge votes for its direction with its length times the angle its faces turn by, so that a
+        # cylinder's vote is its length times the angle it spans however finely it was tessellated.
+        # Votes are gathered greedily: the heaviest cell of directions first, then every edge within
+        # the cone of its weighted mean.
+        mesh = self.mesh
+        if not len(mesh.face_adjacency):
+            return []
+        angles = np.asarray(mesh.face_adjacency_angles, dtype=np.float64)
+        smooth = (angles > 1e-6) & (angles < np.radians(corner_degrees))
+        edges = mesh.face_adjacency_edges[smooth]
+        vectors = self._vertices[edges[:, 1]] - self._vertices[edges[:, 0]]
+        lengths = np.linalg.norm(vectors, axis=1)
+        keep = lengths > 0
+        vectors, weights = vectors[keep] / lengths[keep, None], (lengths * angles[smooth])[keep]
+        flip = vectors[np.arange(len(vectors)), np.argmax(np.abs(vectors), axis=1)] < 0
+        vectors[flip] *= -1.0
+        threshold = np.cos(np.radians(cluster_degrees))
+        cell = 2.0 * np.sin(np.radians(cluster_degrees) / 2.0)
+        found: list[RulingDirection] = []
+        left = np.ones(len(vectors), dtype=bool)
+        while left.any() and len(found) < count:
+            keys = np.floor(vectors[left] / cell).astype(np.int64)
+            unique, inverse = np.unique(keys, axis=0, return_inverse=True)
+            totals = np.bincount(inverse.ravel(), weights=weights[left])
+            peak = np.flatnonzero(left)[inverse.ravel() == int(np.argmax(totals))]
+            direction = canonical((weights[peak, None] * vectors[peak]).sum(axis=0))
+            members = left & (np.abs(vectors @ direction) >= threshold)
+            signs = np.sign(vectors[members] @ direction)
+            direction = canonical((weights[members, None] * signs[:, None] * vectors[members]).sum(axis=0))
+            found.append(RulingDirection(direction, float(weights[members].sum())))
+            left &= ~members
+            left[peak] = False
+        return sorted(found, key=lambda d: -d.turning)
 
     def _alignment(self, axis: np.ndarray) -> np.ndarray:
         return axis_alignment(self._normals, axis)
@@ -523,6 +576,11 @@ class ScanSurface(MeshSurface):
         self._point_normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
         self._point_areas = np.asarray(areas, dtype=np.float64)
         self._point_area = float(self._point_areas.sum())
+
+    def ruling_directions(self, cluster_degrees: float, corner_degrees: float, count: int) -> list[RulingDirection]:
+        # the edges of a surface meshed from a scan's inside test follow the meshing grid, not the part:
+        # they are no rulings (the scan's axes come from its points' planes)
+        return []
 
     def planar_directions(self, cluster_degrees: float) -> list[PlanarDirection]:
         # Mean shift on the sphere of (sign-free) normals: from the densest normal still unassigned, the

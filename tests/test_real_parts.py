@@ -1,0 +1,90 @@
+"""The fast version of benchmarks/real_parts.py: parts as other CAD programs export them, with
+cylinders on several axes, refined from an empty proposal (the refinement on its own)."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import trimesh
+
+from secad.cad.refine.axes import candidate_axes
+from secad.cad.refine.config import RefineConfig
+from secad.cad.refine.refine import refine_program
+from secad.cad.refine.surface import MeshSurface
+from secad.data import geometry
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+
+
+def _real_parts() -> Any:
+    folder = str(REPOSITORY / "benchmarks")
+    if folder not in sys.path:
+        sys.path.insert(0, folder)
+    return importlib.import_module("real_parts")
+
+
+def _surface(mesh: trimesh.Trimesh) -> MeshSurface:
+    center, scale = geometry.normalization(mesh)
+    return MeshSurface.from_input(mesh, center, scale)
+
+
+def _empty_program(surface_mesh: trimesh.Trimesh) -> dict[str, Any]:
+    center, scale = geometry.normalization(surface_mesh)
+    return {
+        "format": "secad-program",
+        "version": 1,
+        "units": "normalized",
+        "normalization": {"center": center.tolist(), "scale": scale},
+        "cylinders": [],
+        "boolean": "union",
+    }
+
+
+@pytest.mark.parametrize("tessellation", ["fine", "coarse"])
+def test_a_cross_hole_is_an_axis_of_its_own(tessellation: str) -> None:
+    """A hole drilled across a shaft has no planar face: its axis comes from the rulings of its wall."""
+    pytest.importorskip("build123d")
+    mesh = _real_parts().triangles(_real_parts().cross_hole_shaft(), tessellation)
+    normals = [axis.normal for axis in candidate_axes(_surface(mesh), RefineConfig())]
+    assert any(np.allclose(normal, [0.0, 0.0, 1.0]) for normal in normals)
+    assert any(np.allclose(normal, [0.0, 1.0, 0.0]) for normal in normals)  # exactly, not a facet's
+
+
+def test_rulings_of_a_tilted_cylinder_are_its_axis() -> None:
+    """Off the world axes, a tessellated cylinder's rulings give its axis to float precision, and a
+    sphere, which has no straight line on it, gives none worth an axis."""
+    direction = np.array([1.0, 2.0, 2.0]) / 3.0
+    cylinder = trimesh.creation.cylinder(radius=0.2, height=0.9, sections=40)
+    cylinder.apply_transform(trimesh.geometry.align_vectors([0, 0, 1], direction))
+    rulings = _surface(cylinder).ruling_directions(0.5, 35.0, 4)
+    assert np.degrees(np.arccos(min(1.0, abs(rulings[0].direction @ direction)))) < 1e-6
+    assert rulings[0].turning == pytest.approx(2 * np.pi * 0.9 / cylinder.extents.max(), rel=1e-6)
+    sphere = _surface(trimesh.creation.icosphere(subdivisions=3))
+    config = RefineConfig()
+    assert all(r.turning < config.ruling_min_turning for r in sphere.ruling_directions(0.5, 35.0, 4))
+
+
+@pytest.mark.slow
+def test_a_shaft_with_a_cross_hole_is_refined_exactly() -> None:
+    """The stepped shaft with its chamfer and its cross hole, from an empty proposal: a valid model
+    with the hole cut along its own axis, close to the part."""
+    pytest.importorskip("build123d")
+    from secad.cad.refine.occupancy import program_inside
+    from secad.cad.solid import build_solid
+    from secad.eval.metrics import occupancy_iou
+
+    parts = _real_parts()
+    mesh = parts.triangles(parts.cross_hole_shaft(), "fine")
+    surface = _surface(mesh)
+    result = refine_program(_empty_program(mesh), surface, RefineConfig())
+    assert result.report["applied"]
+    normals = [np.asarray(c["rotation"])[2] for c in result.program["cylinders"]]
+    assert any(np.allclose(np.abs(n), [0.0, 1.0, 0.0]) for n in normals)
+    assert build_solid(result.program).valid
+    points = np.random.default_rng(0).uniform(surface.bounds[0], surface.bounds[1], size=(20_000, 3))
+    assert occupancy_iou(program_inside(result.program, points), surface.inside(points)) > 0.97
