@@ -52,6 +52,11 @@ def _missing_subcommand(parser: argparse.ArgumentParser) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run `secad` with `argv`; returns the exit status (errors as one line, not a traceback)."""
+    from secad.pipeline import bounded
+
+    # A fresh process (the `secad` command) has imported no torch yet and so run none of its parallel
+    # work: its workers may be forked from it. Called from a program that has, they are spawned.
+    bounded.fork_safe = "torch" not in sys.modules
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(

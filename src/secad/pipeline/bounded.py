@@ -26,6 +26,11 @@ from typing import Any
 
 from secad.errors import SecadError
 
+# Whether a fork of this process is safe for a worker: set by the command line when it starts in a
+# fresh process, before torch is imported. A process that has run torch's (OpenMP's) parallel work
+# before holds a thread pool that a forked child would wait on forever.
+fork_safe = False
+
 
 @dataclass(frozen=True)
 class TaskOutcome:

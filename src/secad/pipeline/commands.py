@@ -445,16 +445,17 @@ def _reconstruct_bounded(arguments: tuple, timeout: float) -> dict[str, Any]:
     """`reconstruct_one` in a worker process that is stopped after `timeout` seconds; then the output
     folder is left as it was and the error names the input and the limit."""
     from secad.atomic import remove_stale_temporaries
+    from secad.pipeline import bounded
     from secad.pipeline.batch import SHAPE_LIMIT
-    from secad.pipeline.bounded import TaskTimeout, call_bounded
 
     output = Path(arguments[1])
     level = logging.getLogger().getEffectiveLevel()
+    # Forked where that is safe, so that the worker starts with the modules imported here instead of
+    # importing torch and OpenCascade again (seconds).
+    start = "fork" if bounded.fork_safe else "spawn"
     try:
-        # Forked, so that the worker starts with the modules imported here instead of importing torch
-        # and OpenCascade again (seconds): this command has run no parallel work yet.
-        return call_bounded(reconstruct_one, arguments, timeout, _worker_logging, (level,), SHAPE_LIMIT, "fork")
-    except TaskTimeout as error:
+        return bounded.call_bounded(reconstruct_one, arguments, timeout, _worker_logging, (level,), SHAPE_LIMIT, start)
+    except bounded.TaskTimeout as error:
         remove_stale_temporaries(output.parent, output.name)
         raise SecadError(f"{arguments[0]}: {error}") from error
     except KeyboardInterrupt:
