@@ -270,6 +270,27 @@ def run_jobs(
         on_outcome(outcome)
 
 
+def run_benchmark_jobs(
+    jobs: Sequence[ShapeJob],
+    runner: ShapeRunner,
+    out_dir: Path,
+    config: Any,
+    on_outcome: Callable[[ShapeOutcome], None],
+) -> None:
+    """`run_jobs` for a benchmark whose `config` has `workers` and `options` (RunOptions) and whose shapes
+    are reconstructed in out_dir/shapes/<name>/."""
+    run_jobs(
+        jobs,
+        runner,
+        out_dir,
+        config,
+        on_outcome=on_outcome,
+        workers=config.workers,
+        timeout=config.options.shape_timeout,
+        shapes_folder=out_dir / layout.BENCH_SHAPES,
+    )
+
+
 # ---------------------------------------------------------------------------------------------
 # `secad reconstruct` over many shapes
 

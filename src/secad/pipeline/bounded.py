@@ -2,11 +2,11 @@
 
 An OpenCascade boolean on an unlucky pair of solids can run for many minutes inside one C++ call, where
 no Python signal handler runs and nothing in the process can interrupt it. The only sure stop is to
-run the work in another process and kill that process. `BoundedWorkers` keeps a few spawned worker
-processes, hands each one task at a time, and kills (SIGKILL) and replaces a worker whose task runs
-past the limit; the task then ends as `TaskOutcome(timed_out=True)` and the other tasks go on. A
-task's time counts from when its worker begins it: a new worker's start-up (importing torch and
-OpenCascade takes seconds on a busy machine) is not the task's.
+run the work in another process and kill that process. `BoundedWorkers` keeps a few worker processes
+(spawned, or forked where that is safe), hands each one task at a time, and kills (SIGKILL) and
+replaces a worker whose task runs past the limit; the task then ends as `TaskOutcome(timed_out=True)`
+and the other tasks go on. A task's time counts from when its worker begins it: a new worker's
+start-up (importing torch and OpenCascade takes seconds on a busy machine) is not the task's.
 
 The limit is a guard, not a budget: the work itself is bounded by counts (builds, candidates,
 iterations), so the same input gives the same result on any machine; the limit only stops what those

@@ -21,7 +21,7 @@ from typing import Any
 from secad import layout
 from secad.atomic import atomic_open, atomic_path, remove_stale_temporaries
 from secad.eval.metrics import METRIC_KEYS
-from secad.pipeline.batch import ShapeJob, ShapeOutcome, make_output_folder, reconstruct_job, run_jobs
+from secad.pipeline.batch import ShapeJob, ShapeOutcome, make_output_folder, reconstruct_job, run_benchmark_jobs
 from secad.pipeline.batch import collect_jobs as collect_shape_jobs
 from secad.pipeline.options import RunOptions
 from secad.pipeline.reconstruct import TIMED_STAGES
@@ -126,16 +126,7 @@ def run_quality_benchmark(
             finished = sum(report is not None for report, _ in results.values())
             log.info("%s done (%d/%d)", outcome.job.name, finished, len(jobs))
 
-    run_jobs(
-        pending,
-        shape_runner or run_shape,
-        out_dir,
-        config,
-        on_outcome=record,
-        workers=config.workers,
-        timeout=config.options.shape_timeout,
-        shapes_folder=out_dir / layout.BENCH_SHAPES,
-    )
+    run_benchmark_jobs(pending, shape_runner or run_shape, out_dir, config, record)
 
     rows = [row_from_report(job.name, *results[job.name]) for job in jobs]
     groups = complexity_groups(config.manifest, data)

@@ -23,7 +23,14 @@ from typing import Any
 from secad import layout
 from secad.atomic import atomic_open, remove_stale_temporaries
 from secad.errors import SecadError
-from secad.pipeline.batch import ShapeJob, ShapeOutcome, collect_jobs, make_output_folder, reconstruct_job, run_jobs
+from secad.pipeline.batch import (
+    ShapeJob,
+    ShapeOutcome,
+    collect_jobs,
+    make_output_folder,
+    reconstruct_job,
+    run_benchmark_jobs,
+)
 from secad.pipeline.options import RunOptions
 
 log = logging.getLogger(__name__)
@@ -150,16 +157,7 @@ def run_scan_benchmark(
         results[outcome.job.name] = (outcome.report, outcome.error)
         log.info("%s: %s", outcome.job.name, outcome.error or "done")
 
-    run_jobs(
-        pending,
-        run_scan_job,
-        out_dir,
-        config,
-        on_outcome=record,
-        workers=config.workers,
-        timeout=config.options.shape_timeout,
-        shapes_folder=out_dir / layout.BENCH_SHAPES,
-    )
+    run_benchmark_jobs(pending, run_scan_job, out_dir, config, record)
     rows = []
     for job in jobs:
         shape, variant = job.name.rsplit("__", 1)

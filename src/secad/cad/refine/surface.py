@@ -36,9 +36,8 @@ class PlanarDirection:
 
 @dataclass
 class RulingDirection:
-    """A direction along which curved faces of the input run straight: the axis of a cylinder or a
-    cone's rulings, the extrusion direction of a band whose section is an arc or a fillet between two
-    walls."""
+    """A direction along which curved faces of the input run straight: the axis of a cylinder, the
+    direction a band whose section is an arc, or a fillet between two walls, was extruded along."""
 
     direction: np.ndarray  # (3,) unit vector, its largest component positive
     turning: float  # length of the rulings times the angle they turn through (normalized units x radians)
@@ -273,7 +272,7 @@ class MeshSurface:
         left = np.ones(len(vectors), dtype=bool)
         while left.any() and len(found) < count:
             keys = np.floor(vectors[left] / cell).astype(np.int64)
-            unique, inverse = np.unique(keys, axis=0, return_inverse=True)
+            _, inverse = np.unique(keys, axis=0, return_inverse=True)
             totals = np.bincount(inverse.ravel(), weights=weights[left])
             peak = np.flatnonzero(left)[inverse.ravel() == int(np.argmax(totals))]
             direction = canonical((weights[peak, None] * vectors[peak]).sum(axis=0))
