@@ -2,7 +2,8 @@
 
 Each module in COMMAND_MODULES exposes ``register(subparsers)`` and may expose
 ``register_bench(bench_subparsers)`` for `secad bench <name>`. Handlers import their heavy
-dependencies (torch, OpenCascade) lazily so that `secad --help` stays fast.
+dependencies lazily, but building the parser still imports torch and OpenCascade, through the modules
+that hold the stages' config dataclasses (secad.cad.convert, secad.pipeline.field_mesh).
 """
 
 from __future__ import annotations
