@@ -14,7 +14,7 @@ from typing import Any
 import pytest
 
 from secad.errors import InputError, SecadError
-from secad.pipeline.bounded import BoundedWorkers, TaskTimeout, call_bounded
+from secad.pipeline.bounded import BoundedWorkers, TaskFailed, TaskTimeout
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 
@@ -55,12 +55,16 @@ def test_what_a_task_raises_and_a_dead_worker_are_reasons() -> None:
     assert outcomes["after"].value == 1  # a new worker took the next task
 
 
-def test_call_bounded_raises_the_tasks_error_with_its_type_or_the_timeout() -> None:
+def test_call_raises_the_tasks_error_with_its_type_the_timeout_or_the_failure() -> None:
     with pytest.raises(InputError, match="part.stl: is not a mesh"):
-        call_bounded(refuse, ("part.stl",), timeout=None)
+        BoundedWorkers(1, timeout=None).call(refuse, "part.stl")
     with pytest.raises(TaskTimeout, match="the time limit per task"):
-        call_bounded(hang_in_c, (120,), timeout=5)
-    assert call_bounded(echo, ([1, 2],), timeout=60) == [1, 2]
+        BoundedWorkers(1, timeout=5).call(hang_in_c, 120)
+    with pytest.raises(TaskFailed, match=r"its worker process died \(exit code 4\)"):
+        BoundedWorkers(1, timeout=None).call(die, 4)
+    with pytest.raises(TaskFailed, match="ZeroDivisionError"):
+        BoundedWorkers(1, timeout=None).call(divmod, 1, 0)
+    assert BoundedWorkers(1, timeout=60).call(echo, [1, 2]) == [1, 2]
 
 
 def hanging_reconstruction(job: Any, base: Path, options: Any) -> dict[str, Any]:

@@ -19,6 +19,7 @@ import multiprocessing
 import multiprocessing.connection
 import pickle
 import time
+import traceback
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -45,7 +46,11 @@ class TaskOutcome:
     seconds: float = 0.0
 
 
-class TaskTimeout(SecadError):
+class TaskFailed(SecadError):
+    """A task raised an error that is not a SecadError, or its worker process died."""
+
+
+class TaskTimeout(TaskFailed):
     """A task ran past its time limit and its worker process was stopped."""
 
 
@@ -79,6 +84,8 @@ def _worker_main(connection: Any, initializer: Callable[..., None] | None, inita
         try:
             reply: tuple[str, Any] = ("value", function(*arguments))
         except BaseException as error:  # the task's failure is the parent's to report
+            if not isinstance(error, (SecadError, KeyboardInterrupt)):
+                traceback.print_exc()  # a bug: its traceback, as the command would have shown it
             reply = ("error", _portable(error))
         try:
             connection.send(reply)
@@ -218,6 +225,19 @@ class BoundedWorkers:
         self._stop(worker)
         self.workers.remove(worker)
 
+    def call(self, function: Callable[..., Any], *arguments: Any) -> Any:
+        """`function(*arguments)` as one task: its value, or what it raised raised here (a SecadError
+        with its type); TaskTimeout when it was stopped at the limit, TaskFailed when it raised
+        anything else or its worker died."""
+        (outcome,) = list(self.run([(None, function, arguments)]))
+        if outcome.timed_out:
+            raise TaskTimeout(str(outcome.error))
+        if outcome.exception is not None:
+            raise outcome.exception
+        if outcome.error is not None:
+            raise TaskFailed(outcome.error)
+        return outcome.value
+
     def close(self) -> None:
         """End every worker: idle ones are asked to leave, busy ones are killed."""
         for worker in self.workers:
@@ -229,26 +249,3 @@ class BoundedWorkers:
                     pass
             self._stop(worker)
         self.workers = []
-
-
-def call_bounded(
-    function: Callable[..., Any],
-    arguments: tuple,
-    timeout: float | None,
-    initializer: Callable[..., None] | None = None,
-    initargs: tuple = (),
-    limit: str = "the time limit per task",
-    start_method: str = "spawn",
-) -> Any:
-    """`function(*arguments)` in a worker process (started by `start_method`, see `BoundedWorkers`),
-    stopped after `timeout` seconds (TaskTimeout, its reason naming the `limit`); what it raised is
-    raised here (a SecadError with its type, anything else as a SecadError with its message)."""
-    pool = BoundedWorkers(1, timeout, initializer, initargs, limit, start_method)
-    (outcome,) = list(pool.run([(None, function, arguments)]))
-    if outcome.timed_out:
-        raise TaskTimeout(str(outcome.error))
-    if outcome.exception is not None:
-        raise outcome.exception
-    if outcome.error is not None:
-        raise SecadError(outcome.error)
-    return outcome.value

@@ -442,8 +442,8 @@ def _worker_logging(level: int) -> None:
 
 
 def _reconstruct_bounded(arguments: tuple, timeout: float) -> dict[str, Any]:
-    """`reconstruct_one` in a worker process that is stopped after `timeout` seconds; then the output
-    folder is left as it was and the error names the input and the limit."""
+    """`reconstruct_one` in a worker process that is stopped after `timeout` seconds. Whatever the worker
+    left half-written (stopped, dead or interrupted) is removed, and the error names the input."""
     from secad.atomic import remove_stale_temporaries
     from secad.pipeline import bounded
     from secad.pipeline.batch import SHAPE_LIMIT
@@ -453,14 +453,13 @@ def _reconstruct_bounded(arguments: tuple, timeout: float) -> dict[str, Any]:
     # Forked where that is safe, so that the worker starts with the modules imported here instead of
     # importing torch and OpenCascade again (seconds).
     start = "fork" if bounded.fork_safe else "spawn"
+    worker = bounded.BoundedWorkers(1, timeout, _worker_logging, (level,), SHAPE_LIMIT, start)
     try:
-        return bounded.call_bounded(reconstruct_one, arguments, timeout, _worker_logging, (level,), SHAPE_LIMIT, start)
-    except bounded.TaskTimeout as error:
-        remove_stale_temporaries(output.parent, output.name)
+        return worker.call(reconstruct_one, *arguments)
+    except bounded.TaskFailed as error:
         raise SecadError(f"{arguments[0]}: {error}") from error
-    except KeyboardInterrupt:
-        remove_stale_temporaries(output.parent, output.name)  # the worker was stopped mid-write
-        raise
+    finally:
+        remove_stale_temporaries(output.parent, output.name)  # a finished reconstruction leaves none
 
 
 def run_reconstruct_batch(args: argparse.Namespace, options: RunOptions) -> int:

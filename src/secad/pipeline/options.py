@@ -23,10 +23,11 @@ class RunOptions:
     $SECAD_WEIGHTS), "none" the initialization.
 
     `shape_timeout`: seconds one shape's reconstruction may take before its worker process is stopped
-    and the shape fails with that reason (None: no limit, and the shape runs in this process). It
-    guards against the work that counts cannot bound (one OpenCascade boolean can run for many
-    minutes); the default lies far above the slowest shape measured, so that it never decides a
-    result that the counts would have reached. It is not one of the `settings`: it changes no model.
+    and the shape fails with that reason (None: no limit, and a single shape or a one-worker batch
+    runs in this process). It guards against the work that counts cannot bound (one OpenCascade
+    boolean can run for many minutes); the default lies above the slowest shape that finished in any
+    measured run (388 s, beside other jobs), so that it does not decide a result that the counts
+    would have reached. It is not one of the `settings`: it changes no model.
     """
 
     weights: str | None = None
