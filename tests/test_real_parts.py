@@ -88,3 +88,34 @@ def test_a_shaft_with_a_cross_hole_is_refined_exactly() -> None:
     assert build_solid(result.program).valid
     points = np.random.default_rng(0).uniform(surface.bounds[0], surface.bounds[1], size=(20_000, 3))
     assert occupancy_iou(program_inside(result.program, points), surface.inside(points)) > 0.97
+
+
+def test_the_axes_and_evaluation_scripts_run_on_a_small_folder(tmp_path: Path) -> None:
+    """benchmarks/refine_axes.py and evaluate_speed.py, on a box and a reconstruction folder of it."""
+    import json
+    import subprocess
+
+    pytest.importorskip("build123d")
+    from build123d import Box, export_step
+
+    box = trimesh.creation.box(extents=(2.0, 1.0, 0.5))
+    mesh = tmp_path / "box.stl"
+    box.export(mesh)
+    run = subprocess.run(
+        [sys.executable, str(REPOSITORY / "benchmarks" / "refine_axes.py"), str(mesh), "--rulings"],
+        capture_output=True, text=True, check=True,
+    )
+    # a box: its three face directions, each explaining the whole surface; no curved face, no ruling
+    axes = "[([0.0, 0.0, 1.0], 1.0), ([0.0, 1.0, 0.0], 1.0), ([1.0, 0.0, 0.0], 1.0)]"
+    assert run.stdout == f"box.stl {axes}\n  rulings []\n"
+    folder = tmp_path / "out" / "shapes" / "box"
+    folder.mkdir(parents=True)
+    export_step(Box(2.0, 1.0, 0.5), str(folder / "model.step"))
+    (folder / "report.json").write_text(json.dumps({"name": "box", "input": str(mesh)}))
+    results = tmp_path / "results.json"
+    script = str(REPOSITORY / "benchmarks" / "evaluate_speed.py")
+    subprocess.run(
+        [sys.executable, script, str(tmp_path / "out"), "-o", str(results)], capture_output=True, text=True, check=True
+    )
+    (row,) = json.loads(results.read_text())
+    assert row["name"] == "box" and row["valid"] is True and row["iou"] > 0.99 and row["seconds"] > 0
