@@ -33,6 +33,50 @@ def test_contour_points_lie_on_the_zero_level() -> None:
     assert contours.signed_area(loop.points) > 0  # counter-clockwise
 
 
+def plate_with_hole_and_slot(points: np.ndarray) -> np.ndarray:
+    """A rounded plate with a small hole and a slot three pixels wide (at 256 pixels a side): features
+    smaller than the coarse step, which coarse sampling must not lose."""
+    plate = rounded_rectangle(points)
+    hole = 0.012 - np.linalg.norm(points - np.array([0.1, 0.05]), axis=1)
+    slot_extent = np.abs(points - np.array([-0.1, 0.0])) - np.array([0.006, 0.1])
+    slot = -(np.linalg.norm(np.maximum(slot_extent, 0.0), axis=1) + np.minimum(slot_extent.max(axis=1), 0.0))
+    return np.maximum(plate, np.maximum(hole, slot))
+
+
+class CountingSketch:
+    """A sketch SDF that counts the points it is evaluated at."""
+
+    def __init__(self, sketch) -> None:
+        self.sketch, self.evaluated = sketch, 0
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        self.evaluated += len(points)
+        return self.sketch(points)
+
+
+@pytest.mark.parametrize("sketch", [stadium, rounded_rectangle, plate_with_hole_and_slot])
+def test_coarse_sampling_keeps_the_sign_of_every_pixel(sketch) -> None:
+    origin, side = contours.projected_square(np.array([1.0, 0, 0, 0]), np.zeros(3))
+    full = contours.sample_sketch(sketch, origin, side, 256)
+    counted = CountingSketch(sketch)
+    coarse = contours.sample_sketch(counted, origin, side, 256, coarse_step=4, slope_factor=2.0)
+    assert np.array_equal(coarse.values < 0, full.values < 0)
+    assert counted.evaluated < 0.3 * 256**2
+    # the network's values where it was evaluated, an interpolation of them elsewhere
+    exact = np.isclose(coarse.values, full.values, rtol=0, atol=1e-12)
+    assert exact[np.abs(full.values) < 2 * full.pixel].all()
+    loops, references = (contours.extract_loops(sketch, grid, 1e-5) for grid in (coarse, full))
+    assert len(loops) == len(references) == (3 if sketch is plate_with_hole_and_slot else 1)
+    for loop, reference in zip(loops, references, strict=True):
+        assert np.array_equal(loop.points, reference.points)
+
+
+def test_coarse_sampling_needs_a_slope_factor() -> None:
+    origin, side = contours.projected_square(np.array([1.0, 0, 0, 0]), np.zeros(3))
+    with pytest.raises(ValueError, match="slope_factor"):
+        contours.sample_sketch(stadium, origin, side, 64, coarse_step=4)
+
+
 @pytest.mark.parametrize(
     ("sketch", "kinds", "deviation"),
     [(stadium, ["line", "arc"] * 2, 0.004), (rounded_rectangle, ["line", "arc"] * 4, 0.008)],

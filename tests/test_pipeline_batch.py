@@ -138,6 +138,7 @@ def options_from(flags: list[str]) -> Any:
         (["--curves", "bspline"], "convert.curves"),
         (["--normalized"], "convert.normalized"),
         (["--grid", "48"], "convert.grid"),
+        (["--grid-coarse-step", "1"], "convert.grid_coarse_step"),
         (["--no-trim"], "convert.trim"),
         (["--no-freecad"], "convert.freecad"),
         (["--mc-resolution", "16"], "field_mesh.resolution"),
@@ -154,6 +155,11 @@ def test_a_rerun_with_any_other_setting_is_refused(tmp_path: Path, flag: list[st
     assert (out / "batch.json").read_text() == before
     # the same settings resume
     assert reconstruct_batch([data], out, options_from([]), runner=stand_in_reconstruction, echo=False).ok == 1
+
+
+def test_a_bad_conversion_flag_is_named() -> None:
+    with pytest.raises(SecadError, match="--grid-coarse-step: 0 is not a step of at least 1"):
+        options_from(["--grid-coarse-step", "0"])
 
 
 def test_a_killed_batch_resumes_to_the_outputs_of_an_uninterrupted_one(

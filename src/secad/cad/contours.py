@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.ndimage import maximum_filter
 
 from secad.shape_field import SketchSDF, world_to_box
 
@@ -74,16 +75,67 @@ def projected_square(quaternion: np.ndarray, center: np.ndarray, margin: float =
     return middle - side / 2, side
 
 
-def sample_sketch(sketch_sdf: SketchSDF, origin: np.ndarray, side: float, resolution: int) -> SketchGrid:
-    """The sketch SDF sampled at the pixel centres of a resolution^2 grid over the square at `origin` with side `side`.
-"""
+def sample_sketch(
+    sketch_sdf: SketchSDF,
+    origin: np.ndarray,
+    side: float,
+    resolution: int,
+    *,
+    coarse_step: int = 1,
+    slope_factor: float | None = None,
+) -> SketchGrid:
+    """The sketch SDF at the pixel centres of a resolution^2 grid over the square at `origin` with side
+    `side`: every pixel evaluated when `coarse_step` is 1.
+
+    With a larger `coarse_step`, every coarse_step-th pixel centre is evaluated first. A cell between
+    four of them is evaluated pixel by pixel only where the zero level may pass through it: where its
+    corners differ in sign, or where the smallest |s| at a corner is within `slope_factor` times the
+    local slope (the steepest change between neighbouring corners around the cell) times the cell's
+    diagonal. Elsewhere the cell's values are interpolated bilinearly: their sign is the corners', and
+    only the sign decides the contours. The network is evaluated at the part's boundary, a band a few
+    pixels wide, rather than over the whole square; the sign matches the exhaustive grid wherever the
+    field changes no faster than slope_factor times its slope between corners."""
     pixel = side / resolution
-    steps = np.asarray(origin)[None, :] + (np.arange(resolution)[:, None] + 0.5) * pixel
-    xs, ys = np.meshgrid(steps[:, 0], steps[:, 1])  # rows follow y, columns follow x
-    points = np.stack([xs.ravel(), ys.ravel()], axis=1)
-    values = np.asarray(sketch_sdf(points), dtype=np.float64).reshape(resolution, resolution)
-    if not np.all(np.isfinite(values)):
-        values = np.where(np.isfinite(values), values, 1.0)  # a NaN is no evidence of material
+    centres = np.asarray(origin, dtype=np.float64)[None, :] + (np.arange(resolution)[:, None] + 0.5) * pixel
+
+    def evaluate(rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        points = np.stack([centres[cols.ravel(), 0], centres[rows.ravel(), 1]], axis=1)  # rows follow y, columns x
+        values = np.asarray(sketch_sdf(points), dtype=np.float64).reshape(rows.shape)
+        return np.where(np.isfinite(values), values, 1.0)  # a NaN is no evidence of material
+
+    knots = np.unique(np.r_[np.arange(0, resolution, max(coarse_step, 1)), resolution - 1])
+    if coarse_step <= 1 or len(knots) < 3:
+        rows, cols = np.meshgrid(np.arange(resolution), np.arange(resolution), indexing="ij")
+        return SketchGrid(values=evaluate(rows, cols), origin=np.asarray(origin, dtype=np.float64), pixel=pixel)
+    if slope_factor is None or not slope_factor > 0:
+        raise ValueError(f"coarse sampling (step {coarse_step}) needs a positive slope_factor, not {slope_factor}")
+
+    knot_rows, knot_cols = np.meshgrid(knots, knots, indexing="ij")
+    coarse = evaluate(knot_rows, knot_cols)
+    gaps = np.diff(knots) * pixel
+    along_x = np.abs(np.diff(coarse, axis=1)) / gaps[None, :]  # (K, K-1)
+    along_y = np.abs(np.diff(coarse, axis=0)) / gaps[:, None]  # (K-1, K)
+    cell_slope = np.maximum(np.maximum(along_x[:-1], along_x[1:]), np.maximum(along_y[:, :-1], along_y[:, 1:]))
+    local_slope = maximum_filter(cell_slope, size=3, mode="nearest")
+    corners = np.stack([coarse[:-1, :-1], coarse[:-1, 1:], coarse[1:, :-1], coarse[1:, 1:]])
+    diagonal = np.hypot(gaps[:, None], gaps[None, :])
+    crossed = (corners < 0).any(axis=0) & (corners >= 0).any(axis=0)
+    near = crossed | (np.abs(corners).min(axis=0) <= slope_factor * local_slope * diagonal)
+
+    # each pixel's cell and its position in it, the same along rows and columns
+    index = np.arange(resolution)
+    cell = np.clip(np.searchsorted(knots, index, side="right") - 1, 0, len(knots) - 2)
+    t = (index - knots[cell]) / (knots[cell + 1] - knots[cell])
+    low, high = np.ix_(cell, cell), np.ix_(cell + 1, cell + 1)
+    values = (
+        (1 - t)[:, None] * (1 - t)[None, :] * coarse[low]
+        + (1 - t)[:, None] * t[None, :] * coarse[cell][:, cell + 1]
+        + t[:, None] * (1 - t)[None, :] * coarse[cell + 1][:, cell]
+        + t[:, None] * t[None, :] * coarse[high]
+    )
+    rows, cols = np.nonzero(near[low])
+    if len(rows):
+        values[rows, cols] = evaluate(rows, cols)
     return SketchGrid(values=values, origin=np.asarray(origin, dtype=np.float64), pixel=pixel)
 
 

@@ -36,6 +36,12 @@ class ConvertConfig:
     the trim box."""
 
     grid: int = 256  # sketch SDF samples per side (the paper: a fine grid)
+    # The network is evaluated at every grid_coarse_step-th pixel first and pixel by pixel only where
+    # the zero level may pass (contours.sample_sketch); 1 evaluates every pixel. The contours are
+    # those of the full grid wherever the field changes no faster than grid_slope_factor times its
+    # slope between the coarse samples, at a sixth of the network's work at the part's boundary.
+    grid_coarse_step: int = 4
+    grid_slope_factor: float = 2.0
     curves: str = "lines-arcs"  # "lines-arcs" or "bspline" (the paper's periodic B-splines)
     normalized: bool = False  # write in normalized coordinates instead of the input's units
     min_area: float = 1e-4  # loops enclosing less (normalized units^2) are specks
@@ -60,6 +66,11 @@ class ConvertConfig:
             raise ConfigError("ConvertConfig", "curves", f"one of {', '.join(CURVE_MODES)}, not {self.curves!r}")
         if self.grid < 16:
             raise ConfigError("ConvertConfig", "grid", f"{self.grid} is too coarse (at least 16)")
+        if self.grid_coarse_step < 1:
+            step = self.grid_coarse_step
+            raise ConfigError("ConvertConfig", "grid_coarse_step", f"{step} is not a step of at least 1")
+        if not self.grid_slope_factor > 0:
+            raise ConfigError("ConvertConfig", "grid_slope_factor", f"{self.grid_slope_factor} is not positive")
         if not self.trim_margin >= 0:
             raise ConfigError("ConvertConfig", "trim_margin", f"{self.trim_margin} is negative")
 
@@ -143,7 +154,14 @@ def convert_field(field: ShapeField, config: ConvertConfig | None = None, *, bui
         pixel = side / config.grid
         # two pixels of margin so that a sketch filling the projection still closes inside the grid
         origin, side = origin - 2 * pixel, side + 4 * pixel
-        grid = contours.sample_sketch(cylinder.sketch_sdf, origin, side, config.grid)
+        grid = contours.sample_sketch(
+            cylinder.sketch_sdf,
+            origin,
+            side,
+            config.grid,
+            coarse_step=config.grid_coarse_step,
+            slope_factor=config.grid_slope_factor,
+        )
         field_grids[index] = grid
         timings["sketches"] += time.perf_counter() - started
         if not cylinder.half_height >= config.min_height:

@@ -26,6 +26,7 @@ from secad.train.config import FINETUNE_WHEN, WEIGHTING_FROM_INIT, WEIGHTING_FRO
 FLAGS = {
     ("ConvertConfig", "curves"): "--curves",
     ("ConvertConfig", "grid"): "--grid",
+    ("ConvertConfig", "grid_coarse_step"): "--grid-coarse-step",
     ("FieldMeshConfig", "resolution"): "--mc-resolution",
     ("RefineConfig", "mode"): "--refine",
     ("FinetuneConfig", "steps"): "--steps / --finetune-steps",
@@ -76,6 +77,14 @@ def add_conversion_options(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--grid", type=int, default=convert.grid, metavar="N", help=f"sketch SDF samples per side ({convert.grid})"
+    )
+    parser.add_argument(
+        "--grid-coarse-step",
+        type=int,
+        default=convert.grid_coarse_step,
+        metavar="N",
+        help="evaluate the sketch network at every N-th pixel of the grid first, and pixel by pixel only where "
+        f"the sketch's boundary may pass; 1 evaluates every pixel, as the paper does ({convert.grid_coarse_step})",
     )
     parser.add_argument(
         "--mc-resolution",
@@ -158,6 +167,7 @@ def run_options(args: argparse.Namespace) -> RunOptions:
             curves=args.curves,
             normalized=args.normalized,
             grid=args.grid,
+            grid_coarse_step=args.grid_coarse_step,
             trim=args.trim,
             freecad=args.freecad,
         )

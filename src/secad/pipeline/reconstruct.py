@@ -298,10 +298,13 @@ def reconstruct(
         return state, network, result, refinement
 
     pretrained = weights is not None
+    # how the refined model of the pre-trained proposal fitted, beside the decision it led to
+    proposal_fit: dict[str, Any] | None = None
     if options.finetune.only_when_needed(pretrained, refined=surface is not None):
         proposal = dataclasses.replace(options.finetune, steps=0, weighting="balanced")
         state, network, result, refinement = fit_and_refine(proposal)
         settled, because = settled_without_finetune(refinement, options.finetune.settled_fit)
+        proposal_fit = {"applied": bool(refinement.get("applied")), **refinement.get("fit_after", {})}
     else:
         settled, because = False, always_finetuned_because(options, pretrained, refined=surface is not None)
     if not settled:
@@ -334,6 +337,7 @@ def reconstruct(
         report["finetune"] = {
             "fine_tuned": not settled,
             "because": because,
+            "proposal_fit": proposal_fit,
             "steps": state.steps,
             "weights": str(weights) if weights else None,
             "weighting": options.finetune.weighting_for(pretrained=weights is not None),

@@ -201,7 +201,9 @@ def _finetune_once(
             latent = nn.Parameter(network.encode(voxels).detach().clone())
         network.encoder.requires_grad_(False)
         parameters = [latent, *network.box_head.parameters(), *network.sketch_heads.parameters()]
-        optimizer = make_adam(parameters, config.learning_rate, config.betas, network.impl)
+        # Constructing a torch optimizer imports torch._dynamo (seconds on a laptop CPU), which a
+        # zero-step fit, the refinement's proposal, never uses.
+        optimizer = make_adam(parameters, config.learning_rate, config.betas, network.impl) if steps else None
         sampler = PointSampler(target.cpu(), config.inside_fraction)
         label = f"fine-tune {shape.name}" + (f" ({weighting})" if config.weighting_for(pretrained) == "guarded" else "")
         bar = tqdm(range(steps), desc=label, disable=not progress, unit="step")
@@ -243,6 +245,7 @@ def _finetune_once(
             point_weights = sampler.loss_weights(drawn_target) if reweighted else None
             output = network.decode(latent, points[index][None])
             losses = secad_loss(output, drawn_target, network.config.eta, config.sketch_loss_weight, point_weights)
+            assert optimizer is not None  # steps > 0 inside the loop
             optimizer.zero_grad(set_to_none=True)
             losses.total.backward()
             optimizer.step()

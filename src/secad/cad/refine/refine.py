@@ -469,10 +469,8 @@ def refine_program(program: dict[str, Any], surface: Surface, config: RefineConf
         raise ValueError("refine_program takes a program in normalized units")
     timings: dict[str, float] = {}
     started = time.perf_counter()
-    hints = [np.asarray(c["rotation"], dtype=np.float64)[2] for c in program["cylinders"]]
     axes = candidate_axes(surface, config, hints=[])
     timings["axes"] = time.perf_counter() - started
-    del hints
 
     started = time.perf_counter()
     decompositions = [d for d in (sections.decompose(surface, axis, config) for axis in axes) if d is not None]
@@ -515,6 +513,10 @@ def refine_program(program: dict[str, Any], surface: Surface, config: RefineConf
         program_inside(program, samples.points) if program["cylinders"] else np.zeros(len(samples.inside), bool)
     )
     fit_before = iou(network_inside, samples.inside)
+    # The first samples are uniform in the part's box, as the evaluation's are; the rest lie within
+    # surface_offset of the surface, where a model exact to the input's tessellation still differs.
+    uniform = slice(0, config.occupancy_uniform)
+    uniform_before = iou(network_inside[uniform], samples.inside[uniform])
 
     started = time.perf_counter()
     first_index = 1 + max([int(c.get("index", p)) for p, c in enumerate(program["cylinders"])], default=-1)
@@ -524,7 +526,9 @@ def refine_program(program: dict[str, Any], surface: Surface, config: RefineConf
     )
     timings["build"] = time.perf_counter() - started
 
-    fit_after = iou(program_inside(refined, samples.points), samples.inside) if refined is not None else 0.0
+    refined_inside = program_inside(refined, samples.points) if refined is not None else None
+    fit_after = iou(refined_inside, samples.inside) if refined_inside is not None else 0.0
+    uniform_after = iou(refined_inside[uniform], samples.inside[uniform]) if refined_inside is not None else 0.0
     use_refined = refined is not None and built is not None and built.valid and fit_after >= fit_before
     kept_network = {i for e in extrusions for i in e.network}
     for entry in cylinder_entries:
@@ -542,8 +546,8 @@ def refine_program(program: dict[str, Any], surface: Surface, config: RefineConf
             {"operation": e.operation, "sources": e.sources, "network": e.network, "low": e.low, "high": e.high}
             for e in extrusions
         ],
-        "fit_before": {"iou": round(fit_before, 5)},
-        "fit_after": {"iou": round(fit_after, 5)},
+        "fit_before": {"iou": round(fit_before, 5), "uniform_iou": round(uniform_before, 5)},
+        "fit_after": {"iou": round(fit_after, 5), "uniform_iou": round(uniform_after, 5)},
         "samples": int(len(samples.inside)),
         "input_resolution": float(surface.resolution),
         "selection_log": selection.log,
