@@ -16,7 +16,18 @@ from xml.etree import ElementTree
 
 import pytest
 
-from cad_programs import L_PLATE_AREA, PLATE_VOLUME, PROGRAMS, all_programs, built_solid, polygon_area, z_profile
+from cad_programs import (
+    L_PLATE_AREA,
+    PLATE_VOLUME,
+    PROGRAMS,
+    all_programs,
+    built_solid,
+    cylinder,
+    loop,
+    polygon_area,
+    z_profile,
+)
+from cad_programs import program as make_program
 from secad.cad import brep, freecad
 from secad.cad.freecad import FreeCADError, find_freecad, freecad_macro, write_freecad
 from secad.cad.program import load_program
@@ -175,6 +186,31 @@ def test_editing_a_pad_length_and_a_diameter_changes_the_volume(documents: dict,
     assert bracket_result["edits"][0]["exact"] == pytest.approx(polygon_area(z_profile(2.0)) * 50.0, rel=1e-6)
     for inspected in (l_result, plate_inspected, bracket_result):
         assert all(edit["valid"] and not edit["errors"] for edit in inspected["edits"])
+
+
+@needs_freecad
+def test_degrees_of_freedom_are_counted_where_a_constraint_follows_from_others(tmp_path: Path) -> None:
+    """A disc drawn as two half circles that are tangent where they meet (which makes them concentric:
+    that relation is refused as redundant), with the first vertex placed and a radius given (the
+    other radius follows). One of the six tangency equations follows from the others, so ten
+    parameters less a rank of eight leave two freedoms: the centre turning about the placed vertex,
+    and where the second joint lies. A sketch with B-splines is counted by locking its points."""
+    arcs = [
+        {"type": "arc", "start": [5.0, 0.0], "mid": [0.0, 5.0], "end": [-5.0, 0.0]},
+        {"type": "arc", "start": [-5.0, 0.0], "mid": [0.0, -5.0], "end": [5.0, 0.0]},
+    ]
+    disc = cylinder(0, [loop(arcs)], 2.0)
+    disc["relations"] = [
+        {"type": "tangent", "curves": [[0, 0], [0, 1]]},
+        {"type": "tangent", "curves": [[0, 1], [0, 0]]},
+        {"type": "concentric", "curves": [[0, 0], [0, 1]]},
+    ]
+    (sketch,) = write_freecad(make_program(disc), tmp_path / "disc")["sketches"]
+    assert sketch["skipped"] == ["concentric [[0, 0], [0, 1]]: redundant"]
+    assert sketch["status"] == 0 and (sketch["constraints"], sketch["dimensions"]) == (5, 3)
+    assert (sketch["dof"], sketch["dof_from"]) == (2, "rank")
+    blob = write_freecad(ALL["bspline-blob"], tmp_path / "blob")["sketches"]
+    assert {entry["dof_from"] for entry in blob} == {"locks"}
 
 
 @needs_freecad

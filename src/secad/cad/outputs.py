@@ -24,6 +24,8 @@ from secad.cad.program import program_json
 from secad.cad.script import render_script
 from secad.cad.solid import BuiltSolid
 
+# what report.json keeps of each FreeCAD sketch
+SKETCH_SUMMARY = ("sketch", "cylinder", "dof", "dof_from", "constraints", "skipped")
 
 @dataclass
 class SketchImage:
@@ -67,8 +69,7 @@ def write_freecad_files(folder: Path, program: dict[str, Any], built: BuiltSolid
     summary = {key: result[key] for key in ("files", "freecad", "seconds") if key in result}
     summary["made"] = layout.FREECAD_DOCUMENT if layout.FREECAD_DOCUMENT in result["files"] else layout.FREECAD_MACRO
     summary["sketches"] = [
-        {key: sketch[key] for key in ("sketch", "cylinder", "dof", "constraints", "skipped") if key in sketch}
-        for sketch in result.get("sketches", [])
+        {key: sketch[key] for key in SKETCH_SUMMARY if key in sketch} for sketch in result.get("sketches", [])
     ]
     return summary
 
