@@ -7,6 +7,8 @@ deferred); only imports under `if TYPE_CHECKING:` are left out, since they never
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -142,3 +144,16 @@ def test_the_rule_catches_a_forbidden_import(tmp_path: Path) -> None:
     assert violations("secad.cad.bad", found) == ["secad.eval", "secad.eval.metrics", "secad.pipeline",
                                                   "secad.pipeline.batch", "torch"]
     assert "secad.cad.curves" in found and not any(name.startswith("secad.train") for name in found)
+
+
+def test_building_the_command_line_imports_no_heavy_library() -> None:
+    """`secad --help` and a flag's error answer at once: the parser's modules import no torch,
+    OpenCascade, build123d or trimesh (a fresh interpreter, so that no other test's imports count)."""
+    probe = (
+        "import sys\n"
+        "from secad.cli import build_parser\n"
+        "build_parser().parse_args(['reconstruct', 'in.ply', '-o', 'out'])\n"
+        "print(' '.join(name for name in ('torch', 'OCP', 'build123d', 'trimesh') if name in sys.modules))\n"
+    )
+    run = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert run.stdout.strip() == ""

@@ -2,8 +2,9 @@
 
 Each module in COMMAND_MODULES exposes ``register(subparsers)`` and may expose
 ``register_bench(bench_subparsers)`` for `secad bench <name>`. Handlers import their heavy
-dependencies lazily, but building the parser still imports torch and OpenCascade, through the modules
-that hold the stages' config dataclasses (secad.cad.convert, secad.pipeline.field_mesh).
+dependencies lazily, and the stages' config dataclasses live in modules of their own
+(secad.cad.convert_config, secad.pipeline.field_mesh_config, secad.eval.keys), so that building the
+parser, `--help` and a flag's error import no torch, OpenCascade or trimesh.
 """
 
 from __future__ import annotations

@@ -31,8 +31,7 @@ from secad.data import geometry
 from secad.data.geometry import EXACT_WINDING_PAIRS  # noqa: F401 (re-exported for tests)
 from secad.errors import InputError
 from secad.eval import sampling
-
-METRIC_KEYS = ("cd", "ecd", "nc", "num_primitives", "iou", "valid")
+from secad.eval.keys import METRIC_KEYS
 
 
 @dataclass(frozen=True)

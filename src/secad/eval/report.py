@@ -27,7 +27,7 @@ import numpy as np
 from secad import layout
 from secad.atomic import atomic_open, atomic_path
 from secad.errors import InputError
-from secad.eval.metrics import METRIC_KEYS
+from secad.eval.keys import METRIC_KEYS
 
 # Labels and scales of the metrics, in the paper's order.
 METRIC_LABELS = {

@@ -46,7 +46,7 @@ from secad.atomic import (
     temporary_target,
 )
 from secad.errors import InputError, OutputError, SecadError
-from secad.eval.metrics import METRIC_KEYS
+from secad.eval.keys import METRIC_KEYS
 from secad.pipeline.options import RunOptions
 from secad.pipeline.reconstruct import HDF5_SUFFIXES, TIMED_STAGES
 

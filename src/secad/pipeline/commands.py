@@ -15,10 +15,10 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from secad.cad.convert import CURVE_MODES, ConvertConfig
+from secad.cad.convert_config import CURVE_MODES, ConvertConfig
 from secad.cad.refine.config import REFINE_MODES, RefineConfig
 from secad.errors import ConfigError, SecadError
-from secad.pipeline.field_mesh import FieldMeshConfig
+from secad.pipeline.field_mesh_config import FieldMeshConfig
 from secad.pipeline.options import RunOptions
 from secad.train.config import FINETUNE_WHEN, WEIGHTING_FROM_INIT, WEIGHTING_FROM_WEIGHTS, WEIGHTINGS, FinetuneConfig
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -22,30 +21,15 @@ from skimage.measure import marching_cubes
 
 from secad.cad import exporters
 from secad.cad.convert import ConversionResult
-from secad.errors import ConfigError
 
 # The model's own formulas, so that mc.obj cannot drift from what the network computes.
 from secad.model.extrusion import extrusion_sdf, occupancy_from_sdf, union_occupancy
+from secad.pipeline.field_mesh_config import FieldMeshConfig
 from secad.shape_field import world_to_box
 
 log = logging.getLogger(__name__)
 
 OccupancyField = Callable[[np.ndarray], np.ndarray]
-
-
-@dataclass(frozen=True)
-class FieldMeshConfig:
-    """The marching-cubes mesh of the learned field."""
-
-    # grid points per side; 0 (the default): no mc.obj, which is asked for (256 shows the field's
-    # detail) since the model itself comes from the refinement and mc.obj costs seconds per shape
-    resolution: int = 0
-    max_deviation: float = 0.05  # largest tolerated gap between the grid-based and the exact field
-    exact_resolution: int = 64  # grid of the exact field when the grid-based one deviates
-
-    def __post_init__(self) -> None:
-        if self.resolution < 0:
-            raise ConfigError("FieldMeshConfig", "resolution", f"{self.resolution} is negative")
 
 
 def occupancy_grid(occupancy: OccupancyField, resolution: int, chunk: int = 1 << 18) -> np.ndarray:

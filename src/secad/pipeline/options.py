@@ -6,10 +6,10 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from secad.cad.convert import ConvertConfig
+from secad.cad.convert_config import ConvertConfig
 from secad.cad.refine.config import RefineConfig
 from secad.errors import ConfigError
-from secad.pipeline.field_mesh import FieldMeshConfig
+from secad.pipeline.field_mesh_config import FieldMeshConfig
 from secad.train.config import FinetuneConfig
 
 SETTINGS_FORMAT = "secad-run"

@@ -20,7 +20,7 @@ from typing import Any
 
 from secad import layout
 from secad.atomic import atomic_open, atomic_path, remove_stale_temporaries
-from secad.eval.metrics import METRIC_KEYS
+from secad.eval.keys import METRIC_KEYS
 from secad.pipeline.batch import ShapeJob, ShapeOutcome, make_output_folder, reconstruct_job, run_benchmark_jobs
 from secad.pipeline.batch import collect_jobs as collect_shape_jobs
 from secad.pipeline.options import RunOptions
