@@ -116,28 +116,34 @@ def test_reconstruct_refines_the_network_into_the_part_the_designer_drew(tmp_pat
     assert json.loads((tmp_path / "unrefined" / "program.json").read_text()) == own.program
 
 
-def _refinement(applied: bool = True, kept: tuple[bool, ...] = (False,), fit: float = 0.99) -> dict:
+def _refinement(
+    applied: bool = True, kept: tuple[bool, ...] = (False,), fit: float = 0.99, scan_fit: float = 0.99
+) -> dict:
     report: dict = {"applied": applied, "cylinders": [{"index": i, "kept": k} for i, k in enumerate(kept)]}
-    report["fit_after"] = {"iou": fit}
+    report["fit_after"] = {"iou": scan_fit, "uniform_iou": fit}
     if not applied:
         report["kept_network_because"] = "the network's program fits better"
     return report
 
 
 @pytest.mark.parametrize(
-    ("refinement", "settled", "because"),
+    ("refinement", "scan", "settled", "because"),
     [
-        (_refinement(), True, "no network cylinder and fits the input's occupancy samples with IoU 0.9900 >= 0.95"),
-        (_refinement(fit=0.95), True, "IoU 0.9500 >= 0.95"),
-        (_refinement(fit=0.9499), False, "fits the input's occupancy samples with IoU 0.9499 < 0.95"),
-        (_refinement(kept=(False, True)), False, "keeps the network's cylinder 1"),
-        (_refinement(applied=False), False, "not applied: the network's program fits better"),
+        (_refinement(), False, True, "no network cylinder and fits uniform samples with IoU 0.9900 >= 0.9"),
+        (_refinement(fit=0.9), False, True, "IoU 0.9000 >= 0.9"),
+        (_refinement(fit=0.8999), False, False, "fits uniform samples with IoU 0.8999 < 0.9"),
+        # a mesh's near-surface samples do not decide; a scan's occupancy samples do
+        (_refinement(scan_fit=0.5), False, True, "IoU 0.9900 >= 0.9"),
+        (_refinement(scan_fit=0.9499), True, False, "fits the scan's occupancy samples with IoU 0.9499 < 0.95"),
+        (_refinement(scan_fit=0.95), True, True, "the scan's occupancy samples with IoU 0.9500 >= 0.95"),
+        (_refinement(kept=(False, True)), False, False, "keeps the network's cylinder 1"),
+        (_refinement(applied=False), False, False, "not applied: the network's program fits better"),
     ],
 )
 def test_the_refined_proposal_settles_the_model_only_without_network_cylinders_and_above_the_fit(
-    refinement: dict, settled: bool, because: str
+    refinement: dict, scan: bool, settled: bool, because: str
 ) -> None:
-    decision = settled_without_finetune(refinement, 0.95)
+    decision = settled_without_finetune(refinement, FinetuneConfig(), scan=scan)
     assert decision[0] is settled and because in decision[1]
 
 

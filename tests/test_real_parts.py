@@ -119,3 +119,19 @@ def test_the_axes_and_evaluation_scripts_run_on_a_small_folder(tmp_path: Path) -
     )
     (row,) = json.loads(results.read_text())
     assert row["name"] == "box" and row["valid"] is True and row["iou"] > 0.99 and row["seconds"] > 0
+
+
+def test_the_sketch_sampling_script_compares_the_grids_of_a_box(tmp_path: Path) -> None:
+    """benchmarks/sketch_sampling.py on a box, with the shipped weights' proposal: every pixel of the
+    coarse grid has the full grid's sign, at fewer network points."""
+    import json
+    import subprocess
+
+    mesh = tmp_path / "box.stl"
+    trimesh.creation.box(extents=(2.0, 1.0, 0.5)).export(mesh)
+    out = tmp_path / "sampling.json"
+    script = str(REPOSITORY / "benchmarks" / "sketch_sampling.py")
+    subprocess.run([sys.executable, script, str(mesh), "--json", str(out)], capture_output=True, text=True, check=True)
+    total = json.loads(out.read_text())["total"]
+    assert total["sketches"] > 0 and total["differing_pixels"] == 0
+    assert total["coarse_points"] < 0.5 * total["full_points"]

@@ -167,21 +167,22 @@ def network_metrics(network: Any, ground_truth: Any, options: RunOptions) -> dic
     return evaluate(mesh, ground_truth, program=program, pred_normalized=options.convert.normalized)
 
 
-def settled_without_finetune(refinement: dict[str, Any], settled_fit: float) -> tuple[bool, str]:
+def settled_without_finetune(refinement: dict[str, Any], config: Any, scan: bool) -> tuple[bool, str]:
     """Whether the refined model of the pre-trained network's proposal is the model, so that no
-    fine-tune can change it (FinetuneConfig.when), and why or why not, for report.json."""
+    fine-tune can change it (FinetuneConfig.when, settled_fit), and why or why not, for report.json."""
     if not refinement.get("applied"):
         return False, f"the refinement was not applied: {refinement.get('kept_network_because', 'unknown')}"
     kept = [str(entry["index"]) for entry in refinement.get("cylinders", []) if entry.get("kept")]
     if kept:
         return False, f"the refined model keeps the network's cylinder{'s' if len(kept) > 1 else ''} {', '.join(kept)}"
-    fit = float(refinement["fit_after"]["iou"])
-    if fit < settled_fit:
-        return False, f"the refined model fits the input's occupancy samples with IoU {fit:.4f} < {settled_fit}"
-    return True, (
-        f"the refined proposal keeps no network cylinder and fits the input's occupancy samples with IoU "
-        f"{fit:.4f} >= {settled_fit}"
-    )
+    fits = refinement["fit_after"]
+    if scan:
+        fit, bar, samples = float(fits["iou"]), config.settled_scan_fit, "the scan's occupancy samples"
+    else:
+        fit, bar, samples = float(fits["uniform_iou"]), config.settled_fit, "uniform samples"
+    if fit < bar:
+        return False, f"the refined model fits {samples} with IoU {fit:.4f} < {bar}"
+    return True, f"the refined proposal keeps no network cylinder and fits {samples} with IoU {fit:.4f} >= {bar}"
 
 
 def always_finetuned_because(options: RunOptions, pretrained: bool, refined: bool) -> str:
@@ -303,7 +304,7 @@ def reconstruct(
     if options.finetune.only_when_needed(pretrained, refined=surface is not None):
         proposal = dataclasses.replace(options.finetune, steps=0, weighting="balanced")
         state, network, result, refinement = fit_and_refine(proposal)
-        settled, because = settled_without_finetune(refinement, options.finetune.settled_fit)
+        settled, because = settled_without_finetune(refinement, options.finetune, scan=loaded.scan is not None)
         proposal_fit = {"applied": bool(refinement.get("applied")), **refinement.get("fit_after", {})}
     else:
         settled, because = False, always_finetuned_because(options, pretrained, refined=surface is not None)

@@ -86,9 +86,14 @@ class FinetuneConfig:
     # with the refinement on; an explicit `steps`, the initialization or `--refine none` always fine-tune.
     when: str = "needed"
     # The refined proposal settles the model when the refinement was applied, kept no network cylinder
-    # and fits the input's occupancy samples with at least this IoU: below it a fine-tuned cylinder
-    # may yet explain what the input's slabs do not (chosen in benchmarks/results/model.md).
-    settled_fit: float = 0.95
+    # and fits the input's uniform samples (the evaluation's kind: the refinement's near-surface
+    # samples score a model exact to the input's tessellation at 0.92) with at least this IoU: below
+    # it a fine-tuned cylinder may yet explain what the input's slabs do not. The lowest such fit of
+    # a shape whose fine-tune changed its model, in benchmarks/results/model.md, lies above it.
+    settled_fit: float = 0.9
+    # For a scan, on all its occupancy samples, against its own inside test: the rule before the
+    # uniform fit, kept for scans until they are measured with it.
+    settled_scan_fit: float = 0.95
 
     def __post_init__(self) -> None:
         if self.steps is not None and self.steps < 0:
@@ -101,8 +106,9 @@ class FinetuneConfig:
             )
         if self.when not in FINETUNE_WHEN:
             raise ConfigError("FinetuneConfig", "when", f"one of {', '.join(FINETUNE_WHEN)}, not {self.when!r}")
-        if not 0.0 <= self.settled_fit <= 1.0:
-            raise ConfigError("FinetuneConfig", "settled_fit", f"{self.settled_fit} is not an IoU in [0, 1]")
+        for name in ("settled_fit", "settled_scan_fit"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError("FinetuneConfig", name, f"{getattr(self, name)} is not an IoU in [0, 1]")
 
     def weighting_for(self, pretrained: bool) -> str:
         """The weighting to run: `weighting`, or the default for a start from weights or initialization."""
