@@ -129,11 +129,11 @@ def _refinement(
 @pytest.mark.parametrize(
     ("refinement", "scan", "settled", "because"),
     [
-        (_refinement(), False, True, "no network cylinder and fits uniform samples with IoU 0.9900 >= 0.9"),
-        (_refinement(fit=0.9), False, True, "IoU 0.9000 >= 0.9"),
-        (_refinement(fit=0.8999), False, False, "fits uniform samples with IoU 0.8999 < 0.9"),
+        (_refinement(), False, True, "no network cylinder and fits uniform samples with IoU 0.9900 >= 0.85"),
+        (_refinement(fit=0.85), False, True, "IoU 0.8500 >= 0.85"),
+        (_refinement(fit=0.8499), False, False, "fits uniform samples with IoU 0.8499 < 0.85"),
         # a mesh's near-surface samples do not decide; a scan's occupancy samples do
-        (_refinement(scan_fit=0.5), False, True, "IoU 0.9900 >= 0.9"),
+        (_refinement(scan_fit=0.5), False, True, "IoU 0.9900 >= 0.85"),
         (_refinement(scan_fit=0.9499), True, False, "fits the scan's occupancy samples with IoU 0.9499 < 0.95"),
         (_refinement(scan_fit=0.95), True, True, "the scan's occupancy samples with IoU 0.9500 >= 0.95"),
         (_refinement(kept=(False, True)), False, False, "keeps the network's cylinder 1"),

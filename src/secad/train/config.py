@@ -87,10 +87,11 @@ class FinetuneConfig:
     when: str = "needed"
     # The refined proposal settles the model when the refinement was applied, kept no network cylinder
     # and fits the input's uniform samples (the evaluation's kind: the refinement's near-surface
-    # samples score a model exact to the input's tessellation at 0.92) with at least this IoU: below
-    # it a fine-tuned cylinder may yet explain what the input's slabs do not. The lowest such fit of
-    # a shape whose fine-tune changed its model, in benchmarks/results/model.md, lies above it.
-    settled_fit: float = 0.9
+    # samples score models exact to the input's tessellation at 0.80-0.95) with at least this IoU:
+    # far below it the slabs miss much of the part, which a fine-tuned cylinder may yet explain. On
+    # the tuning shapes of benchmarks/results/model.md no fine-tune changed a model that kept no
+    # network cylinder; their refined proposals' uniform fits lie above it, from 0.894.
+    settled_fit: float = 0.85
     # For a scan, on all its occupancy samples, against its own inside test: the rule before the
     # uniform fit, kept for scans until they are measured with it.
     settled_scan_fit: float = 0.95
