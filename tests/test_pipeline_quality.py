@@ -129,6 +129,9 @@ def test_benchmark_resumes_and_writes_its_aggregates(tmp_path: Path) -> None:
     assert "d_broken" in summary.split("Failed shapes:")[1]
     assert "0.67" in summary  # valid share: 2 of the 3 finished shapes
     assert "Fine-tuned: 0 of 1 shapes" in summary
+    totals = [float(row["total_s"]) for row in table[:3]]
+    tail = f"median {statistics.median(totals):.1f}, p90 {np.percentile(totals, 90):.1f}, max 13.0 (a_box)."
+    assert f"Total seconds per shape: {tail}" in summary
 
     for plot in ("cd_histogram.png", "time_per_shape.png", "num_primitives.png"):
         with Image.open(out / plot) as image:

@@ -30,7 +30,8 @@ log = logging.getLogger(__name__)
 
 NETWORK_KEYS = tuple(f"network_{key}" for key in METRIC_KEYS)  # the unrefined conversion's metrics
 CSV_COLUMNS = (
-    "name", "group", *METRIC_KEYS, *NETWORK_KEYS, *(f"{stage}_s" for stage in TIMED_STAGES), "fine_tuned", "error"
+    "name", "group", *METRIC_KEYS, *NETWORK_KEYS, *(f"{stage}_s" for stage in TIMED_STAGES), "network_s",
+    "fine_tuned", "error",
 )  # fmt: skip
 
 # Paper, table 2 (Fusion 360 Gallery): CD x1000, ECD x100, NC, #P.
@@ -85,6 +86,7 @@ def row_from_report(name: str, report: dict[str, Any] | None, error: str | None 
         timings = report.get("timings") or {}
         for stage in TIMED_STAGES:
             row[f"{stage}_s"] = timings.get(stage)
+        row["network_s"] = report.get("network_metrics_seconds")
         row["fine_tuned"] = (report.get("finetune") or {}).get("fine_tuned")
     row["error"] = error
     return row
@@ -231,6 +233,18 @@ def summary_markdown(rows: Sequence[dict[str, Any]], summary: Sequence[dict[str,
     if mean_total:
         shares = [_cell(100 * (summary[0].get(f"{s}_s") or 0.0) / mean_total, 0) + " %" for s in TIMED_STAGES]
         lines.append("| share of the mean total | " + " | ".join(shares) + " |")
+    totals = sorted((float(row["total_s"]), row["name"]) for row in rows if row.get("total_s") is not None)
+    if totals:
+        slowest = totals[-1]
+        compared = [float(row["network_s"]) for row in rows if row.get("network_s") is not None]
+        lines += [
+            "",
+            f"Total seconds per shape: median {_cell(statistics.median(t for t, _ in totals), 1)}, p90 "
+            f"{_cell(_percentile([t for t, _ in totals], 90), 1)}, max {_cell(slowest[0], 1)} ({slowest[1]}). "
+            "The total is what `secad reconstruct` spends; scoring the network's own conversion for the table "
+            "above is the benchmark's work and not in it"
+            + (f" (mean {_cell(statistics.mean(compared), 1)} s per shape)." if compared else "."),
+        ]
     decided = [row["fine_tuned"] for row in rows if row.get("fine_tuned") in (True, False)]
     if decided:
         lines += [
@@ -242,6 +256,15 @@ def summary_markdown(rows: Sequence[dict[str, Any]], summary: Sequence[dict[str,
         lines += ["", "Failed shapes:", ""]
         lines += [f"- {row['name']}: {row['error']}" for row in failed]
     return "\n".join(lines) + "\n"
+
+
+def _percentile(values: list[float], percent: float) -> float:
+    """The `percent` percentile of `values`, linear between the closest ranks (numpy's default)."""
+    ordered = sorted(values)
+    position = (len(ordered) - 1) * percent / 100
+    low = math.floor(position)
+    high = min(low + 1, len(ordered) - 1)
+    return ordered[low] + (ordered[high] - ordered[low]) * (position - low)
 
 
 def _metric_row(entry: dict[str, Any]) -> str:

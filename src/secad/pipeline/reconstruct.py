@@ -324,15 +324,21 @@ def reconstruct(
             )
             if is_dataset:
                 report["metrics_note"] = "ground truth: the surface of the entry's voxels"
-            if compare_network and refinement.get("applied"):
-                report["network_metrics"] = network_metrics(network, ground_truth, options)
         else:
             report["metrics_note"] = "not evaluated: no valid solid"
         timings["evaluate"] = time.perf_counter() - evaluate_started
+        comparison_seconds = 0.0
+        if result.valid and compare_network and refinement.get("applied"):
+            # the benchmark's score of the network's own conversion: built and evaluated for the
+            # comparison only, so its seconds are kept apart from the reconstruction's
+            comparison_started = time.perf_counter()
+            report["network_metrics"] = network_metrics(network, ground_truth, options)
+            comparison_seconds = time.perf_counter() - comparison_started
+            report["network_metrics_seconds"] = round(comparison_seconds, 3)
         writing = ("export", "sketch_files", "marching_cubes")
         timings["convert"] += sum(report["convert_stages"].get(stage, 0.0) for stage in writing)
         timings["freecad"] = report["convert_stages"].get("freecad", 0.0)
-        timings["total"] = time.perf_counter() - total_started
+        timings["total"] = time.perf_counter() - total_started - comparison_seconds
         report["timings"] = {key: round(value, 3) for key, value in timings.items()}
         device = select_device()
         report["finetune"] = {
