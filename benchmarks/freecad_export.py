@@ -21,7 +21,8 @@ import time
 from pathlib import Path
 
 from secad.cad.freecad import MODULE_FOLDERS, write_freecad
-from secad.cad.program import build_solid, load_program
+from secad.cad.program import load_program
+from secad.cad.solid import build_solid
 
 ROOT = Path(__file__).resolve().parent.parent
 
