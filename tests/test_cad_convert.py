@@ -639,3 +639,32 @@ def test_fitted_curves_that_cross_themselves_become_a_polygon(monkeypatch: pytes
     corners = np.array([curve["start"] for curve in fitted])
     assert not crosses_itself(corners)
     assert np.abs(np.linalg.norm(corners, axis=1) - 0.3).max() < 0.005
+
+
+def test_the_distance_image_of_curves_is_signed_and_near_the_exact_distance() -> None:
+    """The PNG's picture of a sketch without a learned SDF (a refined or edited one): a square with a
+    round hole, negative in material, its values within a tenth of a pixel of the exact distance."""
+    from secad.cad.sketches import curves_distance_image
+
+    square = [
+        {"type": "line", "start": [-1.0, -1.0], "end": [1.0, -1.0]},
+        {"type": "line", "start": [1.0, -1.0], "end": [1.0, 1.0]},
+        {"type": "line", "start": [1.0, 1.0], "end": [-1.0, 1.0]},
+        {"type": "line", "start": [-1.0, 1.0], "end": [-1.0, -1.0]},
+    ]
+    hole = [{"type": "circle", "center": [0.0, 0.0], "radius": 0.5}]
+    loops = [{"depth": 0, "parent": None, "curves": square}, {"depth": 1, "parent": 0, "curves": hole}]
+    values, (x0, x1, y0, y1) = curves_distance_image(loops, size=100)
+    pixel = (x1 - x0) / 100
+    centres = x0 + (np.arange(100) + 0.5) * pixel
+    x, y = np.meshgrid(centres, y0 + (np.arange(100) + 0.5) * pixel)
+    outside_square = np.hypot(np.maximum(np.abs(x) - 1, 0), np.maximum(np.abs(y) - 1, 0))
+    to_edges = np.where(outside_square > 0, outside_square, np.minimum(1 - np.abs(x), 1 - np.abs(y)))
+    to_hole = np.abs(np.hypot(x, y) - 0.5)
+    in_material = (np.maximum(np.abs(x), np.abs(y)) < 1) & (np.hypot(x, y) > 0.5)
+    exact = np.where(in_material, -1.0, 1.0) * np.minimum(to_edges, to_hole)
+    # the circle is a 48-sided polygon: its sagitta adds to the tenth of a pixel, and only pixels that
+    # close to the circle may fall on the other side of it
+    sagitta = 0.5 * (1 - np.cos(np.pi / 48))
+    assert np.abs(values - exact).max() < 0.1 * pixel + sagitta + 1e-9
+    assert (np.abs(exact[(values < 0) != (exact < 0)]) <= sagitta + 1e-9).all()

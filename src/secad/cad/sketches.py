@@ -23,27 +23,29 @@ def write_png(
     title: str,
 ) -> None:
     """The SDF (normalized units) as an image, its zero level, and the fitted curves on top."""
-    import matplotlib
+    # A Figure of its own, not pyplot's: no global figure manager or backend to set up per image.
+    from matplotlib.collections import LineCollection
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    figure, axes = plt.subplots(figsize=(5, 5), dpi=100)
-    try:
-        limit = float(np.abs(values).max()) or 1.0
-        axes.imshow(values, origin="lower", extent=extent, cmap="RdBu", vmin=-limit, vmax=limit)
-        axes.contour(values, levels=[0.0], extent=extent, colors="black", linewidths=0.6, linestyles="dotted")
-        for loop in loops:
-            for curve in loop["curves"]:
-                points = sample_curve(curve)
-                axes.plot(points[:, 0], points[:, 1], color=CURVE_COLOURS[curve["type"]], linewidth=1.6)
-                axes.plot(points[[0, -1], 0], points[[0, -1], 1], "k.", markersize=3)
-        axes.set_title(title, fontsize=9)
-        axes.set_aspect("equal")
-        buffer = io.BytesIO()
-        figure.savefig(buffer, format="png", bbox_inches="tight")
-    finally:
-        plt.close(figure)
+    figure = Figure(figsize=(5, 5), dpi=100)
+    axes = figure.subplots()
+    limit = float(np.abs(values).max()) or 1.0
+    axes.imshow(values, origin="lower", extent=extent, cmap="RdBu", vmin=-limit, vmax=limit)
+    axes.contour(values, levels=[0.0], extent=extent, colors="black", linewidths=0.6, linestyles="dotted")
+    # one collection per colour and one set of end points: a polygon of hundreds of curves is a few
+    # artists, not two per curve, each drawn twice by the tight bounding box
+    samples = [(curve["type"], sample_curve(curve)) for loop in loops for curve in loop["curves"]]
+    for kind, colour in CURVE_COLOURS.items():
+        paths = [points for curve_kind, points in samples if curve_kind == kind]
+        if paths:
+            axes.add_collection(LineCollection(paths, colors=colour, linewidths=1.6))
+    if samples:
+        ends = np.vstack([points[[0, -1]] for _, points in samples])
+        axes.plot(ends[:, 0], ends[:, 1], "k.", markersize=3, linestyle="none")
+    axes.set_title(title, fontsize=9)
+    axes.set_aspect("equal")
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", bbox_inches="tight")
     with atomic_open(path, "wb") as handle:
         handle.write(buffer.getvalue())
 
@@ -136,6 +138,7 @@ def curves_distance_image(
     extent (x0, x1, y0, y1): what a sketch's PNG shows when there is no learned SDF that matches its
     curves (an edited or refined sketch)."""
     from matplotlib.path import Path as PolygonPath
+    from scipy.spatial import cKDTree
 
     polygons = [sample_loop(loop["curves"], 48) for loop in loops]
     points = np.vstack(polygons)
@@ -146,17 +149,17 @@ def curves_distance_image(
     steps = (np.arange(size) + 0.5) * pixel
     grid_x, grid_y = np.meshgrid(low[0] + steps, low[1] + steps)  # [row, col] = (y, x)
     queries = np.stack([grid_x.ravel(), grid_y.ravel()], axis=1)
-    distance = np.full(len(queries), np.inf)
-    containing = np.zeros(len(queries), dtype=np.int64)
+    # the distance to the outline, to a tenth of a pixel: to points along every segment that far apart
+    boundary = []
     for polygon in polygons:
         starts, ends = polygon, np.roll(polygon, -1, axis=0)
-        for begin in range(0, len(starts), 64):  # bounded memory: 64 segments at a time
-            a, b = starts[begin : begin + 64], ends[begin : begin + 64]
-            edge = b - a
-            length2 = np.maximum((edge**2).sum(axis=1), 1e-30)
-            t = np.clip(((queries[:, None, :] - a) * edge).sum(axis=2) / length2, 0.0, 1.0)
-            nearest = a + t[..., None] * edge
-            distance = np.minimum(distance, np.linalg.norm(queries[:, None, :] - nearest, axis=2).min(axis=1))
+        counts = np.maximum(np.ceil(np.linalg.norm(ends - starts, axis=1) / (0.1 * pixel)), 1).astype(np.int64)
+        segment = np.repeat(np.arange(len(starts)), counts)
+        fraction = (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)) / np.repeat(counts, counts)
+        boundary.append(starts[segment] + fraction[:, None] * (ends - starts)[segment])
+    distance, _ = cKDTree(np.vstack(boundary)).query(queries)
+    containing = np.zeros(len(queries), dtype=np.int64)
+    for polygon in polygons:
         containing += PolygonPath(polygon).contains_points(queries)
     # nested loops alternate material and hole, so a point is in material inside an odd number of loops
     sign = np.where(containing % 2 == 1, -1.0, 1.0)
