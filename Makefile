@@ -25,15 +25,13 @@ test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
 	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n 2
 
-# Each example with the defaults: the shipped weights (weights/secad-f360.pt), fine-tuned where the
-# refined proposal needs it.
+# Every example with the defaults (the shipped weights, weights/secad-f360.pt, fine-tuned where the
+# refined proposal needs it), as one batch on two workers: the two cores reconstruct two parts at once.
+# out/ is the demo's own folder, made afresh (a batch would resume from the folders already there).
 demo: $(STAMP)
-	@made=0; for mesh in examples/*.ply; do \
-	  name=$$(basename $$mesh .ply); \
-	  $(BIN)/secad reconstruct $$mesh -o out/$$name && made=$$((made + 1)); \
-	done; \
-	echo "$$made of $$(ls examples/*.ply | wc -l) parts reconstructed; outputs in out/<name>/" \
-	  "(model.step, program.py, sketches/, report.html)"; test $$made -gt 0
+	rm -rf out
+	$(BIN)/secad reconstruct examples/*.ply -o out --workers 2
+	@echo "outputs in out/<name>/ (model.step, program.py, sketches/, report.html); out/summary.csv lists them"
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
