@@ -17,8 +17,9 @@ by more than 0.1 % of its size (else it is taken back and the geometry restored:
 (FreeCAD 0.20 does not expose its own count to Python) are the geometry's parameters less the rank
 of the constraints' equations at the solved geometry, one SVD; a sketch with B-splines or a
 constraint of another kind is counted by locking every point and radius in turn and counting the
-locks the solver accepts, one solve per lock. The rank is exact where the solver's own redundancy
-test is not: a sketch that already holds a partly redundant constraint refuses every lock.
+locks the solver accepts, one solve per lock. The lock count can be wrong where the rank is not:
+in a sketch that holds a partly redundant constraint (which the solver took), it can refuse locks
+that remove a freedom, or take locks that remove none.
 
 FreeCAD is never imported here: the macro runs in `freecadcmd` (or a Python that imports FreeCAD's
 module) in a subprocess, so secad works without it.

@@ -7,13 +7,16 @@ import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from secad import layout
 from secad.errors import InputError
 from secad.pipeline.options import RunOptions
+
+if TYPE_CHECKING:
+    from secad.train.config import FinetuneConfig
 
 log = logging.getLogger(__name__)
 
@@ -167,7 +170,7 @@ def network_metrics(network: Any, ground_truth: Any, options: RunOptions) -> dic
     return evaluate(mesh, ground_truth, program=program, pred_normalized=options.convert.normalized)
 
 
-def settled_without_finetune(refinement: dict[str, Any], config: Any, scan: bool) -> tuple[bool, str]:
+def settled_without_finetune(refinement: dict[str, Any], config: FinetuneConfig, scan: bool) -> tuple[bool, str]:
     """Whether the refined model of the pre-trained network's proposal is the model, so that no
     fine-tune can change it (FinetuneConfig.when, settled_fit), and why or why not, for report.json."""
     if not refinement.get("applied"):
