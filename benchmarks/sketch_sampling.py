@@ -3,7 +3,7 @@
     python benchmarks/sketch_sampling.py MESH... [--steps 0] [--coarse-step 4] [--json OUT.json]
 
 For each mesh, the shipped weights' proposal (or a fit of --steps fine-tune steps) gives one sketch
-SDF per cylinder; each is sampled as `secad.cad.convert` does, once at every pixel of the
+SDF per cylinder; each is sampled by `secad.cad.convert.sketch_grid`, once at every pixel of the
 ConvertConfig grid and once with `coarse_step` and `grid_slope_factor`. Prints per mesh the pixels
 whose sign differs (the contours come from the sign alone), the points the network was evaluated at
 and the seconds of each, and the totals. Run it with nothing else on the machine for the seconds; the
@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from secad.cad import contours
+from secad.cad.convert import sketch_grid
 from secad.cad.convert_config import ConvertConfig
 from secad.pipeline.options import RunOptions
 from secad.pipeline.reconstruct import load_input
@@ -48,6 +48,7 @@ def main() -> None:
     args = parser.parse_args()
     options = RunOptions(shape_timeout=None)
     config = dataclasses.replace(options.convert, grid_coarse_step=args.coarse_step)
+    exhaustive = dataclasses.replace(options.convert, grid_coarse_step=1)
     fit = dataclasses.replace(options.finetune, steps=args.steps, weighting="balanced")
     weights = resolve_weights(options.weights)
     rows = []
@@ -56,18 +57,12 @@ def main() -> None:
         row = {"mesh": path.name, "sketches": 0, "differing_pixels": 0, "full_points": 0, "coarse_points": 0,
                "full_s": 0.0, "coarse_s": 0.0}  # fmt: skip
         for cylinder in field.cylinders:
-            origin, side = contours.projected_square(cylinder.quaternion, cylinder.center)
-            pixel = side / config.grid
-            origin, side = origin - 2 * pixel, side + 4 * pixel  # as convert_field frames the grid
             full_sdf, coarse_sdf = Counted(cylinder.sketch_sdf), Counted(cylinder.sketch_sdf)
             started = time.perf_counter()
-            full = contours.sample_sketch(full_sdf, origin, side, config.grid)
+            full = sketch_grid(full_sdf, cylinder.quaternion, cylinder.center, exhaustive)
             row["full_s"] += time.perf_counter() - started
             started = time.perf_counter()
-            coarse = contours.sample_sketch(
-                coarse_sdf, origin, side, config.grid,
-                coarse_step=config.grid_coarse_step, slope_factor=config.grid_slope_factor,
-            )  # fmt: skip
+            coarse = sketch_grid(coarse_sdf, cylinder.quaternion, cylinder.center, config)
             row["coarse_s"] += time.perf_counter() - started
             row["sketches"] += 1
             row["differing_pixels"] += int(((full.values < 0) != (coarse.values < 0)).sum())

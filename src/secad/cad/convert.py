@@ -23,7 +23,7 @@ from secad.cad.curves import Curve, sample_loop
 from secad.cad.outputs import SketchImage, write_model_folder
 from secad.cad.program import count_primitives, program_from_arrays
 from secad.cad.solid import BuiltSolid, build_solid, trim_report
-from secad.shape_field import ShapeField, quaternion_to_matrix
+from secad.shape_field import ShapeField, SketchSDF, quaternion_to_matrix
 
 log = logging.getLogger(__name__)
 
@@ -86,6 +86,20 @@ def fit_loop(points: np.ndarray, pixel: float, config: ConvertConfig) -> list[Cu
     return fitted
 
 
+def sketch_grid(
+    sketch_sdf: SketchSDF, quaternion: np.ndarray, center: np.ndarray, config: ConvertConfig
+) -> contours.SketchGrid:
+    """A cylinder's sketch SDF sampled as the conversion samples it: over the square that the unit
+    cube projects to on its sketch plane, `config.grid` pixels a side (coarse first by
+    `config.grid_coarse_step`)."""
+    origin, side = contours.projected_square(quaternion, center)
+    pixel = side / config.grid
+    # two pixels of margin so that a sketch filling the projection still closes inside the grid
+    origin, side = origin - 2 * pixel, side + 4 * pixel
+    step, factor = config.grid_coarse_step, config.grid_slope_factor
+    return contours.sample_sketch(sketch_sdf, origin, side, config.grid, coarse_step=step, slope_factor=factor)
+
+
 def convert_field(field: ShapeField, config: ConvertConfig | None = None, *, build: bool = True) -> ConversionResult:
     """Turn a learned shape into a B-rep model and its program (never raises for bad geometry:
     cylinders that fail are left out and reported in `built.failures`). Without `build`, only the
@@ -102,18 +116,7 @@ def convert_field(field: ShapeField, config: ConvertConfig | None = None, *, bui
             dropped.append(postprocess.Dropped(index, "its box has non-finite numbers"))
             continue
         started = time.perf_counter()
-        origin, side = contours.projected_square(cylinder.quaternion, cylinder.center)
-        pixel = side / config.grid
-        # two pixels of margin so that a sketch filling the projection still closes inside the grid
-        origin, side = origin - 2 * pixel, side + 4 * pixel
-        grid = contours.sample_sketch(
-            cylinder.sketch_sdf,
-            origin,
-            side,
-            config.grid,
-            coarse_step=config.grid_coarse_step,
-            slope_factor=config.grid_slope_factor,
-        )
+        grid = sketch_grid(cylinder.sketch_sdf, cylinder.quaternion, cylinder.center, config)
         field_grids[index] = grid
         timings["sketches"] += time.perf_counter() - started
         if not cylinder.half_height >= config.min_height:

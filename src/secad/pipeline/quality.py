@@ -236,11 +236,14 @@ def summary_markdown(rows: Sequence[dict[str, Any]], summary: Sequence[dict[str,
     totals = sorted((float(row["total_s"]), row["name"]) for row in rows if row.get("total_s") is not None)
     if totals:
         slowest = totals[-1]
+        seconds = [t for t, _ in totals]
+        # linear between the closest ranks, as numpy's percentile; one shape is its own p90
+        p90 = statistics.quantiles(seconds, n=10, method="inclusive")[-1] if len(seconds) > 1 else seconds[0]
         compared = [float(row["network_s"]) for row in rows if row.get("network_s") is not None]
         lines += [
             "",
-            f"Total seconds per shape: median {_cell(statistics.median(t for t, _ in totals), 1)}, p90 "
-            f"{_cell(_percentile([t for t, _ in totals], 90), 1)}, max {_cell(slowest[0], 1)} ({slowest[1]}). "
+            f"Total seconds per shape: median {_cell(statistics.median(seconds), 1)}, p90 "
+            f"{_cell(p90, 1)}, max {_cell(slowest[0], 1)} ({slowest[1]}). "
             "The total is what `secad reconstruct` spends; scoring the network's own conversion for the table "
             "above is the benchmark's work and not in it"
             + (f" (mean {_cell(statistics.mean(compared), 1)} s per shape)." if compared else "."),
@@ -256,15 +259,6 @@ def summary_markdown(rows: Sequence[dict[str, Any]], summary: Sequence[dict[str,
         lines += ["", "Failed shapes:", ""]
         lines += [f"- {row['name']}: {row['error']}" for row in failed]
     return "\n".join(lines) + "\n"
-
-
-def _percentile(values: list[float], percent: float) -> float:
-    """The `percent` percentile of `values`, linear between the closest ranks (numpy's default)."""
-    ordered = sorted(values)
-    position = (len(ordered) - 1) * percent / 100
-    low = math.floor(position)
-    high = min(low + 1, len(ordered) - 1)
-    return ordered[low] + (ordered[high] - ordered[low]) * (position - low)
 
 
 def _metric_row(entry: dict[str, Any]) -> str:
