@@ -233,7 +233,12 @@ def _extrusions(choices: list[Choice], pool: Pool, config: RefineConfig) -> list
             margin = 1e-3
             low = low - margin if abs(low - levels[0]) < 1e-12 else low
             high = high + margin if abs(high - levels[-1]) < 1e-12 else high
+        # The overlays that made the profile leave runs of vertices a grid step apart where the
+        # sections of neighbouring slabs nearly coincide; the loops keep none of them (clean_ring), and
+        # snapping to them costs the product of two sketches' vertex counts.
         region = merged_profile([m.polygon for m in members], config.grid, config.min_area)
+        region = clean_region(shapely.simplify(region, config.min_edge, preserve_topology=True), config.grid,
+                              config.min_area)
         extrusions.append(
             _Extrusion(
                 operation,
