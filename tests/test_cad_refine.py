@@ -298,3 +298,25 @@ def test_the_build_fallback_is_bounded_by_a_count_of_builds(monkeypatch: pytest.
     assert not result.report["applied"] and result.report["kept_network_because"] == "no extrusion fits the input"
     with pytest.raises(Exception, match="fallback_builds"):
         RefineConfig(fallback_builds=0)
+
+
+def test_a_network_region_picks_parts_of_the_section_but_draws_none_of_its_edges() -> None:
+    """A network cylinder's profile is the section where its grown region covers it, plus the slivers of
+    the section that the region misses (a corner it rounded off): the profile's edges are the input's.
+    A part of the section the region leaves out as a whole stays out."""
+    import shapely
+    from shapely.geometry import MultiPolygon, Point, box
+
+    from secad.cad.refine.refine import _network_profile
+
+    config = RefineConfig()
+    # an L of two legs 0.2 wide; the network's region rounds its outer corner off by less than the margin
+    section = MultiPolygon([shapely.union(box(-0.4, -0.4, 0.4, -0.2), box(-0.4, -0.4, -0.2, 0.4))])
+    rounded = shapely.intersection(section.buffer(0.05), Point(0.0, 0.0).buffer(0.54))
+    assert shapely.difference(section, rounded).area > 1e-4  # three corners
+    profile = _network_profile(section, rounded, config)
+    assert shapely.symmetric_difference(profile, section).area < 1e-9
+    # a region over the horizontal leg alone: the vertical leg above it is no sliver and stays out
+    one_leg = box(-0.45, -0.45, 0.45, -0.2)
+    profile = _network_profile(section, one_leg, config)
+    assert abs(profile.area - 0.8 * 0.2) < 1e-9

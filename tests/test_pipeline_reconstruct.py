@@ -117,9 +117,14 @@ def test_reconstruct_refines_the_network_into_the_part_the_designer_drew(tmp_pat
 
 
 def _refinement(
-    applied: bool = True, kept: tuple[bool, ...] = (False,), fit: float = 0.99, scan_fit: float = 0.99
+    applied: bool = True,
+    kept: tuple[bool, ...] = (False,),
+    fit: float = 0.99,
+    scan_fit: float = 0.99,
+    profile: str = "network",
 ) -> dict:
-    report: dict = {"applied": applied, "cylinders": [{"index": i, "kept": k} for i, k in enumerate(kept)]}
+    cylinders = [{"index": i, "kept": k, "profile_source": profile} for i, k in enumerate(kept)]
+    report: dict = {"applied": applied, "cylinders": cylinders}
     report["fit_after"] = {"iou": scan_fit, "uniform_iou": fit}
     if not applied:
         report["kept_network_because"] = "the network's program fits better"
@@ -136,7 +141,11 @@ def _refinement(
         (_refinement(scan_fit=0.5), False, True, "IoU 0.9900 >= 0.85"),
         (_refinement(scan_fit=0.9499), True, False, "fits the scan's occupancy samples with IoU 0.9499 < 0.95"),
         (_refinement(scan_fit=0.95), True, True, "the scan's occupancy samples with IoU 0.9500 >= 0.95"),
-        (_refinement(kept=(False, True)), False, False, "keeps the network's cylinder 1"),
+        (_refinement(kept=(False, True)), False, False, "keeps the network's own sketch of cylinder 1"),
+        (_refinement(kept=(True, True)), False, False, "own sketches of cylinders 0, 1"),
+        # a kept cylinder profiled by the input's section is judged by the fit alone
+        (_refinement(kept=(False, True), profile="section"), False, True, "keeps network cylinder 1 only with"),
+        (_refinement(kept=(True,), profile="section", fit=0.8), False, False, "IoU 0.8000 < 0.85"),
         (_refinement(applied=False), False, False, "not applied: the network's program fits better"),
     ],
 )

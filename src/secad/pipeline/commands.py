@@ -138,7 +138,8 @@ def add_finetune_options(
             choices=FINETUNE_WHEN,
             default=FinetuneConfig.when,
             help="needed: refine the pre-trained network's proposal first and fine-tune only where that "
-            "refined model keeps a network cylinder, was not applied or fits uniform samples of the input "
+            "refined model keeps a network cylinder with its own sketch, was not applied or fits uniform "
+            "samples of the input "
             f"below an IoU of {FinetuneConfig.settled_fit} (a scan: its occupancy samples below "
             f"{FinetuneConfig.settled_scan_fit}) (from the pre-trained weights with the default steps; --steps "
             "always fine-tunes); always: fine-tune every shape (%(default)s)",

@@ -175,9 +175,13 @@ def settled_without_finetune(refinement: dict[str, Any], config: FinetuneConfig,
     fine-tune can change it (FinetuneConfig.when, settled_fit), and why or why not, for report.json."""
     if not refinement.get("applied"):
         return False, f"the refinement was not applied: {refinement.get('kept_network_because', 'unknown')}"
-    kept = [str(entry["index"]) for entry in refinement.get("cylinders", []) if entry.get("kept")]
-    if kept:
-        return False, f"the refined model keeps the network's cylinder{'s' if len(kept) > 1 else ''} {', '.join(kept)}"
+    # A kept cylinder profiled by the input's section has the input's edges; only its extent and which
+    # parts of the section it takes are the network's, and the fit below judges those.
+    kept = [entry for entry in refinement.get("cylinders", []) if entry.get("kept")]
+    drawn = [str(entry["index"]) for entry in kept if entry.get("profile_source") != "section"]
+    if drawn:
+        which = f"sketch of cylinder {drawn[0]}" if len(drawn) == 1 else f"sketches of cylinders {', '.join(drawn)}"
+        return False, f"the refined model keeps the network's own {which}"
     fits = refinement["fit_after"]
     if scan:
         fit, bar, samples = float(fits["iou"]), config.settled_scan_fit, "the scan's occupancy samples"
@@ -185,7 +189,13 @@ def settled_without_finetune(refinement: dict[str, Any], config: FinetuneConfig,
         fit, bar, samples = float(fits["uniform_iou"]), config.settled_fit, "uniform samples"
     if fit < bar:
         return False, f"the refined model fits {samples} with IoU {fit:.4f} < {bar}"
-    return True, f"the refined proposal keeps no network cylinder and fits {samples} with IoU {fit:.4f} >= {bar}"
+    if kept:
+        plural = "s" if len(kept) > 1 else ""
+        names = ", ".join(str(entry["index"]) for entry in kept)
+        keeps = f"keeps network cylinder{plural} {names} only with the input's sections as profile{plural}"
+    else:
+        keeps = "keeps no network cylinder"
+    return True, f"the refined proposal {keeps} and fits {samples} with IoU {fit:.4f} >= {bar}"
 
 
 def always_finetuned_because(options: RunOptions, pretrained: bool, refined: bool) -> str:

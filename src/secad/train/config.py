@@ -86,11 +86,12 @@ class FinetuneConfig:
     # with the refinement on; an explicit `steps`, the initialization or `--refine none` always fine-tune.
     when: str = "needed"
     # The refined proposal settles the model when the refinement was applied, kept no network cylinder
-    # and fits the input's uniform samples (the evaluation's kind: the refinement's near-surface
-    # samples score models exact to the input's tessellation at 0.80-0.95) with at least this IoU:
-    # far below it the slabs miss much of the part, which a fine-tuned cylinder may yet explain. On
-    # the tuning shapes of benchmarks/results/model.md no fine-tune changed a model that kept no
-    # network cylinder; their refined proposals' uniform fits lie above it, from 0.894.
+    # with the network's own sketch (one profiled by the input's section has the input's edges) and
+    # fits the input's uniform samples (the evaluation's kind: the refinement's near-surface samples
+    # score models exact to the input's tessellation at 0.80-0.95) with at least this IoU: far below it
+    # the slabs miss much of the part, which a fine-tuned cylinder may yet explain. On the tuning shapes
+    # of benchmarks/results/model.md no fine-tune changed the quality of such a model; their refined
+    # proposals' uniform fits lie above it, from 0.894.
     settled_fit: float = 0.85
     # For a scan, on all its occupancy samples, against its own inside test: the rule before the
     # uniform fit, kept for scans until they are measured with it.

@@ -101,7 +101,7 @@ def _network_candidates(
         region = _projected_region(cylinder, axis.frame)
         grown = region.buffer(config.region_margin) if not region.is_empty else region
         inter = sections.range_intersection(decomposition, first, last, config.grid, config.min_area)
-        profile = clean_region(overlay("intersection", inter, grown, config.grid), config.grid, config.min_area)
+        profile = _network_profile(inter, grown, config)
         if profile.is_empty:
             entry.update(profile_source="network", note="its region covers none of the input's sections")
             entries.append(entry)
@@ -112,6 +112,20 @@ def _network_candidates(
         entry["profile_source"] = "section"
         entries.append(entry)
     return candidates, entries
+
+
+def _network_profile(section: MultiPolygon, grown: shapely.Geometry, config: RefineConfig) -> MultiPolygon:
+    """The part of the section that a network cylinder's grown region picks. The region decides which
+    parts of the section the cylinder extrudes, not where their edges lie: a piece of the section that
+    it misses and that is nowhere thicker than twice `region_margin` (a corner the network rounded off)
+    stays in the profile, so that no edge of the profile is the network's."""
+    profile = overlay("intersection", section, grown, config.grid)
+    missed = overlay("difference", section, profile, config.grid)
+    pieces = [g for g in getattr(missed, "geoms", [missed]) if g.geom_type == "Polygon" and not g.is_empty]
+    slivers = [piece for piece in pieces if piece.buffer(-config.region_margin).is_empty]
+    if slivers:
+        profile = overlay("union", [profile, *slivers], None, config.grid)
+    return clean_region(profile, config.grid, config.min_area)
 
 
 def _nearest_level(levels: np.ndarray, height: float, reach: float) -> float:
