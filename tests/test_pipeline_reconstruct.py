@@ -139,8 +139,8 @@ def _refinement(
         (_refinement(fit=0.8499), False, False, "fits uniform samples with IoU 0.8499 < 0.85"),
         # a mesh's near-surface samples do not decide; a scan's occupancy samples do
         (_refinement(scan_fit=0.5), False, True, "IoU 0.9900 >= 0.85"),
-        (_refinement(scan_fit=0.9499), True, False, "fits the scan's occupancy samples with IoU 0.9499 < 0.95"),
-        (_refinement(scan_fit=0.95), True, True, "the scan's occupancy samples with IoU 0.9500 >= 0.95"),
+        (_refinement(scan_fit=0.4999), True, False, "fits the scan's occupancy samples with IoU 0.4999 < 0.5"),
+        (_refinement(scan_fit=0.5, fit=0.3), True, True, "the scan's occupancy samples with IoU 0.5000 >= 0.5"),
         (_refinement(kept=(False, True)), False, False, "keeps the network's own sketch of cylinder 1"),
         (_refinement(kept=(True, True)), False, False, "own sketches of cylinders 0, 1"),
         # a kept cylinder profiled by the input's section is judged by the fit alone

@@ -93,9 +93,11 @@ class FinetuneConfig:
     # of benchmarks/results/model.md no fine-tune changed the quality of such a model; their refined
     # proposals' uniform fits lie above it, from 0.894.
     settled_fit: float = 0.85
-    # For a scan, on all its occupancy samples, against its own inside test: the rule before the
-    # uniform fit, kept for scans until they are measured with it.
-    settled_scan_fit: float = 0.95
+    # For a scan, on all its occupancy samples, against its own inside test (its noise and its unseen
+    # sides keep exact models far below a mesh's fit). On the scans of benchmarks/results/model.md no
+    # fine-tune of an applied refinement that kept no network sketch changed the model, at fits from
+    # 0.514 up; the bar lies below them.
+    settled_scan_fit: float = 0.5
 
     def __post_init__(self) -> None:
         if self.steps is not None and self.steps < 0:
