@@ -42,6 +42,10 @@ def test_flop_count_and_report_format() -> None:
     }
     text = format_results(results, {**details, "allocator": "reuse"})
     assert "15.0x" in text and "40%" in text and "1.500 TFLOP/s (4 x 4096x512 @ 512x512" in text
+    # where the default path is the reference, its own fraction of the fp32 peak is reported beside
+    results["finetune"].update(default_ms=500.0, default_roofline_fraction=0.23)
+    text = format_results(results, {**details, "allocator": "reuse", "default_impl": "reference"})
+    assert "the default path here (reference): 500.0 ms/step, sketch-head matmuls at 23% of" in text
 
 
 def test_the_peak_is_the_fastest_of_the_shapes_tried() -> None:

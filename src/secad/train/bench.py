@@ -404,6 +404,20 @@ def run_step_benchmark(
         finetune["speedup_vs_authors_flushed"] = round(figures["authors_flushed"] / figures["fast"], 2)
     flops = sketch_head_flops(config, FINETUNE_POINTS)
     finetune["roofline_fraction"] = round(flops / (figures["fast"] / 1000.0) / peak, 3)
+    # The path a fine-tune takes here by default, against the peak of the precision it computes in (the
+    # reference: fp32, whatever the fast path's precision).
+    if details["default_impl"] == "fast":
+        default_ms, default_peak = figures["fast"], peak
+    else:
+        default_ms = figures["reference_flushed"]
+        if precision == "fp32":
+            default_peak = peak
+        else:
+            with flush_denormals(True):
+                default_peak = matmul_peak("fp32")[0]
+            details["fp32_matmul_peak_tflops"] = round(default_peak / 1e12, 3)
+    finetune["default_ms"] = round(default_ms, 2)
+    finetune["default_roofline_fraction"] = round(flops / (default_ms / 1000.0) / default_peak, 3)
     results: dict[str, Any] = {"finetune": finetune}
     if include_pretrain:
         inputs = pretrain_inputs(bench_shapes, config, state, PRETRAIN_BATCH, PRETRAIN_POINTS)
@@ -455,6 +469,12 @@ def format_results(results: dict[str, Any], details: dict[str, Any]) -> str:
                 f"({r['speedup_flushed']:.1f}x)"
             )
         lines.append(line)
+        if "default_roofline_fraction" in r:
+            lines.append(
+                f"{name}, the default path here ({details.get('default_impl', 'fast')}): "
+                f"{r['default_ms']:.1f} ms/step, sketch-head matmuls at "
+                f"{100 * r['default_roofline_fraction']:.0f}% of its precision's peak"
+            )
         if "authors_ms" in r:
             lines.append(
                 f"{name}, the authors' code: {r['authors_ms']:.1f} ms/step as published "
