@@ -496,9 +496,25 @@ def _meet(d1: np.ndarray, o1: float, d2: np.ndarray, o2: float) -> np.ndarray | 
     return point
 
 
-def _loop_deviation(curves: list[Curve], points: np.ndarray) -> float:
-    """Largest distance of the ring's vertices from the loop, and of the loop from the ring."""
-    sampled = np.vstack([sample_curve(c, 16) for c in curves])
+def _sampled(curve: Curve, tolerance: float) -> np.ndarray:
+    """Points along a curve close enough that the polyline through them lies within `tolerance` of it
+    (at least 16 per arc or circle), so that judging a fit by that polyline does not count the
+    sampling's own chords against a long arc."""
+    if curve["type"] == "circle":
+        radius, sweep = float(curve["radius"]), 2 * np.pi
+    elif curve["type"] == "arc":
+        _, radius, _, sweep = arc_angles(curve)
+    else:
+        return sample_curve(curve, 16)
+    # a chord of angle a lies r (1 - cos(a / 2)) from its arc at most
+    step = 2 * np.arccos(max(-1.0, 1.0 - tolerance / max(float(radius), 1e-300)))
+    return sample_curve(curve, max(16, int(np.ceil(abs(float(sweep)) / max(step, 1e-6)))))
+
+
+def _loop_deviation(curves: list[Curve], points: np.ndarray, tolerance: float) -> float:
+    """Largest distance of the ring's vertices from the loop, and of the loop from the ring (the loop
+    sampled to within `tolerance`)."""
+    sampled = np.vstack([_sampled(c, tolerance) for c in curves])
     loop = LinearRing(sampled)
     ring = LinearRing(points)
     return float(max(shapely.hausdorff_distance(loop, ring), 0.0))
@@ -562,7 +578,8 @@ def _acceptable(curves: list[Curve], points: np.ndarray, config: RefineConfig) -
     sampled = np.vstack([sample_curve(c, 16)[:-1] for c in curves])
     if len(sampled) < 3 or not LinearRing(sampled).is_simple:
         return False
-    return _loop_deviation(curves, points) <= 2 * config.fit_tolerance + config.tessellation_sagitta
+    deviation = _loop_deviation(curves, points, 0.1 * config.fit_tolerance)
+    return deviation <= 2 * config.fit_tolerance + config.tessellation_sagitta
 
 
 def _equal_lengths(lengths: dict[int, float], tolerance: float) -> list[tuple[str, list[int]]]:

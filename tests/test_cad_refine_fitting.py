@@ -1,0 +1,43 @@
+"""The refinement's curve fitting: section rings in, the lines, arcs and circles they were made of out."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from secad.cad.curves import arc_angles
+from secad.cad.refine.config import RefineConfig
+from secad.cad.refine.fitting import fit_ring
+
+
+def _tessellated_arc(radius: float, start_degrees: float, sweep_degrees: float, sagitta: float) -> np.ndarray:
+    """Vertices along an arc whose chords lie at most `sagitta` from it, as a mesher places them."""
+    step = 2 * np.degrees(np.arccos(1 - sagitta / radius))
+    count = int(np.ceil(sweep_degrees / step))
+    angles = np.radians(start_degrees + np.linspace(0, sweep_degrees, count + 1))
+    return radius * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+
+
+def test_a_long_arc_comes_back_as_one_arc() -> None:
+    """A disc with a quarter cut out (an arc of 270 degrees and two radii), tessellated to 0.1 % of its
+    size: one arc of the disc's radius and two lines, not the tessellation's chords. Judged by a
+    polyline of 16 points, such an arc strays from its own vertices by the polyline's chords alone."""
+    radius = 0.3
+    arc = _tessellated_arc(radius, 45.0, 270.0, 1e-3 * 2 * radius)
+    ring = np.vstack([[0.0, 0.0], arc])  # counter-clockwise: the centre, then along the arc
+    loop = fit_ring(ring, RefineConfig())
+    kinds = sorted(curve["type"] for curve in loop.curves)
+    assert kinds == ["arc", "line", "line"]
+    (fitted,) = [curve for curve in loop.curves if curve["type"] == "arc"]
+    center, fitted_radius, _, sweep = arc_angles(fitted)
+    assert np.allclose(center, 0.0, atol=1e-3) and abs(fitted_radius - radius) < 1e-3
+    assert abs(abs(np.degrees(sweep)) - 270.0) < 0.5
+
+
+def test_a_tessellated_circle_is_a_circle_and_a_rectangle_four_lines() -> None:
+    circle = _tessellated_arc(0.25, 0.0, 360.0, 5e-4)[:-1]
+    (curve,) = fit_ring(circle, RefineConfig()).curves
+    assert curve["type"] == "circle" and abs(curve["radius"] - 0.25) < 1e-3
+    rectangle = np.array([[-0.4, -0.1], [0.4, -0.1], [0.4, 0.1], [-0.4, 0.1]])
+    curves = fit_ring(rectangle, RefineConfig()).curves
+    assert [curve["type"] for curve in curves] == ["line"] * 4
+    assert sorted(map(tuple, (curve["start"] for curve in curves))) == sorted(map(tuple, rectangle.tolist()))
