@@ -184,7 +184,9 @@ def run_kill_test(
         watched = Watched(_train_arguments(data, run_dir, config, steps, resume=last.is_file()))
         if rng.random() < 0.2:  # a moment of the start-up: imports, reading the checkpoint, the first steps
             moment = "start-up"
-            time.sleep(rng.uniform(0.0, startup_seconds))
+            # at a random moment before the first step of this run is printed, or at that step: a
+            # resumed run with few steps left can finish within the first run's start-up time
+            watched.wait_for_progress(start_step + 1, rng.uniform(0.0, startup_seconds))
         else:
             moment = "training"
             target = start_step + rng.randint(1, 3 * checkpoint_every)
