@@ -95,8 +95,8 @@ class FinetuneConfig:
     settled_fit: float = 0.85
     # For a scan, on all its occupancy samples, against its own inside test (its noise and its unseen
     # sides keep exact models far below a mesh's fit). On the scans of benchmarks/results/model.md no
-    # fine-tune of an applied refinement that kept no network sketch changed the model, at fits from
-    # 0.514 up; the bar lies below them.
+    # fine-tune of an applied refinement that kept no network sketch changed the model (but for the
+    # cylinders' numbering), at fits from 0.514 up; the bar lies below them.
     settled_scan_fit: float = 0.5
 
     def __post_init__(self) -> None:
