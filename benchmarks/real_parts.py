@@ -1,6 +1,7 @@
 """Parts as other CAD programs draw and export them, for the real-parts bench.
 
     python benchmarks/real_parts.py -o DIR [--only NAME,...] [--tessellations fine,coarse,marching]
+                                   [--designs DESIGN_DIR]
 
 Machined and moulded parts that Fusion 360's sketch-extrude designs rarely are: cylinders on several
 axes, bands whose section is an arc, fillets and chamfers, holes drilled into curved walls, a gear
@@ -13,8 +14,10 @@ STL the way other CAD programs export meshes:
   extent, smoothed by nothing (a voxel model or a reconstruction from one).
 
 DIR/<part>_<tessellation>.stl is what `secad bench quality DIR -o OUT` and
-`python benchmarks/refine_quality.py DIR/*.stl [--floor]` read. The fast version is
-tests/test_real_parts.py.
+`python benchmarks/refine_quality.py DIR/*.stl [--floor]` read. With --designs, DESIGN_DIR/<part>.step
+is each part's exact solid, for `python benchmarks/against_designs.py OUT DESIGN_DIR`: a marching-cubes
+surface is the part only to within its grid, so a model of it is also scored against the design. The
+fast version is tests/test_real_parts.py.
 """
 
 from __future__ import annotations
@@ -227,13 +230,23 @@ def marching_cubes(part, pitch: float) -> trimesh.Trimesh:
 
 
 def write_parts(
-    out: Path, names: list[str] | None = None, tessellations: tuple[str, ...] = TESSELLATIONS
+    out: Path,
+    names: list[str] | None = None,
+    tessellations: tuple[str, ...] = TESSELLATIONS,
+    designs: Path | None = None,
 ) -> list[Path]:
-    """Every part (or those named) in every tessellation as out/<part>_<tessellation>.stl."""
+    """Every part (or those named) in every tessellation as out/<part>_<tessellation>.stl, and its exact
+    solid as designs/<part>.step when `designs` is given."""
+    from build123d import export_step
+
     out.mkdir(parents=True, exist_ok=True)
+    if designs is not None:
+        designs.mkdir(parents=True, exist_ok=True)
     written = []
     for name in names or list(PARTS):
         part = PARTS[name]()
+        if designs is not None:
+            export_step(part, str(designs / f"{name}.step"))
         for tessellation in tessellations:
             path = out / f"{name}_{tessellation}.stl"
             triangles(part, tessellation).export(path)
@@ -246,13 +259,14 @@ def main() -> None:
     parser.add_argument("-o", "--out", type=Path, required=True)
     parser.add_argument("--only", default="", help="comma-separated part names (default: all)")
     parser.add_argument("--tessellations", default=",".join(TESSELLATIONS))
+    parser.add_argument("--designs", type=Path, default=None, help="also write each part's exact solid here")
     args = parser.parse_args()
     names = [n for n in args.only.split(",") if n] or None
     unknown = [n for n in names or [] if n not in PARTS]
     if unknown:
         parser.error(f"unknown parts {', '.join(unknown)}; known: {', '.join(PARTS)}")
     tessellations = tuple(t for t in args.tessellations.split(",") if t)
-    for path in write_parts(args.out, names, tessellations):
+    for path in write_parts(args.out, names, tessellations, args.designs):
         mesh = trimesh.load(path)
         print(f"{path}: {len(mesh.faces)} triangles, watertight {mesh.is_watertight}, volume {mesh.volume:.6g}")
 

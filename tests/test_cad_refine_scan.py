@@ -16,6 +16,7 @@ from secad.cad.refine.occupancy import program_inside
 from secad.cad.refine.refine import refine_program
 from secad.cad.refine.surface import ScanSurface, sharpen_corners, smooth_ring
 from secad.data.pointcloud import write_ply
+from secad.data.scan import ScanConfig, samples_its_surface
 from secad.data.synthetic import synthetic_scan
 from secad.pipeline.reconstruct import load_input, refinement_surface
 
@@ -181,3 +182,46 @@ def test_a_mesh_is_read_exactly(tmp_path: Path) -> None:
     mesh.export(path)
     surface = refinement_surface(load_input(path))
     assert not isinstance(surface, ScanSurface) and surface.resolution == 0.0
+
+
+def _marching_cubes(mesh: trimesh.Trimesh, pitch: float) -> trimesh.Trimesh:
+    """The surface of a mesh's occupancy on a grid of `pitch`: a staircase of facets a voxel model gives."""
+    from skimage.measure import marching_cubes
+
+    low = mesh.bounds[0] - 2 * pitch
+    counts = np.ceil((mesh.bounds[1] + 2 * pitch - low) / pitch).astype(int) + 1
+    axes = [low[i] + pitch * np.arange(counts[i]) for i in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    inside = igl.winding_number(np.asarray(mesh.vertices), np.asarray(mesh.faces, dtype=np.int64), grid) >= 0.5
+    vertices, faces, _, _ = marching_cubes(inside.reshape(tuple(counts)).astype(np.float32), 0.5,
+                                           spacing=(pitch,) * 3)
+    return trimesh.Trimesh(vertices + low, faces[:, ::-1])
+
+
+def test_a_marching_cubes_mesh_is_read_as_the_points_of_its_surface(tmp_path: Path) -> None:
+    """A staircase of facets (marching cubes of the plate's voxels, 64 across) has no planar face of the
+    part's own: it is read as a scan of its surface, and refined into the plate's two extrusions with
+    their caps within the grid's pitch, where the facets alone would give steps."""
+    exact = _plate_mesh()
+    pitch = PLATE[0] / 64
+    staircase = _marching_cubes(exact, pitch)
+    assert samples_its_surface(staircase) and not samples_its_surface(exact)
+    assert not samples_its_surface(staircase, ScanConfig(sampled_mesh_edge=0.0))
+    path = tmp_path / "plate_voxels.stl"
+    staircase.export(path)
+    loaded = load_input(path)
+    assert loaded.mesh is not None and loaded.scan is not None
+    assert loaded.shape.preparation["input"] == "mesh surface points"
+    assert "read as" in loaded.shape.preparation["mesh_as_points"]
+    surface = refinement_surface(loaded)
+    assert isinstance(surface, ScanSurface) and surface.resolution > 0
+    center, scale = np.asarray(loaded.shape.center), float(loaded.shape.scale)
+    empty = {"cylinders": [], "normalization": {"center": [0.0, 0.0, 0.0], "scale": 1.0}}
+    refined = refine_program(empty, surface)
+    assert refined.report["applied"] and refined.report["valid"]
+    spans = sorted((e["low"], e["high"]) for e in refined.report["extrusions"])
+    assert len(spans) == 2
+    truth = [(0.0, PLATE[2]), (PLATE[2], PLATE[2] + BOSS[1])]
+    for (low, high), (true_low, true_high) in zip(spans, truth, strict=True):
+        assert abs(low * scale + center[2] - true_low) < pitch
+        assert abs(high * scale + center[2] - true_high) < pitch

@@ -9,6 +9,7 @@ import pytest
 import trimesh
 
 from secad.cli import main
+from secad.pipeline.scan_bench import variant_means, write_scan_results
 
 
 @pytest.mark.slow
@@ -35,3 +36,20 @@ def test_scan_benchmark_scores_every_input_against_the_mesh_and_resumes(tmp_path
     assert main(command) == 0  # resumed: nothing reconstructed again
     assert (out / "shapes" / "plate__mesh" / "report.json").stat().st_mtime_ns == stamp
     assert main([*command[:-3], "--variants", "no_such_variant"]) == 1
+
+
+def test_the_worst_shape_is_reported_beside_the_mean(tmp_path: Path) -> None:
+    """Four shapes whose scans lose 0.01 IoU and one that loses its walls (0.6): the mean (-0.128) is
+    not the story, the worst shape is, and the per-shape bar names it."""
+    losses = {"a": 0.01, "b": 0.01, "c": 0.01, "d": 0.01, "thin": 0.6}
+    rows = [{"shape": shape, "variant": "mesh", "iou": 0.99, "valid": True, "error": None} for shape in losses]
+    rows += [{"shape": shape, "variant": "noise_0.25_no_normals", "iou": 0.99 - loss, "valid": True, "error": None}
+             for shape, loss in losses.items()]
+    means = variant_means(rows, ("mesh", "noise_0.25_no_normals"))["noise_0.25_no_normals"]
+    assert means["worst_shape"] == "thin"
+    assert means["worst_iou_minus_mesh"] == pytest.approx(-0.6)
+    assert means["iou_minus_mesh"] == pytest.approx(-0.128)
+    write_scan_results(tmp_path, rows, ("mesh", "noise_0.25_no_normals"), command=None)
+    summary = (tmp_path / "summary.md").read_text(encoding="utf-8")
+    assert "-0.600 (thin)" in summary
+    assert "noise_0.25_no_normals, each shape: 4 of 5 within 0.05; beyond it: thin" in summary

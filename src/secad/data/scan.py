@@ -111,6 +111,12 @@ class ScanConfig:
     # more than unseen_side_past_share of the points lie more than two windows past it.
     unseen_side_area_tolerance: float = 0.25
     unseen_side_past_share: float = 0.01
+    # A mesh none of whose edges is longer than this share of its largest extent samples its surface on a
+    # fine, even pitch (marching cubes of a voxel grid, a remeshed scan) instead of following its faces:
+    # its facets turn along staircases and ripples, and it is read as max_points points of its surface.
+    # A CAD tessellation has long edges on its planar faces and rulings (at least 5 % of the part on
+    # every Fusion 360 mesh of the shared data); marching cubes of a 1/96 grid, 1.5 %.
+    sampled_mesh_edge: float = 0.03
 
     def __post_init__(self) -> None:
         if self.min_points < 4:
@@ -136,6 +142,8 @@ class ScanConfig:
             raise SecadError("rim_shift must be in (0, 1), rim_alignment in [-1, 1] and rim_window above 0")
         if not 0.0 <= self.unseen_side_past_share <= 1.0:
             raise SecadError(f"unseen_side_past_share must be in [0, 1], got {self.unseen_side_past_share}")
+        if not 0.0 <= self.sampled_mesh_edge < 1.0:
+            raise SecadError(f"sampled_mesh_edge must be in [0, 1), got {self.sampled_mesh_edge}")
         if not self.unseen_side_area_tolerance >= 0.0:
             raise SecadError(f"unseen_side_area_tolerance must be at least 0, got {self.unseen_side_area_tolerance}")
         if not (self.outlier_distance > 1.0 and self.outlier_local_distance > 1.0):
@@ -738,6 +746,33 @@ def clean_scan(cloud: PointCloud, path: object, config: ScanConfig | None = None
                              f"{config.area_neighbours} nearest neighbours; inside where >= 0.5")
     return Scan(points, normals, areas, report, normals_given=report["normals"] == "given", config=config,
                 wall_thickness=walls["median_thickness"] if walls else 0.0, closing_points=len(points) - measured_count)
+
+
+def samples_its_surface(mesh: Any, config: ScanConfig | None = None) -> bool:
+    """Whether a mesh (a trimesh) is a fine, even sampling of its surface rather than a tessellation of its
+    faces: every edge at most `sampled_mesh_edge` of its largest extent (0 turns the test off)."""
+    lengths = np.asarray(mesh.edges_unique_length)
+    share = (config or ScanConfig()).sampled_mesh_edge
+    return len(lengths) > 0 and float(lengths.max()) <= share * float(np.max(mesh.extents))
+
+
+def mesh_surface_scan(mesh: Any, path: object, config: ScanConfig | None = None, seed: int = 0) -> Scan:
+    """A mesh that samples its surface (`samples_its_surface`) read as a scan: `max_points` points drawn
+    uniformly by area on its facets (seeded), cleaned, denoised and given normals from their neighbours
+    as a scan's are, so that a staircase's facets average out into the planes and curves it follows."""
+    import trimesh
+
+    config = config or ScanConfig()
+    points, _ = trimesh.sample.sample_surface(mesh, config.max_points, seed=seed)
+    scan = clean_scan(PointCloud(np.asarray(points, dtype=np.float64), None, "mesh"), path, config, seed)
+    longest = float(np.asarray(mesh.edges_unique_length).max())
+    scan.report["input"] = "mesh surface points"
+    scan.report["mesh_as_points"] = (
+        f"every edge of the mesh is at most {longest / float(np.max(mesh.extents)):.2%} of its largest extent "
+        f"(at most {config.sampled_mesh_edge:.0%}: its facets sample the surface on an even pitch rather than "
+        f"follow its faces), so it was read as {config.max_points} points drawn on its facets, as a scan"
+    )
+    return scan
 
 
 def _point_inwards(points: np.ndarray, normals: np.ndarray, areas: np.ndarray, config: ScanConfig) -> bool:

@@ -44,7 +44,8 @@ def voxel_surface(shape: Any, normalized: bool) -> Any:
 @dataclass
 class LoadedInput:
     """A prepared input and what the refinement reads of it: the mesh or the cleaned scan it came from
-    (in the input's units), or neither for an entry of a prepared dataset."""
+    (in the input's units), or neither for an entry of a prepared dataset. A mesh that samples its
+    surface (marching cubes, a remeshed scan) has both: it is read as the scan of its points."""
 
     shape: Any  # PreparedShape
     mesh: Any = None  # trimesh.Trimesh
@@ -70,8 +71,13 @@ def load_input(input_path: Path, index: int | None = None, name: str | None = No
         scan = load_scan(input_path, seed=shape_seed(input_path.stem, config.seed))
         return LoadedInput(prepare_scan(scan, input_path.stem, config), scan=scan)
     from secad.data.mesh import load_mesh
+    from secad.data.scan import mesh_surface_scan, prepare_scan, samples_its_surface
 
     mesh = load_mesh(input_path)
+    if samples_its_surface(mesh):
+        # a staircase of facets has no faces of the part's own: its points are the evidence, as a scan's
+        scan = mesh_surface_scan(mesh, input_path, seed=shape_seed(input_path.stem, config.seed))
+        return LoadedInput(prepare_scan(scan, input_path.stem, config), mesh=mesh, scan=scan)
     return LoadedInput(prepare_mesh(mesh, input_path.stem, config), mesh=mesh)
 
 

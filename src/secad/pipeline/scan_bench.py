@@ -183,8 +183,14 @@ def variant_means(rows: Sequence[dict[str, Any]], variants: Sequence[str]) -> di
             values = [float(row[key]) for row in finished if row.get(key) is not None]
             entry[key] = statistics.fmean(values) if values else None
         # the IoU difference over the shapes both inputs reconstructed, a missing solid counting as 0
-        paired = [(row.get("iou") or 0.0, mesh_iou[shape] or 0.0) for shape, row in shapes.items() if shape in mesh_iou]
-        entry["iou_minus_mesh"] = statistics.fmean(a - b for a, b in paired) if paired else None
+        paired = {shape: (row.get("iou") or 0.0) - (mesh_iou[shape] or 0.0)
+                  for shape, row in shapes.items() if shape in mesh_iou}
+        entry["iou_minus_mesh"] = statistics.fmean(paired.values()) if paired else None
+        # a mean over many shapes hides the one that lost its thin walls: the worst shape beside it
+        worst = min(paired, key=lambda shape: (paired[shape], shape)) if paired else None
+        entry["worst_shape"] = worst
+        entry["worst_iou_minus_mesh"] = paired[worst] if worst is not None else None
+        entry["iou_minus_mesh_by_shape"] = paired
         means[variant] = entry
     return means
 
@@ -213,24 +219,30 @@ def write_scan_results(
         "paper's protocol). Means over the valid results; `valid` is their share; `IoU − mesh` is the mean "
         "difference from the mesh input's IoU on the same shapes, a failed reconstruction counting as 0.",
         "",
-        "| input | valid | CD | ECD | NC | IoU | IoU − mesh | s per shape | failed |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| input | valid | CD | ECD | NC | IoU | IoU − mesh | worst IoU − mesh (shape) | s per shape | failed |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for variant in variants:
         entry = means.get(variant, {})
+        worst = "–" if variant == MESH_VARIANT or entry.get("worst_shape") is None else (
+            f"{entry['worst_iou_minus_mesh']:+.3f} ({entry['worst_shape']})")
         lines.append(
             f"| {variant} | {cell(entry.get('valid'), 2)} | {cell(entry.get('cd'))} | {cell(entry.get('ecd'))} | "
-            f"{cell(entry.get('nc'))} | {cell(entry.get('iou'))} | {cell(entry.get('iou_minus_mesh'))} | "
+            f"{cell(entry.get('nc'))} | {cell(entry.get('iou'))} | {cell(entry.get('iou_minus_mesh'))} | {worst} | "
             f"{cell(entry.get('total_s'), 1)} | {entry.get('failed', 0)} |"
         )
-    lines += ["", "Bars: 100 % valid; mean IoU within " + ", ".join(f"{b} of the mesh input's for {v}" for v, b in
-                                                                    IOU_BARS.items()) + ".", ""]
+    bars = ", ".join(f"{b} of the mesh input's for {v}" for v, b in IOU_BARS.items())
+    lines += ["", f"Bars: 100 % valid; mean IoU within {bars}; the same for each shape.", ""]
     for variant, bar in IOU_BARS.items():
         entry = means.get(variant)
         if entry and entry.get("iou_minus_mesh") is not None:
             met = entry["iou_minus_mesh"] >= -bar and entry.get("valid") == 1.0
             difference, valid = entry["iou_minus_mesh"], cell(entry.get("valid"), 2)
             lines.append(f"- {variant}: IoU − mesh {difference:+.3f}, valid {valid}: " + ("met" if met else "NOT met"))
+            by_shape = entry["iou_minus_mesh_by_shape"]
+            beyond = sorted(shape for shape, value in by_shape.items() if value < -bar)
+            lines.append(f"- {variant}, each shape: {len(by_shape) - len(beyond)} of {len(by_shape)} within {bar}"
+                         + (f"; beyond it: {', '.join(beyond)}" if beyond else ""))
     failed = [row for row in rows if row.get("error")]
     if failed:
         lines += ["", "Failed:", ""] + [f"- {row['shape']} ({row['variant']}): {row['error']}" for row in failed]

@@ -152,6 +152,18 @@ class RefineConfig:
     # seconds, so that the model does not depend on the machine or its load; each checks a whole model
     # (BRepCheck, a STEP round trip), which takes up to a minute on a part of twenty extrusions
     fallback_builds: int = 12
+    # --- blends (report.json's "blends": faces no extrusion has, secad.cad.refine.blends)
+    # surface samples examined
+    blend_samples: int = 20_000
+    # a sample whose normal is farther than this (degrees; a scan's normal tolerance if larger) from being
+    # parallel or perpendicular to every extrusion axis lies on a face no extrusion has
+    blend_degrees: float = 5.0
+    # such samples within this many sample spacings of each other are one region...
+    blend_link: float = 4.0
+    # ... listed when it holds at least this share of the surface (smaller ones are tessellation noise)
+    blend_min_share: float = 0.002
+    # a region is a cylinder when its points lie within this share of its radius of the fitted one
+    blend_fit: float = 0.15
     # the tolerances for an input that resolves lengths only down to some resolution (a scan)
     scan: ScanTolerances = field(default_factory=ScanTolerances)
 
@@ -179,6 +191,7 @@ class RefineConfig:
             "max_extrusions",
             "max_slabs",
             "fallback_builds",
+            "blend_samples",
         ):
             if getattr(self, name) < 1:
                 raise ConfigError("RefineConfig", name, f"must be at least 1, not {getattr(self, name)!r}")

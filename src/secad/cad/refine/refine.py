@@ -24,6 +24,7 @@ from shapely.geometry import MultiPolygon, Polygon
 from secad.cad.program import PROGRAM_FORMAT, PROGRAM_VERSION, count_primitives
 from secad.cad.refine import fitting, sections
 from secad.cad.refine.axes import candidate_axes, matrix_to_quaternion, snap_axis
+from secad.cad.refine.blends import blend_regions, blends_report
 from secad.cad.refine.config import RefineConfig
 from secad.cad.refine.occupancy import cylinder_inside, iou, program_inside, sketch_region
 from secad.cad.refine.selection import (
@@ -577,6 +578,11 @@ def refine_program(program: dict[str, Any], surface: Surface, config: RefineConf
         report["relations"] = sum(len(c.get("relations", [])) for c in refined["cylinders"])
         report["num_primitives"] = count_primitives(refined)
         report["valid"] = bool(built is not None and built.valid)
+    started = time.perf_counter()
+    returned = refined if use_refined else program
+    normalization = returned.get("normalization", {"center": [0.0, 0.0, 0.0], "scale": 1.0})
+    report["blends"] = blends_report(blend_regions(surface, returned, config), normalization, units)
+    report["timings"]["blends"] = round(time.perf_counter() - started, 4)
     if not use_refined:
         reason = (
             "no extrusion fits the input"

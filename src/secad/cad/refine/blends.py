@@ -1,0 +1,240 @@
+"""The input's faces that no extrusion of the model can have: fillets and rounds across an extrusion's
+caps, chamfers, drafts and doubly curved blends, each with how far the model stays from it.
+
+An extrusion's surface has normals of two kinds only: along its axis (its caps) and perpendicular to it
+(its walls, whose profile may hold arcs: a fillet along the extrusion is exact). A point of the input
+whose normal is oblique to every axis of the model lies on a face the model can only approximate, by
+the steps of its slabs or by a corner. Such points are grouped into connected regions, and each region
+is described the way a designer would name it: a cylindrical blend (its axis and radius, a round when
+convex, a fillet when concave), one revolved about an axis of the model (a round or fillet on a circular
+edge: its tube and ring radii), a conical or planar one (a chamfer or a draft) or a doubly curved one.
+On a scan, whose normals come from neighbourhoods and turn over about its resolution at every corner,
+only regions the model stays farther than that resolution from, on average, are listed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from secad.cad.refine.occupancy import program_inside
+
+# samples of a region whose distance from the model along their normals is measured
+_PROBED_PER_REGION = 200
+# how far (normalized units) and in how many steps along each probed normal the model's surface is sought
+_PROBE_REACH = 0.05
+_PROBE_STEPS = 101
+
+
+@dataclass
+class BlendRegion:
+    """One connected region of the input that no extrusion of the model has, in normalized units."""
+
+    # "round", "fillet", "round on a circular edge", "fillet on a circular edge", "chamfer or draft",
+    # "conical chamfer or draft", "doubly curved"
+    kind: str
+    area_share: float  # of the input's surface
+    centroid: np.ndarray
+    normal: np.ndarray  # the mean normal (a plane's normal)
+    axis: np.ndarray | None  # a cylindrical blend's axis
+    radius: float | None  # a cylindrical blend's radius, or a revolved one's tube radius
+    ring_radius: float | None  # a revolved blend's distance of its tube's centres from its axis
+    half_angle: float | None  # a conical blend's angle (degrees) between its normals and its axis
+    mean_deviation: float | None  # distance of the model's surface along the normals (None: beyond reach)
+    max_deviation: float | None
+    beyond_reach: float  # share of the probed samples with no model surface within _PROBE_REACH
+
+
+def oblique_mask(normals: np.ndarray, axes: np.ndarray, degrees: float) -> np.ndarray:
+    """Which normals are farther than `degrees` from being parallel or perpendicular to every axis."""
+    if len(axes) == 0:
+        return np.ones(len(normals), dtype=bool)
+    cosines = np.abs(normals @ axes.T)  # (N, A)
+    limit = np.sin(np.radians(degrees))
+    cap_or_wall = (cosines >= np.cos(np.radians(degrees))) | (cosines <= limit)
+    return ~cap_or_wall.any(axis=1)
+
+
+def regions(points: np.ndarray, link: float, min_points: int) -> list[np.ndarray]:
+    """Connected groups of points whose neighbours lie within `link`, largest first; smaller groups dropped."""
+    if len(points) == 0:
+        return []
+    pairs = cKDTree(points).query_pairs(link, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(points), len(points)))
+    count, labels = connected_components(graph, directed=False)
+    groups = [np.flatnonzero(labels == label) for label in range(count)]
+    return sorted((g for g in groups if len(g) >= min_points), key=lambda g: (-len(g), int(g[0])))
+
+
+def fit_cylinder(points: np.ndarray, normals: np.ndarray, axis: np.ndarray) -> tuple[float, float]:
+    """The signed radius r (positive: convex, the centre behind the surface) and RMS residual of
+    points = centre + r * normals, across `axis`, by least squares."""
+    frame = np.linalg.svd(np.eye(3) - np.outer(axis, axis))[0][:, :2]
+    across, facing = points @ frame, normals @ frame
+    lengths = np.linalg.norm(facing, axis=1, keepdims=True)
+    facing = facing / np.maximum(lengths, 1e-12)
+    count = len(points)
+    design = np.zeros((2 * count, 3))
+    design[0::2, 0], design[1::2, 1] = 1.0, 1.0
+    design[0::2, 2], design[1::2, 2] = facing[:, 0], facing[:, 1]
+    solution, *_ = np.linalg.lstsq(design, across.reshape(-1), rcond=None)
+    residual = design @ solution - across.reshape(-1)
+    return float(solution[2]), float(np.sqrt(np.mean(residual**2) * 2))
+
+
+def fit_torus(points: np.ndarray, normals: np.ndarray, axis: np.ndarray) -> tuple[float, float, float]:
+    """A blend revolved about a line along `axis` (a round on a circular edge): the signed tube radius r
+    (positive: convex), the ring radius R and the RMS residual, by least squares. The axis's position is
+    where the normals' lines, seen along it, meet; each point is then centre-of-tube + r * normal in the
+    plane through the axis (the meridian), the tube's centres on one circle of radius R."""
+    frame = np.linalg.svd(np.eye(3) - np.outer(axis, axis))[0][:, :2]
+    across, facing = points @ frame, normals @ frame
+    lengths = np.linalg.norm(facing, axis=1)
+    usable = lengths > 1e-6
+    if np.count_nonzero(usable) < 3:
+        return 0.0, 0.0, np.inf
+    # lines through `across` along `facing`: the point nearest to all of them, in the plane across the axis
+    unit = facing[usable] / lengths[usable, None]
+    perpendicular = np.eye(2)[None] - unit[:, :, None] * unit[:, None, :]
+    centre = np.linalg.lstsq(perpendicular.sum(axis=0), (perpendicular @ across[usable, :, None]).sum(axis=0),
+                             rcond=None)[0].ravel()
+    outwards = across - centre
+    distance = np.linalg.norm(outwards, axis=1)
+    radial = outwards / np.maximum(distance[:, None], 1e-12)
+    heights, normal_up = points @ axis, normals @ axis
+    normal_out = np.einsum("ij,ij->i", facing, radial)
+    count = len(points)
+    design = np.zeros((2 * count, 3))
+    design[0::2, 0], design[0::2, 2] = 1.0, normal_out  # distance = R + r * normal_out
+    design[1::2, 1], design[1::2, 2] = 1.0, normal_up  # height = H + r * normal_up
+    target = np.empty(2 * count)
+    target[0::2], target[1::2] = distance, heights
+    solution, *_ = np.linalg.lstsq(design, target, rcond=None)
+    residual = design @ solution - target
+    return float(solution[2]), float(solution[0]), float(np.sqrt(np.mean(residual**2) * 2))
+
+
+def model_distance(program: dict[str, Any], points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Distance along each normal to the nearest change of the model's inside (NaN: none within reach)."""
+    offsets = np.linspace(-_PROBE_REACH, _PROBE_REACH, _PROBE_STEPS)
+    probes = points[:, None, :] + offsets[None, :, None] * normals[:, None, :]
+    inside = program_inside(program, probes.reshape(-1, 3)).reshape(len(points), _PROBE_STEPS)
+    changes = inside[:, 1:] != inside[:, :-1]
+    middles = np.abs((offsets[1:] + offsets[:-1]) / 2)
+    distance = np.where(changes, middles[None, :], np.inf).min(axis=1)
+    return np.where(np.isfinite(distance), distance, np.nan)
+
+
+def blend_regions(surface: Any, program: dict[str, Any], config: Any) -> list[BlendRegion]:
+    """The regions of `surface` (secad.cad.refine.surface) that no extrusion of `program` (normalized)
+    has, described and measured against the model; `config` is a RefineConfig (its blend_* fields)."""
+    if not program["cylinders"]:
+        return []  # no model to compare with
+    rng = np.random.default_rng(config.seed)
+    points, normals = surface.surface_samples(config.blend_samples, rng)
+    normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+    axes = np.array([np.asarray(c["rotation"], dtype=np.float64)[2] for c in program["cylinders"]]).reshape(-1, 3)
+    degrees = max(config.blend_degrees, config.face_axis_degrees)
+    oblique = np.flatnonzero(oblique_mask(normals, axes, degrees))
+    if len(oblique) == 0:
+        return []
+    # samples are spread evenly by area: their typical spacing links a region's samples, not its neighbours'
+    spacing = float(np.median(cKDTree(points).query(points[: min(len(points), 2000)], k=2)[0][:, 1]))
+    min_points = max(3, int(np.ceil(config.blend_min_share * len(points))))
+    found = []
+    for group in regions(points[oblique], config.blend_link * spacing, min_points):
+        members = oblique[group]
+        region_points, region_normals = points[members], normals[members]
+        mean_normal = region_normals.mean(axis=0)
+        mean_normal /= max(float(np.linalg.norm(mean_normal)), 1e-300)
+        spread = np.degrees(np.arccos(np.clip(region_normals @ mean_normal, -1.0, 1.0)))
+        axis, radius, half_angle, ring_radius = None, None, None, None
+        if np.percentile(spread, 90) <= degrees:
+            kind = "chamfer or draft"
+        else:
+            # normals of a surface of revolution about `axis` keep one angle to it: a cylinder's 90 degrees
+            # (a great circle of normals), a cone's its half-angle (a small circle)
+            centred = region_normals - region_normals.mean(axis=0)
+            axis = np.linalg.svd(centred, full_matrices=False)[2][2]
+            along = region_normals @ axis
+            turning = np.degrees(np.arccos(np.clip(np.abs(along), 0.0, 1.0)))
+            if np.percentile(np.abs(turning - np.median(turning)), 90) > degrees:
+                kind, axis = "doubly curved", None
+                # a round on a circular edge of an extrusion: a torus about the extrusion's axis
+                for candidate in axes:
+                    signed, ring, residual = fit_torus(region_points, region_normals, candidate)
+                    if ring > 0 and residual <= config.blend_fit * max(abs(signed), spacing):
+                        kind = "round on a circular edge" if signed > 0 else "fillet on a circular edge"
+                        axis, radius, ring_radius = candidate, abs(signed), ring
+                        break
+            elif np.median(np.abs(along)) <= np.sin(np.radians(degrees)):
+                signed, residual = fit_cylinder(region_points, region_normals, axis)
+                if residual <= config.blend_fit * max(abs(signed), spacing):
+                    kind, radius = ("round" if signed > 0 else "fillet"), abs(signed)
+                else:
+                    kind, axis = "doubly curved", None
+            else:
+                kind, half_angle = "conical chamfer or draft", float(np.median(turning))
+        probed = members[rng.permutation(len(members))[:_PROBED_PER_REGION]]
+        distances = model_distance(program, points[probed], normals[probed])
+        reached = distances[np.isfinite(distances)]
+        if surface.resolution > 0 and len(reached) and float(reached.mean()) < surface.resolution:
+            continue  # a scan's normals turn over about its resolution at every corner of the model
+        found.append(BlendRegion(
+            kind=kind,
+            area_share=len(members) / len(points),
+            centroid=region_points.mean(axis=0),
+            normal=mean_normal,
+            axis=axis,
+            radius=radius,
+            ring_radius=ring_radius,
+            half_angle=half_angle,
+            mean_deviation=float(reached.mean()) if len(reached) else None,
+            max_deviation=float(reached.max()) if len(reached) else None,
+            beyond_reach=float(np.mean(~np.isfinite(distances))),
+        ))
+    return found
+
+
+def blends_report(found: list[BlendRegion], normalization: dict[str, Any], units: str) -> dict[str, Any]:
+    """report.json's "blends": every region in the output's units (a normalized program's `units`
+    "input" scales lengths by its normalization), with how the model approximates it."""
+    scale = float(normalization["scale"]) if units == "input" else 1.0
+    center = np.asarray(normalization["center"], dtype=np.float64) if units == "input" else np.zeros(3)
+
+    def length(value: float | None) -> float | None:
+        return None if value is None else round(value * scale, 6)
+
+    entries = []
+    for region in found:
+        if region.beyond_reach > 0.5:
+            approximation = f"not modelled: no surface of the model within {length(_PROBE_REACH)} of most of it"
+        else:
+            approximation = (f"by the caps, walls and corners of the extrusions around it, within "
+                             f"{length(region.max_deviation)} (mean {length(region.mean_deviation)})")
+        entries.append({
+            "kind": region.kind,
+            "area_share": round(region.area_share, 5),
+            "centroid": [round(float(v), 6) for v in region.centroid * scale + center],
+            "normal": [round(float(v), 6) for v in region.normal],
+            "axis": None if region.axis is None else [round(float(v), 6) for v in region.axis],
+            "radius": length(region.radius),
+            "ring_radius": length(region.ring_radius),
+            "normal_to_axis_degrees": None if region.half_angle is None else round(region.half_angle, 3),
+            "mean_deviation": length(region.mean_deviation),
+            "max_deviation": length(region.max_deviation),
+            "approximation": approximation,
+        })
+    return {
+        "units": units,
+        "what": "faces of the input whose normals are oblique to every extrusion axis of the model: no "
+                "extrusion has them, so the model approximates them",
+        "count": len(entries),
+        "area_share": round(sum(region.area_share for region in found), 5),
+        "regions": entries,
+    }
