@@ -9,6 +9,8 @@ missing, an empty one (the refinement on its own). The refined program is built,
 evaluated (CD, ECD, NC, #P, IoU, valid: secad.eval.metrics), and so is the proposal when there is one.
 Prints one line per shape and the means (and medians of CD) per complexity group of the manifest and
 overall; OUT_DIR gets results.jsonl (every number and the refinement's report) and the models.
+Every mesh is read as a mesh (`MeshSurface`), also one that `secad reconstruct` reads as the points of
+its surface (marching cubes: `secad.data.scan.samples_its_surface`).
 
 The metric floor: `--floor` evaluates each input against a re-triangulated copy of itself instead (a
 perfect reconstruction's score under the protocol's 8,192 random surface samples), to read the

@@ -121,6 +121,42 @@ def test_the_axes_and_evaluation_scripts_run_on_a_small_folder(tmp_path: Path) -
     assert row["name"] == "box" and row["valid"] is True and row["iou"] > 0.99 and row["seconds"] > 0
 
 
+def test_models_of_the_real_parts_are_scored_against_their_designs(tmp_path: Path) -> None:
+    """real_parts.py --designs writes each part's exact solid, and against_designs.py scores a bench
+    folder's model (here the design itself) against it, beside the input's own score."""
+    import json
+    import subprocess
+
+    pytest.importorskip("build123d")
+    from build123d import export_step
+
+    parts, designs = tmp_path / "parts", tmp_path / "designs"
+    subprocess.run(
+        [sys.executable, str(REPOSITORY / "benchmarks" / "real_parts.py"), "-o", str(parts), "--designs", str(designs),
+         "--only", "cross_hole_shaft", "--tessellations", "coarse"],
+        capture_output=True, text=True, check=True,
+    )
+    assert (designs / "cross_hole_shaft.step").is_file() and (parts / "cross_hole_shaft_coarse.stl").is_file()
+    folder = tmp_path / "bench" / "shapes" / "cross_hole_shaft_coarse"
+    folder.mkdir(parents=True)
+    export_step(_real_parts().cross_hole_shaft(), str(folder / "model.step"))
+    metrics = {"iou": 0.5, "cd": 9.0}
+    report = {"input": str(parts / "cross_hole_shaft_coarse.stl"), "metrics": metrics}
+    (folder / "report.json").write_text(json.dumps(report))
+    scores = tmp_path / "scores.json"
+    run = subprocess.run(
+        [sys.executable, str(REPOSITORY / "benchmarks" / "against_designs.py"), str(tmp_path / "bench"), str(designs),
+         "--json", str(scores)],
+        capture_output=True, text=True, check=True,
+    )
+    (row,) = json.loads(scores.read_text())
+    assert row["model_vs_input"] == metrics and row["read_as"] == "mesh"
+    assert row["model_vs_design"]["iou"] > 0.999
+    # a coarse STL is its design to within its chordal deviation
+    assert 0.98 < row["input_vs_design"]["iou"] < 1.0
+    assert "| cross_hole_shaft_coarse | mesh | 0.500, 9.000 |" in run.stdout
+
+
 def test_the_sketch_sampling_script_compares_the_grids_of_a_box(tmp_path: Path) -> None:
     """benchmarks/sketch_sampling.py on a box, with the shipped weights' proposal: every pixel of the
     coarse grid has the full grid's sign, at fewer network points."""
