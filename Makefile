@@ -25,7 +25,7 @@ test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
 	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n 2
 
-# Every example with the defaults (the shipped weights, weights/secad-f360.pt, fine-tuned where the
+# Every example with the defaults (the shipped weights, src/secad/weights/secad-f360.pt, fine-tuned where the
 # refined proposal needs it), as one batch on two workers: the two cores reconstruct two parts at once.
 # out/ is the demo's own folder, made afresh (a batch would resume from the folders already there).
 demo: $(STAMP)

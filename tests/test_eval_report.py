@@ -46,22 +46,9 @@ CHROMIUM_FLAGS = [
 
 def _chromium() -> str:
     found = shutil.which("chromium") or shutil.which("chromium-browser")
-    if found:
-        return found
-    if os.geteuid() != 0 or shutil.which("apt-get") is None:
-        pytest.skip("chromium is not installed and cannot be installed here (not root or no apt-get)")
-    for command in (
-        ["apt-get", "install", "-y", "chromium"],
-        ["apt-get", "update"],
-        ["apt-get", "install", "-y", "chromium"],
-    ):
-        subprocess.run(
-            command, capture_output=True, timeout=600, env={**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
-        )
-        found = shutil.which("chromium")
-        if found:
-            return found
-    pytest.skip("chromium could not be installed with apt-get (no package registry reachable?)")
+    if not found:
+        pytest.skip("chromium is not installed (.ci/run installs it from Debian: apt-get install chromium)")
+    return found
 
 
 class DevTools:

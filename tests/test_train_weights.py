@@ -73,3 +73,21 @@ def test_default_weights_follow_the_environment(tmp_path: Path, monkeypatch: pyt
     assert default_weights() == (shipped if shipped.is_file() else None)
     assert resolve_weights("None") is None
     assert resolve_weights(tmp_path / "x.pt") == tmp_path / "x.pt"
+
+
+def test_missing_shipped_weights_are_said_not_silently_replaced(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """An installation built without its package data starts from the initialization, with a warning."""
+    import secad.train.weights as weights
+
+    monkeypatch.delenv(WEIGHTS_ENV, raising=False)
+    monkeypatch.setattr(weights, "shipped_weights_path", lambda: tmp_path / "secad-f360.pt")
+    with caplog.at_level("WARNING", logger="secad.train.weights"):
+        assert weights.default_weights() is None
+    assert "missing from this installation" in caplog.text and str(tmp_path / "secad-f360.pt") in caplog.text
+
+
+def test_the_shipped_weights_are_package_data() -> None:
+    shipped = shipped_weights_path()
+    assert shipped.is_file() and shipped.parent.parent == Path(__import__("secad").__file__).parent

@@ -119,7 +119,7 @@ def add_finetune_options(
     parser.add_argument(
         "--weights",
         metavar="CKPT",
-        help="pre-trained weights (default: the shipped weights/secad-f360.pt, or $SECAD_WEIGHTS; "
+        help="pre-trained weights (default: $SECAD_WEIGHTS, else the package's own secad/weights/secad-f360.pt; "
         "'none': fine-tune from the initialization)",
     )
     parser.add_argument(

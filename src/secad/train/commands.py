@@ -70,7 +70,7 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     step = bench_subparsers.add_parser("step", help="ms per training step: reference vs fast implementation")
     step.add_argument("--json", action="store_true", help="print the figures as JSON")
     step.add_argument("--skip-pretrain", action="store_true", help="only the fine-tune step")
-    step.add_argument("--weights", help="weights to start from (default: the shipped weights/secad-f360.pt)")
+    step.add_argument("--weights", help="weights to start from (default: the package's secad/weights/secad-f360.pt)")
     step.add_argument(
         "--shape", action="append", help="mesh to run on, repeatable (default: examples/*.ply; fine-tunes the first)"
     )

@@ -7,6 +7,8 @@ them into the fp32 parameters of a freshly built network of the file's own confi
 
 from __future__ import annotations
 
+import importlib.resources
+import logging
 import os
 from pathlib import Path
 from typing import Any
@@ -16,24 +18,33 @@ import torch
 from secad.errors import SecadError
 from secad.train.checkpoints import checkpoint_model_config, read_checkpoint, save_checkpoint
 
+log = logging.getLogger(__name__)
+
 WEIGHTS_ENV = "SECAD_WEIGHTS"  # a path to use instead of the shipped weights; "none" for initialization
 SHIPPED_WEIGHTS_NAME = "secad-f360.pt"
 STORAGE_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16, "fp32": torch.float32}
 
 
 def shipped_weights_path() -> Path:
-    """weights/secad-f360.pt of the source tree this package runs from (an editable install or a clone)."""
-    return Path(__file__).resolve().parents[3] / "weights" / SHIPPED_WEIGHTS_NAME
+    """secad/weights/secad-f360.pt, package data of the installed package (a wheel, or a clone's
+    editable install alike)."""
+    return Path(str(importlib.resources.files("secad").joinpath("weights", SHIPPED_WEIGHTS_NAME)))
 
 
 def default_weights() -> Path | None:
     """The weights `secad reconstruct` uses when none are named: $SECAD_WEIGHTS when set ("none" meaning
-    initialization), else the shipped file when it is there, else None (initialization)."""
+    initialization), else the shipped file. An installation without it (built without its package
+    data) starts from the initialization, and says so: minutes of fine-tuning per shape instead of
+    seconds, and no proposal from the network."""
     chosen = os.environ.get(WEIGHTS_ENV)
     if chosen is not None:
         return None if chosen.strip().lower() in ("", "none") else Path(chosen)
     shipped = shipped_weights_path()
-    return shipped if shipped.is_file() else None
+    if shipped.is_file():
+        return shipped
+    log.warning("the shipped weights %s are missing from this installation: the network starts from its "
+                "initialization (name weights with --weights or $%s)", shipped, WEIGHTS_ENV)
+    return None
 
 
 def resolve_weights(weights: str | Path | None) -> Path | None:
