@@ -93,10 +93,10 @@ def ruling_axes(surface: Surface, config: RefineConfig) -> list[np.ndarray]:
     ]
 
 
-def candidate_axes(surface: Surface, config: RefineConfig, hints: list[np.ndarray] | None = None) -> list[Axis]:
-    """Extrusion axes worth a decomposition: the dominant planar directions, the rulings of curved
-    faces (and `hints`, e.g. the network's axes) that are not near one, ranked by how much of the
-    surface they explain."""
+def candidate_axes(surface: Surface, config: RefineConfig) -> list[Axis]:
+    """Extrusion axes worth a decomposition: the dominant planar directions and the rulings of curved
+    faces that are not near one, ranked by how much of the surface they explain. (The network's own
+    axes are not among them: a network cylinder is snapped to one of these, or offered as it is.)"""
     directions = dominant_directions(surface, config)
     vectors = [d.direction for d in directions]
     pool = list(vectors)
@@ -105,10 +105,6 @@ def candidate_axes(surface: Surface, config: RefineConfig, hints: list[np.ndarra
     for ruling in ruling_axes(surface, config):
         if all(angle_between_lines(ruling, v) > config.direction_cluster_degrees for v in pool):
             pool.append(ruling)
-    for hint in hints or []:
-        hint = canonical(snap_to_world(hint, config.world_axis_degrees))
-        if all(angle_between_lines(hint, v) > config.axis_snap_degrees for v in pool):
-            pool.append(hint)
     if not pool:
         pool = [WORLD_AXES[i] for i in range(3)]
     axes = []

@@ -489,7 +489,7 @@ def refine_program(program: dict[str, Any], surface: Surface, config: RefineConf
         raise ValueError("refine_program takes a program in normalized units")
     timings: dict[str, float] = {}
     started = time.perf_counter()
-    axes = candidate_axes(surface, config, hints=[])
+    axes = candidate_axes(surface, config)
     timings["axes"] = time.perf_counter() - started
 
     started = time.perf_counter()

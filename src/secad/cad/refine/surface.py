@@ -746,8 +746,11 @@ _DIRECTION_LATTICE = 20_000  # directions on the sphere, about 1.6 degrees apart
 _MEAN_SHIFT_STEPS = 6
 # a direction holding less of the scan's area is not reported (the dominant ones need 0.2 %)
 _MIN_SCAN_DIRECTION_SHARE = 1e-3
-# a cap level holds at least this many points, with heights spanning at most this many tolerances
+# a cap level holds at least this many points
 _MIN_CAP_POINTS = 12
 # a plane fitted to fewer points does not set a direction
 _MIN_PLANE_POINTS = 30
+# a group of cap points whose heights spread wider than one level tolerance is two planes that stray
+# points joined, and is split where the two sides spread least, when its heights span at most this many
+# tolerances; a wider group is no plane at all (a slanted or curved face's points) and is dropped
 _CAP_THICKNESS = 8.0
