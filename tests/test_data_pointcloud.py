@@ -19,6 +19,7 @@ from secad.data.scan import (
     ScanConfig,
     clean_scan,
     enclosed_cells,
+    escaping_rays,
     load_scan,
     pooled_moments,
     scan_normalization,
@@ -402,3 +403,38 @@ def test_report_shows_a_point_cloud_input(tmp_path: Path) -> None:
     geometry_list = list(loaded.geometry.values())
     assert len(geometry_list) == 1 and isinstance(geometry_list[0], trimesh.PointCloud)
     assert np.abs(np.asarray(geometry_list[0].vertices)).max() == pytest.approx(0.5, abs=1e-3)
+
+
+def _box_surface_points(open_top: bool, spacing: float = 0.01) -> np.ndarray:
+    """Points on the faces of the unit cube [-0.4, 0.4]^3 every `spacing`, its top left out or not."""
+    grid = np.arange(-0.4, 0.4 + 1e-9, spacing)
+    u, v = (a.ravel() for a in np.meshgrid(grid, grid))
+    faces = []
+    for axis in range(3):
+        for side in (-0.4, 0.4):
+            if open_top and axis == 2 and side > 0:
+                continue
+            face = np.zeros((len(u), 3))
+            face[:, axis] = side
+            face[:, [a for a in range(3) if a != axis]] = np.stack([u, v], axis=1)
+            faces.append(face)
+    return np.vstack(faces)
+
+
+def test_rays_see_out_of_an_open_box_and_not_out_of_a_closed_one() -> None:
+    """From inside a closed box no ray leaves it; from inside a box without a top the rays up and up
+    the diagonals that miss the walls do: the evidence that an inside test which fills it is wrong."""
+    queries = np.array([[0.0, 0.0, 0.3], [0.0, 0.0, -0.3]])
+    assert escaping_rays(_box_surface_points(open_top=False), queries, 0.02).tolist() == [0, 0]
+    # near the open top it sees out straight up and along the four upward diagonals; deep down, only up
+    assert escaping_rays(_box_surface_points(open_top=True), queries, 0.02).tolist() == [5, 1]
+
+
+def test_report_says_whether_the_inside_test_filled_what_the_scan_sees_through(tmp_path: Path) -> None:
+    """A closed box's scan: no inside sample sees out, and report.json's preparation says so."""
+    points, _ = synthetic_scan(BOX, points=20_000, noise=0.0025, normals=False, seed=2)
+    path = tmp_path / "box.ply"
+    write_ply(path, points)
+    check = prepare_shape(path, SMALL).preparation["inside_check"]
+    assert 0 < check["samples"] <= ScanConfig().escape_samples
+    assert check["seeing_out_share"] == 0 and check["filled"] is False and "rays" in check["rule"]

@@ -117,6 +117,17 @@ class ScanConfig:
     # A CAD tessellation has long edges on its planar faces and rulings (at least 5 % of the part on
     # every Fusion 360 mesh of the shared data); marching cubes of a 1/96 grid, 1.5 %.
     sampled_mesh_edge: float = 0.03
+    # The inside test checked against the points' own evidence: from inside samples, rays in the 14
+    # directions of a cube's faces and corners are marched through the points' cells (2 point spacings,
+    # grown by one cell so that the gaps between points close); a sample from which at least
+    # escape_rays of them leave the points' box without meeting a point sees out, and a share of them
+    # above filled_share says that the inside test filled space the scanner saw through: a thin-walled
+    # channel filled into a bar, 0.36-0.48 of its inside samples; 12 train scans (0.25 % noise, 1 %
+    # outliers), 0-0.004, but for one at 0.027 whose inside test calls 9 % of its inside samples wrongly
+    # (report-only: what fills a channel is the plane that closes its open side, see close_unseen_side)
+    escape_samples: int = 2000
+    escape_rays: int = 3
+    filled_share: float = 0.02
 
     def __post_init__(self) -> None:
         if self.min_points < 4:
@@ -144,6 +155,8 @@ class ScanConfig:
             raise SecadError(f"unseen_side_past_share must be in [0, 1], got {self.unseen_side_past_share}")
         if not 0.0 <= self.sampled_mesh_edge < 1.0:
             raise SecadError(f"sampled_mesh_edge must be in [0, 1), got {self.sampled_mesh_edge}")
+        if self.escape_samples < 0 or not 1 <= self.escape_rays <= 14 or not 0.0 <= self.filled_share <= 1.0:
+            raise SecadError("escape_samples must be at least 0, escape_rays in [1, 14] and filled_share in [0, 1]")
         if not self.unseen_side_area_tolerance >= 0.0:
             raise SecadError(f"unseen_side_area_tolerance must be at least 0, got {self.unseen_side_area_tolerance}")
         if not (self.outlier_distance > 1.0 and self.outlier_local_distance > 1.0):
@@ -891,6 +904,59 @@ def prepare_point_cloud(path: str | os.PathLike[str], name: str, config: Any,
     return prepare_scan(load_scan(path, scan_config or ScanConfig(), shape_seed(name, config.seed)), name, config)
 
 
+# the 14 directions the rays of `escaping_rays` follow: a cube's faces and corners
+_RAY_DIRECTIONS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]]
+                           + [[a, b, c] for a in (1, -1) for b in (1, -1) for c in (1, -1)], dtype=np.float64)
+_RAY_DIRECTIONS /= np.linalg.norm(_RAY_DIRECTIONS, axis=1, keepdims=True)
+
+
+def escaping_rays(points: np.ndarray, queries: np.ndarray, pitch: float) -> np.ndarray:
+    """Per query, how many of 14 rays (`_RAY_DIRECTIONS`) leave the points' box without passing through
+    a cell (of size `pitch`, grown by one cell) that holds a point: the directions it sees out in."""
+    low, high = points.min(axis=0) - 2 * pitch, points.max(axis=0) + 2 * pitch
+    shape = np.ceil((high - low) / pitch).astype(np.int64) + 1
+    cells = np.zeros(tuple(shape), dtype=bool)
+    index = np.floor((points - low) / pitch).astype(np.int64)
+    cells[index[:, 0], index[:, 1], index[:, 2]] = True
+    cells = ndimage.binary_dilation(cells)
+    steps = int(np.ceil(np.linalg.norm(high - low) / (0.5 * pitch)))
+    counts = np.zeros(len(queries), dtype=np.int64)
+    for direction in _RAY_DIRECTIONS:
+        alive = np.arange(len(queries))
+        position = queries.astype(np.float64).copy()
+        for _ in range(steps):
+            if len(alive) == 0:
+                break
+            position += 0.5 * pitch * direction
+            cell = np.floor((position - low) / pitch).astype(np.int64)
+            out = np.any((cell < 0) | (cell >= shape), axis=1)
+            counts[alive[out]] += 1
+            keep = ~out
+            keep[keep] = ~cells[cell[keep, 0], cell[keep, 1], cell[keep, 2]]
+            alive, position = alive[keep], position[keep]
+    return counts
+
+
+def inside_check(unit: Scan, points: np.ndarray, occupancy: np.ndarray, rng: np.random.Generator) -> dict[str, Any]:
+    """The inside test of a normalized scan checked against the points' own evidence (`escaping_rays`
+    from up to `escape_samples` of the occupancy samples it calls inside), for report.json."""
+    config = unit.config
+    inside = np.flatnonzero(occupancy.astype(bool))
+    chosen = inside[rng.permutation(len(inside))[: config.escape_samples]]
+    spacing = math.sqrt(float(np.median(unit.areas)))
+    counts = escaping_rays(unit.points, points[chosen].astype(np.float64), 2 * spacing)
+    share = float(np.mean(counts >= config.escape_rays)) if len(chosen) else 0.0
+    return {
+        "samples": len(chosen),
+        "seeing_out_share": round(share, 4),
+        "filled": share > config.filled_share,
+        "rule": (f"of the occupancy samples the inside test calls inside, the share from which at least "
+                 f"{config.escape_rays} of 14 rays leave the points' box without meeting a point (cells of 2 "
+                 f"point spacings, grown by one); above {config.filled_share} the inside test filled space the "
+                 "scanner saw through (a thin-walled cavity)"),
+    }
+
+
 def prepare_scan(scan: Scan, name: str, config: Any):  # noqa: ANN201 (PreparedShape)
     """A cleaned scan (in its own units) as a `PreparedShape`, normalized by its bounding box."""
     from secad.data.prepare import PreparedShape, shape_seed
@@ -901,9 +967,13 @@ def prepare_scan(scan: Scan, name: str, config: Any):  # noqa: ANN201 (PreparedS
     voxels = scan_voxels(unit, config.resolution)
     points, occupancy = scan_occupancy_samples(unit, config.points, config.surface_noise, rng)
     surface_points, surface_normals = scan_surface_samples(unit, config.surface_points, rng)
+    preparation = {**scan.report, "inside_check": inside_check(unit, points, occupancy, rng)}
+    if preparation["inside_check"]["filled"]:
+        log.warning("%s: the inside test fills space the scan sees through (%.0f %% of its inside samples see "
+                    "out); thin walls may be lost", name, 100 * preparation["inside_check"]["seeing_out_share"])
     return PreparedShape(
         name=name, voxels=voxels, points=points, occupancy=occupancy, surface_points=surface_points,
-        surface_normals=surface_normals, center=center, scale=scale, preparation=dict(scan.report),
+        surface_normals=surface_normals, center=center, scale=scale, preparation=preparation,
     )
 
 
