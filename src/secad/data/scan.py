@@ -122,9 +122,10 @@ class ScanConfig:
     # grown by one cell so that the gaps between points close); a sample from which at least
     # escape_rays of them leave the points' box without meeting a point sees out, and a share of them
     # above filled_share says that the inside test filled space the scanner saw through: a thin-walled
-    # channel filled into a bar, 0.36-0.48 of its inside samples; 12 train scans (0.25 % noise, 1 %
-    # outliers), 0-0.004, but for one at 0.027 whose inside test calls 9 % of its inside samples wrongly
-    # (report-only: what fills a channel is the plane that closes its open side, see close_unseen_side)
+    # channel filled into a bar, 0.35-0.43 of its inside samples; 11 train scans (0.25 % noise, 1 %
+    # outliers), 0-0.003, and one at 0.029 whose inside test calls 8 % of its inside samples wrongly
+    # (benchmarks/scan_inside_check.py). Only reported: what fills a channel is the plane that closes
+    # its open side (close_unseen_side), and a filled pocket no ray sees out of is not caught.
     escape_samples: int = 2000
     escape_rays: int = 3
     filled_share: float = 0.02
