@@ -240,6 +240,7 @@ def test_network_cylinder_is_snapped_and_reported(refined: dict[str, Any]) -> No
     assert entry["profile_source"] == "section"
     assert len(entry["caps_moved"]) == 2
     assert report["fit_after"]["iou"] > report["fit_before"]["iou"]
+    assert report["fit_against"] == "the input's surface (its generalized winding number)"
 
 
 def test_in_input_units_keeps_the_solid(refined: dict[str, Any]) -> None:

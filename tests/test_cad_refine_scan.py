@@ -77,6 +77,7 @@ def test_the_refined_scan_is_the_drawn_part(scanned: dict[str, Any]) -> None:
     report = refined.report
     assert report["applied"] and report["valid"]
     assert report["input_resolution"] == surface.resolution
+    assert report["fit_against"].startswith("the scan's inside test")
     cylinders = refined.program["cylinders"]
     assert len(cylinders) == 2
     # both extrusions along z, with exact frames, and their caps where the part's are

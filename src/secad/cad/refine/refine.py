@@ -568,6 +568,13 @@ def refine_program(program: dict[str, Any], surface: Surface, config: RefineConf
         ],
         "fit_before": {"iou": round(fit_before, 5), "uniform_iou": round(uniform_before, 5)},
         "fit_after": {"iou": round(fit_after, 5), "uniform_iou": round(uniform_after, 5)},
+        # what the fits are measured against: a scan's (or a sampled mesh's) inside test is the winding
+        # number of its points, which can be wrong where the points are (thin walls, a closed side)
+        "fit_against": (
+            "the scan's inside test (winding number of its oriented points)"
+            if surface.resolution > 0
+            else "the input's surface (its generalized winding number)"
+        ),
         "samples": int(len(samples.inside)),
         "input_resolution": float(surface.resolution),
         "selection_log": selection.log,
