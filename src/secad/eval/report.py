@@ -1,7 +1,7 @@
 """HTML reports that open offline: one per model folder and one per `secad bench quality` run.
 
-The 3D viewer runs on three.js (its minified build and four addons, under `static/` with the MIT
-licence beside them), loaded through an import map of data: URLs, so nothing is fetched: no network,
+The 3D viewer runs on three.js (its minified build and four addons minified, under `static/` with
+the MIT licence and a note of where they came from beside them), loaded through an import map of data: URLs, so nothing is fetched: no network,
 and no module file for a browser's file:// rules to refuse. A single report holds that import map
 inline and is one self-contained file. The reports of a batch share one copy instead: a classic
 script beside them (`report-assets/three-importmap.js`, which file:// pages may load) inserts the
@@ -44,15 +44,15 @@ METRIC_LABELS = {
 _THREE_MODULES = {
     "three/core": "three.core.min.js",
     "three": "three.module.min.js",
-    "three/addons/utils/BufferGeometryUtils.js": "BufferGeometryUtils.js",
-    "three/addons/utils/SkeletonUtils.js": "SkeletonUtils.js",
-    "three/addons/controls/OrbitControls.js": "OrbitControls.js",
-    "three/addons/loaders/GLTFLoader.js": "GLTFLoader.js",
+    "three/addons/utils/BufferGeometryUtils.js": "BufferGeometryUtils.min.js",
+    "three/addons/utils/SkeletonUtils.js": "SkeletonUtils.min.js",
+    "three/addons/controls/OrbitControls.js": "OrbitControls.min.js",
+    "three/addons/loaders/GLTFLoader.js": "GLTFLoader.min.js",
 }
 _RELATIVE_IMPORTS = {
     '"./three.core.min.js"': '"three/core"',
-    "'../utils/BufferGeometryUtils.js'": "'three/addons/utils/BufferGeometryUtils.js'",
-    "'../utils/SkeletonUtils.js'": "'three/addons/utils/SkeletonUtils.js'",
+    '"../utils/BufferGeometryUtils.js"': '"three/addons/utils/BufferGeometryUtils.js"',
+    '"../utils/SkeletonUtils.js"': '"three/addons/utils/SkeletonUtils.js"',
 }
 
 
