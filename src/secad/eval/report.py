@@ -1,8 +1,9 @@
 """HTML reports that open offline: one per model folder and one per `secad bench quality` run.
 
 The 3D viewer runs on three.js (its minified build and four addons minified, under `static/` with
-the MIT licence and a note of where they came from beside them), loaded through an import map of data: URLs, so nothing is fetched: no network,
-and no module file for a browser's file:// rules to refuse. A single report holds that import map
+the MIT licence and a note of where they came from beside them), loaded through an import map of
+data: URLs, so nothing is fetched: no network, and no module file for a browser's file:// rules to
+refuse. A single report holds that import map
 inline and is one self-contained file. The reports of a batch share one copy instead: a classic
 script beside them (`report-assets/three-importmap.js`, which file:// pages may load) inserts the
 same import map before the viewer's module runs. The GLB models and the PNG images are inlined as
