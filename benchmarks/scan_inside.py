@@ -33,7 +33,7 @@ import trimesh
 from secad.data import geometry
 from secad.data.mesh import load_mesh
 from secad.data.pointcloud import write_ply
-from secad.data.prepare import PrepareConfig, prepare_mesh, shape_seed
+from secad.data.prepare import PrepareConfig, prepare_mesh
 from secad.data.scan import (
     load_scan,
     scan_normalization,
@@ -41,6 +41,7 @@ from secad.data.scan import (
     scan_surface_samples,
     scan_voxels,
 )
+from secad.data.shape import shape_seed
 from secad.data.synthetic import SCAN_VARIANTS, synthetic_scan
 
 TRAIN = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "f360" / "train"

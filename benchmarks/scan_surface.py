@@ -15,8 +15,9 @@ import resource
 import time
 from pathlib import Path
 
-from secad.data.prepare import PrepareConfig, shape_seed
+from secad.data.prepare import PrepareConfig
 from secad.data.scan import load_scan, scan_normalization, scan_surface_mesh, scan_surface_resolution
+from secad.data.shape import shape_seed
 
 
 def peak_gib() -> float:

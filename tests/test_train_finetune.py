@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from secad.cli import main
-from secad.data.prepare import PreparedShape
+from secad.data.shape import PreparedShape
 from secad.errors import InputError, SecadError
 from secad.model.config import tiny_config
 from secad.train.config import FinetuneConfig

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from secad.data.prepare import PreparedShape
+from secad.data.shape import PreparedShape
 from secad.errors import InputError
 
 # Far beyond any real dataset (the paper uses 64^3 voxels and 16,384 points per shape). An HDF5 dataset

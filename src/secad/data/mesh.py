@@ -14,7 +14,12 @@ from typing import Any
 import numpy as np
 import trimesh
 
-from secad.data.pointcloud import FOLDER_POINT_CLOUD_SUFFIXES, POINT_CLOUD_SUFFIXES, is_point_cloud_file
+from secad.data.pointcloud import (
+    FOLDER_POINT_CLOUD_SUFFIXES,
+    POINT_CLOUD_SUFFIXES,
+    check_ascii_ply_length,
+    is_point_cloud_file,
+)
 from secad.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -122,7 +127,7 @@ def load_mesh(
     if suffix == ".stl":
         _check_binary_stl_length(path)
     elif suffix == ".ply":
-        _check_ascii_ply_length(path)
+        check_ascii_ply_length(path)
     if suffix in POINT_CLOUD_SUFFIXES:
         raise InputError(path, f"unsupported file type '{suffix}' for a mesh (it is read as a point cloud)")
     if suffix == ".ply" and is_point_cloud_file(path):
@@ -172,29 +177,6 @@ def _check_binary_stl_length(path: Path) -> None:
     if size < expected:
         raise InputError(path, f"truncated binary STL (header says {count} triangles, "
                                f"file holds {(size - 84) // 50})")
-
-
-def _check_ascii_ply_length(path: Path) -> None:
-    """An ASCII PLY header counts its elements, one per line; trimesh reads fewer lines without a word.
-
-    A header whose counts the file cannot hold (a transfer cut off, or a hostile 10^12) is refused here,
-    before any reader sizes an array by it.
-    """
-    with open(path, "rb") as handle:
-        head = handle.read(65536)
-    end = head.find(b"end_header")
-    if not head.startswith(b"ply") or end < 0 or b"format ascii" not in head[:end]:
-        return  # binary PLY: trimesh checks the length itself
-    claimed = 0
-    for line in head[:end].splitlines():
-        words = line.split()
-        if len(words) == 3 and words[0] == b"element" and words[2].isdigit():
-            claimed += int(words[2])
-    with open(path, "rb") as handle:
-        handle.seek(head.index(b"\n", end) + 1 if b"\n" in head[end:] else len(head))
-        lines = sum(1 for line in handle if line.strip())
-    if lines < claimed:
-        raise InputError(path, f"truncated ASCII PLY (header says {claimed} elements, file holds {lines} lines)")
 
 
 def check_mesh(mesh: trimesh.Trimesh, path: str | os.PathLike[str]) -> None:

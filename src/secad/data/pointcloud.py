@@ -105,12 +105,33 @@ def read_point_cloud(path: str | os.PathLike[str]) -> PointCloud:
 # PLY
 
 
+def check_ascii_ply_length(path: Path) -> None:
+    """An ASCII PLY header counts its elements, one per line; trimesh reads fewer lines without a word.
+
+    A header whose counts the file cannot hold (a transfer cut off, or a hostile 10^12) is refused here,
+    before any reader sizes an array by it.
+    """
+    with open(path, "rb") as handle:
+        head = handle.read(65536)
+    end = head.find(b"end_header")
+    if not head.startswith(b"ply") or end < 0 or b"format ascii" not in head[:end]:
+        return  # binary PLY: trimesh checks the length itself
+    claimed = 0
+    for line in head[:end].splitlines():
+        words = line.split()
+        if len(words) == 3 and words[0] == b"element" and words[2].isdigit():
+            claimed += int(words[2])
+    with open(path, "rb") as handle:
+        handle.seek(head.index(b"\n", end) + 1 if b"\n" in head[end:] else len(head))
+        lines = sum(1 for line in handle if line.strip())
+    if lines < claimed:
+        raise InputError(path, f"truncated ASCII PLY (header says {claimed} elements, file holds {lines} lines)")
+
+
 def _read_ply(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
     import trimesh
 
-    from secad.data.mesh import _check_ascii_ply_length
-
-    _check_ascii_ply_length(path)
+    check_ascii_ply_length(path)
     try:
         loaded = trimesh.load(path, file_type="ply", process=False)
     except Exception as error:  # trimesh raises many types for corrupt files

@@ -27,6 +27,7 @@ from secad.atomic import atomic_open, atomic_path, remove_stale_temporaries
 from secad.data import geometry
 from secad.data.mesh import find_shape_files, load_mesh
 from secad.data.pointcloud import is_point_cloud_file
+from secad.data.shape import ARRAY_FIELDS, PreparedShape, shape_seed
 from secad.errors import InputError, OutputError, SecadError
 
 FORMAT_VERSION = 1
@@ -53,31 +54,6 @@ class PrepareConfig:
     def surface_noise(self) -> float:
         """The standard deviation of the near-surface samples' offsets: about a voxel."""
         return self.noise if self.noise is not None else 1.0 / self.resolution
-
-
-@dataclass
-class PreparedShape:
-    """One shape as the network and the evaluation consume it (normalized coordinates)."""
-
-    name: str
-    voxels: np.ndarray  # uint8 (R, R, R), indexed [x, y, z]
-    points: np.ndarray  # float32 (P, 3)
-    occupancy: np.ndarray  # uint8 (P,), 1 inside
-    surface_points: np.ndarray  # float32 (S, 3)
-    surface_normals: np.ndarray  # float32 (S, 3)
-    center: np.ndarray  # float64 (3,), input units
-    scale: float  # input units per normalized unit
-    # How the shape was prepared (input kind, cleaning, inside test), for report.json; None when unknown
-    preparation: dict | None = None
-
-
-ARRAY_FIELDS = ("voxels", "points", "occupancy", "surface_points", "surface_normals", "center")
-
-
-def shape_seed(name: str, seed: int) -> int:
-    """A per-shape seed that does not depend on the order or the process shapes are done in."""
-    digest = hashlib.sha256(f"{seed}:{name}".encode()).digest()
-    return int.from_bytes(digest[:8], "little")
 
 
 def prepare_mesh(mesh, name: str, config: PrepareConfig) -> PreparedShape:  # noqa: ANN001 (trimesh)

@@ -900,7 +900,7 @@ def prepare_point_cloud(path: str | os.PathLike[str], name: str, config: Any,
     `config` is the data stage's `PrepareConfig`. The shape's `preparation` dict records how the points
     were cleaned, where the normals came from and how inside was decided.
     """
-    from secad.data.prepare import shape_seed
+    from secad.data.shape import shape_seed
 
     return prepare_scan(load_scan(path, scan_config or ScanConfig(), shape_seed(name, config.seed)), name, config)
 
@@ -960,7 +960,7 @@ def inside_check(unit: Scan, points: np.ndarray, occupancy: np.ndarray, rng: np.
 
 def prepare_scan(scan: Scan, name: str, config: Any):  # noqa: ANN201 (PreparedShape)
     """A cleaned scan (in its own units) as a `PreparedShape`, normalized by its bounding box."""
-    from secad.data.prepare import PreparedShape, shape_seed
+    from secad.data.shape import PreparedShape, shape_seed
 
     center, scale = scan_normalization(scan)
     unit = scan.normalized(center, scale)

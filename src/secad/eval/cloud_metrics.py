@@ -50,7 +50,7 @@ def evaluate_against_points(
     Returns the metrics dict (`METRIC_KEYS`, NC and ECD None where the cloud has no normals) with
     "ground_truth": "points" and a "note" on what was measured against what.
     """
-    from secad.data.prepare import shape_seed
+    from secad.data.shape import shape_seed
     from secad.eval import metrics
 
     config = config or metrics.EvaluationConfig()

@@ -250,8 +250,8 @@ def _input_points(path: Path, normalized: bool):  # noqa: ANN202 (trimesh.PointC
     never scanned), thinned for the page."""
     import trimesh
 
-    from secad.data.prepare import shape_seed
     from secad.data.scan import load_scan, scan_normalization
+    from secad.data.shape import shape_seed
 
     scan = load_scan(path, seed=shape_seed(path.stem, 0))
     points = scan.points[:len(scan.points) - scan.closing_points]

@@ -62,7 +62,8 @@ def load_input(input_path: Path, index: int | None = None, name: str | None = No
     if index is not None or name is not None:
         raise InputError(input_path, "--index and --name select an entry of a prepared .h5 file, not of a mesh")
     from secad.data.pointcloud import is_point_cloud_file
-    from secad.data.prepare import PrepareConfig, prepare_mesh, shape_seed
+    from secad.data.prepare import PrepareConfig, prepare_mesh
+    from secad.data.shape import shape_seed
 
     config = PrepareConfig()
     if is_point_cloud_file(input_path):

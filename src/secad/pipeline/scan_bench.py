@@ -80,7 +80,7 @@ def make_scans(meshes: Sequence[ShapeJob], out_dir: Path, config: ScanBenchConfi
 
     from secad.data.mesh import load_mesh
     from secad.data.pointcloud import write_ply
-    from secad.data.prepare import shape_seed
+    from secad.data.shape import shape_seed
     from secad.data.synthetic import SCAN_VARIANTS, synthetic_scan
 
     scans = out_dir / "scans"

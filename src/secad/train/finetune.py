@@ -37,7 +37,7 @@ from secad.train.optim import make_adam
 from secad.train.sampling import PointSampler, check_inside_fraction
 
 if TYPE_CHECKING:
-    from secad.data.prepare import PreparedShape
+    from secad.data.shape import PreparedShape
 
 log = logging.getLogger(__name__)
 
