@@ -34,13 +34,8 @@ from secad.data import geometry
 from secad.data.mesh import load_mesh
 from secad.data.pointcloud import write_ply
 from secad.data.prepare import PrepareConfig, prepare_mesh
-from secad.data.scan import (
-    load_scan,
-    scan_normalization,
-    scan_occupancy_samples,
-    scan_surface_samples,
-    scan_voxels,
-)
+from secad.data.scan import load_scan, scan_normalization
+from secad.data.scan_sampling import scan_occupancy_samples, scan_surface_samples, scan_voxels
 from secad.data.shape import shape_seed
 from secad.data.synthetic import SCAN_VARIANTS, synthetic_scan
 

@@ -18,7 +18,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from secad.data.mesh import load_mesh
-from secad.data.scan import ScanConfig, remove_outliers
+from secad.data.scan import remove_outliers
+from secad.data.scan_config import ScanConfig
 from secad.data.synthetic import synthetic_scan
 
 TRAIN = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "f360" / "train"

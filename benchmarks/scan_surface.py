@@ -1,4 +1,4 @@
-"""Time and peak memory of meshing a scan's surface (`secad.data.scan.scan_surface_mesh`).
+"""Time and peak memory of meshing a scan's surface (`secad.data.scan_sampling.scan_surface_mesh`).
 
     python benchmarks/scan_surface.py SCAN.ply [--resolution R]
 
@@ -16,7 +16,8 @@ import time
 from pathlib import Path
 
 from secad.data.prepare import PrepareConfig
-from secad.data.scan import load_scan, scan_normalization, scan_surface_mesh, scan_surface_resolution
+from secad.data.scan import load_scan, scan_normalization
+from secad.data.scan_sampling import scan_surface_mesh, scan_surface_resolution
 from secad.data.shape import shape_seed
 
 

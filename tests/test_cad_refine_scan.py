@@ -16,7 +16,8 @@ from secad.cad.refine.occupancy import program_inside
 from secad.cad.refine.refine import refine_program
 from secad.cad.refine.surface import ScanSurface, sharpen_corners, smooth_ring
 from secad.data.pointcloud import write_ply
-from secad.data.scan import ScanConfig, samples_its_surface
+from secad.data.scan import samples_its_surface
+from secad.data.scan_config import ScanConfig
 from secad.data.synthetic import synthetic_scan
 from secad.pipeline.reconstruct import load_input, refinement_surface
 

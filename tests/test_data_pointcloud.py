@@ -14,20 +14,16 @@ from secad.cli import main
 from secad.data import geometry
 from secad.data.pointcloud import PointCloud, is_point_cloud_file, read_point_cloud, write_ply, write_xyz
 from secad.data.prepare import PrepareConfig, prepare_shape
-from secad.data.scan import (
+from secad.data.scan import clean_scan, load_scan, scan_normalization
+from secad.data.scan_config import ScanConfig
+from secad.data.scan_sampling import (
     MAX_SCAN_SURFACE_RESOLUTION,
-    ScanConfig,
-    clean_scan,
-    enclosed_cells,
     escaping_rays,
-    load_scan,
-    pooled_moments,
-    scan_normalization,
     scan_surface_mesh,
     scan_surface_resolution,
     scan_voxels,
-    wall_half_thickness,
 )
+from secad.data.scan_walls import enclosed_cells, pooled_moments, wall_half_thickness
 from secad.data.synthetic import synthetic_scan
 from secad.errors import InputError, SecadError
 

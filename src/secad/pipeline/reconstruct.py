@@ -94,7 +94,7 @@ def refinement_surface(loaded: LoadedInput) -> Any:
     shape = loaded.shape
     center, scale = np.asarray(shape.center, dtype=np.float64), float(shape.scale)
     if loaded.scan is not None:
-        from secad.data.scan import scan_surface_mesh, scan_surface_resolution
+        from secad.data.scan_sampling import scan_surface_mesh, scan_surface_resolution
 
         unit = loaded.scan.normalized(center, scale)
         spacing = float(np.sqrt(np.median(unit.areas)))

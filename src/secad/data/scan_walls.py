@@ -1,0 +1,285 @@
+"""Walls a scan cannot see as it is: thin walls whose two faces the denoising collapsed, rebuilt as
+two faces, and a side never scanned, closed by the plane of its rim (steps 6 and 7 of
+secad.data.scan).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import scipy.sparse
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from secad.data.scan_config import ScanConfig
+from secad.data.scan_normals import (
+    local_planes,
+    point_winding_numbers,
+)
+
+
+def points_on_unseen_walls(points: np.ndarray, normals: np.ndarray, areas: np.ndarray, neighbours: np.ndarray,
+                           config: ScanConfig) -> np.ndarray:
+    """Points whose inside the winding number cannot see: a point spacing behind each, the winding number
+    (median over its neighbours (N, k), so a wall is found as a region) stays below `sheet_inside`.
+
+    On a wall thinner than a neighbourhood, the denoising moves both faces' points onto the mid-plane,
+    whose normals then cancel or make an open sheet (winding number about 0.5 on both sides, or 0); on
+    a closed surface the point behind is inside (about 1).
+    """
+    spacing = math.sqrt(float(np.median(areas)))
+    behind = point_winding_numbers(points, normals, areas, points - spacing * normals, config)
+    return np.median(behind[neighbours], axis=1) < config.sheet_inside
+
+
+def wall_planes(measured: np.ndarray, centres: np.ndarray, neighbours: int,
+                chunk: int = 4096) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each centre, the plane of its `neighbours` nearest measured points (centroid, unit normal) and
+    the second and fourth moments of their distances from it, (M, 2)."""
+    tree = cKDTree(measured)
+    k = min(neighbours, len(measured))
+    centroids, normals = np.empty_like(centres), np.empty_like(centres)
+    moments = np.empty((len(centres), 2))
+    for start in range(0, len(centres), chunk):
+        _, index = tree.query(centres[start:start + chunk], k=k)
+        centroid, normal = local_planes(measured, index)
+        offset = np.einsum("nkj,nj->nk", measured[index] - centroid[:, None, :], normal)
+        centroids[start:start + chunk], normals[start:start + chunk] = centroid, normal
+        moments[start:start + chunk] = np.stack([(offset**2).mean(axis=1), (offset**4).mean(axis=1)], axis=1)
+    return centroids, normals, moments
+
+
+def wall_half_thickness(moments: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Half the thickness of walls whose two faces were measured with the same Gaussian noise, from the
+    moments (M, 2) of the points' distances from the mid-plane, and how clearly the points form two
+    layers rather than one (0 for one noisy face, 2/3 for two noise-free faces).
+
+    Two layers at +-a with noise sigma have m2 = sigma^2 + a^2 and m4 = 3 sigma^4 + 6 sigma^2 a^2 + a^4,
+    so a^4 = (3 m2^2 - m4) / 2 whatever the noise; one layer (a = 0) has m4 = 3 m2^2.
+    """
+    m2, m4 = moments[:, 0], moments[:, 1]
+    two_layers = 1.0 - m4 / np.maximum(3.0 * m2**2, 1e-300)
+    return np.clip((3.0 * m2**2 - m4) / 2.0, 0.0, None) ** 0.25, two_layers
+
+
+def pooled_moments(moments: np.ndarray, neighbours: np.ndarray, steps: int) -> np.ndarray:
+    """The moments (M, 2) averaged over the neighbour graph (M, k) `steps` times: each step replaces a
+    point's by the mean of its neighbours', so that after n steps a point's moments stand for a region
+    about sqrt(n) neighbourhoods across, of wall points only."""
+    count, k = neighbours.shape
+    mean_of_neighbours = scipy.sparse.csr_matrix(
+        (np.full(count * k, 1.0 / k), neighbours.reshape(-1), np.arange(0, count * k + 1, k)), shape=(count, count))
+    pooled = moments
+    for _ in range(steps):
+        pooled = mean_of_neighbours @ pooled
+    return pooled
+
+
+def rebuild_thin_walls(points: np.ndarray, normals: np.ndarray, areas: np.ndarray, measured: np.ndarray,
+                       neighbours: np.ndarray, config: ScanConfig
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any] | None]:
+    """Walls the inside test cannot see, rebuilt as their two faces.
+
+    Each point on such a wall (`points_on_unseen_walls`) whose measured (not denoised) points around it
+    form two layers is replaced by two, on the wall's faces (`wall_planes`; `wall_half_thickness` of the
+    moments pooled along the wall by `pooled_moments`: one neighbourhood's measure is too noisy to tell
+    a wall under three noise deviations thick from one noisy face, a region's is not), each with the
+    point's area and the face's outward normal. The winding number of the result is then about 1
+    between the faces. Returns the points, normals and areas, and a report (None where no wall was found).
+    """
+    wall = points_on_unseen_walls(points, normals, areas, neighbours, config)
+    enough = max(1, math.ceil(config.sheet_min_share * len(points)))
+    if wall.sum() < enough:
+        return points, normals, areas, None
+    candidates = np.flatnonzero(wall)
+    centroids, plane_normals, moments = wall_planes(measured, points[candidates], config.sheet_neighbours)
+    _, near = cKDTree(points[candidates]).query(points[candidates], k=min(config.normal_neighbours + 1,
+                                                                           len(candidates)))
+    half, two_layers = wall_half_thickness(pooled_moments(moments, near, config.sheet_pooling))
+    # One noisy face (as at the rim of a side the scanner never saw) is no wall.
+    layered = two_layers >= config.sheet_two_layers
+    wall[candidates[~layered]] = False
+    count = int(wall.sum())
+    if count < enough:
+        return points, normals, areas, None
+    on_wall, centroids, plane_normals, half = (points[wall], centroids[layered], plane_normals[layered],
+                                               half[layered])
+    mid = on_wall - np.einsum("ij,ij->i", on_wall - centroids, plane_normals)[:, None] * plane_normals
+    offset = half[:, None] * plane_normals
+    points = np.concatenate([points[~wall], mid + offset, mid - offset])
+    normals = np.concatenate([normals[~wall], plane_normals, -plane_normals])
+    areas = np.concatenate([areas[~wall], areas[wall], areas[wall]])
+    report = {
+        "points": count,
+        "share": round(count / len(wall), 4),
+        "median_thickness": float(2.0 * np.median(half)),
+        "rule": (f"winding number one point spacing behind the point below {config.sheet_inside:g} (median over "
+                 f"its neighbours) and its {config.sheet_neighbours} nearest measured points in two layers "
+                 f"(at least {config.sheet_two_layers:g}, pooled over {config.sheet_pooling} steps along the "
+                 "wall); each such point replaced by two, on the wall's faces"),
+    }
+    return points, normals, areas, report
+
+
+def rim_points(points: np.ndarray, neighbours: np.ndarray, open_towards: np.ndarray, shift: float,
+               alignment: float) -> np.ndarray:
+    """Boolean mask of the points on the rim of a hole that opens towards `open_towards` (unit): the
+    centroid of each point's neighbours (N, k) lies away from the point by more than `shift` times their
+    mean distance (so there are neighbours on one side only), and away from the hole (the direction from
+    the centroid to the point within arccos(`alignment`) of `open_towards`). The direction tells a rim
+    from a sharp edge, where the neighbours of the other face also shift the centroid, but sideways or
+    up the wall."""
+    offsets = points[neighbours[:, 1:]] - points[:, None, :]
+    away = -offsets.mean(axis=1)
+    length = np.linalg.norm(away, axis=1)
+    spread = np.linalg.norm(offsets, axis=2).mean(axis=1)
+    return (length > shift * spread) & (away @ open_towards > alignment * np.maximum(length, 1e-300))
+
+
+def rim_level(heights: np.ndarray, rim: np.ndarray, near_rim: np.ndarray, window: float) -> float:
+    """Height at which the walls around a rim end (heights along the hole's direction).
+
+    The rim points themselves lie up to a neighbourhood short of the end, and the noise spreads the
+    walls' points past it. From a height `lo` a window below the rim points' median to as far past it,
+    the walls' points (`near_rim`) are uniform up to the end blurred by the noise, which is symmetric:
+    their mean is halfway between `lo` and the end."""
+    middle = float(np.median(heights[rim]))
+    lo = middle - window
+    above = heights[near_rim & (heights >= lo) & (heights <= middle + 2.0 * window)]
+    return 2.0 * float(above.mean()) - lo if len(above) else middle
+
+
+def _plane_axes(direction: np.ndarray) -> np.ndarray:
+    """Two unit vectors (2, 3) spanning the plane perpendicular to `direction`."""
+    helper = np.eye(3)[int(np.argmin(np.abs(direction)))]
+    first = np.cross(direction, helper)
+    first /= np.linalg.norm(first)
+    return np.stack([first, np.cross(direction, first)])
+
+
+def enclosed_cells(outline: np.ndarray) -> np.ndarray:
+    """Cells of a grid enclosed by the outline cells (a boolean image) an odd number of times: regions
+    outside every outline loop count 0, those within one loop 1, a hole in them 2, and so on."""
+    regions, region_count = ndimage.label(~outline)
+    loops, _ = ndimage.label(outline, structure=np.ones((3, 3), dtype=bool))
+    # which regions touch which outline loops, from the cells side by side along either grid axis
+    pairs = []
+    for region_side, loop_side in ((regions[1:, :], loops[:-1, :]), (regions[:-1, :], loops[1:, :]),
+                                   (regions[:, 1:], loops[:, :-1]), (regions[:, :-1], loops[:, 1:])):
+        touching = (region_side > 0) & (loop_side > 0)
+        pairs.append(np.stack([region_side[touching], loop_side[touching]], axis=1))
+    pairs = np.unique(np.concatenate(pairs), axis=0)
+    border = np.unique(np.concatenate([regions[0], regions[-1], regions[:, 0], regions[:, -1]]))
+    depth = np.full(region_count + 1, -1)
+    depth[border[border > 0]] = 0
+    frontier, level, seen_loops = set(border[border > 0].tolist()), 0, set()
+    while frontier:
+        loops_next = {loop for region, loop in pairs if region in frontier and loop not in seen_loops}
+        seen_loops |= loops_next
+        level += 1
+        frontier = {region for region, loop in pairs if loop in loops_next and depth[region] < 0}
+        depth[list(frontier)] = level
+    return (depth[regions] % 2 == 1) & (regions > 0)
+
+
+def close_unseen_side(points: np.ndarray, normals: np.ndarray, areas: np.ndarray, config: ScanConfig
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any] | bool]:
+    """A side the scanner never saw, closed by a plane where its rim lies on one.
+
+    The area-weighted normals of a closed surface sum to zero; those of a scan missing a side sum to
+    the hole's area (projected across that sum's direction) facing away from it. Where that is more
+    than `unseen_side_share` of the scanned area, the hole's rim (`rim_points`, `rim_level`) is taken
+    as the outline of a plane across the hole's direction: the cells of a grid that the rim encloses
+    (`enclosed_cells`) get a point each, facing out of the hole. A thin plate whose bottom face was not
+    scanned otherwise has a winding number near 0.5 all through it. The plane is kept only where no
+    more than `unseen_side_past_share` of the points lie past it, its area matches the hole's within
+    `unseen_side_area_tolerance` and rim points run along its outline, so a hole whose rim is not one
+    plane (or not found whole) is left open. Returns the points, normals and areas with the plane's points
+    added, and a report (False where no side is missing).
+    """
+    area_vector = (normals * areas[:, None]).sum(axis=0)
+    hole_area = float(np.linalg.norm(area_vector))
+    if hole_area <= config.unseen_side_share * float(areas.sum()):
+        return points, normals, areas, False
+    direction = -area_vector / hole_area
+    report: dict[str, Any] = {"direction": [round(float(c), 4) for c in direction],
+                              "hole_area_share": round(hole_area / float(areas.sum()), 4)}
+    spacing = math.sqrt(float(np.median(areas)))
+    k = min(config.area_neighbours, len(points) - 1)
+    _, neighbours = cKDTree(points).query(points, k=k + 1)
+    rim = rim_points(points, neighbours, direction, config.rim_shift, config.rim_alignment)
+    if rim.sum() < _MIN_RIM_POINTS:
+        return points, normals, areas, {**report, "closed": False, "why": "no rim found around the hole"}
+    axes = _plane_axes(direction)
+    heights, plane = points @ direction, points @ axes.T
+    window = config.rim_window * spacing
+    # the rim's walls: points facing sideways within `_RIM_REACH` point spacings of a rim point, across
+    # the plane
+    sideways = np.abs(normals @ direction) < 0.5
+    near_rim = sideways & (cKDTree(plane[rim]).query(plane, k=1)[0] <= _RIM_REACH * spacing)
+    level = rim_level(heights, rim, near_rim, window)
+    # The part lies behind the plane: a level with points well past it is inside the part (the rim
+    # points were found elsewhere too), not where its walls end.
+    past = float(np.mean(heights > level + 2.0 * window))
+    if past > config.unseen_side_past_share:
+        return points, normals, areas, {**report, "level": round(level, 6), "points_past_level": round(past, 4),
+                                        "closed": False, "why": "points lie past the plane of the rim"}
+    # The outline: every point from two windows before the level to one past it. The part lies behind
+    # the plane, so these are the walls where they end at it (the rim points alone leave gaps of a few
+    # point spacings, and the normals of a wall only a few point spacings tall are not all sideways).
+    outline = (heights >= level - 2.0 * window) & (heights <= level + window)
+    low = plane.min(axis=0) - (_MAX_RIM_CLOSING + 2) * spacing
+    shape = tuple(np.ceil((plane.max(axis=0) - low) / spacing).astype(int) + _MAX_RIM_CLOSING + 3)
+
+    def cells_of(mask: np.ndarray) -> np.ndarray:
+        drawing = np.zeros(shape, dtype=bool)
+        cells = np.floor((plane[mask] - low) / spacing).astype(int)
+        drawing[cells[:, 0], cells[:, 1]] = True
+        return drawing
+
+    drawn, rim_cells = cells_of(outline), cells_of(rim & (np.abs(heights - level) <= 2.0 * window))
+
+    def supported(fill: np.ndarray, closing: int) -> bool:
+        # Walls that pass the level (where the rim is not one plane) enclose the part's section there
+        # too; walls that end at it have rim points along the outline of what they enclose.
+        edge = fill & ~ndimage.binary_erosion(fill)
+        near_edge = ndimage.binary_dilation(edge, iterations=closing + 1)
+        return bool(edge.any()) and (rim_cells & near_edge).sum() >= _MIN_RIM_SUPPORT * edge.sum()
+
+    # The drawn outline is widened, a cell at a time, until the cells it encloses (grown back to the
+    # middle of the widened outline, where the walls end) hold the hole's area.
+    fill, filled_area = None, 0.0
+    for closing in range(1, _MAX_RIM_CLOSING + 1):
+        enclosed = enclosed_cells(ndimage.binary_dilation(drawn, iterations=closing))
+        candidate = ndimage.binary_dilation(enclosed, iterations=closing)
+        filled_area = float(candidate.sum()) * spacing**2
+        if abs(filled_area - hole_area) <= config.unseen_side_area_tolerance * hole_area:
+            fill = candidate if supported(candidate, closing) else None
+            break
+    report.update({"level": round(level, 6), "plane_area_share": round(filled_area / hole_area, 4)})
+    if fill is None:
+        return points, normals, areas, {**report, "closed": False,
+                                        "why": "the rim does not enclose the hole's area on one plane"}
+    added = ((np.argwhere(fill) + 0.5) * spacing + low) @ axes + level * direction
+    report.update({"closed": True, "points_added": len(added),
+                   "rule": (f"a point per cell of {spacing:.4g} that the points from "
+                            f"{2.0 * config.rim_window:g} point spacings before the level to "
+                            f"{config.rim_window:g} past it enclose an odd number of times, on the plane "
+                            "points . direction = level, facing along direction")})
+    return (np.concatenate([points, added]), np.concatenate([normals, np.tile(direction, (len(added), 1))]),
+            np.concatenate([areas, np.full(len(added), spacing**2)]), report)
+
+
+_MIN_RIM_POINTS = 32
+
+
+_RIM_REACH = 1.5  # point spacings across the plane from a rim point to the walls that end there
+
+
+_MAX_RIM_CLOSING = 6  # cells the drawn rim is widened by at most, to close the gaps between its points
+
+
+# rim cells along the outline of what the level's points enclose, per cell of that outline
+_MIN_RIM_SUPPORT = 0.2
