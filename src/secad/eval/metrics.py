@@ -227,6 +227,25 @@ def _transformed(mesh: trimesh.Trimesh, center: np.ndarray, scale: float) -> tri
 # The evaluation
 
 
+def _prediction(
+    pred: trimesh.Trimesh | str | os.PathLike[str],
+    program: dict[str, Any] | str | os.PathLike[str] | None,
+    pred_normalized: bool | None,
+) -> tuple[trimesh.Trimesh, bool, dict[str, Any] | str | os.PathLike[str] | None, bool | None]:
+    """The prediction's mesh and validity, its program (a folder's own unless one is given) and whether
+    it is in the ground truth's normalized frame (for a folder, what its report.json says unless given)."""
+    if isinstance(pred, trimesh.Trimesh):
+        pred_mesh = _load(pred, "prediction")
+        return pred_mesh, mesh_is_valid_solid(pred_mesh), program, pred_normalized
+    pred_path, folder_program = resolve_prediction(pred)
+    if program is None:
+        program = folder_program
+    if pred_normalized is None and Path(pred).is_dir():
+        pred_normalized = folder_is_normalized(Path(pred))
+    pred_mesh, valid = load_prediction(pred_path)
+    return pred_mesh, valid, program, pred_normalized
+
+
 def evaluate(
     pred: trimesh.Trimesh | str | os.PathLike[str],
     gt: trimesh.Trimesh | str | os.PathLike[str],
@@ -252,16 +271,7 @@ def evaluate(
     config = config or EvaluationConfig()
     if not isinstance(gt, trimesh.Trimesh) and is_point_cloud_file(gt):
         return evaluate_against_points(pred, gt, program, seed=seed, pred_normalized=pred_normalized, config=config)
-    if isinstance(pred, trimesh.Trimesh):
-        pred_mesh = _load(pred, "prediction")
-        valid = mesh_is_valid_solid(pred_mesh)
-    else:
-        pred_path, folder_program = resolve_prediction(pred)
-        if program is None:
-            program = folder_program
-        if pred_normalized is None and Path(pred).is_dir():
-            pred_normalized = folder_is_normalized(Path(pred))
-        pred_mesh, valid = load_prediction(pred_path)
+    pred_mesh, valid, program, pred_normalized = _prediction(pred, program, pred_normalized)
     if not isinstance(gt, trimesh.Trimesh) and not Path(gt).exists():
         raise InputError(gt, "ground truth does not exist")
     gt_mesh = _load(gt, "ground truth")
@@ -375,16 +385,7 @@ def evaluate_against_points(
     cloud_path = Path(cloud)
     if not cloud_path.exists():
         raise InputError(cloud_path, "ground truth does not exist")
-    if isinstance(pred, trimesh.Trimesh):
-        pred_mesh = _load(pred, "prediction")
-        valid = mesh_is_valid_solid(pred_mesh)
-    else:
-        pred_path, folder_program = resolve_prediction(pred)
-        if program is None:
-            program = folder_program
-        if pred_normalized is None and Path(pred).is_dir():
-            pred_normalized = folder_is_normalized(Path(pred))
-        pred_mesh, valid = load_prediction(pred_path)
+    pred_mesh, valid, program, pred_normalized = _prediction(pred, program, pred_normalized)
     # The same cleaning (and, for a very dense cloud, the same thinning) as preparation gave this shape.
     scan = load_scan(cloud_path, seed=shape_seed(cloud_path.stem, 0))
     num_primitives = count_primitives(program) if program is not None else None
