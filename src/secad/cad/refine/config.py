@@ -87,9 +87,13 @@ class RefineConfig:
     # most section heights per slab where the section changes within it (mesh vertices inside the slab)
     max_section_heights: int = 12
     # a slab whose section at some height exceeds that at every height by this share is cut into
-    # `subdivisions` thinner ones (a staircase that follows a tapered or slanted wall)
+    # `subdivisions` thinner ones (a staircase that follows a tapered or slanted wall), each at least
+    # `min_subdivision_slabs` times min_slab thick (thinner steps would follow the tessellation)
     subdivide_mismatch: float = 0.05
     subdivisions: int = 10
+    min_subdivision_slabs: float = 10.0
+    # the sketch plane's rectangle around the part, grown by this, bounds what a cut removes
+    frame_margin: float = 0.01
     # section outlines are simplified within this distance (0: as they are; a scan's are noisy)
     section_simplify: float = 0.0
     # polygon coordinates are snapped to this grid so that sections at several heights combine cleanly
@@ -104,6 +108,15 @@ class RefineConfig:
     cap_snap_distance: float = 0.06
     # the network's sketch region is grown by this much before it bounds the section profile
     region_margin: float = 0.03
+    # extrusions of consecutive slabs whose profiles differ by at most this share of the larger area
+    # (plus min_area) are one extrusion
+    merge_area_share: float = 1e-3
+    # a cut that ends at the part's extent runs this far past it, so that no face of it lies in a face
+    # of what it cuts
+    cut_overrun: float = 1e-3
+    # snapping a profile onto the plane's earlier sketches (share_distance) may change its area by at
+    # most this share (plus min_area); else it stays as it was
+    snap_area_share: float = 0.01
 
     # --- curves
     # vertices and circles of sketches on one plane direction closer than this are made one, so that
@@ -121,6 +134,20 @@ class RefineConfig:
     arc_chord_ratio: float = 3.0
     # a vertex turning more than this (degrees) is a corner; tessellated arcs turn by at most ~29 degrees
     corner_degrees: float = 35.0
+    # an arc of a larger radius (in part sizes) is drawn as a line: its circle is ill-conditioned
+    max_arc_radius: float = 10.0
+    # one arc turns through at most this (degrees); a loop turning further is a circle or several arcs
+    max_arc_degrees: float = 340.0
+    # a fitted loop is judged against the section by a polyline within this share of fit_tolerance of
+    # its curves (a coarser one counts its own chords against long arcs)
+    judge_sampling: float = 0.1
+    # snapped neighbouring lines closer to parallel than this (degrees) do not meet at their crossing
+    # (it lies far off): their shared vertex moves onto one of them instead
+    meet_degrees: float = 5.0
+    # lines whose lengths differ by at most this share of snap_distance, and longer than
+    # `equal_length_min` times it, get an equal-length relation
+    equal_length_share: float = 0.05
+    equal_length_min: float = 10.0
     # lines within this angle of horizontal, vertical, parallel or perpendicular are snapped
     snap_degrees: float = 0.5
     # radii, lengths and centres that agree within this are made equal

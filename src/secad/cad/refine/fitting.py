@@ -161,7 +161,7 @@ def _arc_fits(points: np.ndarray, turning: np.ndarray, first: int, last: int, co
         return None
     segment = points[np.arange(first, last + 1) % count]
     center, radius = fit_circle(segment)
-    if not np.isfinite(radius) or radius <= 0 or radius > 10.0:
+    if not np.isfinite(radius) or radius <= 0 or radius > config.max_arc_radius:
         return None
     if np.abs(np.linalg.norm(segment - center, axis=1) - radius).max() > config.fit_tolerance:
         return None
@@ -175,7 +175,7 @@ def _arc_fits(points: np.ndarray, turning: np.ndarray, first: int, last: int, co
     # ones is a line running into the arc
     if chords.max() > config.arc_chord_ratio * chords.min():
         return None
-    if abs(float(np.sum(turning[inner]))) > np.radians(340.0):
+    if abs(float(np.sum(turning[inner]))) > np.radians(config.max_arc_degrees):
         return None
     return Piece("arc", first, last, center, radius)
 
@@ -231,7 +231,7 @@ def _known_arc(
             if chord >= 2 * radius or radius - np.sqrt(radius**2 - (chord / 2) ** 2) > config.tessellation_sagitta:
                 break
             turned += 2 * np.arcsin(min(1.0, chord / (2 * radius)))
-            if turned > np.radians(340.0):
+            if turned > np.radians(config.max_arc_degrees):
                 break
             end += 1
         if end > begin and (best is None or end > best.last):
@@ -456,7 +456,7 @@ def _snap_lines(
         line_before = before in target
         line_after = after in target
         if line_before and line_after:
-            meet = _meet(target[before], offsets[before], target[after], offsets[after])
+            meet = _meet(target[before], offsets[before], target[after], offsets[after], config.meet_degrees)
             if meet is not None:
                 snapped[k] = meet
                 continue
@@ -477,12 +477,13 @@ def _exact_axis(vertices: np.ndarray, k: int, direction: np.ndarray, offset: flo
         vertices[k, 0] = -offset * (1.0 if direction[1] > 0 else -1.0)
 
 
-def _meet(d1: np.ndarray, o1: float, d2: np.ndarray, o2: float) -> np.ndarray | None:
-    """Where the lines {p : n_i . p = o_i} with n_i = perp(d_i) cross; None when nearly parallel."""
+def _meet(d1: np.ndarray, o1: float, d2: np.ndarray, o2: float, degrees: float) -> np.ndarray | None:
+    """Where the lines {p : n_i . p = o_i} with n_i = perp(d_i) cross; None when they are within
+    `degrees` of parallel."""
     n1 = np.array([-d1[1], d1[0]])
     n2 = np.array([-d2[1], d2[0]])
     det = n1[0] * n2[1] - n1[1] * n2[0]
-    if abs(det) < np.sin(np.radians(5.0)):
+    if abs(det) < np.sin(np.radians(degrees)):
         return None
     x = (o1 * n2[1] - n1[1] * o2) / det
     y = (n1[0] * o2 - o1 * n2[0]) / det
@@ -567,7 +568,7 @@ def fit_ring(points: np.ndarray, config: RefineConfig, registry: SketchRegistry 
     lengths = {
         i: float(np.linalg.norm(np.subtract(c["end"], c["start"]))) for i, c in enumerate(curves) if c["type"] == "line"
     }
-    relations += _equal_lengths(lengths, config.snap_distance)
+    relations += _equal_lengths(lengths, config)
     relations += _tangent_relations(curves, config.snap_degrees)
     return FittedLoop(curves, relations)
 
@@ -578,15 +579,18 @@ def _acceptable(curves: list[Curve], points: np.ndarray, config: RefineConfig) -
     sampled = np.vstack([sample_curve(c, 16)[:-1] for c in curves])
     if len(sampled) < 3 or not LinearRing(sampled).is_simple:
         return False
-    deviation = _loop_deviation(curves, points, 0.1 * config.fit_tolerance)
+    deviation = _loop_deviation(curves, points, config.judge_sampling * config.fit_tolerance)
     return deviation <= 2 * config.fit_tolerance + config.tessellation_sagitta
 
 
-def _equal_lengths(lengths: dict[int, float], tolerance: float) -> list[tuple[str, list[int]]]:
+def _equal_lengths(lengths: dict[int, float], config: RefineConfig) -> list[tuple[str, list[int]]]:
+    tolerance = config.snap_distance
     found = []
     order = sorted(lengths, key=lambda i: lengths[i])
     for a, b in zip(order[:-1], order[1:], strict=True):
-        if abs(lengths[a] - lengths[b]) <= tolerance * 0.05 and lengths[a] > 10 * tolerance:
+        if abs(lengths[a] - lengths[b]) <= tolerance * config.equal_length_share and (
+            lengths[a] > config.equal_length_min * tolerance
+        ):
             found.append(("equal_length", [a, b]))
     return found
 

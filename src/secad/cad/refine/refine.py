@@ -206,7 +206,7 @@ def _merge_stacked(pieces: list[_Piece], config: RefineConfig) -> list[_Piece]:
                 if a == b or p.operation != q.operation or p.which != q.which or abs(p.high - q.low) > 1e-12:
                     continue
                 difference = shapely.symmetric_difference(p.polygon, q.polygon).area
-                if difference <= 1e-3 * max(p.polygon.area, q.polygon.area) + config.min_area:
+                if difference <= config.merge_area_share * max(p.polygon.area, q.polygon.area) + config.min_area:
                     pieces[a] = _Piece(
                         p.operation, p.which, p.low, q.high, p.polygon, p.sources | q.sources, p.network | q.network
                     )
@@ -243,11 +243,9 @@ def _extrusions(choices: list[Choice], pool: Pool, config: RefineConfig) -> list
         decomposition = pool.decompositions[which]
         levels = decomposition.levels
         if operation != ADD:
-            # a cut that ends at the part's extent runs past it, so that no face of it lies in a face
-            # of what it cuts
-            margin = 1e-3
-            low = low - margin if abs(low - levels[0]) < 1e-12 else low
-            high = high + margin if abs(high - levels[-1]) < 1e-12 else high
+            # a cut that ends at the part's extent runs past it (RefineConfig.cut_overrun)
+            low = low - config.cut_overrun if abs(low - levels[0]) < 1e-12 else low
+            high = high + config.cut_overrun if abs(high - levels[-1]) < 1e-12 else high
         # The overlays that made the profile leave runs of vertices a grid step apart where the
         # sections of neighbouring slabs nearly coincide; the loops keep none of them (clean_ring), and
         # snapping to them costs the product of two sketches' vertex counts.
@@ -357,7 +355,8 @@ def _snapped(region: MultiPolygon, reference: shapely.Geometry | None, config: R
     moved = shapely.make_valid(shapely.snap(region, reference, config.share_distance))
     moved = clean_region(moved, config.grid, config.min_area)
     # snapping must not change the region materially
-    if moved.is_empty or shapely.symmetric_difference(moved, region).area > 0.01 * region.area + config.min_area:
+    changed = shapely.symmetric_difference(moved, region).area if not moved.is_empty else np.inf
+    if changed > config.snap_area_share * region.area + config.min_area:
         return region
     return moved
 

@@ -134,7 +134,7 @@ def decompose(surface: Surface, axis: Axis, config: RefineConfig) -> Decompositi
     slabs = []
     for slab in _sectioned(surface, axis, levels, spans, features, config):
         mismatch = slab.union.area - slab.intersection.area
-        thick = slab.high - slab.low >= config.subdivisions * config.min_slab * 10
+        thick = slab.high - slab.low >= config.subdivisions * config.min_slab * config.min_subdivision_slabs
         if not slab.prismatic and thick and mismatch > config.subdivide_mismatch * max(slab.union.area, 1e-12):
             finer = np.linspace(slab.low, slab.high, config.subdivisions + 1)
             slabs.extend(_sectioned(surface, axis, finer, spans, features, config))
@@ -146,8 +146,7 @@ def decompose(surface: Surface, axis: Axis, config: RefineConfig) -> Decompositi
         [[x, y, z] for x in surface.bounds[:, 0] for y in surface.bounds[:, 1] for z in surface.bounds[:, 2]]
     )
     planar = corners @ axis.frame[:2].T
-    margin = 0.01
-    frame_box = box(*(planar.min(axis=0) - margin), *(planar.max(axis=0) + margin))
+    frame_box = box(*(planar.min(axis=0) - config.frame_margin), *(planar.max(axis=0) + config.frame_margin))
     return Decomposition(axis, slabs, frame_box)
 
 
