@@ -82,10 +82,11 @@ def load_input(input_path: Path, index: int | None = None, name: str | None = No
     return LoadedInput(prepare_mesh(mesh, input_path.stem, config), mesh=mesh)
 
 
-def refinement_surface(loaded: LoadedInput) -> Any:
+def refinement_surface(loaded: LoadedInput, scan_surface: Any = None) -> Any:
     """The input as the refinement reads it (secad.cad.refine.surface.Surface), in normalized units:
     the mesh; for a scan, its oriented points, the surface of its winding number for sections and the
-    scan's own inside test; for a dataset entry, the surface of its voxels."""
+    scan's own inside test (read as `scan_surface`, a ScanSurfaceConfig, says; its defaults when None);
+    for a dataset entry, the surface of its voxels."""
     import trimesh
 
     from secad.cad.refine.surface import MeshSurface, ScanSurface
@@ -99,7 +100,8 @@ def refinement_surface(loaded: LoadedInput) -> Any:
         unit = loaded.scan.normalized(center, scale)
         spacing = float(np.sqrt(np.median(unit.areas)))
         resolution = max(spacing, 1.0 / scan_surface_resolution(unit))
-        return ScanSurface(scan_surface_mesh(unit), unit.points, unit.normals, unit.areas, unit.inside, resolution)
+        return ScanSurface(scan_surface_mesh(unit), unit.points, unit.normals, unit.areas, unit.inside, resolution,
+                           scan_surface)
     if loaded.mesh is not None:
         vertices = (np.asarray(loaded.mesh.vertices, dtype=np.float64) - center) / scale
         mesh = trimesh.Trimesh(vertices, np.asarray(loaded.mesh.faces), process=False)
@@ -122,7 +124,8 @@ def convert_state(state: Any, options: RunOptions) -> Any:
 def conversion(state: Any, options: RunOptions, loaded: LoadedInput | None = None) -> tuple[Any, dict[str, Any]]:
     """A fine-tuned state converted to CAD and refined against the input when it is known
     (`refine_conversion`): the ConversionResult in the output's units and the refinement's report."""
-    surface = refinement_surface(loaded) if loaded is not None and options.refine.mode != "none" else None
+    refining = loaded is not None and options.refine.mode != "none"
+    surface = refinement_surface(loaded, options.refine.scan_surface) if refining else None
     return refine_conversion(convert_state(state, options), surface, options)
 
 
@@ -302,7 +305,7 @@ def reconstruct(
     timings["prepare"] = time.perf_counter() - started
 
     started = time.perf_counter()
-    surface = refinement_surface(loaded) if options.refine.mode != "none" else None
+    surface = refinement_surface(loaded, options.refine.scan_surface) if options.refine.mode != "none" else None
     timings["refine"] = time.perf_counter() - started
     timings["finetune"] = timings["convert"] = 0.0
 

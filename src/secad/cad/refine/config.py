@@ -44,6 +44,30 @@ class ScanTolerances:
     min_area: float = 4.0
 
 
+@dataclass(frozen=True)
+class ScanSurfaceConfig:
+    """How a scan's surface (secad.cad.refine.surface.ScanSurface) reads planes from its oriented points."""
+
+    # a scan's corners are rounded over up to this many resolutions: section corners are sharpened
+    # within that span
+    rounded_corner_span: float = 4.0
+    # planar directions: this many mean-shift searches on a lattice of this many directions on the
+    # sphere (about 1.6 degrees apart), each of this many steps
+    max_directions: int = 32
+    direction_lattice: int = 20_000
+    mean_shift_steps: int = 6
+    # a direction holding less of the scan's area is not reported (the dominant ones need 0.2 %)
+    min_direction_share: float = 1e-3
+    # a plane fitted to fewer points does not set a direction
+    min_plane_points: int = 30
+    # a cap level holds at least this many points
+    min_cap_points: int = 12
+    # a group of cap points whose heights spread wider than one level tolerance is two planes that stray
+    # points joined, and is split where the two sides spread least, when its heights span at most this
+    # many tolerances; a wider group is no plane at all (a slanted or curved face's points) and is dropped
+    cap_thickness: float = 8.0
+
+
 @dataclass
 class RefineConfig:
     """Settings of `refine_program`. `mode`: "sections" refines the network's program from the input's
@@ -193,6 +217,8 @@ class RefineConfig:
     blend_fit: float = 0.15
     # the tolerances for an input that resolves lengths only down to some resolution (a scan)
     scan: ScanTolerances = field(default_factory=ScanTolerances)
+    # how a scan's surface reads its planes (given to ScanSurface where the input is built)
+    scan_surface: ScanSurfaceConfig = field(default_factory=ScanSurfaceConfig)
 
     def __post_init__(self) -> None:
         if self.mode not in REFINE_MODES:

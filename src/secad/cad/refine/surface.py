@@ -24,6 +24,7 @@ from scipy.spatial import cKDTree
 from shapely.geometry import MultiPolygon, Polygon
 
 from secad.cad.curves import line_intersection
+from secad.cad.refine.config import ScanSurfaceConfig
 
 
 @dataclass
@@ -567,9 +568,11 @@ class ScanSurface(MeshSurface):
         areas: np.ndarray,
         inside: InsideTest,
         resolution: float,
+        config: ScanSurfaceConfig | None = None,
     ) -> None:
         super().__init__(mesh, inside)
         self.resolution = float(resolution)
+        self.config = config or ScanSurfaceConfig()
         self._points = np.asarray(points, dtype=np.float64)
         normals = np.asarray(normals, dtype=np.float64)
         self._point_normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
@@ -588,7 +591,7 @@ class ScanSurface(MeshSurface):
         # area to its nearest lattice direction, and a direction's density is the area within its cone.
         normals, areas = self._point_normals, self._point_areas
         cosine = np.cos(np.radians(cluster_degrees))
-        lattice = fibonacci_sphere(_DIRECTION_LATTICE)
+        lattice = fibonacci_sphere(self.config.direction_lattice)
         both_ways = cKDTree(np.vstack([lattice, -lattice]))
         nearest = both_ways.query(normals)[1] % len(lattice)
         cones = both_ways.query_ball_point(lattice, 2.0 * np.sin(np.radians(cluster_degrees) / 2.0))
@@ -597,12 +600,12 @@ class ScanSurface(MeshSurface):
         within = scipy.sparse.csr_matrix((np.ones(len(rows)), (rows, columns)), shape=(len(lattice),) * 2)
         remaining = np.ones(len(normals), dtype=bool)
         found: list[PlanarDirection] = []
-        for _ in range(_MAX_SCAN_DIRECTIONS):
+        for _ in range(self.config.max_directions):
             held = np.bincount(nearest[remaining], weights=areas[remaining], minlength=len(lattice))
             if not held.any():
                 break
             direction = lattice[int(np.argmax(within @ held))]
-            for _ in range(_MEAN_SHIFT_STEPS):
+            for _ in range(self.config.mean_shift_steps):
                 dots = normals @ direction
                 members = remaining & (np.abs(dots) >= cosine)
                 total = (np.sign(dots[members]) * areas[members]) @ normals[members]
@@ -622,7 +625,7 @@ class ScanSurface(MeshSurface):
                 same[0].area += fitted.area
             else:
                 found.append(fitted)
-        return sorted((d for d in found if d.area >= _MIN_SCAN_DIRECTION_SHARE), key=lambda d: -d.area)
+        return sorted((d for d in found if d.area >= self.config.min_direction_share), key=lambda d: -d.area)
 
     def _fitted_planes(self, direction: np.ndarray, members: np.ndarray) -> PlanarDirection | None:
         """The direction of the planes that points facing `direction` lie in: the members grouped by
@@ -636,7 +639,7 @@ class ScanSurface(MeshSurface):
         groups = np.split(order, np.flatnonzero(np.diff((points @ direction)[order]) > self.resolution) + 1)
         total, held = np.zeros(3), 0.0
         for group in groups:
-            if len(group) < _MIN_PLANE_POINTS:
+            if len(group) < self.config.min_plane_points:
                 continue
             centred = points[group] - points[group].mean(axis=0)
             variances, vectors = np.linalg.eigh(centred.T @ centred / len(group))
@@ -690,12 +693,12 @@ class ScanSurface(MeshSurface):
         levels: list[CapLevel] = []
         while chunks:
             chunk_heights, chunk_weights = chunks.pop(0)
-            if len(chunk_heights) < _MIN_CAP_POINTS:
+            if len(chunk_heights) < self.config.min_cap_points:
                 continue
             if np.std(chunk_heights) > tolerance:
                 # two planes that stray points join: part them where the two sides' spread is least,
                 # or drop a group that is no plane at all
-                if np.ptp(chunk_heights) <= _CAP_THICKNESS * tolerance:
+                if np.ptp(chunk_heights) <= self.config.cap_thickness * tolerance:
                     cut = _best_split(chunk_heights)
                     chunks[:0] = [
                         (chunk_heights[:cut], chunk_weights[:cut]),
@@ -731,26 +734,9 @@ class ScanSurface(MeshSurface):
                 clean_region(shapely.simplify(region, simplify, preserve_topology=True), grid, min_area)
                 for region in smoothed
             ]
-        span = _ROUNDED_CORNER_SPAN * self.resolution
+        span = self.config.rounded_corner_span * self.resolution
         return [map_rings(region, lambda ring: sharpen_corners(ring, span), grid, min_area) for region in smoothed]
 
     def surface_samples(self, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         chosen = rng.choice(len(self._points), count, p=self._point_areas / self._point_area)
         return self._points[chosen], self._point_normals[chosen]
-
-
-# a scan's corners are rounded over up to this many resolutions
-_ROUNDED_CORNER_SPAN = 4.0
-_MAX_SCAN_DIRECTIONS = 32  # mean-shift searches
-_DIRECTION_LATTICE = 20_000  # directions on the sphere, about 1.6 degrees apart
-_MEAN_SHIFT_STEPS = 6
-# a direction holding less of the scan's area is not reported (the dominant ones need 0.2 %)
-_MIN_SCAN_DIRECTION_SHARE = 1e-3
-# a cap level holds at least this many points
-_MIN_CAP_POINTS = 12
-# a plane fitted to fewer points does not set a direction
-_MIN_PLANE_POINTS = 30
-# a group of cap points whose heights spread wider than one level tolerance is two planes that stray
-# points joined, and is split where the two sides spread least, when its heights span at most this many
-# tolerances; a wider group is no plane at all (a slanted or curved face's points) and is dropped
-_CAP_THICKNESS = 8.0
