@@ -24,12 +24,6 @@ from scipy.spatial import cKDTree
 
 from secad.cad.refine.occupancy import program_inside
 
-# samples of a region whose distance from the model along their normals is measured
-_PROBED_PER_REGION = 200
-# how far (normalized units) and in how many steps along each probed normal the model's surface is sought
-_PROBE_REACH = 0.05
-_PROBE_STEPS = 101
-
 
 @dataclass
 class BlendRegion:
@@ -47,7 +41,7 @@ class BlendRegion:
     half_angle: float | None  # a conical blend's angle (degrees) between its normals and its axis
     mean_deviation: float | None  # distance of the model's surface along the normals (None: beyond reach)
     max_deviation: float | None
-    beyond_reach: float  # share of the probed samples with no model surface within _PROBE_REACH
+    beyond_reach: float  # share of the probed samples with no model surface within RefineConfig.blend_reach
 
 
 def oblique_mask(normals: np.ndarray, axes: np.ndarray, degrees: float) -> np.ndarray:
@@ -119,11 +113,14 @@ def fit_torus(points: np.ndarray, normals: np.ndarray, axis: np.ndarray) -> tupl
     return float(solution[2]), float(solution[0]), float(np.sqrt(np.mean(residual**2) * 2))
 
 
-def model_distance(program: dict[str, Any], points: np.ndarray, normals: np.ndarray) -> np.ndarray:
-    """Distance along each normal to the nearest change of the model's inside (NaN: none within reach)."""
-    offsets = np.linspace(-_PROBE_REACH, _PROBE_REACH, _PROBE_STEPS)
+def model_distance(
+    program: dict[str, Any], points: np.ndarray, normals: np.ndarray, reach: float, steps: int
+) -> np.ndarray:
+    """Distance along each normal to the nearest change of the model's inside, sought in `steps` steps
+    within `reach` on either side (NaN: none within reach)."""
+    offsets = np.linspace(-reach, reach, steps)
     probes = points[:, None, :] + offsets[None, :, None] * normals[:, None, :]
-    inside = program_inside(program, probes.reshape(-1, 3)).reshape(len(points), _PROBE_STEPS)
+    inside = program_inside(program, probes.reshape(-1, 3)).reshape(len(points), steps)
     changes = inside[:, 1:] != inside[:, :-1]
     middles = np.abs((offsets[1:] + offsets[:-1]) / 2)
     distance = np.where(changes, middles[None, :], np.inf).min(axis=1)
@@ -180,8 +177,9 @@ def blend_regions(surface: Any, program: dict[str, Any], config: Any) -> list[Bl
                     kind, axis = "doubly curved", None
             else:
                 kind, half_angle = "conical chamfer or draft", float(np.median(turning))
-        probed = members[rng.permutation(len(members))[:_PROBED_PER_REGION]]
-        distances = model_distance(program, points[probed], normals[probed])
+        probed = members[rng.permutation(len(members))[: config.blend_probes]]
+        distances = model_distance(program, points[probed], normals[probed], config.blend_reach,
+                                   config.blend_probe_steps)
         reached = distances[np.isfinite(distances)]
         if surface.resolution > 0 and len(reached) and float(reached.mean()) < surface.resolution:
             continue  # a scan's normals turn over about its resolution at every corner of the model
@@ -201,9 +199,12 @@ def blend_regions(surface: Any, program: dict[str, Any], config: Any) -> list[Bl
     return found
 
 
-def blends_report(found: list[BlendRegion], normalization: dict[str, Any], units: str) -> dict[str, Any]:
+def blends_report(
+    found: list[BlendRegion], normalization: dict[str, Any], units: str, reach: float
+) -> dict[str, Any]:
     """report.json's "blends": every region in the output's units (a normalized program's `units`
-    "input" scales lengths by its normalization), with how the model approximates it."""
+    "input" scales lengths by its normalization), with how the model approximates it; `reach` is how far
+    the model's surface was sought (RefineConfig.blend_reach)."""
     scale = float(normalization["scale"]) if units == "input" else 1.0
     center = np.asarray(normalization["center"], dtype=np.float64) if units == "input" else np.zeros(3)
 
@@ -213,7 +214,7 @@ def blends_report(found: list[BlendRegion], normalization: dict[str, Any], units
     entries = []
     for region in found:
         if region.beyond_reach > 0.5:
-            approximation = f"not modelled: no surface of the model within {length(_PROBE_REACH)} of most of it"
+            approximation = f"not modelled: no surface of the model within {length(reach)} of most of it"
         else:
             approximation = (f"by the caps, walls and corners of the extrusions around it, within "
                              f"{length(region.max_deviation)} (mean {length(region.mean_deviation)})")

@@ -215,6 +215,11 @@ class RefineConfig:
     blend_min_share: float = 0.002
     # a region is a cylinder when its points lie within this share of its radius of the fitted one
     blend_fit: float = 0.15
+    # the model's distance from a region: sought along the normals of this many of its samples, within
+    # this reach on either side, in this many steps
+    blend_probes: int = 200
+    blend_reach: float = 0.05
+    blend_probe_steps: int = 101
     # the tolerances for an input that resolves lengths only down to some resolution (a scan)
     scan: ScanTolerances = field(default_factory=ScanTolerances)
     # how a scan's surface reads its planes (given to ScanSurface where the input is built)

@@ -587,7 +587,8 @@ def refine_program(program: dict[str, Any], surface: Surface, config: RefineConf
     started = time.perf_counter()
     returned = refined if use_refined else program
     normalization = returned.get("normalization", {"center": [0.0, 0.0, 0.0], "scale": 1.0})
-    report["blends"] = blends_report(blend_regions(surface, returned, config), normalization, units)
+    report["blends"] = blends_report(blend_regions(surface, returned, config), normalization, units,
+                                     config.blend_reach)
     report["timings"]["blends"] = round(time.perf_counter() - started, 4)
     if not use_refined:
         reason = (
