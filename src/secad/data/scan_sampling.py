@@ -28,8 +28,6 @@ def scan_voxels(scan: Scan, resolution: int) -> np.ndarray:
     region that reaches inside through a side the scanner never saw), when every centre of the region
     is tested.
     """
-    from scipy import ndimage
-
     cells = np.clip(np.floor((scan.points + 0.5) * resolution).astype(np.int64), 0, resolution - 1)
     occupied = np.zeros((resolution,) * 3, dtype=bool)
     occupied[cells[:, 0], cells[:, 1], cells[:, 2]] = True
@@ -183,7 +181,6 @@ def scan_surface_mesh(unit: Scan, resolution: int | None = None):  # noqa: ANN20
     only in a band around the points; beyond it each voxel takes the side of the band voxel nearest to
     it."""
     import trimesh
-    from scipy import ndimage
     from skimage.measure import marching_cubes
 
     resolution = resolution or scan_surface_resolution(unit)
