@@ -1,7 +1,7 @@
 """Parts as other CAD programs draw and export them, for the real-parts bench.
 
     python benchmarks/real_parts.py -o DIR [--only NAME,...] [--tessellations fine,coarse,marching]
-                                   [--designs DESIGN_DIR]
+                                   [--designs DESIGN_DIR] [--grid 96] [--turn RX,RY,RZ --tag TAG]
 
 Machined and moulded parts that Fusion 360's sketch-extrude designs rarely are: cylinders on several
 axes, bands whose section is an arc, fillets and chamfers, holes drilled into curved walls, a gear
@@ -193,12 +193,13 @@ PARTS: dict[str, Callable] = {
 }
 
 
-def triangles(part, tessellation: str) -> trimesh.Trimesh:
-    """The part's surface as another CAD program would export it (see the module docstring)."""
+def triangles(part, tessellation: str, grid: int = 96) -> trimesh.Trimesh:
+    """The part's surface as another CAD program would export it (see the module docstring); a
+    marching-cubes surface on `grid` cells across the part's largest extent."""
     box = part.bounding_box()
     extent = max(box.size.X, box.size.Y, box.size.Z)
     if tessellation == "marching":
-        return marching_cubes(part, extent / 96)
+        return marching_cubes(part, extent / grid)
     chordal, angular = (0.01, math.radians(5)) if tessellation == "fine" else (0.01 * extent, 0.5)
     # a fresh copy: OpenCascade keeps a shape's finest triangulation and would reuse it
     vertices, faces = part.__copy__().tessellate(chordal, angular)
@@ -234,9 +235,14 @@ def write_parts(
     names: list[str] | None = None,
     tessellations: tuple[str, ...] = TESSELLATIONS,
     designs: Path | None = None,
+    grid: int = 96,
+    turn: tuple[float, float, float] | None = None,
+    tag: str = "",
 ) -> list[Path]:
     """Every part (or those named) in every tessellation as out/<part>_<tessellation>.stl, and its exact
-    solid as designs/<part>.step when `designs` is given."""
+    solid as designs/<part>.step when `designs` is given. `grid`: marching-cubes cells across the part;
+    `turn`: the part rotated by these angles (degrees, build123d's Rotation) first; `tag`: appended to
+    the part's name as <part>-<tag>, so that variants sit beside the defaults."""
     from build123d import export_step
 
     out.mkdir(parents=True, exist_ok=True)
@@ -245,11 +251,14 @@ def write_parts(
     written = []
     for name in names or list(PARTS):
         part = PARTS[name]()
+        if turn is not None:
+            part = Rotation(*turn) * part
+        stem = f"{name}-{tag}" if tag else name
         if designs is not None:
-            export_step(part, str(designs / f"{name}.step"))
+            export_step(part, str(designs / f"{stem}.step"))
         for tessellation in tessellations:
-            path = out / f"{name}_{tessellation}.stl"
-            triangles(part, tessellation).export(path)
+            path = out / f"{stem}_{tessellation}.stl"
+            triangles(part, tessellation, grid).export(path)
             written.append(path)
     return written
 
@@ -260,13 +269,24 @@ def main() -> None:
     parser.add_argument("--only", default="", help="comma-separated part names (default: all)")
     parser.add_argument("--tessellations", default=",".join(TESSELLATIONS))
     parser.add_argument("--designs", type=Path, default=None, help="also write each part's exact solid here")
+    parser.add_argument("--grid", type=int, default=96, help="marching-cubes cells across the part (default 96)")
+    parser.add_argument("--turn", default="", help="RX,RY,RZ: turn each part by these angles (degrees) first")
+    parser.add_argument("--tag", default="", help="name the files <part>-TAG_<tessellation>.stl")
     args = parser.parse_args()
+    if args.grid < 8:
+        parser.error(f"--grid must be at least 8, not {args.grid}")
+    try:
+        turn = tuple(float(v) for v in args.turn.split(",")) if args.turn else None
+    except ValueError:
+        parser.error(f"--turn takes three angles RX,RY,RZ, not {args.turn!r}")
+    if turn is not None and len(turn) != 3:
+        parser.error(f"--turn takes three angles RX,RY,RZ, not {args.turn!r}")
     names = [n for n in args.only.split(",") if n] or None
     unknown = [n for n in names or [] if n not in PARTS]
     if unknown:
         parser.error(f"unknown parts {', '.join(unknown)}; known: {', '.join(PARTS)}")
     tessellations = tuple(t for t in args.tessellations.split(",") if t)
-    for path in write_parts(args.out, names, tessellations, args.designs):
+    for path in write_parts(args.out, names, tessellations, args.designs, args.grid, turn, args.tag):
         mesh = trimesh.load(path)
         print(f"{path}: {len(mesh.faces)} triangles, watertight {mesh.is_watertight}, volume {mesh.volume:.6g}")
 

@@ -64,8 +64,9 @@ class ScanConfig:
     # A mesh none of whose edges is longer than this share of its largest extent samples its surface on a
     # fine, even pitch (marching cubes of a voxel grid, a remeshed scan) instead of following its faces:
     # its facets turn along staircases and ripples, and it is read as max_points points of its surface.
-    # A CAD tessellation has long edges on its planar faces and rulings (at least 5 % of the part on
-    # every Fusion 360 mesh of the shared data); marching cubes of a 1/96 grid, 1.5 %.
+    # A CAD tessellation has long edges on its planar faces and rulings (at least 8.8 % of the part on
+    # the val meshes and 5.9 % on every third train mesh: benchmarks/mesh_edges.py); marching cubes of
+    # a 1/96 grid, 1.5 %.
     sampled_mesh_edge: float = 0.03
     # The inside test checked against the points' own evidence: from inside samples, rays in the 14
     # directions of a cube's faces and corners are marched through the points' cells (2 point spacings,
