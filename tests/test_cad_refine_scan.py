@@ -14,7 +14,7 @@ from secad.cad.refine.axes import candidate_axes
 from secad.cad.refine.config import RefineConfig
 from secad.cad.refine.occupancy import program_inside
 from secad.cad.refine.refine import refine_program
-from secad.cad.refine.surface import ScanSurface, sharpen_corners, smooth_ring
+from secad.cad.refine.scan_surface import ScanSurface, sharpen_corners, smooth_ring
 from secad.data.pointcloud import write_ply
 from secad.data.scan import samples_its_surface
 from secad.data.scan_config import ScanConfig
@@ -117,13 +117,13 @@ def test_tolerances_grow_to_the_resolution() -> None:
     assert config.for_resolution(0.0) is config
     grown = config.for_resolution(0.01)
     scan = config.scan
-    assert grown.fit_tolerance == pytest.approx(scan.fit_tolerance * 0.01)
+    assert grown.section_fit_tolerance == pytest.approx(scan.section_fit_tolerance * 0.01)
     assert grown.section_simplify == pytest.approx(scan.section_simplify * 0.01)
-    assert grown.min_area == pytest.approx(scan.min_area * 1e-4)
+    assert grown.min_region_area == pytest.approx(scan.min_region_area * 1e-4)
     assert grown.face_axis_degrees == scan.normal_degrees
     # a tolerance already larger than the scan asks for stays
     assert grown.cap_snap_distance == config.cap_snap_distance
-    assert config.for_resolution(1e-9).fit_tolerance == config.fit_tolerance
+    assert config.for_resolution(1e-9).section_fit_tolerance == config.section_fit_tolerance
 
 
 def _scanned_faces(heights_and_signs: list[tuple[float, float]], noise: float) -> ScanSurface:

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 SOURCE = Path(__file__).resolve().parents[1] / "src" / "secad"
-BASE = {"errors", "atomic", "allocator", "shape_field", "layout", "__init__", "__main__"}
+BASE = {"errors", "atomic", "allocator", "shape_field", "layout", "planes", "__init__", "__main__"}
 # What each layer may import from the package; the base files may be imported by every layer.
 ALLOWED = {
     "base": set(),

@@ -23,8 +23,9 @@ import pytest
 from secad.atomic import atomic_directory, atomic_open
 from secad.cli import main
 from secad.errors import InputError, SecadError
-from secad.pipeline.batch import SUMMARY_COLUMNS, ShapeJob, collect_jobs, reconstruct_batch
+from secad.pipeline.batch import SUMMARY_COLUMNS, reconstruct_batch
 from secad.pipeline.commands import run_options
+from secad.pipeline.jobs import ShapeJob, collect_jobs
 from secad.pipeline.options import RunOptions
 
 REPOSITORY = Path(__file__).resolve().parents[1]
@@ -248,6 +249,7 @@ def test_workers_give_the_same_summary(tmp_path: Path) -> None:
     in_process = RunOptions(shape_timeout=None)
     serial = reconstruct_batch([data], tmp_path / "serial", in_process, runner=stand_in_reconstruction, echo=False)
     parallel = reconstruct_batch([data], tmp_path / "parallel", runner=stand_in_reconstruction, workers=2, echo=False)
+
     # A failed shape's total_s is the wall time it took to fail (ms, more on a loaded machine): not compared.
     def same_in_both(rows: list[dict]) -> list[dict]:
         return [{**row, "total_s": None} if row["status"] == "failed" else row for row in rows]

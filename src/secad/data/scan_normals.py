@@ -11,17 +11,14 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from secad.data.scan_config import ScanConfig
+from secad.planes import fit_planes
 
 
 def local_planes(points: np.ndarray, neighbours: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Each point's neighbourhood (N, k) as a plane: its centroid and unoriented unit normal (the least
     principal direction)."""
-    local = points[neighbours]
-    centroids = local.mean(axis=1)
-    local = local - centroids[:, None, :]
-    covariance = np.einsum("nki,nkj->nij", local, local)
-    _, vectors = np.linalg.eigh(covariance)
-    return centroids, vectors[:, :, 0]
+    centroids, normals, _ = fit_planes(points[neighbours])
+    return centroids, normals
 
 
 def estimate_normals(points: np.ndarray, neighbours: np.ndarray) -> np.ndarray:

@@ -27,6 +27,7 @@ from scipy.spatial import cKDTree
 from secad import layout
 from secad.cad.program import count_primitives as count_loops
 from secad.cad.program import load_program, validate_program
+from secad.cad.refine.occupancy import occupancy_iou
 from secad.data import geometry
 from secad.data.geometry import EXACT_WINDING_PAIRS  # noqa: F401 (re-exported for tests)
 from secad.errors import InputError
@@ -110,14 +111,6 @@ def edge_chamfer_distance(edges_a: np.ndarray, edges_b: np.ndarray) -> float:
     if len(edges_b) == 0:
         edges_b = np.zeros((1, 3))
     return chamfer_distance(edges_a, edges_b)
-
-
-def occupancy_iou(inside_a: np.ndarray, inside_b: np.ndarray) -> float:
-    """Intersection over union of two inside masks."""
-    union = np.count_nonzero(inside_a | inside_b)
-    if union == 0:
-        return 1.0  # both empty: they agree everywhere
-    return float(np.count_nonzero(inside_a & inside_b) / union)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -458,7 +458,7 @@ def _reconstruct_bounded(arguments: tuple, timeout: float) -> dict[str, Any]:
     left half-written (stopped, dead or interrupted) is removed, and the error names the input."""
     from secad.atomic import remove_stale_temporaries
     from secad.pipeline import bounded
-    from secad.pipeline.batch import SHAPE_LIMIT
+    from secad.pipeline.jobs import SHAPE_LIMIT
 
     output = Path(arguments[1])
     level = logging.getLogger().getEffectiveLevel()

@@ -21,8 +21,9 @@ from typing import Any
 from secad import layout
 from secad.atomic import atomic_open, atomic_path, remove_stale_temporaries
 from secad.eval.keys import METRIC_KEYS
-from secad.pipeline.batch import ShapeJob, ShapeOutcome, make_output_folder, reconstruct_job, run_benchmark_jobs
-from secad.pipeline.batch import collect_jobs as collect_shape_jobs
+from secad.pipeline.batch import reconstruct_job
+from secad.pipeline.jobs import ShapeJob, ShapeOutcome, make_output_folder, run_benchmark_jobs
+from secad.pipeline.jobs import collect_jobs as collect_shape_jobs
 from secad.pipeline.options import RunOptions
 from secad.pipeline.reconstruct import TIMED_STAGES
 
@@ -55,7 +56,7 @@ class QualityConfig:
 
 
 def collect_jobs(data: Sequence[str | os.PathLike[str]], n: int | None) -> list[ShapeJob]:
-    """The benchmark's shapes (see `secad.pipeline.batch.collect_jobs`): the first `n`, with unique names."""
+    """The benchmark's shapes (see `secad.pipeline.jobs.collect_jobs`): the first `n`, with unique names."""
     return collect_shape_jobs(data, n, reserved={layout.REPORT_ASSETS}, nothing="no shapes to benchmark")
 
 
@@ -140,9 +141,16 @@ def run_quality_benchmark(
 
 def complexity_groups(manifest: str | None, data: Sequence[str | os.PathLike[str]]) -> dict[str, str]:
     """Shape name -> its group in the manifest (given, or a manifest.csv beside or above the data)."""
-    candidates = [Path(manifest)] if manifest else [
-        folder / "manifest.csv" for item in data for folder in (Path(item), Path(item).parent) if Path(item).is_dir()
-    ]
+    candidates = (
+        [Path(manifest)]
+        if manifest
+        else [
+            folder / "manifest.csv"
+            for item in data
+            for folder in (Path(item), Path(item).parent)
+            if Path(item).is_dir()
+        ]
+    )
     for path in candidates:
         if path.is_file():
             with open(path, newline="", encoding="utf-8") as handle:

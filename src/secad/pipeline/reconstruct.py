@@ -89,7 +89,8 @@ def refinement_surface(loaded: LoadedInput, scan_surface: Any = None) -> Any:
     for a dataset entry, the surface of its voxels."""
     import trimesh
 
-    from secad.cad.refine.surface import MeshSurface, ScanSurface
+    from secad.cad.refine.scan_surface import ScanSurface
+    from secad.cad.refine.surface import MeshSurface
     from secad.data import geometry
 
     shape = loaded.shape

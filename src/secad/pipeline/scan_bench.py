@@ -23,14 +23,8 @@ from typing import Any
 from secad import layout
 from secad.atomic import atomic_open, remove_stale_temporaries
 from secad.errors import SecadError
-from secad.pipeline.batch import (
-    ShapeJob,
-    ShapeOutcome,
-    collect_jobs,
-    make_output_folder,
-    reconstruct_job,
-    run_benchmark_jobs,
-)
+from secad.pipeline.batch import reconstruct_job
+from secad.pipeline.jobs import ShapeJob, ShapeOutcome, collect_jobs, make_output_folder, run_benchmark_jobs
 from secad.pipeline.options import RunOptions
 
 log = logging.getLogger(__name__)
@@ -139,8 +133,11 @@ def run_scan_benchmark(
     if not meshes:
         raise SecadError("the scan benchmark needs meshes (or STEP files), not prepared datasets")
     jobs = make_scans(meshes, out_dir, config)
-    origin = {job_name(mesh.name, variant): str(mesh.input_path) for mesh in meshes
-              for variant in (MESH_VARIANT, *config.chosen_variants())}
+    origin = {
+        job_name(mesh.name, variant): str(mesh.input_path)
+        for mesh in meshes
+        for variant in (MESH_VARIANT, *config.chosen_variants())
+    }
     config = dataclasses.replace(config, meshes=origin)
     remove_stale_temporaries(out_dir / layout.BENCH_SHAPES)
     results: dict[str, tuple[dict[str, Any] | None, str | None]] = {}
@@ -183,8 +180,11 @@ def variant_means(rows: Sequence[dict[str, Any]], variants: Sequence[str]) -> di
             values = [float(row[key]) for row in finished if row.get(key) is not None]
             entry[key] = statistics.fmean(values) if values else None
         # the IoU difference over the shapes both inputs reconstructed, a missing solid counting as 0
-        paired = {shape: (row.get("iou") or 0.0) - (mesh_iou[shape] or 0.0)
-                  for shape, row in shapes.items() if shape in mesh_iou}
+        paired = {
+            shape: (row.get("iou") or 0.0) - (mesh_iou[shape] or 0.0)
+            for shape, row in shapes.items()
+            if shape in mesh_iou
+        }
         entry["iou_minus_mesh"] = statistics.fmean(paired.values()) if paired else None
         # a mean over many shapes hides the one that lost its thin walls: the worst shape beside it
         worst = min(paired, key=lambda shape: (paired[shape], shape)) if paired else None
@@ -224,8 +224,11 @@ def write_scan_results(
     ]
     for variant in variants:
         entry = means.get(variant, {})
-        worst = "–" if variant == MESH_VARIANT or entry.get("worst_shape") is None else (
-            f"{entry['worst_iou_minus_mesh']:+.3f} ({entry['worst_shape']})")
+        worst = (
+            "–"
+            if variant == MESH_VARIANT or entry.get("worst_shape") is None
+            else (f"{entry['worst_iou_minus_mesh']:+.3f} ({entry['worst_shape']})")
+        )
         lines.append(
             f"| {variant} | {cell(entry.get('valid'), 2)} | {cell(entry.get('cd'))} | {cell(entry.get('ecd'))} | "
             f"{cell(entry.get('nc'))} | {cell(entry.get('iou'))} | {cell(entry.get('iou_minus_mesh'))} | {worst} | "
@@ -241,8 +244,10 @@ def write_scan_results(
             lines.append(f"- {variant}: IoU − mesh {difference:+.3f}, valid {valid}: " + ("met" if met else "NOT met"))
             by_shape = entry["iou_minus_mesh_by_shape"]
             beyond = sorted(shape for shape, value in by_shape.items() if value < -bar)
-            lines.append(f"- {variant}, each shape: {len(by_shape) - len(beyond)} of {len(by_shape)} within {bar}"
-                         + (f"; beyond it: {', '.join(beyond)}" if beyond else ""))
+            lines.append(
+                f"- {variant}, each shape: {len(by_shape) - len(beyond)} of {len(by_shape)} within {bar}"
+                + (f"; beyond it: {', '.join(beyond)}" if beyond else "")
+            )
     failed = [row for row in rows if row.get("error")]
     if failed:
         lines += ["", "Failed:", ""] + [f"- {row['shape']} ({row['variant']}): {row['error']}" for row in failed]

@@ -35,18 +35,18 @@ class ScanTolerances:
     # sections of one slab differ by about r along their outlines where the part does not change
     section_change: float = 1.0
     section_simplify: float = 0.5
-    fit_tolerance: float = 1.0
+    section_fit_tolerance: float = 1.0
     min_edge: float = 0.5
     line_tolerance: float = 1.0
     tessellation_sagitta: float = 1.0
     snap_distance: float = 1.0
     share_distance: float = 1.0
-    min_area: float = 4.0
+    min_region_area: float = 4.0
 
 
 @dataclass(frozen=True)
 class ScanSurfaceConfig:
-    """How a scan's surface (secad.cad.refine.surface.ScanSurface) reads planes from its oriented points."""
+    """How a scan's surface (secad.cad.refine.scan_surface.ScanSurface) reads planes from its oriented points."""
 
     # a scan's corners are rounded over up to this many resolutions: section corners are sharpened
     # within that span
@@ -121,9 +121,15 @@ class RefineConfig:
     # section outlines are simplified within this distance (0: as they are; a scan's are noisy)
     section_simplify: float = 0.0
     # polygon coordinates are snapped to this grid so that sections at several heights combine cleanly
-    grid: float = 1e-7
+    coordinate_grid: float = 1e-7
     # section pieces (and profile parts) enclosing less area than this are dropped
-    min_area: float = 2e-6
+    min_region_area: float = 2e-6
+    # a section's chain of segments that does not close (where the mesh has a hole) is closed when its
+    # ends lie this near; farther apart, it bounds nothing
+    section_closing_gap: float = 1e-4
+    # a section's ring enclosing less than this share of min_region_area is a speck, dropped before the
+    # even-odd rule; a larger one may still bound material beside its neighbours
+    section_speck_share: float = 1e-3
 
     # --- the network's cylinders
     # a cylinder's extrusion axis within this angle of a dominant direction is snapped to it
@@ -133,13 +139,13 @@ class RefineConfig:
     # the network's sketch region is grown by this much before it bounds the section profile
     region_margin: float = 0.03
     # extrusions of consecutive slabs whose profiles differ by at most this share of the larger area
-    # (plus min_area) are one extrusion
+    # (plus min_region_area) are one extrusion
     merge_area_share: float = 1e-3
     # a cut that ends at the part's extent runs this far past it, so that no face of it lies in a face
     # of what it cuts
     cut_overrun: float = 1e-3
     # snapping a profile onto the plane's earlier sketches (share_distance) may change its area by at
-    # most this share (plus min_area); else it stays as it was
+    # most this share (plus min_region_area); else it stays as it was
     snap_area_share: float = 0.01
 
     # --- curves
@@ -151,7 +157,7 @@ class RefineConfig:
     # largest distance of a section vertex from the line it is drawn as (a straight wall's are on it)
     line_tolerance: float = 1e-5
     # largest distance of a section vertex from its fitted line or arc
-    fit_tolerance: float = 2e-4
+    section_fit_tolerance: float = 2e-4
     # largest sagitta of a tessellated arc's chords (the inputs are meshed to 0.1 % of their size)
     tessellation_sagitta: float = 1.2e-3
     # the chords of one tessellated arc differ in length by at most this factor
@@ -162,7 +168,7 @@ class RefineConfig:
     max_arc_radius: float = 10.0
     # one arc turns through at most this (degrees); a loop turning further is a circle or several arcs
     max_arc_degrees: float = 340.0
-    # a fitted loop is judged against the section by a polyline within this share of fit_tolerance of
+    # a fitted loop is judged against the section by a polyline within this share of section_fit_tolerance of
     # its curves (a coarser one counts its own chords against long arcs)
     judge_sampling: float = 0.1
     # snapped neighbouring lines closer to parallel than this (degrees) do not meet at their crossing
@@ -196,7 +202,7 @@ class RefineConfig:
     range_budget: int = 120
     seed: int = 0
     # a model with an extrusion poking out of the input's bounding box is trimmed to the box grown by this
-    trim_margin: float = 1e-4
+    overhang_trim_margin: float = 1e-4
     # the built solid must also pass BRepCheck after a STEP write and read
     check_step: bool = True
     # builds that adding extrusions one at a time (the last fallback of the build) may try: a count, not
@@ -234,8 +240,8 @@ class RefineConfig:
             "min_slab",
             "end_cap_distance",
             "section_inset",
-            "grid",
-            "fit_tolerance",
+            "coordinate_grid",
+            "section_fit_tolerance",
             "line_tolerance",
             "snap_distance",
             "surface_offset",
@@ -272,7 +278,7 @@ class RefineConfig:
             "section_inset",
             "section_change",
             "section_simplify",
-            "fit_tolerance",
+            "section_fit_tolerance",
             "min_edge",
             "line_tolerance",
             "tessellation_sagitta",
@@ -280,7 +286,7 @@ class RefineConfig:
             "share_distance",
         )
         grown = {name: max(getattr(self, name), getattr(scan, name) * resolution) for name in lengths}
-        grown["min_area"] = max(self.min_area, scan.min_area * resolution**2)
+        grown["min_region_area"] = max(self.min_region_area, scan.min_region_area * resolution**2)
         for name in ("direction_cluster_degrees", "face_axis_degrees"):
             grown[name] = max(getattr(self, name), scan.normal_degrees)
         grown["world_axis_degrees"] = max(self.world_axis_degrees, scan.world_axis_degrees)

@@ -1,6 +1,5 @@
 """Curves with design intent: lines, arcs and circles fitted to exact section polygons, and the sketch
-relations (horizontal, vertical, parallel, perpendicular, equal length, tangent, equal radius,
-concentric) that they satisfy, snapped where the fit to the section stays within tolerance.
+relations (`relations`) that they satisfy, snapped where the fit to the section stays within tolerance.
 
 A section of a tessellated part has its vertices on the part's true curves: straight walls give one
 edge each, and a curved wall gives a run of short edges that turn a little at each vertex and whose
@@ -22,17 +21,7 @@ from shapely.geometry.polygon import orient
 from secad.cad.curves import Curve, arc_angles, sample_curve
 from secad.cad.fitting import fit_circle
 from secad.cad.refine.config import RefineConfig
-
-RELATION_TYPES = (
-    "horizontal",
-    "vertical",
-    "parallel",
-    "perpendicular",
-    "equal_length",
-    "tangent",
-    "equal_radius",
-    "concentric",
-)
+from secad.cad.refine.relations import circle_relations, equal_lengths, snap_lines, tangent_relations
 
 
 @dataclass
@@ -163,7 +152,7 @@ def _arc_fits(points: np.ndarray, turning: np.ndarray, first: int, last: int, co
     center, radius = fit_circle(segment)
     if not np.isfinite(radius) or radius <= 0 or radius > config.max_arc_radius:
         return None
-    if np.abs(np.linalg.norm(segment - center, axis=1) - radius).max() > config.fit_tolerance:
+    if np.abs(np.linalg.norm(segment - center, axis=1) - radius).max() > config.section_fit_tolerance:
         return None
     # every chord must stay within the tessellation's sagitta of the circle (a polygon inscribed in a
     # circle, whose long edges do not, stays lines)
@@ -220,12 +209,12 @@ def _known_arc(
     count = len(points)
     best: Piece | None = None
     for center, radius in circles:
-        if abs(np.linalg.norm(points[begin % count] - center) - radius) > config.fit_tolerance:
+        if abs(np.linalg.norm(points[begin % count] - center) - radius) > config.section_fit_tolerance:
             continue
         end, turned = begin, 0.0
         while end < last:
             a, b = points[end % count], points[(end + 1) % count]
-            if abs(np.linalg.norm(b - center) - radius) > config.fit_tolerance:
+            if abs(np.linalg.norm(b - center) - radius) > config.section_fit_tolerance:
                 break
             chord = float(np.linalg.norm(b - a))
             if chord >= 2 * radius or radius - np.sqrt(radius**2 - (chord / 2) ** 2) > config.tessellation_sagitta:
@@ -305,7 +294,7 @@ def _circle(points: np.ndarray, config: RefineConfig) -> tuple[np.ndarray, float
     if not (np.all(turning > 0) or np.all(turning < 0)):
         return None
     center, radius = fit_circle(points)
-    if np.abs(np.linalg.norm(points - center, axis=1) - radius).max() > config.fit_tolerance:
+    if np.abs(np.linalg.norm(points - center, axis=1) - radius).max() > config.section_fit_tolerance:
         return None
     chords = np.linalg.norm(points - np.roll(points, 1, axis=0), axis=1)
     if (radius - np.sqrt(np.maximum(radius**2 - (chords / 2) ** 2, 0.0))).max() > config.tessellation_sagitta:
@@ -391,112 +380,6 @@ def _curves(points: np.ndarray, pieces: list[Piece], vertices: np.ndarray) -> li
     return curves
 
 
-# ------------------------------------------------------------------------------------------ relations
-
-
-def _direction(curve: Curve) -> np.ndarray:
-    vector = np.subtract(curve["end"], curve["start"])
-    return vector / max(np.linalg.norm(vector), 1e-300)
-
-
-def _angle_degrees(a: np.ndarray, b: np.ndarray) -> float:
-    """Angle between two lines (sign-free), in [0, 90]."""
-    return float(np.degrees(np.arccos(min(1.0, abs(float(np.dot(a, b)))))))
-
-
-def _snap_lines(
-    points: np.ndarray, pieces: list[Piece], config: RefineConfig
-) -> tuple[np.ndarray, list[tuple[str, list[int]]]]:
-    """The pieces' vertices with lines snapped horizontal, vertical, parallel and perpendicular, and
-    the relations so made."""
-    count = len(pieces)
-    vertices = np.array([points[piece.first % len(points)] for piece in pieces])
-    lines = [i for i, piece in enumerate(pieces) if piece.kind == "line"]
-    directions = {i: vertices[(i + 1) % count] - vertices[i] for i in lines}
-    lengths = {i: float(np.linalg.norm(d)) for i, d in directions.items()}
-    directions = {i: d / max(lengths[i], 1e-300) for i, d in directions.items()}
-    relations: list[tuple[str, list[int]]] = []
-    target: dict[int, np.ndarray] = {}
-    for i in lines:
-        d = directions[i]
-        if _angle_degrees(d, np.array([1.0, 0.0])) <= config.snap_degrees:
-            target[i] = np.array([np.sign(d[0]) or 1.0, 0.0])
-            relations.append(("horizontal", [i]))
-        elif _angle_degrees(d, np.array([0.0, 1.0])) <= config.snap_degrees:
-            target[i] = np.array([0.0, np.sign(d[1]) or 1.0])
-            relations.append(("vertical", [i]))
-    # the other lines: parallel to or perpendicular to the longest line of their direction class
-    free = sorted((i for i in lines if i not in target), key=lambda i: -lengths[i])
-    references: list[int] = []
-    for i in free:
-        d = directions[i]
-        for reference in references:
-            r = target[reference]
-            if _angle_degrees(d, r) <= config.snap_degrees:
-                target[i] = r * np.sign(np.dot(d, r))
-                relations.append(("parallel", [reference, i]))
-                break
-            normal = np.array([-r[1], r[0]])
-            if _angle_degrees(d, normal) <= config.snap_degrees:
-                target[i] = normal * np.sign(np.dot(d, normal))
-                relations.append(("perpendicular", [reference, i]))
-                break
-        else:
-            target[i] = d
-            references.append(i)
-    # each line keeps its direction and passes through its vertices' mean; line-line vertices are
-    # where neighbouring lines meet, others move onto the line
-    offsets = {}
-    for i in lines:
-        normal = np.array([-target[i][1], target[i][0]])
-        offsets[i] = 0.5 * (vertices[i] + vertices[(i + 1) % count]) @ normal
-    snapped = vertices.copy()
-    for k in range(count):
-        before, after = (k - 1) % count, k
-        line_before = before in target
-        line_after = after in target
-        if line_before and line_after:
-            meet = _meet(target[before], offsets[before], target[after], offsets[after], config.meet_degrees)
-            if meet is not None:
-                snapped[k] = meet
-                continue
-        for i in (before, after):
-            if i in target:
-                normal = np.array([-target[i][1], target[i][0]])
-                snapped[k] = snapped[k] + (offsets[i] - snapped[k] @ normal) * normal
-                _exact_axis(snapped, k, target[i], offsets[i])
-                break
-    return snapped, relations
-
-
-def _exact_axis(vertices: np.ndarray, k: int, direction: np.ndarray, offset: float) -> None:
-    """Put a vertex exactly on a horizontal (y = offset) or vertical (x = -offset) line."""
-    if direction[1] == 0.0:
-        vertices[k, 1] = offset * (1.0 if direction[0] > 0 else -1.0)
-    elif direction[0] == 0.0:
-        vertices[k, 0] = -offset * (1.0 if direction[1] > 0 else -1.0)
-
-
-def _meet(d1: np.ndarray, o1: float, d2: np.ndarray, o2: float, degrees: float) -> np.ndarray | None:
-    """Where the lines {p : n_i . p = o_i} with n_i = perp(d_i) cross; None when they are within
-    `degrees` of parallel."""
-    n1 = np.array([-d1[1], d1[0]])
-    n2 = np.array([-d2[1], d2[0]])
-    det = n1[0] * n2[1] - n1[1] * n2[0]
-    if abs(det) < np.sin(np.radians(degrees)):
-        return None
-    x = (o1 * n2[1] - n1[1] * o2) / det
-    y = (n1[0] * o2 - o1 * n2[0]) / det
-    point = np.array([x, y])
-    # exact coordinates for axis-parallel lines
-    for d, o in ((d1, o1), (d2, o2)):
-        if d[1] == 0.0:
-            point[1] = o * (1.0 if d[0] > 0 else -1.0)
-        elif d[0] == 0.0:
-            point[0] = -o * (1.0 if d[1] > 0 else -1.0)
-    return point
-
-
 def _sampled(curve: Curve, tolerance: float) -> np.ndarray:
     """Points along a curve close enough that the polyline through them lies within `tolerance` of it
     (at least 16 per arc or circle), so that judging a fit by that polyline does not count the
@@ -521,30 +404,6 @@ def _loop_deviation(curves: list[Curve], points: np.ndarray, tolerance: float) -
     return float(max(shapely.hausdorff_distance(loop, ring), 0.0))
 
 
-def _tangent_relations(curves: list[Curve], degrees: float) -> list[tuple[str, list[int]]]:
-    found = []
-    count = len(curves)
-    for k in range(count):
-        a, b = curves[k], curves[(k + 1) % count]
-        if a["type"] == "line" and b["type"] == "line":
-            continue
-        ta, tb = _end_tangent(a, end=True), _end_tangent(b, end=False)
-        if ta is not None and tb is not None and float(np.degrees(np.arccos(np.clip(ta @ tb, -1, 1)))) <= degrees:
-            found.append(("tangent", [k, (k + 1) % count]))
-    return found
-
-
-def _end_tangent(curve: Curve, end: bool) -> np.ndarray | None:
-    if curve["type"] == "line":
-        return _direction(curve)
-    if curve["type"] != "arc":
-        return None
-    center, _, angle_start, sweep = arc_angles(curve)
-    angle = angle_start + (sweep if end else 0.0)
-    tangent = np.array([-np.sin(angle), np.cos(angle)]) * np.sign(sweep)
-    return tangent
-
-
 def fit_ring(points: np.ndarray, config: RefineConfig, registry: SketchRegistry | None = None) -> FittedLoop:
     """Curves for one counter-clockwise ring of a section polygon, with their relations."""
     points = clean_ring(points, config.min_edge)
@@ -557,7 +416,7 @@ def fit_ring(points: np.ndarray, config: RefineConfig, registry: SketchRegistry 
         return FittedLoop([{"type": "circle", "center": center.tolist(), "radius": float(radius)}])
     points, pieces = fitted
     plain = np.array([points[piece.first % len(points)] for piece in pieces])
-    snapped, relations = _snap_lines(points, pieces, config)
+    snapped, relations = snap_lines(plain, [i for i, piece in enumerate(pieces) if piece.kind == "line"], config)
     curves = _curves(points, *_registered(pieces, snapped, registry))
     if relations and not _acceptable(curves, points, config):
         curves, relations = _curves(points, *_registered(pieces, plain, registry)), []
@@ -568,31 +427,23 @@ def fit_ring(points: np.ndarray, config: RefineConfig, registry: SketchRegistry 
     lengths = {
         i: float(np.linalg.norm(np.subtract(c["end"], c["start"]))) for i, c in enumerate(curves) if c["type"] == "line"
     }
-    relations += _equal_lengths(lengths, config)
-    relations += _tangent_relations(curves, config.snap_degrees)
+    relations += equal_lengths(lengths, config)
+    relations += tangent_relations(curves, config.snap_degrees)
     return FittedLoop(curves, relations)
 
 
 def _acceptable(curves: list[Curve], points: np.ndarray, config: RefineConfig) -> bool:
-    if any(np.linalg.norm(np.subtract(c["end"], c["start"])) < config.grid for c in curves if c["type"] != "circle"):
+    if any(
+        np.linalg.norm(np.subtract(c["end"], c["start"])) < config.coordinate_grid
+        for c in curves
+        if c["type"] != "circle"
+    ):
         return False
     sampled = np.vstack([sample_curve(c, 16)[:-1] for c in curves])
     if len(sampled) < 3 or not LinearRing(sampled).is_simple:
         return False
-    deviation = _loop_deviation(curves, points, config.judge_sampling * config.fit_tolerance)
-    return deviation <= 2 * config.fit_tolerance + config.tessellation_sagitta
-
-
-def _equal_lengths(lengths: dict[int, float], config: RefineConfig) -> list[tuple[str, list[int]]]:
-    tolerance = config.snap_distance
-    found = []
-    order = sorted(lengths, key=lambda i: lengths[i])
-    for a, b in zip(order[:-1], order[1:], strict=True):
-        if abs(lengths[a] - lengths[b]) <= tolerance * config.equal_length_share and (
-            lengths[a] > config.equal_length_min * tolerance
-        ):
-            found.append(("equal_length", [a, b]))
-    return found
+    deviation = _loop_deviation(curves, points, config.judge_sampling * config.section_fit_tolerance)
+    return deviation <= 2 * config.section_fit_tolerance + config.tessellation_sagitta
 
 
 def polygon_curves(points: np.ndarray) -> list[Curve]:
@@ -632,50 +483,5 @@ def fit_region(region: MultiPolygon, config: RefineConfig, registry: SketchRegis
             )
             for kind, members in fitted.relations:
                 relations.append({"type": kind, "curves": [[position, m] for m in members]})
-    relations += _circle_relations(loops, config)
+    relations += circle_relations(loops, config)
     return FittedProfile(loops, relations)
-
-
-def _circle_relations(loops: list[dict], config: RefineConfig) -> list[dict]:
-    """Equal radius and concentric among the circles and arcs of all loops; circles are snapped."""
-    round_curves = []
-    for position, loop in enumerate(loops):
-        for index, curve in enumerate(loop["curves"]):
-            if curve["type"] == "circle":
-                round_curves.append((position, index, np.asarray(curve["center"]), float(curve["radius"])))
-            elif curve["type"] == "arc":
-                center, radius, _, _ = arc_angles(curve)
-                round_curves.append((position, index, center, radius))
-    relations: list[dict] = []
-    tolerance = config.snap_distance
-    for kind, key in (("equal_radius", 3), ("concentric", 2)):
-        groups: list[list[int]] = []
-        for i, entry in enumerate(round_curves):
-            for group in groups:
-                first = round_curves[group[0]]
-                if np.linalg.norm(np.subtract(first[key], entry[key])) <= tolerance:
-                    group.append(i)
-                    break
-            else:
-                groups.append([i])
-        for group in groups:
-            if len(group) < 2:
-                continue
-            members = [[round_curves[i][0], round_curves[i][1]] for i in group]
-            if (
-                kind == "concentric"
-                and len({m[0] for m in members}) == 1
-                and all(loops[m[0]]["curves"][m[1]]["type"] == "arc" for m in members)
-            ):
-                pass  # arcs of one loop about one centre (a split arc) are concentric too
-            relations.append({"type": kind, "curves": members})
-            circles = [i for i in group if loops[round_curves[i][0]]["curves"][round_curves[i][1]]["type"] == "circle"]
-            if len(circles) > 1:
-                mean = np.mean([np.atleast_1d(round_curves[i][key]) for i in circles], axis=0)
-                for i in circles:
-                    curve = loops[round_curves[i][0]]["curves"][round_curves[i][1]]
-                    if kind == "equal_radius":
-                        curve["radius"] = float(mean[0])
-                    else:
-                        curve["center"] = mean.tolist()
-    return relations

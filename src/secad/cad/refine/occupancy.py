@@ -79,6 +79,8 @@ def program_inside(program: dict[str, Any], points: np.ndarray) -> np.ndarray:
     return inside
 
 
-def iou(a: np.ndarray, b: np.ndarray) -> float:
-    union = np.count_nonzero(a | b)
-    return 1.0 if union == 0 else float(np.count_nonzero(a & b) / union)
+def occupancy_iou(inside_a: np.ndarray, inside_b: np.ndarray) -> float:
+    """Intersection over union of two inside masks of the same points (1 where both are empty: they
+    agree everywhere). The refinement compares its fits by it, and the evaluation scores models by it."""
+    union = np.count_nonzero(inside_a | inside_b)
+    return 1.0 if union == 0 else float(np.count_nonzero(inside_a & inside_b) / union)

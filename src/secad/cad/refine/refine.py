@@ -19,26 +19,26 @@ from typing import Any
 
 import numpy as np
 import shapely
-from shapely.geometry import MultiPolygon, Polygon
+from shapely.geometry import MultiPolygon
 
-from secad.cad.program import PROGRAM_FORMAT, PROGRAM_VERSION, count_primitives
-from secad.cad.refine import fitting, sections
-from secad.cad.refine.axes import candidate_axes, matrix_to_quaternion, snap_axis
+from secad.cad.program import count_primitives
+from secad.cad.refine import sections
+from secad.cad.refine.assembly import Extrusion, assemble, chosen_extrusions
+from secad.cad.refine.axes import candidate_axes, snap_axis
 from secad.cad.refine.blends import blend_regions, blends_report
 from secad.cad.refine.config import RefineConfig
-from secad.cad.refine.occupancy import cylinder_inside, iou, program_inside, sketch_region
+from secad.cad.refine.occupancy import cylinder_inside, occupancy_iou, program_inside, sketch_region
+from secad.cad.refine.regions import clean_region, overlay
 from secad.cad.refine.selection import (
     ADD,
     Candidate,
-    Choice,
     Pool,
     Selection,
     loop_price,
-    merged_profile,
     occupancy_samples,
     select,
 )
-from secad.cad.refine.surface import Surface, clean_region, overlay
+from secad.cad.refine.surface import Surface
 from secad.cad.solid import build_solid
 
 log = logging.getLogger(__name__)
@@ -101,7 +101,7 @@ def _network_candidates(
         entry["caps_moved"] = [round(float(levels[first] - low), 6), round(float(levels[last + 1] - high), 6)]
         region = _projected_region(cylinder, axis.frame)
         grown = region.buffer(config.region_margin) if not region.is_empty else region
-        inter = sections.range_intersection(decomposition, first, last, config.grid, config.min_area)
+        inter = sections.range_intersection(decomposition, first, last, config.coordinate_grid, config.min_region_area)
         profile = _network_profile(inter, grown, config)
         if profile.is_empty:
             entry.update(profile_source="network", note="its region covers none of the input's sections")
@@ -120,13 +120,13 @@ def _network_profile(section: MultiPolygon, grown: shapely.Geometry, config: Ref
     parts of the section the cylinder extrudes, not where their edges lie: a piece of the section that
     it misses and that is nowhere thicker than twice `region_margin` (a corner the network rounded off)
     stays in the profile, so that no edge of the profile is the network's."""
-    profile = overlay("intersection", section, grown, config.grid)
-    missed = overlay("difference", section, profile, config.grid)
+    profile = overlay("intersection", section, grown, config.coordinate_grid)
+    missed = overlay("difference", section, profile, config.coordinate_grid)
     pieces = [g for g in getattr(missed, "geoms", [missed]) if g.geom_type == "Polygon" and not g.is_empty]
     slivers = [piece for piece in pieces if piece.buffer(-config.region_margin).is_empty]
     if slivers:
-        profile = overlay("union", [profile, *slivers], None, config.grid)
-    return clean_region(profile, config.grid, config.min_area)
+        profile = overlay("union", [profile, *slivers], None, config.coordinate_grid)
+    return clean_region(profile, config.coordinate_grid, config.min_region_area)
 
 
 def _nearest_level(levels: np.ndarray, height: float, reach: float) -> float:
@@ -147,242 +147,6 @@ def _projected_region(cylinder: dict[str, Any], frame: np.ndarray) -> shapely.Ge
     shift = frame[:2] @ origin
     matrix = [linear[0, 0], linear[0, 1], linear[1, 0], linear[1, 1], shift[0], shift[1]]
     return shapely.affinity.affine_transform(region, matrix)
-
-
-# ------------------------------------------------------------------------------------- the program
-
-
-def _cylinder_entry(
-    index: int, frame: np.ndarray, low: float, high: float, profile: fitting.FittedProfile
-) -> dict[str, Any]:
-    middle = 0.5 * (low + high)
-    origin = frame[2] * middle
-    origin[np.abs(origin) < 1e-15] = 0.0
-    entry: dict[str, Any] = {
-        "index": index,
-        "origin": [float(v) for v in origin],
-        "rotation": [[float(v) for v in row] for row in frame],
-        "quaternion": [float(v) for v in matrix_to_quaternion(frame)],
-        "half_height": float(0.5 * (high - low)),
-        "loops": profile.loops,
-    }
-    if profile.relations:
-        entry["relations"] = profile.relations
-    return entry
-
-
-@dataclass
-class _Extrusion:
-    operation: str
-    frame: np.ndarray
-    low: float
-    high: float
-    region: MultiPolygon
-    sources: list[str]
-    network: list[int]
-    cylinder: dict[str, Any] | None = None  # a network cylinder kept as it is
-
-
-@dataclass
-class _Piece:
-    operation: str
-    which: int
-    low: float
-    high: float
-    polygon: shapely.Geometry
-    sources: set[str]
-    network: set[int]
-
-
-def _merge_stacked(pieces: list[_Piece], config: RefineConfig) -> list[_Piece]:
-    """One piece for the same polygon in adjacent ranges on one axis (one extrusion, as drawn, and no
-    pair of faces meeting in the plane between them)."""
-    merged = True
-    while merged:
-        merged = False
-        for a in range(len(pieces)):
-            for b in range(len(pieces)):
-                p, q = pieces[a], pieces[b]
-                if a == b or p.operation != q.operation or p.which != q.which or abs(p.high - q.low) > 1e-12:
-                    continue
-                difference = shapely.symmetric_difference(p.polygon, q.polygon).area
-                if difference <= config.merge_area_share * max(p.polygon.area, q.polygon.area) + config.min_area:
-                    pieces[a] = _Piece(
-                        p.operation, p.which, p.low, q.high, p.polygon, p.sources | q.sources, p.network | q.network
-                    )
-                    del pieces[b]
-                    merged = True
-                    break
-            if merged:
-                break
-    return pieces
-
-
-def _extrusions(choices: list[Choice], pool: Pool, config: RefineConfig) -> list[_Extrusion]:
-    """The choices as extrusions: one per axis, extent and operation, after stacking equal profiles."""
-    verbatim: list[_Extrusion] = []
-    pieces: list[_Piece] = []
-    for choice in choices:
-        c = choice.candidate
-        if c.decomposition < 0:
-            cylinder = c.cylinder
-            assert cylinder is not None
-            frame = np.asarray(cylinder["rotation"])
-            verbatim.append(_Extrusion(ADD, frame, 0, 0, MultiPolygon(), ["network"], [c.network_index], cylinder))
-            continue
-        network = {c.network_index} if c.network_index is not None else set()
-        for polygon in choice.profile.geoms:
-            pieces.append(_Piece(c.operation, c.decomposition, c.low, c.high, polygon, {c.source}, set(network)))
-    pieces = _merge_stacked(pieces, config)
-    groups: dict[tuple[Any, ...], list[_Piece]] = {}
-    for piece in pieces:
-        groups.setdefault((piece.operation, piece.which, round(piece.low, 9), round(piece.high, 9)), []).append(piece)
-    extrusions = []
-    for (operation, which, _, _), members in groups.items():
-        low, high = members[0].low, members[0].high
-        decomposition = pool.decompositions[which]
-        levels = decomposition.levels
-        if operation != ADD:
-            # a cut that ends at the part's extent runs past it (RefineConfig.cut_overrun)
-            low = low - config.cut_overrun if abs(low - levels[0]) < 1e-12 else low
-            high = high + config.cut_overrun if abs(high - levels[-1]) < 1e-12 else high
-        # The overlays that made the profile leave runs of vertices a grid step apart where the
-        # sections of neighbouring slabs nearly coincide; the loops keep none of them (clean_ring), and
-        # snapping to them costs the product of two sketches' vertex counts.
-        region = merged_profile([m.polygon for m in members], config.grid, config.min_area)
-        region = clean_region(shapely.simplify(region, config.min_edge, preserve_topology=True), config.grid,
-                              config.min_area)
-        extrusions.append(
-            _Extrusion(
-                operation,
-                decomposition.axis.frame,
-                low,
-                high,
-                region,
-                sorted(set().union(*(m.sources for m in members))),
-                sorted(set().union(*(m.network for m in members))),
-            )
-        )
-    return verbatim + extrusions
-
-
-def _assemble(
-    extrusions: list[_Extrusion],
-    program: dict[str, Any],
-    first_index: int,
-    config: RefineConfig,
-    exact: set[int],
-    bounds: np.ndarray | None = None,
-    shared: bool = True,
-) -> tuple[dict[str, Any], list[int]]:
-    """A program of the extrusions; those whose position is in `exact` get the section polygon's lines
-    instead of fitted curves; `shared`: sketches on one plane direction share near points, circles and
-    edges. Returns the program and each extrusion's cylinder index."""
-    cylinders, adds, cuts, indices = [], [], [], []
-    registries: dict[tuple[float, ...], fitting.SketchRegistry] = {}
-    references: dict[tuple[float, ...], shapely.Geometry] = {}
-    if shared:
-        # a first pass finds every plane's circles, so that the second draws each shared wall alike
-        for extrusion in extrusions:
-            if extrusion.cylinder is None:
-                key = tuple(np.round(extrusion.frame.ravel(), 12))
-                registry = registries.setdefault(
-                    key, fitting.SketchRegistry(config.share_distance, config.snap_distance)
-                )
-                fitting.fit_region(extrusion.region, config, registry)
-        registries = {key: registry.second_pass() for key, registry in registries.items()}
-    next_index = first_index
-    for position, extrusion in enumerate(extrusions):
-        if extrusion.cylinder is not None:
-            entry = dict(extrusion.cylinder)
-            index = int(entry["index"])
-        else:
-            key = tuple(np.round(extrusion.frame.ravel(), 12))
-            registry = (
-                registries.setdefault(key, fitting.SketchRegistry(config.share_distance, config.snap_distance))
-                if shared
-                else None
-            )
-            region = extrusion.region
-            if shared:
-                region = _snapped(region, references.get(key), config)
-                references[key] = shapely.union_all([references.get(key, Polygon()), region.boundary])
-            if position in exact:
-                profile = fitting.FittedProfile(_polygon_loops(region, config, registry), [])
-            else:
-                profile = fitting.fit_region(region, config, registry)
-            index = next_index
-            next_index += 1
-            entry = _cylinder_entry(index, extrusion.frame, extrusion.low, extrusion.high, profile)
-        cylinders.append(entry)
-        indices.append(index)
-        (adds if extrusion.operation == ADD else cuts).append(index)
-    boolean: Any
-    if cuts and adds:
-        difference = {"operation": "difference", "operands": [{"operation": "union", "operands": adds}, *cuts]}
-        boolean = {"operation": "union", "operands": [difference]}
-    else:
-        boolean = {"operation": "union", "operands": adds or cuts}
-    refined = {
-        "format": PROGRAM_FORMAT,
-        "version": PROGRAM_VERSION,
-        "units": "normalized",
-        "normalization": program.get("normalization", {"center": [0.0, 0.0, 0.0], "scale": 1.0}),
-        "cylinders": cylinders,
-        "boolean": boolean,
-    }
-    if bounds is not None and any(_reaches_out(e, bounds) for e in extrusions if e.operation == ADD):
-        margin = config.trim_margin
-        refined["trim"] = {"min": (bounds[0] - margin).tolist(), "max": (bounds[1] + margin).tolist()}
-    return refined, indices
-
-
-def _reaches_out(extrusion: _Extrusion, bounds: np.ndarray) -> bool:
-    """Whether an added extrusion pokes out of the input's bounding box (a slanted envelope can)."""
-    if extrusion.cylinder is not None or extrusion.region.is_empty:
-        return extrusion.cylinder is not None
-    u0, v0, u1, v1 = extrusion.region.bounds
-    corners = np.array([[u, v, w] for u in (u0, u1) for v in (v0, v1) for w in (extrusion.low, extrusion.high)])
-    world = corners @ extrusion.frame
-    return bool(np.any(world < bounds[0] - 1e-6) or np.any(world > bounds[1] + 1e-6))
-
-
-def _snapped(region: MultiPolygon, reference: shapely.Geometry | None, config: RefineConfig) -> MultiPolygon:
-    """The region with its vertices moved onto the vertices and edges of the sketches already made on
-    the same plane direction where they are within `share_distance` (no sliver between them)."""
-    if reference is None or reference.is_empty:
-        return region
-    moved = shapely.make_valid(shapely.snap(region, reference, config.share_distance))
-    moved = clean_region(moved, config.grid, config.min_area)
-    # snapping must not change the region materially
-    changed = shapely.symmetric_difference(moved, region).area if not moved.is_empty else np.inf
-    if changed > config.snap_area_share * region.area + config.min_area:
-        return region
-    return moved
-
-
-def _polygon_loops(
-    region: MultiPolygon, config: RefineConfig, registry: fitting.SketchRegistry | None = None
-) -> list[dict]:
-    """Loops of a region as the lines of its exact polygon."""
-    loops = []
-    for polygon in region.geoms:
-        polygon = shapely.geometry.polygon.orient(polygon, 1.0)
-        outer = len(loops)
-        rings = [(np.asarray(polygon.exterior.coords), 0, None)]
-        rings += [(np.asarray(hole.coords)[::-1], 1, outer) for hole in polygon.interiors]
-        for coordinates, depth, parent in rings:
-            ring = fitting.clean_ring(coordinates, config.min_edge)
-            if registry is not None:
-                registry.next_loop()
-                snapped = fitting.clean_ring(np.array([registry.point(point) for point in ring]), config.min_edge)
-                if len(snapped) >= 3:
-                    ring = snapped
-            operation = "add" if depth == 0 else "cut"
-            loops.append(
-                {"depth": depth, "operation": operation, "parent": parent, "curves": fitting.polygon_curves(ring)}
-            )
-    return loops
 
 
 def step_problems(shape: Any) -> list[str]:
@@ -416,7 +180,7 @@ def _acceptable(program: dict[str, Any], config: RefineConfig, units: str) -> tu
 
 
 def _build(
-    extrusions: list[_Extrusion],
+    extrusions: list[Extrusion],
     program: dict[str, Any],
     first_index: int,
     config: RefineConfig,
@@ -429,7 +193,7 @@ def _build(
     notes: dict[str, Any] = {"attempts": []}
     exact: set[int] = set()
     for attempt, shared in (("fitted", True), ("exact", True), ("exact, unshared", False)):
-        refined, indices = _assemble(extrusions, program, first_index, config, exact, bounds, shared)
+        refined, indices = assemble(extrusions, program, first_index, config, exact, bounds, shared)
         built, found = _acceptable(refined, config, units)
         notes["attempts"].append({"curves": attempt, "problems": found[:3]})
         if not found:
@@ -451,7 +215,7 @@ def _build(
             if builds == config.fallback_builds:
                 break
             builds += 1
-            refined, _ = _assemble(chosen, program, first_index, config, exact_positions, bounds, shared)
+            refined, _ = assemble(chosen, program, first_index, config, exact_positions, bounds, shared)
             built, found = _acceptable(refined, config, units)
             if not found:
                 kept, best = trial, (refined, built)
@@ -470,8 +234,9 @@ def _build(
 # ------------------------------------------------------------------------------------- entry point
 
 
-def refine_program(program: dict[str, Any], surface: Surface, config: RefineConfig | None = None,
-                   units: str = "normalized") -> RefinementResult:
+def refine_program(
+    program: dict[str, Any], surface: Surface, config: RefineConfig | None = None, units: str = "normalized"
+) -> RefinementResult:
     """Refine a program in normalized units against the input surface (see the module docstring).
 
     Returns the refined program (normalized units, a boolean tree of unions and differences, no trim
@@ -531,23 +296,25 @@ def refine_program(program: dict[str, Any], surface: Surface, config: RefineConf
     network_inside = (
         program_inside(program, samples.points) if program["cylinders"] else np.zeros(len(samples.inside), bool)
     )
-    fit_before = iou(network_inside, samples.inside)
+    fit_before = occupancy_iou(network_inside, samples.inside)
     # The first samples are uniform in the part's box, as the evaluation's are; the rest lie within
     # surface_offset of the surface, where a model exact to the input's tessellation still differs.
     uniform = slice(0, config.occupancy_uniform)
-    uniform_before = iou(network_inside[uniform], samples.inside[uniform])
+    uniform_before = occupancy_iou(network_inside[uniform], samples.inside[uniform])
 
     started = time.perf_counter()
     first_index = 1 + max([int(c.get("index", p)) for p, c in enumerate(program["cylinders"])], default=-1)
-    extrusions = _extrusions(selection.choices, pool, config)
+    extrusions = chosen_extrusions(selection.choices, pool, config)
     refined, built, notes = (
         _build(extrusions, program, first_index, config, surface.bounds, units) if extrusions else (None, None, {})
     )
     timings["build"] = time.perf_counter() - started
 
     refined_inside = program_inside(refined, samples.points) if refined is not None else None
-    fit_after = iou(refined_inside, samples.inside) if refined_inside is not None else 0.0
-    uniform_after = iou(refined_inside[uniform], samples.inside[uniform]) if refined_inside is not None else 0.0
+    fit_after = occupancy_iou(refined_inside, samples.inside) if refined_inside is not None else 0.0
+    uniform_after = (
+        occupancy_iou(refined_inside[uniform], samples.inside[uniform]) if refined_inside is not None else 0.0
+    )
     use_refined = refined is not None and built is not None and built.valid and fit_after >= fit_before
     kept_network = {i for e in extrusions for i in e.network}
     for entry in cylinder_entries:
@@ -587,8 +354,7 @@ def refine_program(program: dict[str, Any], surface: Surface, config: RefineConf
     started = time.perf_counter()
     returned = refined if use_refined else program
     normalization = returned.get("normalization", {"center": [0.0, 0.0, 0.0], "scale": 1.0})
-    report["blends"] = blends_report(blend_regions(surface, returned, config), normalization, units,
-                                     config.blend_reach)
+    report["blends"] = blends_report(blend_regions(surface, returned, config), normalization, units, config.blend_reach)
     report["timings"]["blends"] = round(time.perf_counter() - started, 4)
     if not use_refined:
         reason = (

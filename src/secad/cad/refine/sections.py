@@ -15,7 +15,8 @@ from shapely.geometry import MultiPolygon, Polygon, box
 
 from secad.cad.refine.axes import Axis
 from secad.cad.refine.config import RefineConfig
-from secad.cad.refine.surface import Surface, clean_region, overlay
+from secad.cad.refine.regions import clean_region, overlay
+from secad.cad.refine.surface import Surface
 
 
 @dataclass
@@ -54,8 +55,10 @@ def slab_levels(surface: Surface, axis: Axis, config: RefineConfig) -> np.ndarra
         level.height for level in surface.cap_levels(axis.normal, config.face_axis_degrees, config.level_tolerance)
     ]
     if heights:
-        ends = (min(heights) if min(heights) - low < config.end_cap_distance else low,
-                max(heights) if high - max(heights) < config.end_cap_distance else high)
+        ends = (
+            min(heights) if min(heights) - low < config.end_cap_distance else low,
+            max(heights) if high - max(heights) < config.end_cap_distance else high,
+        )
         if ends[1] - ends[0] >= config.min_slab:
             low, high = ends
     inner = sorted(h for h in heights if low + config.min_slab < h < high - config.min_slab)
@@ -96,7 +99,7 @@ def _sectioned(
     """The slabs between consecutive levels with their sections."""
     plans = [section_heights(lo, hi, spans, features, config) for lo, hi in zip(levels[:-1], levels[1:], strict=True)]
     flat = np.array([h for plan in plans for h in plan])
-    sections = surface.sections(axis.frame, flat, config.grid, config.min_area, config.section_simplify)
+    sections = surface.sections(axis.frame, flat, config)
     slabs = []
     position = 0
     for (low, high), plan in zip(zip(levels[:-1], levels[1:], strict=True), plans, strict=True):
@@ -107,13 +110,17 @@ def _sectioned(
         else:
             inter = parts[0]
             for part in parts[1:]:
-                inter = clean_region(overlay("intersection", inter, part, config.grid), config.grid, config.min_area)
-            union = overlay("union", parts, None, config.grid)
-        inter = clean_region(inter, config.grid, config.min_area)
-        union = clean_region(union, config.grid, config.min_area)
+                inter = clean_region(
+                    overlay("intersection", inter, part, config.coordinate_grid),
+                    config.coordinate_grid,
+                    config.min_region_area,
+                )
+            union = overlay("union", parts, None, config.coordinate_grid)
+        inter = clean_region(inter, config.coordinate_grid, config.min_region_area)
+        union = clean_region(union, config.coordinate_grid, config.min_region_area)
         if len(plan) > 1 and union.area - inter.area <= config.section_change * union.length:
             middle = len(plan) // 2
-            parts[middle] = clean_region(parts[middle], config.grid, config.min_area)
+            parts[middle] = clean_region(parts[middle], config.coordinate_grid, config.min_region_area)
             slabs.append(Slab(float(low), float(high), parts[middle], parts[middle], [plan[middle]]))
             continue
         slabs.append(Slab(float(low), float(high), inter, union, plan))

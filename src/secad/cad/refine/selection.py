@@ -22,7 +22,8 @@ from shapely.geometry import MultiPolygon
 
 from secad.cad.refine import sections
 from secad.cad.refine.config import RefineConfig
-from secad.cad.refine.surface import Surface, clean_region, overlay
+from secad.cad.refine.regions import clean_region, overlay
+from secad.cad.refine.surface import Surface
 
 ADD, CUT = "add", "cut"
 
@@ -170,7 +171,9 @@ class Pool:
                 "envelope": sections.range_union,
                 "complement": sections.range_complement,
             }[candidate.source]
-            candidate.profile = build(decomposition, candidate.first, candidate.last, config.grid, config.min_area)
+            candidate.profile = build(
+                decomposition, candidate.first, candidate.last, config.coordinate_grid, config.min_region_area
+            )
         return candidate.profile
 
 

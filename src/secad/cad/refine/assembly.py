@@ -1,0 +1,255 @@
+"""The refined program assembled from the chosen extrusions: stacked pieces of one profile merged into
+one extrusion, each profile snapped onto its plane's earlier sketches and fitted as lines, arcs and
+circles (or kept as its exact polygon), and the cylinders, boolean tree and trim box of program.json."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import shapely
+from shapely.geometry import MultiPolygon, Polygon
+
+from secad.cad.program import PROGRAM_FORMAT, PROGRAM_VERSION
+from secad.cad.refine import fitting
+from secad.cad.refine.axes import matrix_to_quaternion
+from secad.cad.refine.config import RefineConfig
+from secad.cad.refine.regions import clean_region
+from secad.cad.refine.selection import ADD, Choice, Pool, merged_profile
+
+
+def cylinder_entry(
+    index: int, frame: np.ndarray, low: float, high: float, profile: fitting.FittedProfile
+) -> dict[str, Any]:
+    middle = 0.5 * (low + high)
+    origin = frame[2] * middle
+    origin[np.abs(origin) < 1e-15] = 0.0
+    entry: dict[str, Any] = {
+        "index": index,
+        "origin": [float(v) for v in origin],
+        "rotation": [[float(v) for v in row] for row in frame],
+        "quaternion": [float(v) for v in matrix_to_quaternion(frame)],
+        "half_height": float(0.5 * (high - low)),
+        "loops": profile.loops,
+    }
+    if profile.relations:
+        entry["relations"] = profile.relations
+    return entry
+
+
+@dataclass
+class Extrusion:
+    operation: str
+    frame: np.ndarray
+    low: float
+    high: float
+    region: MultiPolygon
+    sources: list[str]
+    network: list[int]
+    cylinder: dict[str, Any] | None = None  # a network cylinder kept as it is
+
+
+@dataclass
+class SlabPiece:
+    operation: str
+    which: int
+    low: float
+    high: float
+    polygon: shapely.Geometry
+    sources: set[str]
+    network: set[int]
+
+
+def merge_stacked(pieces: list[SlabPiece], config: RefineConfig) -> list[SlabPiece]:
+    """One piece for the same polygon in adjacent ranges on one axis (one extrusion, as drawn, and no
+    pair of faces meeting in the plane between them)."""
+    merged = True
+    while merged:
+        merged = False
+        for a in range(len(pieces)):
+            for b in range(len(pieces)):
+                p, q = pieces[a], pieces[b]
+                if a == b or p.operation != q.operation or p.which != q.which or abs(p.high - q.low) > 1e-12:
+                    continue
+                difference = shapely.symmetric_difference(p.polygon, q.polygon).area
+                if difference <= config.merge_area_share * max(p.polygon.area, q.polygon.area) + config.min_region_area:
+                    pieces[a] = SlabPiece(
+                        p.operation, p.which, p.low, q.high, p.polygon, p.sources | q.sources, p.network | q.network
+                    )
+                    del pieces[b]
+                    merged = True
+                    break
+            if merged:
+                break
+    return pieces
+
+
+def chosen_extrusions(choices: list[Choice], pool: Pool, config: RefineConfig) -> list[Extrusion]:
+    """The choices as extrusions: one per axis, extent and operation, after stacking equal profiles."""
+    verbatim: list[Extrusion] = []
+    pieces: list[SlabPiece] = []
+    for choice in choices:
+        c = choice.candidate
+        if c.decomposition < 0:
+            cylinder = c.cylinder
+            assert cylinder is not None
+            frame = np.asarray(cylinder["rotation"])
+            verbatim.append(Extrusion(ADD, frame, 0, 0, MultiPolygon(), ["network"], [c.network_index], cylinder))
+            continue
+        network = {c.network_index} if c.network_index is not None else set()
+        for polygon in choice.profile.geoms:
+            pieces.append(SlabPiece(c.operation, c.decomposition, c.low, c.high, polygon, {c.source}, set(network)))
+    pieces = merge_stacked(pieces, config)
+    groups: dict[tuple[Any, ...], list[SlabPiece]] = {}
+    for piece in pieces:
+        groups.setdefault((piece.operation, piece.which, round(piece.low, 9), round(piece.high, 9)), []).append(piece)
+    extrusions = []
+    for (operation, which, _, _), members in groups.items():
+        low, high = members[0].low, members[0].high
+        decomposition = pool.decompositions[which]
+        levels = decomposition.levels
+        if operation != ADD:
+            # a cut that ends at the part's extent runs past it (RefineConfig.cut_overrun)
+            low = low - config.cut_overrun if abs(low - levels[0]) < 1e-12 else low
+            high = high + config.cut_overrun if abs(high - levels[-1]) < 1e-12 else high
+        # The overlays that made the profile leave runs of vertices a grid step apart where the
+        # sections of neighbouring slabs nearly coincide; the loops keep none of them (clean_ring), and
+        # snapping to them costs the product of two sketches' vertex counts.
+        region = merged_profile([m.polygon for m in members], config.coordinate_grid, config.min_region_area)
+        region = clean_region(
+            shapely.simplify(region, config.min_edge, preserve_topology=True),
+            config.coordinate_grid,
+            config.min_region_area,
+        )
+        extrusions.append(
+            Extrusion(
+                operation,
+                decomposition.axis.frame,
+                low,
+                high,
+                region,
+                sorted(set().union(*(m.sources for m in members))),
+                sorted(set().union(*(m.network for m in members))),
+            )
+        )
+    return verbatim + extrusions
+
+
+def assemble(
+    extrusions: list[Extrusion],
+    program: dict[str, Any],
+    first_index: int,
+    config: RefineConfig,
+    exact: set[int],
+    bounds: np.ndarray | None = None,
+    shared: bool = True,
+) -> tuple[dict[str, Any], list[int]]:
+    """A program of the extrusions; those whose position is in `exact` get the section polygon's lines
+    instead of fitted curves; `shared`: sketches on one plane direction share near points, circles and
+    edges. Returns the program and each extrusion's cylinder index."""
+    cylinders, adds, cuts, indices = [], [], [], []
+    registries: dict[tuple[float, ...], fitting.SketchRegistry] = {}
+    references: dict[tuple[float, ...], shapely.Geometry] = {}
+    if shared:
+        # a first pass finds every plane's circles, so that the second draws each shared wall alike
+        for extrusion in extrusions:
+            if extrusion.cylinder is None:
+                key = tuple(np.round(extrusion.frame.ravel(), 12))
+                registry = registries.setdefault(
+                    key, fitting.SketchRegistry(config.share_distance, config.snap_distance)
+                )
+                fitting.fit_region(extrusion.region, config, registry)
+        registries = {key: registry.second_pass() for key, registry in registries.items()}
+    next_index = first_index
+    for position, extrusion in enumerate(extrusions):
+        if extrusion.cylinder is not None:
+            entry = dict(extrusion.cylinder)
+            index = int(entry["index"])
+        else:
+            key = tuple(np.round(extrusion.frame.ravel(), 12))
+            registry = (
+                registries.setdefault(key, fitting.SketchRegistry(config.share_distance, config.snap_distance))
+                if shared
+                else None
+            )
+            region = extrusion.region
+            if shared:
+                region = snapped_to_sketches(region, references.get(key), config)
+                references[key] = shapely.union_all([references.get(key, Polygon()), region.boundary])
+            if position in exact:
+                profile = fitting.FittedProfile(polygon_loops(region, config, registry), [])
+            else:
+                profile = fitting.fit_region(region, config, registry)
+            index = next_index
+            next_index += 1
+            entry = cylinder_entry(index, extrusion.frame, extrusion.low, extrusion.high, profile)
+        cylinders.append(entry)
+        indices.append(index)
+        (adds if extrusion.operation == ADD else cuts).append(index)
+    boolean: Any
+    if cuts and adds:
+        difference = {"operation": "difference", "operands": [{"operation": "union", "operands": adds}, *cuts]}
+        boolean = {"operation": "union", "operands": [difference]}
+    else:
+        boolean = {"operation": "union", "operands": adds or cuts}
+    refined = {
+        "format": PROGRAM_FORMAT,
+        "version": PROGRAM_VERSION,
+        "units": "normalized",
+        "normalization": program.get("normalization", {"center": [0.0, 0.0, 0.0], "scale": 1.0}),
+        "cylinders": cylinders,
+        "boolean": boolean,
+    }
+    if bounds is not None and any(reaches_out(e, bounds) for e in extrusions if e.operation == ADD):
+        margin = config.overhang_trim_margin
+        refined["trim"] = {"min": (bounds[0] - margin).tolist(), "max": (bounds[1] + margin).tolist()}
+    return refined, indices
+
+
+def reaches_out(extrusion: Extrusion, bounds: np.ndarray) -> bool:
+    """Whether an added extrusion pokes out of the input's bounding box (a slanted envelope can)."""
+    if extrusion.cylinder is not None or extrusion.region.is_empty:
+        return extrusion.cylinder is not None
+    u0, v0, u1, v1 = extrusion.region.bounds
+    corners = np.array([[u, v, w] for u in (u0, u1) for v in (v0, v1) for w in (extrusion.low, extrusion.high)])
+    world = corners @ extrusion.frame
+    return bool(np.any(world < bounds[0] - 1e-6) or np.any(world > bounds[1] + 1e-6))
+
+
+def snapped_to_sketches(region: MultiPolygon, reference: shapely.Geometry | None, config: RefineConfig) -> MultiPolygon:
+    """The region with its vertices moved onto the vertices and edges of the sketches already made on
+    the same plane direction where they are within `share_distance` (no sliver between them)."""
+    if reference is None or reference.is_empty:
+        return region
+    moved = shapely.make_valid(shapely.snap(region, reference, config.share_distance))
+    moved = clean_region(moved, config.coordinate_grid, config.min_region_area)
+    # snapping must not change the region materially
+    changed = shapely.symmetric_difference(moved, region).area if not moved.is_empty else np.inf
+    if changed > config.snap_area_share * region.area + config.min_region_area:
+        return region
+    return moved
+
+
+def polygon_loops(
+    region: MultiPolygon, config: RefineConfig, registry: fitting.SketchRegistry | None = None
+) -> list[dict]:
+    """Loops of a region as the lines of its exact polygon."""
+    loops = []
+    for polygon in region.geoms:
+        polygon = shapely.geometry.polygon.orient(polygon, 1.0)
+        outer = len(loops)
+        rings = [(np.asarray(polygon.exterior.coords), 0, None)]
+        rings += [(np.asarray(hole.coords)[::-1], 1, outer) for hole in polygon.interiors]
+        for coordinates, depth, parent in rings:
+            ring = fitting.clean_ring(coordinates, config.min_edge)
+            if registry is not None:
+                registry.next_loop()
+                snapped = fitting.clean_ring(np.array([registry.point(point) for point in ring]), config.min_edge)
+                if len(snapped) >= 3:
+                    ring = snapped
+            operation = "add" if depth == 0 else "cut"
+            loops.append(
+                {"depth": depth, "operation": operation, "parent": parent, "curves": fitting.polygon_curves(ring)}
+            )
+    return loops

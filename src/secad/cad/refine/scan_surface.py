@@ -1,0 +1,313 @@
+"""The refinement's `Surface` of a scan: planar statistics from its oriented points, sections from a
+mesh of its inside test, smoothed along their outlines and with their rounded corners made sharp."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import scipy.sparse
+import shapely
+import trimesh
+from scipy.spatial import cKDTree
+from shapely.geometry import MultiPolygon, Polygon
+
+from secad.cad.curves import line_intersection
+from secad.cad.refine.config import RefineConfig, ScanSurfaceConfig
+from secad.cad.refine.regions import clean_region
+from secad.cad.refine.surface import (
+    CapLevel,
+    InsideTest,
+    MeshSurface,
+    PlanarDirection,
+    RulingDirection,
+    canonical,
+    cap_or_wall,
+    explained_share,
+)
+from secad.planes import fit_plane
+
+
+def smooth_ring(coordinates: np.ndarray, sigma: float) -> np.ndarray:
+    """A closed ring resampled evenly (four samples per `sigma`) and smoothed along its length by a
+    Gaussian of standard deviation `sigma`."""
+    from scipy.ndimage import gaussian_filter1d
+
+    ring = np.asarray(coordinates, dtype=np.float64)
+    if np.allclose(ring[0], ring[-1]):
+        ring = ring[:-1]
+    closed = np.vstack([ring, ring[:1]])
+    along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(closed, axis=0), axis=1))])
+    count = max(int(np.ceil(along[-1] / (0.25 * sigma))), 8)
+    stations = np.linspace(0.0, along[-1], count, endpoint=False)
+    resampled = np.stack([np.interp(stations, along, closed[:, k]) for k in range(2)], axis=1)
+    return gaussian_filter1d(resampled, sigma=count * sigma / along[-1], axis=0, mode="wrap")
+
+
+def sharpen_corners(coordinates: np.ndarray, span: float) -> np.ndarray:
+    """A closed ring with each rounded corner made sharp: a run of edges shorter than `span` between two
+    longer ones, turning by more than 45 degrees in all, is replaced by the point where the two longer
+    edges' lines meet, when that lies no farther from the run's ends than the run is long."""
+    ring = np.asarray(coordinates, dtype=np.float64)
+    if np.allclose(ring[0], ring[-1]):
+        ring = ring[:-1]
+    count = len(ring)
+    if count < 5:
+        return ring
+    edges = np.roll(ring, -1, axis=0) - ring  # edge i runs from vertex i to vertex i + 1
+    lengths = np.linalg.norm(edges, axis=1)
+    short = lengths < span
+    if short.all() or not short.any():
+        return ring
+    heading = np.arctan2(edges[:, 1], edges[:, 0])
+    start = int(np.flatnonzero(~short)[0])
+    replaced: dict[int, np.ndarray] = {}  # first vertex of a run -> its corner
+    dropped: set[int] = set()
+    run: list[int] = []
+    for offset in range(1, count + 1):
+        edge = (start + offset) % count
+        if short[edge]:
+            run.append(edge)
+            continue
+        if run:
+            before, after = (run[0] - 1) % count, edge
+            turn = np.angle(np.exp(1j * (heading[after] - heading[before])))
+            corner = line_intersection(ring[before], edges[before], ring[after], edges[after])
+            first = run[0]
+            reach = max(float(lengths[run].sum()), span)
+            if (
+                abs(turn) > np.radians(45.0)
+                and corner is not None
+                and np.linalg.norm(corner - ring[first]) <= reach
+                and np.linalg.norm(corner - ring[after]) <= reach
+            ):
+                replaced[first] = corner
+                dropped.update((e + 1) % count for e in run)
+        run = []
+    kept = [replaced.get(i, ring[i]) for i in range(count) if i not in dropped]
+    return np.asarray(kept) if len(kept) >= 3 else ring
+
+
+def map_rings(
+    region: MultiPolygon, function: Callable[[np.ndarray], np.ndarray], grid: float, min_area: float
+) -> MultiPolygon:
+    """The region with `function` applied to the coordinates of every outline."""
+    polygons = []
+    for polygon in region.geoms:
+        holes = [function(np.asarray(h.coords)) for h in polygon.interiors]
+        polygons.append(Polygon(function(np.asarray(polygon.exterior.coords)), holes))
+    return clean_region(MultiPolygon(polygons) if polygons else MultiPolygon(), grid, min_area)
+
+
+def smooth_region(region: MultiPolygon, sigma: float, grid: float, min_area: float) -> MultiPolygon:
+    """The region with every outline smoothed by `smooth_ring`."""
+    return map_rings(region, lambda ring: smooth_ring(ring, sigma), grid, min_area)
+
+
+def _best_split(values: np.ndarray) -> int:
+    """Where to cut sorted values in two so that the summed variance of the two sides is least."""
+    count = len(values)
+    prefix, squares = np.cumsum(values), np.cumsum(values**2)
+    left = np.arange(1, count)
+    right = count - left
+    left_var = squares[:-1] - prefix[:-1] ** 2 / left
+    right_var = (squares[-1] - squares[:-1]) - (prefix[-1] - prefix[:-1]) ** 2 / right
+    return int(np.argmin(left_var + right_var)) + 1
+
+
+def fibonacci_sphere(count: int) -> np.ndarray:
+    """(count, 3) unit vectors spread evenly over the sphere."""
+    index = np.arange(count) + 0.5
+    z = 1.0 - 2.0 * index / count
+    angle = np.pi * (1.0 + 5**0.5) * index
+    radius = np.sqrt(1.0 - z**2)
+    return np.stack([radius * np.cos(angle), radius * np.sin(angle), z], axis=1)
+
+
+class ScanSurface(MeshSurface):
+    """`Surface` of a scan (normalized coordinates): the planar statistics come from its oriented
+    points, each standing for its area, because a surface meshed from a scan's inside test turns its
+    planes into facets of the meshing grid; the sections and the extent come from that mesh.
+
+    `resolution` is the smallest length the scan resolves (the larger of its point spacing and the
+    meshing grid's pitch); the refinement's tolerances grow to it (`RefineConfig.for_resolution`).
+    """
+
+    def __init__(
+        self,
+        mesh: trimesh.Trimesh,
+        points: np.ndarray,
+        normals: np.ndarray,
+        areas: np.ndarray,
+        inside: InsideTest,
+        resolution: float,
+        config: ScanSurfaceConfig | None = None,
+    ) -> None:
+        super().__init__(mesh, inside)
+        self.resolution = float(resolution)
+        self.config = config or ScanSurfaceConfig()
+        self._points = np.asarray(points, dtype=np.float64)
+        normals = np.asarray(normals, dtype=np.float64)
+        self._point_normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+        self._point_areas = np.asarray(areas, dtype=np.float64)
+        self._point_area = float(self._point_areas.sum())
+
+    def ruling_directions(self, cluster_degrees: float, corner_degrees: float, count: int) -> list[RulingDirection]:
+        # the edges of a surface meshed from a scan's inside test follow the meshing grid, not the part:
+        # they are no rulings (the scan's axes come from its points' planes)
+        return []
+
+    def planar_directions(self, cluster_degrees: float) -> list[PlanarDirection]:
+        # Mean shift on the sphere of (sign-free) normals: from the densest normal still unassigned, the
+        # area-weighted mean of the normals within the cone, until it settles; then its members leave.
+        # The density is kept on a fine lattice of directions (a Fibonacci sphere): each normal adds its
+        # area to its nearest lattice direction, and a direction's density is the area within its cone.
+        normals, areas = self._point_normals, self._point_areas
+        cosine = np.cos(np.radians(cluster_degrees))
+        lattice = fibonacci_sphere(self.config.direction_lattice)
+        both_ways = cKDTree(np.vstack([lattice, -lattice]))
+        nearest = both_ways.query(normals)[1] % len(lattice)
+        cones = both_ways.query_ball_point(lattice, 2.0 * np.sin(np.radians(cluster_degrees) / 2.0))
+        rows = np.concatenate([np.full(len(c), i) for i, c in enumerate(cones)])
+        columns = np.concatenate([np.asarray(c, dtype=np.int64) for c in cones]) % len(lattice)
+        within = scipy.sparse.csr_matrix((np.ones(len(rows)), (rows, columns)), shape=(len(lattice),) * 2)
+        remaining = np.ones(len(normals), dtype=bool)
+        found: list[PlanarDirection] = []
+        for _ in range(self.config.max_directions):
+            held = np.bincount(nearest[remaining], weights=areas[remaining], minlength=len(lattice))
+            if not held.any():
+                break
+            direction = lattice[int(np.argmax(within @ held))]
+            for _ in range(self.config.mean_shift_steps):
+                dots = normals @ direction
+                members = remaining & (np.abs(dots) >= cosine)
+                total = (np.sign(dots[members]) * areas[members]) @ normals[members]
+                if np.linalg.norm(total) == 0:
+                    break
+                direction = total / np.linalg.norm(total)
+            members = remaining & (np.abs(normals @ direction) >= cosine)
+            if not members.any():
+                break
+            remaining &= ~members
+            fitted = self._fitted_planes(direction, np.flatnonzero(members))
+            if fitted is None:
+                continue
+            # scattered normals of one face's points can lead a search of their own: the same planes
+            same = [d for d in found if abs(float(d.direction @ fitted.direction)) >= cosine]
+            if same:
+                same[0].area += fitted.area
+            else:
+                found.append(fitted)
+        return sorted((d for d in found if d.area >= self.config.min_direction_share), key=lambda d: -d.area)
+
+    def _fitted_planes(self, direction: np.ndarray, members: np.ndarray) -> PlanarDirection | None:
+        """The direction of the planes that points facing `direction` lie in: the members grouped by
+        height (a gap of more than the resolution parts two planes), a plane fitted to each group (its
+        least principal direction), their normals averaged by area. Mean normals lean towards the
+        rounded edges next to a face; the points of the face do not. A group narrower than the
+        resolution across is the rounded strip along an edge, not a face; with no face left the
+        direction is none (None)."""
+        points, areas = self._points[members], self._point_areas[members]
+        order = np.argsort(points @ direction)
+        groups = np.split(order, np.flatnonzero(np.diff((points @ direction)[order]) > self.resolution) + 1)
+        total, held = np.zeros(3), 0.0
+        for group in groups:
+            if len(group) < self.config.min_plane_points:
+                continue
+            _, normal, scatter = fit_plane(points[group])
+            if np.sqrt(max(scatter[1] / len(group), 0.0)) < self.resolution:
+                continue
+            normal = normal * np.sign(normal @ direction)
+            weight = float(areas[group].sum())
+            total += weight * normal
+            held += weight
+        if held == 0.0:
+            return None
+        return PlanarDirection(canonical(total), held / self._point_area)
+
+    def _heights(self, axis: np.ndarray) -> np.ndarray:
+        return self._points @ (np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis))
+
+    def explained_area(self, axis: np.ndarray, angle_degrees: float, others: Sequence[np.ndarray] = ()) -> float:
+        return explained_share(self._point_normals, self._point_areas, axis, angle_degrees, others)
+
+    def cap_levels(self, axis: np.ndarray, angle_degrees: float, tolerance: float) -> list[CapLevel]:
+        # Points facing along the axis, grouped where their heights follow each other within the
+        # tolerance, those facing up apart from those facing down: the two faces of a wall thinner than
+        # the noise overlap in height but not in the way they face. A level of each way closer than the
+        # tolerance is one plane.
+        alignment = self._point_normals @ (np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis))
+        cosine = np.cos(np.radians(angle_degrees))
+        levels = self._levels_of(np.flatnonzero(alignment >= cosine), axis, tolerance)
+        levels += self._levels_of(np.flatnonzero(alignment <= -cosine), axis, tolerance)
+        levels.sort(key=lambda level: level.height)
+        merged: list[CapLevel] = []
+        for level in levels:
+            if merged and level.height - merged[-1].height <= tolerance:
+                last = merged.pop()
+                area = last.area + level.area
+                height = (last.height * last.area + level.height * level.area) / area
+                level = CapLevel(float(height), area)
+            merged.append(level)
+        return merged
+
+    def _levels_of(self, caps: np.ndarray, axis: np.ndarray, tolerance: float) -> list[CapLevel]:
+        # A group is a plane when it is thin (its heights within a few tolerances: noise) and holds
+        # enough points to be a face; a curved wall touching the cone leaves wide or tiny groups.
+        if not len(caps):
+            return []
+        heights = self._heights(axis)[caps]
+        weights = self._point_areas[caps]
+        order = np.argsort(heights)
+        heights, weights = heights[order], weights[order]
+        breaks = np.flatnonzero(np.diff(heights) > tolerance) + 1
+        chunks = list(zip(np.split(heights, breaks), np.split(weights, breaks), strict=True))
+        levels: list[CapLevel] = []
+        while chunks:
+            chunk_heights, chunk_weights = chunks.pop(0)
+            if len(chunk_heights) < self.config.min_cap_points:
+                continue
+            if np.std(chunk_heights) > tolerance:
+                # two planes that stray points join: part them where the two sides' spread is least,
+                # or drop a group that is no plane at all
+                if np.ptp(chunk_heights) <= self.config.cap_thickness * tolerance:
+                    cut = _best_split(chunk_heights)
+                    chunks[:0] = [
+                        (chunk_heights[:cut], chunk_weights[:cut]),
+                        (chunk_heights[cut:], chunk_weights[cut:]),
+                    ]
+                continue
+            height = float(np.average(chunk_heights, weights=chunk_weights))
+            levels.append(CapLevel(height, float(chunk_weights.sum() / self._point_area)))
+        return levels
+
+    def _slanted_points(self, axis: np.ndarray, angle_degrees: float) -> np.ndarray:
+        return np.flatnonzero(~cap_or_wall(self._point_normals, axis, angle_degrees))
+
+    def feature_levels(self, axis: np.ndarray, angle_degrees: float) -> np.ndarray:
+        return np.unique(self._heights(axis)[self._slanted_points(axis, angle_degrees)])
+
+    def slanted_spans(self, axis: np.ndarray, angle_degrees: float) -> np.ndarray:
+        heights = self._heights(axis)[self._slanted_points(axis, angle_degrees)]
+        return np.stack([heights, heights], axis=1)
+
+    def sections(self, frame: np.ndarray, heights: np.ndarray, config: RefineConfig) -> list[MultiPolygon]:
+        # The meshed surface follows the scan's noise: each outline is smoothed along its length over
+        # the scan's resolution (which rounds a corner no more than the meshing did) before it is
+        # simplified, so that a straight wall's outline is straight within the noise, not zigzag.
+        # Its corners come out rounded over a few resolutions: they are made sharp again where the two
+        # walls meeting there, extended, meet nearby.
+        grid, min_area, simplify = config.coordinate_grid, config.min_region_area, config.section_simplify
+        found = self.raw_sections(frame, heights, config)
+        smoothed = [smooth_region(region, self.resolution, grid, min_area) for region in found]
+        if simplify > 0:
+            smoothed = [
+                clean_region(shapely.simplify(region, simplify, preserve_topology=True), grid, min_area)
+                for region in smoothed
+            ]
+        span = self.config.rounded_corner_span * self.resolution
+        return [map_rings(region, lambda ring: sharpen_corners(ring, span), grid, min_area) for region in smoothed]
+
+    def surface_samples(self, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        chosen = rng.choice(len(self._points), count, p=self._point_areas / self._point_area)
+        return self._points[chosen], self._point_normals[chosen]
