@@ -1,6 +1,7 @@
 """Small hand-made programs (program.json dicts) for the program.py and FreeCAD tests: lines, arcs,
 circles, B-splines, holes, an island in a hole, a difference tree and a trim; with the area or
-volume each should have where that is simple to say."""
+volume each should have where that is simple to say. And the empty proposal the refinement tests
+start from."""
 
 from __future__ import annotations
 
@@ -205,3 +206,19 @@ def all_programs() -> dict[str, dict[str, Any]]:
     made = {name: make() for name, make in PARTS.items()}
     made.update({path.stem: load_program(path) for path in CONVERTED})
     return made
+
+
+def empty_program(mesh: Any) -> dict[str, Any]:
+    """A proposal with no cylinders for a mesh (the refinement on its own), normalized as the pipeline
+    normalizes the mesh."""
+    from secad.data import geometry
+
+    center, scale = geometry.normalization(mesh)
+    return {
+        "format": "secad-program",
+        "version": 1,
+        "units": "normalized",
+        "normalization": {"center": center.tolist(), "scale": scale},
+        "cylinders": [],
+        "boolean": "union",
+    }

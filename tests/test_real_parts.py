@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from cad_programs import empty_program
 from secad.cad.refine.axes import candidate_axes
 from secad.cad.refine.config import RefineConfig
 from secad.cad.refine.refine import refine_program
@@ -31,18 +32,6 @@ def _real_parts() -> Any:
 def _surface(mesh: trimesh.Trimesh) -> MeshSurface:
     center, scale = geometry.normalization(mesh)
     return MeshSurface.from_input(mesh, center, scale)
-
-
-def _empty_program(surface_mesh: trimesh.Trimesh) -> dict[str, Any]:
-    center, scale = geometry.normalization(surface_mesh)
-    return {
-        "format": "secad-program",
-        "version": 1,
-        "units": "normalized",
-        "normalization": {"center": center.tolist(), "scale": scale},
-        "cylinders": [],
-        "boolean": "union",
-    }
 
 
 @pytest.mark.parametrize("tessellation", ["fine", "coarse"])
@@ -81,7 +70,7 @@ def test_a_shaft_with_a_cross_hole_is_refined_exactly() -> None:
     parts = _real_parts()
     mesh = parts.triangles(parts.cross_hole_shaft(), "fine")
     surface = _surface(mesh)
-    result = refine_program(_empty_program(mesh), surface, RefineConfig())
+    result = refine_program(empty_program(mesh), surface, RefineConfig())
     assert result.report["applied"]
     normals = [np.asarray(c["rotation"])[2] for c in result.program["cylinders"]]
     assert any(np.allclose(np.abs(n), [0.0, 1.0, 0.0]) for n in normals)
@@ -103,7 +92,9 @@ def test_the_axes_and_evaluation_scripts_run_on_a_small_folder(tmp_path: Path) -
     box.export(mesh)
     run = subprocess.run(
         [sys.executable, str(REPOSITORY / "benchmarks" / "refine_axes.py"), str(mesh), "--rulings"],
-        capture_output=True, text=True, check=True,
+        capture_output=True,
+        text=True,
+        check=True,
     )
     # a box: its three face directions, each explaining the whole surface; no curved face, no ruling
     axes = "[([0.0, 0.0, 1.0], 1.0), ([0.0, 1.0, 0.0], 1.0), ([1.0, 0.0, 0.0], 1.0)]"
@@ -132,9 +123,21 @@ def test_models_of_the_real_parts_are_scored_against_their_designs(tmp_path: Pat
 
     parts, designs = tmp_path / "parts", tmp_path / "designs"
     subprocess.run(
-        [sys.executable, str(REPOSITORY / "benchmarks" / "real_parts.py"), "-o", str(parts), "--designs", str(designs),
-         "--only", "cross_hole_shaft", "--tessellations", "coarse"],
-        capture_output=True, text=True, check=True,
+        [
+            sys.executable,
+            str(REPOSITORY / "benchmarks" / "real_parts.py"),
+            "-o",
+            str(parts),
+            "--designs",
+            str(designs),
+            "--only",
+            "cross_hole_shaft",
+            "--tessellations",
+            "coarse",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
     )
     assert (designs / "cross_hole_shaft.step").is_file() and (parts / "cross_hole_shaft_coarse.stl").is_file()
     folder = tmp_path / "bench" / "shapes" / "cross_hole_shaft_coarse"
@@ -145,9 +148,17 @@ def test_models_of_the_real_parts_are_scored_against_their_designs(tmp_path: Pat
     (folder / "report.json").write_text(json.dumps(report))
     scores = tmp_path / "scores.json"
     run = subprocess.run(
-        [sys.executable, str(REPOSITORY / "benchmarks" / "against_designs.py"), str(tmp_path / "bench"), str(designs),
-         "--json", str(scores)],
-        capture_output=True, text=True, check=True,
+        [
+            sys.executable,
+            str(REPOSITORY / "benchmarks" / "against_designs.py"),
+            str(tmp_path / "bench"),
+            str(designs),
+            "--json",
+            str(scores),
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
     )
     (row,) = json.loads(scores.read_text())
     assert row["model_vs_input"] == metrics and row["read_as"] == "mesh"

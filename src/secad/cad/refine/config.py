@@ -158,12 +158,25 @@ class RefineConfig:
     line_tolerance: float = 1e-5
     # largest distance of a section vertex from its fitted line or arc
     section_fit_tolerance: float = 2e-4
-    # largest sagitta of a tessellated arc's chords (the inputs are meshed to 0.1 % of their size)
+    # largest sagitta of a tessellated arc's chords: the input's own, measured on its bent edges
+    # (`Surface.tessellation`) times `sagitta_margin`, and at least this (so that a finely tessellated
+    # input is not held tighter than the section vertices' own rounding)
     tessellation_sagitta: float = 1.2e-3
+    sagitta_margin: float = 1.5
     # the chords of one tessellated arc differ in length by at most this factor
     arc_chord_ratio: float = 3.0
-    # a vertex turning more than this (degrees) is a corner; tessellated arcs turn by at most ~29 degrees
+    # a vertex turning more than this (degrees) is a corner, and less a step of a tessellated arc: the
+    # input's own largest step, measured on its bent edges, times `turn_margin`, and at least this
+    # (an exporter's angular tolerance is at most about 30 degrees by default)
     corner_degrees: float = 35.0
+    turn_margin: float = 1.2
+    # the measured sagitta and step are this quantile of the input's bent edges (edges whose faces meet
+    # at more than `bent_edge_degrees` and less than `corner_degrees`), counted edge by edge: a
+    # tessellated arc has many short edges, a shallow corner between planar faces a few long ones
+    # whose sagitta would be the faces' width; fewer than `tessellation_min_edges` measure nothing
+    tessellation_quantile: float = 0.9
+    bent_edge_degrees: float = 0.5
+    tessellation_min_edges: int = 20
     # an arc of a larger radius (in part sizes) is drawn as a line: its circle is ill-conditioned
     max_arc_radius: float = 10.0
     # one arc turns through at most this (degrees); a loop turning further is a circle or several arcs
@@ -264,6 +277,16 @@ class RefineConfig:
                 raise ConfigError("RefineConfig", name, f"must be >= 0, not {getattr(self, name)!r}")
         if not 0 < self.corner_degrees < 180:
             raise ConfigError("RefineConfig", "corner_degrees", f"must be in (0, 180), not {self.corner_degrees!r}")
+
+    def for_tessellation(self, sagitta: float, turn_degrees: float) -> RefineConfig:
+        """These settings for an input whose tessellated arcs were measured to have chords of this
+        sagitta and to turn by this step (`Surface.tessellation`): the sagitta and corner tolerances at
+        least their margins above them."""
+        return replace(
+            self,
+            tessellation_sagitta=max(self.tessellation_sagitta, self.sagitta_margin * sagitta),
+            corner_degrees=max(self.corner_degrees, self.turn_margin * turn_degrees),
+        )
 
     def for_resolution(self, resolution: float) -> RefineConfig:
         """These settings for an input that resolves lengths down to `resolution` (0: an exact mesh, the

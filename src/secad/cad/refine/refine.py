@@ -248,7 +248,9 @@ def refine_program(
     """
     if units not in ("normalized", "input"):
         raise ValueError(f"units must be 'normalized' or 'input', not {units!r}")
-    config = (config or RefineConfig()).for_resolution(surface.resolution)
+    config = config or RefineConfig()
+    tessellation = surface.tessellation(config)
+    config = config.for_tessellation(tessellation.sagitta, tessellation.turn_degrees).for_resolution(surface.resolution)
     if program.get("units", "normalized") != "normalized":
         raise ValueError("refine_program takes a program in normalized units")
     timings: dict[str, float] = {}
@@ -309,7 +311,6 @@ def refine_program(
         _build(extrusions, program, first_index, config, surface.bounds, units) if extrusions else (None, None, {})
     )
     timings["build"] = time.perf_counter() - started
-
     refined_inside = program_inside(refined, samples.points) if refined is not None else None
     fit_after = occupancy_iou(refined_inside, samples.inside) if refined_inside is not None else 0.0
     uniform_after = (
@@ -343,6 +344,13 @@ def refine_program(
         ),
         "samples": int(len(samples.inside)),
         "input_resolution": float(surface.resolution),
+        # the input's tessellation as measured, and the arc tolerances it set (normalized units, degrees)
+        "tessellation": {
+            "measured_sagitta": float(tessellation.sagitta),
+            "measured_turn_degrees": round(float(tessellation.turn_degrees), 4),
+            "tessellation_sagitta": float(config.tessellation_sagitta),
+            "corner_degrees": round(float(config.corner_degrees), 4),
+        },
         "selection_log": selection.log,
         "build": notes,
         "timings": {key: round(value, 4) for key, value in timings.items()},

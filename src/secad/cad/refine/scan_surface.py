@@ -21,6 +21,7 @@ from secad.cad.refine.surface import (
     MeshSurface,
     PlanarDirection,
     RulingDirection,
+    Tessellation,
     canonical,
     cap_or_wall,
     explained_share,
@@ -151,6 +152,11 @@ class ScanSurface(MeshSurface):
         self._point_normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
         self._point_areas = np.asarray(areas, dtype=np.float64)
         self._point_area = float(self._point_areas.sum())
+
+    def tessellation(self, config: RefineConfig) -> Tessellation:
+        # the surface is meshed from the scan's inside test, not tessellated from curves: its facets
+        # follow the meshing grid, and the scan's resolution already bounds the tolerances
+        return Tessellation(0.0, 0.0)
 
     def ruling_directions(self, cluster_degrees: float, corner_degrees: float, count: int) -> list[RulingDirection]:
         # the edges of a surface meshed from a scan's inside test follow the meshing grid, not the part:

@@ -50,6 +50,14 @@ class CapLevel:
     area: float  # area of the input's faces in that plane, as a share of the whole surface
 
 
+@dataclass(frozen=True)
+class Tessellation:
+    """How finely the input's curved faces were tessellated (`Surface.tessellation`)."""
+
+    sagitta: float  # how far a chord of a tessellated arc lies from the arc (normalized units)
+    turn_degrees: float  # the angle between consecutive chords
+
+
 class Surface(Protocol):
     """What the refinement asks of the input shape (normalized coordinates)."""
 
@@ -62,6 +70,13 @@ class Surface(Protocol):
 
     def planar_directions(self, cluster_degrees: float) -> list[PlanarDirection]:
         """Directions of the planar faces, largest area first."""
+        ...
+
+    def tessellation(self, config: RefineConfig) -> Tessellation:
+        """How coarsely the input's curved faces were tessellated, measured on its bent edges (those whose
+        faces meet at more than `config.bent_edge_degrees` and less than `config.corner_degrees`): the
+        `config.tessellation_quantile` of their chords' sagitta and of their turn. Zero for an input with
+        fewer than `config.tessellation_min_edges` bent edges, or one that is not a tessellation (a scan)."""
         ...
 
     def ruling_directions(self, cluster_degrees: float, corner_degrees: float, count: int) -> list[RulingDirection]:
@@ -243,6 +258,29 @@ class MeshSurface:
             for total_vector, total in zip(sums, totals, strict=True)
         ]
         return sorted(found, key=lambda d: -d.area)
+
+    def tessellation(self, config: RefineConfig) -> Tessellation:
+        # Consecutive chords of an arc of radius r, each spanning an angle t, meet at a bent edge whose
+        # faces turn by t; each chord c = 2 r sin(t / 2) lies s = r (1 - cos(t / 2)) = c tan(t / 4) / 2
+        # from the arc at most. A face's chord across a bent edge is its height over that edge (a strip
+        # of a cylinder is a run of triangles, each spanning one chord between two rulings); the
+        # narrower face of the two is taken, so that a flat face that a fillet joins at a shallow angle
+        # does not count its own width.
+        mesh = self.mesh
+        if not len(mesh.face_adjacency):
+            return Tessellation(0.0, 0.0)
+        angles = np.asarray(mesh.face_adjacency_angles, dtype=np.float64)
+        bent = (angles > np.radians(config.bent_edge_degrees)) & (angles < np.radians(config.corner_degrees))
+        if np.count_nonzero(bent) < config.tessellation_min_edges:
+            return Tessellation(0.0, 0.0)
+        edges = mesh.face_adjacency_edges[bent]
+        lengths = np.linalg.norm(self._vertices[edges[:, 1]] - self._vertices[edges[:, 0]], axis=1)
+        heights = 2.0 * self._areas[mesh.face_adjacency[bent]].min(axis=1) / np.maximum(lengths, 1e-300)
+        sagitta = heights * np.tan(angles[bent] / 4.0) / 2.0
+        quantile = config.tessellation_quantile
+        return Tessellation(
+            float(np.quantile(sagitta, quantile)), float(np.degrees(np.quantile(angles[bent], quantile)))
+        )
 
     def ruling_directions(self, cluster_degrees: float, corner_degrees: float, count: int) -> list[RulingDirection]:
         # A curved face that is straight along some direction (a cylinder, a cone, an extruded arc or
