@@ -190,6 +190,25 @@ def trimmed_plate() -> dict[str, Any]:
     return program(plate, bar, trim=trim)
 
 
+def flange() -> dict[str, Any]:
+    """A disc of radius 25, 5 thick, with a centre bore of radius 8 and six holes of radius 3 on a bolt
+    circle of radius 17, the first at 30 degrees."""
+    holes = [
+        loop(
+            circle((17.0 * math.cos(math.radians(30 + 60 * k)), 17.0 * math.sin(math.radians(30 + 60 * k))), 3.0), 1, 0
+        )
+        for k in range(6)
+    ]
+    return program(cylinder(0, [loop(circle((0.0, 0.0), 25.0)), loop(circle((0.0, 0.0), 8.0), 1, 0), *holes], 2.5))
+
+
+def grid_plate() -> dict[str, Any]:
+    """A 60 x 40 x 4 plate with a 3 x 2 grid of holes of radius 2.5, 20 apart along x and 16 along y."""
+    plate = loop(polyline([(-30.0, -20.0), (30.0, -20.0), (30.0, 20.0), (-30.0, 20.0)]))
+    holes = [loop(circle((x, y), 2.5), 1, 0) for y in (-8.0, 8.0) for x in (-20.0, 0.0, 20.0)]
+    return program(cylinder(0, [plate, *holes], 2.0))
+
+
 PARTS = {
     "l-plate": l_plate,
     "plate-holes-boss": plate_with_holes_and_boss,
@@ -199,6 +218,9 @@ PARTS = {
     "difference-tree": difference_tree,
     "trimmed": trimmed_plate,
 }
+# parts whose circles program.py draws as patterns (the FreeCAD document draws them one by one, as
+# any other circles)
+PATTERN_PARTS = {"flange": flange, "grid-plate": grid_plate}
 
 
 def all_programs() -> dict[str, dict[str, Any]]:

@@ -158,13 +158,13 @@ def test_rounded_corners_are_made_sharp() -> None:
     ring = []
     for cx, cy, start in ((0.95, 0.95, 0), (0.05, 0.95, np.pi / 2), (0.05, 0.05, np.pi), (0.95, 0.05, 1.5 * np.pi)):
         ring += [(cx + 0.05 * np.cos(start + a), cy + 0.05 * np.sin(start + a)) for a in angles]
-    sharp = sharpen_corners(np.asarray(ring), span=0.05)
+    sharp = sharpen_corners(np.asarray(ring), span=0.05, turn_degrees=45.0)
     assert len(sharp) == 4
     np.testing.assert_allclose(sorted(map(tuple, sharp)), [(0, 0), (0, 1), (1, 0), (1, 1)], atol=1e-9)
     # without longer edges there are no walls to extend, so nothing is sharpened
     circle = np.stack([np.cos(np.linspace(0, 2 * np.pi, 24, endpoint=False)), np.sin(np.linspace(0, 2 * np.pi, 24,
                        endpoint=False))], axis=1) * 0.05
-    assert len(sharpen_corners(circle, span=0.05)) == 24
+    assert len(sharpen_corners(circle, span=0.05, turn_degrees=45.0)) == 24
 
 
 def test_smoothing_keeps_a_circle() -> None:

@@ -15,13 +15,13 @@ from typing import Any
 
 import pytest
 
-from cad_programs import CROSSING, L_PLATE_AREA, PROGRAMS, all_programs, built_solid, l_plate
+from cad_programs import CROSSING, L_PLATE_AREA, PATTERN_PARTS, PROGRAMS, all_programs, built_solid, l_plate
 from secad.cad import brep
 from secad.cad.program import load_program
 from secad.cad.script import render_script
 from secad.cad.solid import build_solid
 
-ALL = all_programs()
+ALL = {**all_programs(), **{name: make() for name, make in PATTERN_PARTS.items()}}
 
 
 def _module(path: Path) -> Any:

@@ -208,3 +208,10 @@ def test_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     (model / "program.json").write_text("{", encoding="utf-8")
     assert main(["bench", "intent", str(model), "--programs", str(programs), "-o", str(output)]) != 0
     assert str(model / "program.json") in capsys.readouterr().err
+
+
+def test_fully_constrained_sketches_are_counted_from_the_report() -> None:
+    """report.json's FreeCAD sketches: how many there are and how many have no degree of freedom left."""
+    report = {"freecad": {"sketches": [{"sketch": "Sketch0", "dof": 0}, {"sketch": "Sketch1", "dof": 3}]}}
+    assert program_summary.sketch_freedom(report) == (2, 1)
+    assert program_summary.sketch_freedom({"freecad": None}) == (None, None)

@@ -125,6 +125,65 @@ def test_the_layers_form_no_cycle() -> None:
     assert [layer for layer in graph if reaches(layer, layer, set())] == []
 
 
+def module_graph(found: dict[str, set[str]]) -> dict[str, set[str]]:
+    """Which source files each source file imports. `from package import module` names the module, not
+    the package's __init__ (whose own imports would otherwise seem to come along)."""
+
+    def file_of(name: str) -> str | None:
+        return name if name in found else (f"{name}.__init__" if f"{name}.__init__" in found else None)
+
+    graph = {}
+    for module, imported in found.items():
+        parents = {name.rsplit(".", 1)[0] for name in imported if "." in name and file_of(name) is not None}
+        graph[module] = {
+            file for name in imported if name not in parents and (file := file_of(name)) not in (None, module)
+        }
+    return graph
+
+
+def import_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The groups of files that import each other, directly or through others (Tarjan's components)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    cycles: list[list[str]] = []
+
+    def visit(node: str) -> None:
+        index[node] = low[node] = len(index)
+        stack.append(node)
+        for step in graph.get(node, ()):
+            if step not in index:
+                visit(step)
+                low[node] = min(low[node], low[step])
+            elif step in stack:
+                low[node] = min(low[node], index[step])
+        if low[node] == index[node]:
+            group = []
+            while True:
+                member = stack.pop()
+                group.append(member)
+                if member == node:
+                    break
+            if len(group) > 1:
+                cycles.append(sorted(group))
+
+    for node in sorted(graph):
+        if node not in index:
+            visit(node)
+    return cycles
+
+
+def test_no_files_import_each_other() -> None:
+    """No import circle between two source files, directly or through others, counting the imports
+    inside functions too."""
+    assert import_cycles(module_graph(MODULES)) == []
+
+
+def test_a_circle_of_imports_is_found() -> None:
+    found = {"secad.a": {"secad.b"}, "secad.b": {"secad.c.x"}, "secad.c.x": {"secad.a"}, "secad.d": {"secad.a"}}
+    assert import_cycles(module_graph(found)) == [["secad.a", "secad.b", "secad.c.x"]]
+
+
 def test_the_rule_catches_a_forbidden_import(tmp_path: Path) -> None:
     """The checker itself: a CAD module that imports torch, or the pipeline in a function, or the
     evaluation relatively, is reported; one that imports only under TYPE_CHECKING is not."""
@@ -141,8 +200,13 @@ def test_the_rule_catches_a_forbidden_import(tmp_path: Path) -> None:
         encoding="utf-8",
     )
     found = imports_of(source, "secad.cad")
-    assert violations("secad.cad.bad", found) == ["secad.eval", "secad.eval.metrics", "secad.pipeline",
-                                                  "secad.pipeline.batch", "torch"]
+    assert violations("secad.cad.bad", found) == [
+        "secad.eval",
+        "secad.eval.metrics",
+        "secad.pipeline",
+        "secad.pipeline.batch",
+        "torch",
+    ]
     assert "secad.cad.curves" in found and not any(name.startswith("secad.train") for name in found)
 
 

@@ -55,9 +55,17 @@ def length_decimals(scale: float) -> int:
     return max(0, 6 - math.ceil(math.log10(max(scale, 1e-12))))
 
 
+# A number that a few more decimals than length_decimals write exactly (to float noise) is written
+# with them: a typed value such as 0.15875 (1/16 inch in cm) on a part of 91 keeps its last digits,
+# while a fitted one is rounded as before (the rounding merges points that differ by float noise,
+# which OpenCascade would otherwise have to mesh as slivers).
+EXACT_EXTRA_DECIMALS = 3
+
+
 def _round(value: Any, decimals: int) -> Any:
     if isinstance(value, float):
-        rounded = round(value, decimals)
+        finer = round(value, decimals + EXACT_EXTRA_DECIMALS)
+        rounded = finer if abs(finer - value) <= 1e-12 * max(1.0, abs(value)) else round(value, decimals)
         return 0.0 if rounded == 0 else rounded  # no "-0.0" in the program
     if isinstance(value, list):
         return [_round(item, decimals) for item in value]
@@ -65,7 +73,8 @@ def _round(value: Any, decimals: int) -> Any:
 
 
 def round_program(program: dict[str, Any]) -> dict[str, Any]:
-    """The program with readable numbers: lengths to about 1e-6 of the shape's size, directions and
+    """The program with readable numbers: lengths to about 1e-6 of the shape's size (length_decimals;
+    half heights so that the full height is so rounded; exact short numbers kept), directions and
     knots to 1e-9. Shared vertices stay shared, since equal numbers round equally."""
     scale = float(program["normalization"]["scale"]) if program["units"] == "input" else 1.0
     decimals = length_decimals(scale)
@@ -76,7 +85,9 @@ def round_program(program: dict[str, Any]) -> dict[str, Any]:
         entry["origin"] = _round([float(v) for v in cylinder["origin"]], decimals)
         entry["rotation"] = _round([[float(v) for v in row] for row in cylinder["rotation"]], 9)
         entry["quaternion"] = _round([float(v) for v in cylinder["quaternion"]], 9)
-        entry["half_height"] = _round(float(cylinder["half_height"]), decimals)
+        # the height is what a designer types: rounded whole and halved, so that 2 * half_height is
+        # the rounded height (0.3175 stays 0.3175, not 2 * 0.1587)
+        entry["half_height"] = _round(float(cylinder["half_height"]) * 2.0, decimals) / 2.0
         entry["loops"] = []
         for loop in cylinder["loops"]:
             curves = []

@@ -23,6 +23,7 @@ from __future__ import annotations
 from typing import Any
 
 from secad.cad.curves import Curve
+from secad.cad.patterns import GridPattern, Pattern, PolarPattern, circle_loops, pattern_groups
 from secad.cad.program import boolean_tree, length_decimals
 
 _IDENTITY = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
@@ -64,6 +65,11 @@ class _ScriptWriter:
 
     def __init__(self, program: dict[str, Any]) -> None:
         self.cylinders = {int(c.get("index", i)): c for i, c in enumerate(program["cylinders"])}
+        # equal circles form a pattern when they lie where it puts them to within the rounding of
+        # the numbers written (a unit or two of the last decimal)
+        scale = float(program["normalization"]["scale"]) if program.get("units") == "input" else 1.0
+        self.decimals = length_decimals(scale)
+        self.pattern_tolerance = 2.0 * 10.0**-self.decimals
         self.constants: list[str] = []
         self.body: list[str] = []
         self.imports = {"BuildPart", "export_step"}
@@ -101,9 +107,16 @@ class _ScriptWriter:
         self.body.append(f"{indent}with BuildSketch({plane}.offset(-{height} / 2)):  # cylinder {index}")
         inner = indent + _INDENT
         loops = cylinder["loops"]
+        patterned = self.patterns(loops)
         for position in sketch_order(loops):
             curves = loops[position]["curves"]
             subtract = self.mode("SUBTRACT" if loops[position]["depth"] % 2 == 1 else "ADD", ", ")
+            if position in patterned:
+                pattern = patterned[position]
+                if pattern is not None:
+                    radius = self.constant(f"RADIUS_{index}_{position}", curves[0]["radius"])
+                    self.body += self.pattern_lines(pattern, f"Circle({radius}{subtract})", inner)
+                continue
             if len(curves) == 1 and curves[0]["type"] == "circle":
                 radius = self.constant(f"RADIUS_{index}_{position}", curves[0]["radius"])
                 self.imports |= {"Locations", "Circle"}
@@ -117,6 +130,35 @@ class _ScriptWriter:
                 self.imports.add(_CURVE_CLASSES[curve["type"]])
             self.body.append(f"{inner}make_face({subtract.removeprefix(', ')})")
         self.body.append(f"{indent}extrude(amount={height}{self.mode(mode, ', ')})")
+
+    def patterns(self, loops: list[dict[str, Any]]) -> dict[int, Pattern | None]:
+        """The loops drawn as patterns: the first of each pattern's circles (in drawing order) maps to
+        its pattern, the others to None (drawn by the first)."""
+        circles = circle_loops(loops)
+        order = {position: rank for rank, position in enumerate(sketch_order(loops))}
+        patterned: dict[int, Pattern | None] = {}
+        for members, pattern in pattern_groups(circles, self.pattern_tolerance):
+            first = min(members, key=lambda position: order[position])
+            patterned.update(dict.fromkeys(members))
+            patterned[first] = pattern
+        return patterned
+
+    def pattern_lines(self, pattern: Pattern, shape: str, indent: str) -> list[str]:
+        """`shape` placed by a pattern: PolarLocations about its centre, or GridLocations."""
+        inner = indent + _INDENT
+        self.imports.add("Locations")
+        lines = [f"{indent}with Locations({point(round(v, self.decimals) for v in pattern.center)}):"]
+        if isinstance(pattern, PolarPattern):
+            self.imports.add("PolarLocations")
+            radius, start = number(round(pattern.radius, self.decimals)), number(pattern.start_degrees)
+            lines.append(f"{inner}with PolarLocations({radius}, {pattern.count}, start_angle={start}, rotate=False):")
+        else:
+            assert isinstance(pattern, GridPattern)
+            self.imports.add("GridLocations")
+            x, y = (number(round(v, self.decimals)) for v in (pattern.x_spacing, pattern.y_spacing))
+            lines.append(f"{inner}with GridLocations({x}, {y}, {pattern.columns}, {pattern.rows}):")
+        self.imports.add("Circle")
+        return [*lines, f"{inner}{_INDENT}{shape}"]
 
 
 def _describe(node: int | dict[str, Any]) -> str:

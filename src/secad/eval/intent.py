@@ -40,8 +40,9 @@ INTENT_MD = "intent.md"
 
 # Dimensions match when they differ by at most this share of the part's largest extent: 1e-6 is a
 # value typed the same, 1e-4 a value within a tenth of a millimetre on a 1 m part. program.json keeps
-# lengths to a step between 1e-6 and 1e-5 of the extent (secad.cad.program.length_decimals), so at
-# 1e-6 a value that the rounding moved by more than the tolerance misses.
+# lengths to a step between 1e-6 and 1e-5 of the extent (secad.cad.program.length_decimals) unless a
+# few more decimals write them exactly (a typed value), so at 1e-6 a fitted value that the rounding
+# moved by more than the tolerance misses.
 RELATIVE_TOLERANCES = (1e-6, 1e-4)
 CURVE_KINDS = ("line", "arc", "circle", "spline")
 # Folders beside the shapes of a bench or batch folder that hold no shape.
@@ -109,6 +110,8 @@ def compare(name: str, ours: ProgramSummary, designer: ProgramSummary, extent: f
             row[f"{side}_{kind}s"] = summary.curves[kind]
             row[f"{side}_{kind}s_per_profile"] = per_profile(summary, kind)
         row[f"{side}_patterns"] = summary.patterns
+    row["ours_sketches"] = ours.sketches
+    row["ours_constrained_sketches"] = ours.constrained_sketches
     return row
 
 
@@ -124,7 +127,7 @@ def csv_columns() -> list[str]:
         for kind in CURVE_KINDS:
             columns += [f"{side}_{kind}s", f"{side}_{kind}s_per_profile"]
         columns.append(f"{side}_patterns")
-    return [*columns, "folder"]
+    return [*columns, "ours_sketches", "ours_constrained_sketches", "folder"]
 
 
 # --- Finding the shapes -----------------------------------------------------------------------------
@@ -239,6 +242,11 @@ def summary_rows(rows: Sequence[dict[str, Any]]) -> list[tuple[str, str, str]]:
         table.append((what, number(mean, 2), number(median, 2)))
     equal = sum(bool(row["extrusions_equal"]) for row in rows)
     table.append(("extrusions equal", f"{equal} of {len(rows)}", ""))
+    sketches = [row for row in rows if row.get("ours_sketches") is not None]
+    if sketches:
+        constrained = sum(row["ours_constrained_sketches"] for row in sketches)
+        total = sum(row["ours_sketches"] for row in sketches)
+        table.append(("FreeCAD sketches fully constrained (0 DoF)", f"{constrained} of {total}", ""))
     return table
 
 

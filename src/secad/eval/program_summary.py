@@ -53,6 +53,10 @@ class ProgramSummary:
     profiles: int = 0
     curves: Counter[str] = field(default_factory=Counter)
     patterns: int | None = 0  # None: not known (a model folder without program.py)
+    # the FreeCAD document's sketches and how many of them are fully constrained (0 degrees of
+    # freedom); None where no document was made
+    sketches: int | None = None
+    constrained_sketches: int | None = None
 
 
 def call_name(node: ast.Call) -> str:
@@ -322,7 +326,18 @@ def read_our_program(folder: Path) -> tuple[ProgramSummary, float]:
     script = folder / layout.PROGRAM_PY
     if script.exists():
         summary.patterns = count_patterns(parse_python(script))
+    summary.sketches, summary.constrained_sketches = sketch_freedom(layout.read_report(folder) or {})
     return summary, largest_extent(program, folder)
+
+
+def sketch_freedom(report: dict[str, Any]) -> tuple[int | None, int | None]:
+    """The FreeCAD sketches report.json lists and how many have no degree of freedom left; (None, None)
+    where the report records no document."""
+    freecad = report.get("freecad")
+    sketches = freecad.get("sketches") if isinstance(freecad, dict) else None
+    if not isinstance(sketches, list):
+        return None, None
+    return len(sketches), sum(1 for sketch in sketches if isinstance(sketch, dict) and sketch.get("dof") == 0)
 
 
 def largest_extent(program: dict[str, Any], folder: Path) -> float:

@@ -62,6 +62,10 @@ class RunOptions:
         }
 
 
-def _json_ready(values: dict[str, Any]) -> dict[str, Any]:
-    """Tuples as lists, so that settings read back from JSON compare equal to fresh ones."""
-    return {key: list(value) if isinstance(value, tuple) else value for key, value in values.items()}
+def _json_ready(value: Any) -> Any:
+    """Tuples as lists, at any depth, so that settings read back from JSON compare equal to fresh ones."""
+    if isinstance(value, dict):
+        return {key: _json_ready(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_ready(item) for item in value]
+    return value

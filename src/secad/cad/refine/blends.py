@@ -141,7 +141,8 @@ def blend_regions(surface: Any, program: dict[str, Any], config: Any) -> list[Bl
     if len(oblique) == 0:
         return []
     # samples are spread evenly by area: their typical spacing links a region's samples, not its neighbours'
-    spacing = float(np.median(cKDTree(points).query(points[: min(len(points), 2000)], k=2)[0][:, 1]))
+    probes = points[: min(len(points), config.blend_spacing_samples)]
+    spacing = float(np.median(cKDTree(points).query(probes, k=2)[0][:, 1]))
     min_points = max(3, int(np.ceil(config.blend_min_share * len(points))))
     found = []
     for group in regions(points[oblique], config.blend_link * spacing, min_points):

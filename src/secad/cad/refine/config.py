@@ -51,6 +51,8 @@ class ScanSurfaceConfig:
     # a scan's corners are rounded over up to this many resolutions: section corners are sharpened
     # within that span
     rounded_corner_span: float = 4.0
+    # ... where the walls on either side of the rounded run turn by more than this (degrees) in all
+    sharp_corner_degrees: float = 45.0
     # planar directions: this many mean-shift searches on a lattice of this many directions on the
     # sphere (about 1.6 degrees apart), each of this many steps
     max_directions: int = 32
@@ -66,6 +68,66 @@ class ScanSurfaceConfig:
     # points joined, and is split where the two sides spread least, when its heights span at most this
     # many tolerances; a wider group is no plane at all (a slanted or curved face's points) and is dropped
     cap_thickness: float = 8.0
+
+
+# the datums a designer measures positions from, per world axis
+DATUMS = ("world origin", "lower end", "middle")
+
+
+@dataclass(frozen=True)
+class TypedDimensionsConfig:
+    """How the designer's grid is estimated and the program snapped to it. Lengths are in normalized
+    units (the part's largest extent is 1) unless they say otherwise."""
+
+    enabled: bool = True
+    # the units the input may be in, each as the length of one millimetre in it
+    units: tuple[tuple[str, float], ...] = (("mm", 1.0), ("cm", 0.1), ("m", 0.001), ("inch", 1 / 25.4))
+    # the grid steps a designer types on, in millimetres and in inches (their coarse multiples first)
+    metric_steps: tuple[float, ...] = (10.0, 5.0, 1.0, 0.5, 0.1)
+    inch_steps: tuple[float, ...] = (1.0, 0.5, 0.25, 0.125, 1 / 16, 1 / 32, 1 / 64)
+    # where one step in input units is a step in several units (0.1: 1 mm in cm, 0.1 mm in mm), the
+    # unit guessed is the one in which it is nearest this many millimetres
+    typical_step_mm: float = 1.0
+    # a value counts as on a grid, for the estimate, within this of a multiple (an exact mesh and the
+    # fits keep most typed values to about 1e-7 of the part's size), or within the input's resolution
+    # times `resolution_share` on a scan
+    estimate_tolerance: float = 2e-6
+    resolution_share: float = 1.0
+    # a step is a candidate only where a value placed at random lies within the estimate's or the snap's
+    # tolerance of one of its multiples with at most this chance (a step much finer than the tolerance
+    # explains everything, and would move values that are on no grid)
+    max_chance: float = 0.1
+    # the grid must explain at least this many values and this share of them beyond what chance
+    # explains (a refined program has many values no designer typed: the steps of a staircase that
+    # follows a slanted wall, the ends of arcs tangent to slanted lines)...
+    min_explained: float = 3.0
+    min_share: float = 0.1
+    # ... and it is the coarsest candidate that explains at least this share of what the best one does
+    coarse_share: float = 0.9
+    # the datums positions may be measured from, per world axis, in the order a tie picks them: the
+    # world origin, the lower end of the input's extent, its middle (a centre of symmetry)
+    datums: tuple[str, ...] = DATUMS
+    # fewer distinct values than this tell no grid (a plain cylinder has its diameter, two caps and a centre)
+    min_values: int = 4
+    # values within this share of RefineConfig.snap_distance of a multiple of the grid are snapped (a
+    # fit's error on a typed value is up to about 5e-5 of the part's size; a wider reach moves more
+    # values that are on no grid onto one, which no occupancy sample can tell)
+    snap_share: float = 0.25
+    # an arc keeps its snapped centre and radius where its snapped ends lie on that circle within this
+    arc_tolerance: float = 1e-9
+    # a relation stays where the snapped curves hold it within this (normalized lengths, degrees for
+    # angles) or as well as the unsnapped ones did
+    relation_tolerance: float = 1e-9
+    # the snapped program may fit the occupancy samples worse than the unsnapped one by this much IoU
+    max_fit_loss: float = 2e-4
+
+    def __post_init__(self) -> None:
+        for name in ("estimate_tolerance", "snap_share", "typical_step_mm"):
+            if not getattr(self, name) > 0:
+                raise ConfigError("TypedDimensionsConfig", name, f"must be positive, not {getattr(self, name)!r}")
+        unknown = [name for name in self.datums if name not in DATUMS]
+        if unknown or not self.datums:
+            raise ConfigError("TypedDimensionsConfig", "datums", f"some of {', '.join(DATUMS)}, not {self.datums!r}")
 
 
 @dataclass
@@ -228,8 +290,10 @@ class RefineConfig:
     # a sample whose normal is farther than this (degrees; a scan's normal tolerance if larger) from being
     # parallel or perpendicular to every extrusion axis lies on a face no extrusion has
     blend_degrees: float = 5.0
-    # such samples within this many sample spacings of each other are one region...
+    # such samples within this many sample spacings of each other are one region (the spacing is the
+    # median distance to the nearest sample, over this many of them)...
     blend_link: float = 4.0
+    blend_spacing_samples: int = 2000
     # ... listed when it holds at least this share of the surface (smaller ones are tessellation noise)
     blend_min_share: float = 0.002
     # a region is a cylinder when its points lie within this share of its radius of the fitted one
@@ -243,6 +307,8 @@ class RefineConfig:
     scan: ScanTolerances = field(default_factory=ScanTolerances)
     # how a scan's surface reads its planes (given to ScanSurface where the input is built)
     scan_surface: ScanSurfaceConfig = field(default_factory=ScanSurfaceConfig)
+    # the designer's grid and the snapping of the refined program's numbers to it
+    typed: TypedDimensionsConfig = field(default_factory=TypedDimensionsConfig)
 
     def __post_init__(self) -> None:
         if self.mode not in REFINE_MODES:

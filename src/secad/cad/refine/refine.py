@@ -39,6 +39,7 @@ from secad.cad.refine.selection import (
     select,
 )
 from secad.cad.refine.surface import Surface
+from secad.cad.refine.typed import refined_typed
 from secad.cad.solid import build_solid
 
 log = logging.getLogger(__name__)
@@ -311,6 +312,13 @@ def refine_program(
         _build(extrusions, program, first_index, config, surface.bounds, units) if extrusions else (None, None, {})
     )
     timings["build"] = time.perf_counter() - started
+    # the designer's numbers: the built program snapped to its grid where it still fits and builds
+    started = time.perf_counter()
+    refined, built, typed = refined_typed(
+        refined, built, samples, surface, config, lambda p: _acceptable(p, config, units)
+    )
+    timings["typed"] = time.perf_counter() - started
+
     refined_inside = program_inside(refined, samples.points) if refined is not None else None
     fit_after = occupancy_iou(refined_inside, samples.inside) if refined_inside is not None else 0.0
     uniform_after = (
@@ -355,6 +363,7 @@ def refine_program(
         "build": notes,
         "timings": {key: round(value, 4) for key, value in timings.items()},
     }
+    report["typed_dimensions"] = typed
     if refined is not None:
         report["relations"] = sum(len(c.get("relations", [])) for c in refined["cylinders"])
         report["num_primitives"] = count_primitives(refined)

@@ -45,10 +45,10 @@ def smooth_ring(coordinates: np.ndarray, sigma: float) -> np.ndarray:
     return gaussian_filter1d(resampled, sigma=count * sigma / along[-1], axis=0, mode="wrap")
 
 
-def sharpen_corners(coordinates: np.ndarray, span: float) -> np.ndarray:
+def sharpen_corners(coordinates: np.ndarray, span: float, turn_degrees: float) -> np.ndarray:
     """A closed ring with each rounded corner made sharp: a run of edges shorter than `span` between two
-    longer ones, turning by more than 45 degrees in all, is replaced by the point where the two longer
-    edges' lines meet, when that lies no farther from the run's ends than the run is long."""
+    longer ones, turning by more than `turn_degrees` in all, is replaced by the point where the two
+    longer edges' lines meet, when that lies no farther from the run's ends than the run is long."""
     ring = np.asarray(coordinates, dtype=np.float64)
     if np.allclose(ring[0], ring[-1]):
         ring = ring[:-1]
@@ -77,7 +77,7 @@ def sharpen_corners(coordinates: np.ndarray, span: float) -> np.ndarray:
             first = run[0]
             reach = max(float(lengths[run].sum()), span)
             if (
-                abs(turn) > np.radians(45.0)
+                abs(turn) > np.radians(turn_degrees)
                 and corner is not None
                 and np.linalg.norm(corner - ring[first]) <= reach
                 and np.linalg.norm(corner - ring[after]) <= reach
@@ -312,7 +312,10 @@ class ScanSurface(MeshSurface):
                 for region in smoothed
             ]
         span = self.config.rounded_corner_span * self.resolution
-        return [map_rings(region, lambda ring: sharpen_corners(ring, span), grid, min_area) for region in smoothed]
+        turn = self.config.sharp_corner_degrees
+        return [
+            map_rings(region, lambda ring: sharpen_corners(ring, span, turn), grid, min_area) for region in smoothed
+        ]
 
     def surface_samples(self, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         chosen = rng.choice(len(self._points), count, p=self._point_areas / self._point_area)
