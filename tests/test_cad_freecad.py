@@ -193,8 +193,9 @@ def test_degrees_of_freedom_are_counted_where_a_constraint_follows_from_others(t
     """A disc drawn as two half circles that are tangent where they meet (which makes them concentric:
     that relation is refused as redundant), with the first vertex placed and a radius given (the
     other radius follows). One of the six tangency equations follows from the others, so ten
-    parameters less a rank of eight leave two freedoms: the centre turning about the placed vertex,
-    and where the second joint lies. A sketch with B-splines is counted by locking its points."""
+    parameters less a rank of eight leave two freedoms (the centre turning about the placed vertex,
+    and where the second joint lies), which the solver finds free and two more coordinates fix. A
+    sketch with B-splines is counted by locking its points."""
     arcs = [
         {"type": "arc", "start": [5.0, 0.0], "mid": [0.0, 5.0], "end": [-5.0, 0.0]},
         {"type": "arc", "start": [-5.0, 0.0], "mid": [0.0, -5.0], "end": [5.0, 0.0]},
@@ -207,19 +208,20 @@ def test_degrees_of_freedom_are_counted_where_a_constraint_follows_from_others(t
     ]
     (sketch,) = write_freecad(make_program(disc), tmp_path / "disc")["sketches"]
     assert sketch["skipped"] == ["concentric [[0, 0], [0, 1]]: redundant"]
-    assert sketch["status"] == 0 and (sketch["constraints"], sketch["dimensions"]) == (5, 3)
-    assert (sketch["dof"], sketch["dof_from"]) == (2, "rank")
+    assert sketch["status"] == 0 and (sketch["constraints"], sketch["dimensions"]) == (7, 5)
+    assert (sketch["dof"], sketch["dof_from"]) == (0, "rank") and "free" not in sketch
     blob = write_freecad(ALL["bspline-blob"], tmp_path / "blob")["sketches"]
     assert {entry["dof_from"] for entry in blob} == {"locks"}
 
 
 @needs_freecad
 def test_relations_become_sketch_constraints(tmp_path: Path) -> None:
-    """The program's relations: tangent joints take the slot's freedom away; a relation that follows
-    from the others is refused as redundant, and one that does not hold (perpendicular lines that
-    are parallel, an arc and a hole that are not concentric) as moving the sketch."""
+    """The program's relations: tangent joints take the slot's freedom away (without them, coordinates
+    do); a relation that follows from the others is refused as redundant, and one that does not hold
+    (perpendicular lines that are parallel, an arc and a hole that are not concentric) as moving the
+    sketch."""
     program = copy.deepcopy(ALL["slot-arcs"])
-    free = write_freecad(program, tmp_path / "free")["sketches"][0]["dof"]
+    (unrelated,) = write_freecad(program, tmp_path / "free")["sketches"]
     tangents = [{"type": "tangent", "curves": [[0, c], [0, (c + 1) % 4]]} for c in range(4)]
     program["cylinders"][0]["relations"] = [
         *tangents,
@@ -230,7 +232,8 @@ def test_relations_become_sketch_constraints(tmp_path: Path) -> None:
     ]
     result = write_freecad(program, tmp_path / "related")
     (sketch,) = result["sketches"]
-    assert free > 0 and sketch["dof"] == 0
+    # without the relations the slot is fixed by more coordinates, where the tangents now hold it
+    assert unrelated["dof"] == sketch["dof"] == 0 and unrelated["dimensions"] > sketch["dimensions"]
     assert sketch["status"] == 0 and not sketch["conflicting"] and not sketch["redundant"]
     assert sketch["skipped"] == [
         "equal_radius [[0, 1], [0, 3]]: redundant",
@@ -298,3 +301,22 @@ def test_a_sketch_of_many_curves_is_constrained_in_one_pass(tmp_path: Path) -> N
     assert sketch["dof"] is None and sketch["conflicting"] == [] and sketch["redundant"] == []
     assert sketch["constraints"] >= 60  # a coincidence at every joint
     assert result["volume"] == pytest.approx(built_solid("60-gon", many).volume(), rel=5e-3)
+
+
+@needs_freecad
+def test_equal_sides_and_equal_holes_leave_no_freedom(tmp_path: Path) -> None:
+    """A square whose sides are equal and four equal holes in it: each equal group has one dimension
+    (a second length of an equal pair is one the solver takes and then finds redundant at the next
+    dimension), and what the solver still finds free gets a coordinate: nothing is left free."""
+    from cad_programs import circle, cylinder, loop, polyline
+
+    square = loop(polyline([(0.0, 0.0), (10.16, 0.0), (10.16, 10.16), (0.0, 10.16)]))
+    holes = [loop(circle((x, y), 0.635), 1, 0) for x, y in ((1.27, 1.27), (8.89, 1.27), (8.89, 8.89), (1.27, 8.89))]
+    plate = cylinder(0, [square, *holes, loop(circle((5.08, 5.08), 2.54), 1, 0)], 0.3175)
+    plate["relations"] = [
+        *({"type": "equal_length", "curves": [[0, c], [0, c + 1]]} for c in range(3)),
+        {"type": "equal_radius", "curves": [[1, 0], [2, 0], [3, 0], [4, 0]]},
+    ]
+    (sketch,) = write_freecad(make_program(plate), tmp_path / "plate")["sketches"]
+    assert (sketch["dof"], sketch["dof_from"]) == (0, "rank") and "free" not in sketch, sketch
+    assert not sketch["conflicting"] and not sketch["redundant"]

@@ -10,7 +10,10 @@ Each sketch carries the constraints a designer would set: Coincident where conse
 loop meet, Horizontal and Vertical for lines that are exactly so, the program's optional
 per-cylinder "relations" ({"type": T, "curves": [[loop, curve], ...]} with T one of RELATIONS), and
 dimensions a person edits: each loop's first vertex (a circle's centre) from the sketch origin,
-line lengths, arc radii and circle diameters. A constraint is kept only if the solver still reports
+line lengths, arc radii and circle diameters, one for each group of equal curves. Where the solver
+still finds a curve free (its dependent parameters, FreeCAD 0.20 and later), the curve's own
+dimension or the x or y of one of its vertices is added, one at a time while one is taken; what
+stays free is reported. A constraint is kept only if the solver still reports
 no redundant, conflicting or malformed constraints with it and meets it without moving the sketch
 by more than 0.1 % of its size (else it is taken back and the geometry restored: the solver can
 "meet" perpendicularity of two parallel lines by collapsing one). The degrees of freedom left per sketch
@@ -214,7 +217,8 @@ def write_freecad(
       seconds: FreeCAD's run time, and stages: the macro's own time in its stages (constraints, dof,
       recompute, volume); model: the final feature's name; volume and solids of its shape;
       sketches: per sketch {sketch, cylinder, dof, constraints, dimensions, status, conflicting,
-      redundant, skipped (constraints the solver refused)}.
+      redundant, skipped (constraints the solver refused), free (where given: the geometry the
+      solver still finds free)}.
     Raises FreeCADError when FreeCAD fails or a feature of the document does not recompute."""
     folder = Path(folder)
     with atomic_open(folder / layout.FREECAD_MACRO, "w", encoding="utf-8") as handle:

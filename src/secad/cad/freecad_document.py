@@ -182,17 +182,22 @@ def constrain(sketch, cylinder, curves, size, report):
                 status = attempt(sketch, Sketcher.Constraint(kind, index), size)
                 if status < 0:
                     report["skipped"].append(f"{kind} of curve {(l, c)}: {REFUSED[status]}")
-    # the program's relations
+    # the program's relations; curves made equal share one dimension (the solver can take a second
+    # length of an equal pair, and then finds the sketch redundant at the next dimension)
+    equal_to = {}  # curve -> the first curve of its equality
     for relation in cylinder["relations"]:
         named = [tuple(pair) for pair in relation["curves"]]
         if any(pair not in curves for pair in named):
             report["skipped"].append(f"{relation['type']} {relation['curves']}: no such curve")
             continue
-        for constraint in relation_constraints(relation["type"], named, curves, tangent_joints):
+        for other, constraint in relation_constraints(relation["type"], named, curves, tangent_joints):
             status = attempt(sketch, constraint, size)
             if status < 0:
                 report["skipped"].append(f"{relation['type']} {relation['curves']}: {REFUSED[status]}")
+            elif relation["type"] in ("equal_length", "equal_radius"):
+                equal_to.setdefault(other, equal_to.get(named[0], named[0]))
     # dimensions, from the solved geometry
+    dimensioned = set()
     for l, loop in enumerate(loops):
         index, start, _ = curves[l, 0]
         vertex = start if start is not None else (3 if loop["curves"][0]["type"] == "circle" else None)
@@ -201,9 +206,52 @@ def constrain(sketch, cylinder, curves, size, report):
             attempt(sketch, Sketcher.Constraint("DistanceX", index, vertex, where.x), size, f"x_{l}")
             attempt(sketch, Sketcher.Constraint("DistanceY", index, vertex, where.y), size, f"y_{l}")
         for c, curve in enumerate(loop["curves"]):
+            group = equal_to.get((l, c), (l, c))
+            if group in dimensioned:
+                continue
             dimension = curve_dimension(sketch, curve, curves[l, c])
-            if dimension is not None:
-                attempt(sketch, dimension[1], size, f"{dimension[0]}_{l}_{c}")
+            if dimension is not None and attempt(sketch, dimension[1], size, f"{dimension[0]}_{l}_{c}") >= 0:
+                dimensioned.add(group)
+
+
+def dimension_free_parameters(sketch, cylinder, curves, size, report):
+    """Dimensions, one at a time, for the curves the solver still finds free (FreeCAD 0.20's dependent
+    parameters), until none is or none is taken; what stays free goes to the report. Not in sketches
+    with B-splines, whose poles are no designer's dimensions."""
+    splines = any(curve["type"] == "bspline" for loop in cylinder["loops"] for curve in loop["curves"])
+    if splines or not hasattr(sketch, "getGeometryWithDependentParameters"):
+        return
+    where = {placed[0]: (key, placed) for key, placed in curves.items()}
+    refused = set()  # (geometry, vertex, dimension) the solver did not take: not tried again
+    for _ in range(3 * len(sketch.Geometry) + 1):  # each round fixes at least one parameter
+        sketch.solve()
+        free = sorted({index for index, _ in sketch.getGeometryWithDependentParameters() if index in where})
+        if not free or not any(_dimension_one(sketch, cylinder, where[index], size, refused) for index in free):
+            break
+    if free:
+        report["free"] = free
+
+
+def _dimension_one(sketch, cylinder, found, size, refused):
+    """Whether one dimension of a curve (its own, else a vertex's x or y) was taken."""
+    (l, c), placed = found
+    index = placed[0]
+    dimension = curve_dimension(sketch, cylinder["loops"][l]["curves"][c], placed)
+    candidates = [] if dimension is None else [((index, 0), dimension[0], f"{dimension[0]}_{l}_{c}")]
+    candidates += [((index, vertex), axis, f"{axis}_{l}_{c}_{vertex}")
+                   for vertex in VERTICES.get(sketch.Geometry[index].TypeId, ()) for axis in ("x", "y")]
+    for (_, vertex), kind, name in candidates:
+        if (index, vertex, kind) in refused:
+            continue
+        if vertex == 0:
+            constraint = dimension[1]
+        else:
+            point = sketch.getPoint(index, vertex)
+            constraint = Sketcher.Constraint(f"Distance{kind.upper()}", index, vertex, getattr(point, kind))
+        if attempt(sketch, constraint, size, name) >= 0:
+            return True
+        refused.add((index, vertex, kind))
+    return False
 
 
 def curve_dimension(sketch, curve, placed):
@@ -227,11 +275,11 @@ def curve_dimension(sketch, curve, placed):
 
 
 def relation_constraints(kind, named, curves, tangent_joints):
-    """Sketcher constraints for a relation: between its first curve and each other one (on each
-    curve for horizontal and vertical); tangent joints of consecutive curves are set in place of
-    their coincidence instead."""
+    """Sketcher constraints for a relation, each with the curve it constrains: between its first curve
+    and each other one (on each curve for horizontal and vertical); tangent joints of consecutive
+    curves are set in place of their coincidence instead."""
     if kind in ("horizontal", "vertical"):
-        return [Sketcher.Constraint(kind.capitalize(), curves[pair][0]) for pair in named]
+        return [(pair, Sketcher.Constraint(kind.capitalize(), curves[pair][0])) for pair in named]
     first = curves[named[0]][0]
     made = []
     for pair in named[1:]:
@@ -239,11 +287,11 @@ def relation_constraints(kind, named, curves, tangent_joints):
         if kind == "tangent" and frozenset((named[0], pair)) in tangent_joints:
             continue
         if kind == "concentric":
-            made.append(Sketcher.Constraint("Coincident", first, 3, other, 3))
+            made.append((pair, Sketcher.Constraint("Coincident", first, 3, other, 3)))
         else:
             sketcher_kind = {"parallel": "Parallel", "perpendicular": "Perpendicular", "equal_length": "Equal",
                              "equal_radius": "Equal", "tangent": "Tangent"}[kind]
-            made.append(Sketcher.Constraint(sketcher_kind, first, other))
+            made.append((pair, Sketcher.Constraint(sketcher_kind, first, other)))
     return made
 
 
@@ -433,6 +481,7 @@ def cylinder_feature(doc, cylinder, report):
         constrain_large(sketch, cylinder, curves, entry)
     else:
         constrain(sketch, cylinder, curves, size, entry)
+        dimension_free_parameters(sketch, cylinder, curves, size, entry)
     entry["status"] = sketch.solve()
     counted = time.perf_counter()
     entry["dof"], entry["dof_from"] = (None, None) if large else degrees_of_freedom(sketch, size)
