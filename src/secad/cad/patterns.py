@@ -2,9 +2,10 @@
 rectangular grid along the sketch's axes, which a designer draws once and repeats (build123d's
 `PolarLocations` and `GridLocations`) rather than one by one.
 
-Centres and radii are sketch coordinates; two numbers are equal within `tolerance`, which the writer
-sets to the rounding of the numbers it writes, so that a pattern places every circle where the
-program has it to within that rounding.
+Centres and radii are sketch coordinates; two numbers are equal within `tolerance`. The refinement
+(`placed_patterns`, through secad.cad.refine.typed) finds patterns within its snap tolerance and moves
+the circles exactly onto them; the writer of program.py finds them within the rounding of the numbers
+it writes, so that a pattern places every circle where the program has it to within that rounding.
 """
 
 from __future__ import annotations
@@ -169,9 +170,8 @@ def placed_patterns(
     """The cylinder with the circles of each pattern among its loops moved exactly onto the pattern,
     and how many patterns there were. A grid's spacings are `simplest` of theirs, a pattern's radius
     and its circles' common radius half `simplest` of the diameter (a designer's number within the
-    tolerance, or the value itself); a polar
-    pattern's centre is that of a circle of the sketch that is concentric with it within the tolerance
-    (the bore of a flange), or the mean of its circles'."""
+    tolerance, or the value itself); a polar pattern's centre is that of a circle of the sketch that
+    is concentric with it within the tolerance (the bore of a flange), or the mean of its circles'."""
     loops = cylinder["loops"]
     circles = circle_loops(loops)
     groups = pattern_groups(circles, tolerance)
