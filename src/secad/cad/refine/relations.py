@@ -121,21 +121,21 @@ def tangent_relations(curves: list[Curve], degrees: float) -> list[tuple[str, li
         a, b = curves[k], curves[(k + 1) % count]
         if a["type"] == "line" and b["type"] == "line":
             continue
-        ta, tb = _end_tangent(a, end=True), _end_tangent(b, end=False)
+        ta, tb = end_tangent(a, end=True), end_tangent(b, end=False)
         if ta is not None and tb is not None and float(np.degrees(np.arccos(np.clip(ta @ tb, -1, 1)))) <= degrees:
             found.append(("tangent", [k, (k + 1) % count]))
     return found
 
 
-def _end_tangent(curve: Curve, end: bool) -> np.ndarray | None:
+def end_tangent(curve: Curve, end: bool) -> np.ndarray | None:
+    """The unit direction of travel of a line or an arc at its end (`end`) or start; None for others."""
     if curve["type"] == "line":
         return line_direction(curve)
     if curve["type"] != "arc":
         return None
-    center, _, angle_start, sweep = arc_angles(curve)
+    _, _, angle_start, sweep = arc_angles(curve)
     angle = angle_start + (sweep if end else 0.0)
-    tangent = np.array([-np.sin(angle), np.cos(angle)]) * np.sign(sweep)
-    return tangent
+    return np.array([-np.sin(angle), np.cos(angle)]) * np.sign(sweep)
 
 
 def equal_lengths(lengths: dict[int, float], config: RefineConfig) -> list[tuple[str, list[int]]]:

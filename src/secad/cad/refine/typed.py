@@ -33,6 +33,7 @@ from secad.cad.curves import arc_angles
 from secad.cad.patterns import placed_patterns
 from secad.cad.refine.config import TypedDimensionsConfig
 from secad.cad.refine.occupancy import occupancy_iou, program_inside
+from secad.cad.refine.relations import end_tangent, line_direction
 from secad.cad.refine.typed_grid import (
     Grid,
     SketchAxis,
@@ -230,26 +231,11 @@ def _curve(cylinder: dict[str, Any], member: list[int]) -> dict[str, Any]:
     return cylinder["loops"][member[0]]["curves"][member[1]]
 
 
-def _direction(curve: dict[str, Any]) -> np.ndarray:
-    vector = np.subtract(curve["end"], curve["start"])
-    return vector / max(float(np.linalg.norm(vector)), 1e-300)
-
-
 def _circle_of(curve: dict[str, Any]) -> tuple[np.ndarray, float]:
     if curve["type"] == "circle":
         return np.asarray(curve["center"], dtype=np.float64), float(curve["radius"])
     center, radius, _, _ = arc_angles(curve)
     return center, radius
-
-
-def _end_tangent(curve: dict[str, Any], end: bool) -> np.ndarray | None:
-    if curve["type"] == "line":
-        return _direction(curve)
-    if curve["type"] != "arc":
-        return None
-    _, _, angle_start, sweep = arc_angles(curve)
-    angle = angle_start + (sweep if end else 0.0)
-    return np.array([-np.sin(angle), np.cos(angle)]) * np.sign(sweep)
 
 
 def relation_error(cylinder: dict[str, Any], relation: dict[str, Any]) -> float:
@@ -261,14 +247,14 @@ def relation_error(cylinder: dict[str, Any], relation: dict[str, Any]) -> float:
         vector = np.subtract(curves[0]["end"], curves[0]["start"])
         return float(abs(vector[1] if kind == "horizontal" else vector[0]))
     if kind in ("parallel", "perpendicular"):
-        cosine = abs(float(_direction(curves[0]) @ _direction(curves[1])))
+        cosine = abs(float(line_direction(curves[0]) @ line_direction(curves[1])))
         angle = float(np.degrees(np.arccos(min(1.0, cosine))))
         return angle if kind == "parallel" else abs(90.0 - angle)
     if kind == "equal_length":
         lengths = [float(np.linalg.norm(np.subtract(c["end"], c["start"]))) for c in curves]
         return abs(lengths[0] - lengths[1])
     if kind == "tangent":
-        a, b = _end_tangent(curves[0], True), _end_tangent(curves[1], False)
+        a, b = end_tangent(curves[0], True), end_tangent(curves[1], False)
         if a is None or b is None:
             return 0.0
         return float(np.degrees(np.arccos(np.clip(float(a @ b), -1.0, 1.0))))
