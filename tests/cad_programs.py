@@ -209,6 +209,22 @@ def grid_plate() -> dict[str, Any]:
     return program(cylinder(0, [plate, *holes], 2.0))
 
 
+def blended_plate() -> dict[str, Any]:
+    """The plate with holes and boss, the boss's top edge chamfered by 1 and the plate's front top
+    edge filleted with radius 2 (edge blends of the combined solid)."""
+    made = plate_with_holes_and_boss()
+    made["edge_blends"] = [
+        {"operation": "chamfer", "size": 1.0, "edges": [[-8.0, 0.0, 13.0]]},
+        {"operation": "fillet", "size": 2.0, "edges": [[0.0, -20.0, 3.0]]},
+    ]
+    return made
+
+
+# the plate's volume less the chamfer's ring (a right triangle of legs 1 about the axis at 8 - 1/3)
+# and the fillet's (1 - pi / 4) r^2 along the plate's 60
+BLENDED_PLATE_VOLUME = PLATE_VOLUME - 0.5 * 2 * math.pi * (8 - 1 / 3) - (1 - math.pi / 4) * 2.0**2 * 60
+
+
 PARTS = {
     "l-plate": l_plate,
     "plate-holes-boss": plate_with_holes_and_boss,
@@ -217,6 +233,7 @@ PARTS = {
     "bspline-blob": bspline_blob,
     "difference-tree": difference_tree,
     "trimmed": trimmed_plate,
+    "blended": blended_plate,
 }
 # parts whose circles program.py draws as patterns (the FreeCAD document draws them one by one, as
 # any other circles)

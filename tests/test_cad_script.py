@@ -113,7 +113,8 @@ def test_moved_cylinders_are_told_apart(tmp_path: Path) -> None:
 def test_script_is_short_and_imports_build123d_and_the_standard_library(name: str) -> None:
     program = ALL[name]
     source = render_script(program, title=name)
-    assert len(source.splitlines()) <= 40 + 2 * _curve_count(program)
+    # a line or two per curve, a constant and a statement per edge blend
+    assert len(source.splitlines()) <= 40 + 2 * _curve_count(program) + 2 * len(program.get("edge_blends", []))
     modules = set()
     for node in ast.walk(ast.parse(source)):
         if isinstance(node, ast.Import):

@@ -17,22 +17,33 @@ from collections.abc import Sequence
 from OCP.Bnd import Bnd_Box
 from OCP.BOPAlgo import BOPAlgo_GlueEnum
 from OCP.BRep import BRep_Tool
+from OCP.BRepAdaptor import BRepAdaptor_Curve
 from OCP.BRepAlgoAPI import BRepAlgoAPI_Common, BRepAlgoAPI_Cut, BRepAlgoAPI_Fuse
 from OCP.BRepBndLib import BRepBndLib
 from OCP.BRepBuilderAPI import (
     BRepBuilderAPI_MakeEdge,
     BRepBuilderAPI_MakeFace,
+    BRepBuilderAPI_MakeVertex,
     BRepBuilderAPI_MakeWire,
     BRepBuilderAPI_Transform,
 )
 from OCP.BRepCheck import BRepCheck_Analyzer
 from OCP.BRepClass3d import BRepClass3d_SolidClassifier
+from OCP.BRepExtrema import BRepExtrema_DistShapeShape
+from OCP.BRepFilletAPI import BRepFilletAPI_MakeChamfer, BRepFilletAPI_MakeFillet
 from OCP.BRepGProp import BRepGProp
 from OCP.BRepMesh import BRepMesh_IncrementalMesh
 from OCP.BRepPrimAPI import BRepPrimAPI_MakeBox, BRepPrimAPI_MakePrism
 from OCP.BRepTools import BRepTools
-from OCP.collections import Array1_double, Array1_gp_Pnt, Array1_int, List_TopoDS_Shape
+from OCP.collections import (
+    Array1_double,
+    Array1_gp_Pnt,
+    Array1_int,
+    IndexedMap_TopoDS_Shape_TopTools_ShapeMapHasher,
+    List_TopoDS_Shape,
+)
 from OCP.GC import GC_MakeArcOfCircle, GC_MakeSegment
+from OCP.GCPnts import GCPnts_AbscissaPoint
 from OCP.Geom import Geom_BSplineCurve
 from OCP.gp import gp_Ax2, gp_Ax3, gp_Circ, gp_Dir, gp_Pln, gp_Pnt, gp_Trsf, gp_Vec
 from OCP.GProp import GProp_GProps
@@ -40,8 +51,8 @@ from OCP.IFSelect import IFSelect_ReturnStatus
 from OCP.ShapeFix import ShapeFix_Shape
 from OCP.ShapeUpgrade import ShapeUpgrade_UnifySameDomain
 from OCP.STEPControl import STEPControl_Reader
-from OCP.TopAbs import TopAbs_FACE, TopAbs_SOLID, TopAbs_State
-from OCP.TopExp import TopExp_Explorer
+from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SOLID, TopAbs_State
+from OCP.TopExp import TopExp, TopExp_Explorer
 from OCP.TopLoc import TopLoc_Location
 from OCP.TopoDS import TopoDS, TopoDS_Edge, TopoDS_Face, TopoDS_Shape, TopoDS_Wire
 
@@ -343,7 +354,7 @@ def untriangulated_faces(shape: TopoDS_Shape, size: float) -> int:
 
 def _defects(analyzer: BRepCheck_Analyzer, shape: TopoDS_Shape) -> list[str]:
     """Which kinds of sub-shape BRepCheck rejects, e.g. ["face", "wire"]."""
-    from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SHELL, TopAbs_VERTEX, TopAbs_WIRE
+    from OCP.TopAbs import TopAbs_FACE, TopAbs_SHELL, TopAbs_VERTEX, TopAbs_WIRE
 
     kinds = {
         "vertex": TopAbs_VERTEX,
@@ -497,3 +508,60 @@ def union(shapes: Sequence[TopoDS_Shape | None]) -> tuple[TopoDS_Shape | None, d
                 failures[earlier] = f"left out for the larger shape at position {position}, as {error}"
             result, included = shape, [position]
     return result, failures
+
+
+def edges(shape: TopoDS_Shape) -> list[TopoDS_Edge]:
+    """The shape's distinct edges (each once, though two faces share it), in OpenCascade's order."""
+    found = IndexedMap_TopoDS_Shape_TopTools_ShapeMapHasher()
+    TopExp.MapShapes_s(shape, TopAbs_EDGE, found)
+    return [TopoDS.Edge(found.FindKey(position)) for position in range(1, found.Extent() + 1)]
+
+
+def edge_points(edge: TopoDS_Edge, spacing: float) -> list[tuple[float, float, float]]:
+    """Points along an edge, its ends included, at most about `spacing` apart."""
+    curve = BRepAdaptor_Curve(edge)
+    first, last = curve.FirstParameter(), curve.LastParameter()
+    length = GCPnts_AbscissaPoint.Length_s(curve)
+    count = max(2, int(length / max(spacing, 1e-12)) + 2)
+    points = []
+    for step in range(count):
+        point = curve.Value(first + (last - first) * step / (count - 1))
+        points.append((point.X(), point.Y(), point.Z()))
+    return points
+
+
+def nearest_edge(shape: TopoDS_Shape, point: Sequence[float]) -> tuple[TopoDS_Edge | None, float]:
+    """The shape's edge nearest to a point, and its distance (None and inf for a shape without edges).
+    A point at a vertex is as near to every edge that ends there: name an edge by a point inside it
+    (its middle), never by an end."""
+    vertex = BRepBuilderAPI_MakeVertex(gp_Pnt(*(float(v) for v in point))).Vertex()
+    best: tuple[TopoDS_Edge | None, float] = (None, float("inf"))
+    for edge in edges(shape):
+        measure = BRepExtrema_DistShapeShape(vertex, edge)
+        if measure.IsDone() and measure.Value() < best[1]:
+            best = (edge, measure.Value())
+    return best
+
+
+def edge_blended(
+    shape: TopoDS_Shape, operation: str, size: float, points: Sequence[Sequence[float]], tolerance: float
+) -> TopoDS_Shape:
+    """The shape with the edge through each point filleted (`operation` "fillet", radius `size`) or
+    chamfered ("chamfer", `size` on both faces), as build123d's fillet() and chamfer() make them.
+    An edge is the one nearest its point, which must lie within `tolerance` of it; raises BrepError
+    when a point is on no edge or OpenCascade cannot make the blend."""
+    if operation not in ("fillet", "chamfer"):
+        raise BrepError(f"unknown edge blend {operation!r}")
+    maker = BRepFilletAPI_MakeFillet(shape) if operation == "fillet" else BRepFilletAPI_MakeChamfer(shape)
+    for point in points:
+        edge, distance = nearest_edge(shape, point)
+        if edge is None or distance > tolerance:
+            raise BrepError(f"no edge of the solid through {list(point)} (nearest {distance:.3g} away)")
+        maker.Add(float(size), edge)
+    try:
+        maker.Build()
+    except Exception as error:  # OpenCascade's own exception types
+        raise BrepError(f"OpenCascade could not make the {operation} ({type(error).__name__})") from error
+    if not maker.IsDone():
+        raise BrepError(f"OpenCascade could not make the {operation} of {size:.6g}")
+    return maker.Shape()

@@ -4,7 +4,9 @@ The macro builds, per cylinder, a Sketcher sketch on the cylinder's plane holdin
 holes of a loop in the same sketch) and extrudes it symmetrically by the cylinder's height: a
 PartDesign Body with a Pad (Midplane) when the sketch is one region, a Part Extrusion (Symmetric)
 when it holds several (PartDesign keeps one solid per Body). The cylinders combine as the program's
-boolean tree says (Part MultiFuse and Cut, refined) and the trim is a Part Common with a Part Box.
+boolean tree says (Part MultiFuse and Cut, refined), the trim is a Part Common with a Part Box, and
+the program's edge blends are Part Fillet and Part Chamfer features of the result (each edge the one
+nearest the blend's point on it; their radius or size is the feature's property a person edits).
 
 Each sketch carries the constraints a designer would set: Coincident where consecutive curves of a
 loop meet, Horizontal and Vertical for lines that are exactly so, the program's optional
@@ -25,8 +27,8 @@ in a sketch that holds a partly redundant constraint (which the solver took), it
 that remove a freedom, or take locks that remove none.
 
 FreeCAD is never imported here: the macro (the module freecad_document.py with the program's data
-written into it) runs in `freecadcmd` (or a Python that imports FreeCAD's module) in a subprocess, so
-secad works without it.
+written into it, and the code of freecad_rank.py in place of its import of it) runs in `freecadcmd`
+(or a Python that imports FreeCAD's module) in a subprocess, so secad works without it.
 """
 
 from __future__ import annotations
@@ -135,6 +137,8 @@ def _relation(relation: Any, index: int) -> dict[str, Any]:
 
 
 MACRO_TEMPLATE = "freecad_document.py"  # the macro's code, a module of this package that ruff checks
+# the modules of this package whose code the macro holds in place of its import of them
+MACRO_INLINED = {"from secad.cad.freecad_rank import rank_degrees_of_freedom": "freecad_rank.py"}
 _DATA_BEGIN, _DATA_END = "# BEGIN DATA\n", "# END DATA\n"
 
 
@@ -143,7 +147,11 @@ def freecad_macro(program: dict[str, Any], fcstd_path: str | os.PathLike[str] = 
     saves it to `fcstd_path` (a relative path is taken beside the macro) and prints a line
     `SECAD-FREECAD-REPORT {json}` (see `write_freecad` for the fields). It is MACRO_TEMPLATE with its
     data block holding the program's cylinders, boolean tree and trim box."""
-    template = importlib.resources.files("secad.cad").joinpath(MACRO_TEMPLATE).read_text(encoding="utf-8")
+    package = importlib.resources.files("secad.cad")
+    template = package.joinpath(MACRO_TEMPLATE).read_text(encoding="utf-8")
+    for statement, module in MACRO_INLINED.items():
+        line = next(line for line in template.splitlines(keepends=True) if line.startswith(statement))
+        template = template.replace(line, package.joinpath(module).read_text(encoding="utf-8") + "\n\n")
     before, rest = template.split(_DATA_BEGIN, 1)
     _, after = rest.split(_DATA_END, 1)
     cylinders = [_cylinder_data(c) for c in program["cylinders"]]
@@ -159,6 +167,8 @@ def freecad_macro(program: dict[str, Any], fcstd_path: str | os.PathLike[str] = 
         f"TREE = {_literal(boolean_tree(program))}",
         "# the box (lower and upper corner) the model is trimmed to, or None",
         f"TRIM = {_literal([trim['min'], trim['max']] if trim is not None else None)}",
+        "# fillets and chamfers of the model's edges, made in order: each edge the one nearest a point on it",
+        f"EDGE_BLENDS = {_literal(program.get('edge_blends', []))}",
     ]
     header = [
         "# model.FCMacro: the parametric FreeCAD model of a secad program (FreeCAD 0.20 or later).",

@@ -8,7 +8,8 @@ program.json (version 1):
                   "loops": [{"depth": d, "operation": "add" | "cut", "parent": j | null, "curves": [...]}],
                   "relations": [{"type": t, "curves": [[loop, curve], ...]}, ...]}],         (optional)
    "boolean": "union" | {"operation": "union" | "difference", "operands": [i | {...}, ...]},
-   "trim": {"min": [3], "max": [3]}}                                                   (optional)
+   "trim": {"min": [3], "max": [3]},                                                   (optional)
+   "edge_blends": [{"operation": "fillet" | "chamfer", "size": s, "edges": [[3], ...]}]}  (optional)
 "boolean" is "union" (the union of every cylinder) or a tree whose leaves are cylinder indices, each
 cylinder exactly once: a union fuses its operands, a difference cuts every later operand from the
 first. The root of a tree is a union.
@@ -21,6 +22,9 @@ sketch plane's x axis, y axis and normal in world coordinates (the box -> world 
 x = origin + rotation^T (u, v, w)); `quaternion` is the same rotation in the ShapeField convention.
 Loops of even depth add material and odd ones cut it; `parent` is the position of the enclosing loop
 in the same list. Curve dicts are described in secad.cad.curves. #P is the total number of loops.
+"edge_blends", when present, are fillets (radius `size`) and chamfers (`size` on both faces) of the
+combined, trimmed solid's edges, made in order; each edge is named by a point on it ("edges", world
+coordinates in `units`), and the edge nearest that point is blended.
 "relations", when present, are the sketch's design intent, each naming curves by [loop position,
 curve position]: "horizontal" and "vertical" (one line, in sketch coordinates), "parallel",
 "perpendicular" and "equal_length" (two lines), "tangent" (two curves meeting at a joint, not both
@@ -100,6 +104,12 @@ def round_program(program: dict[str, Any]) -> dict[str, Any]:
         rounded["cylinders"].append(entry)
     if "trim" in program:
         rounded["trim"] = {key: _round([float(v) for v in program["trim"][key]], decimals) for key in ("min", "max")}
+    if "edge_blends" in program:
+        rounded["edge_blends"] = [
+            {**blend, "size": _round(float(blend["size"]), decimals),
+             "edges": _round([[float(v) for v in point] for point in blend["edges"]], decimals)}
+            for blend in program["edge_blends"]
+        ]
     return rounded
 
 
@@ -155,12 +165,31 @@ def validate_program(program: object, source: str = "program") -> dict[str, Any]
         _require_finite(trim["max"], (3,), "trim 'max'", source)
         if not all(low < high for low, high in zip(trim["min"], trim["max"], strict=True)):
             raise InputError(source, f"trim box {trim['min']} -> {trim['max']} is empty")
+    if "edge_blends" in program:
+        _validate_edge_blends(program["edge_blends"], source)
     if "boolean" in program:
         indices = [int(cylinder.get("index", position)) for position, cylinder in enumerate(cylinders)]
         if len(set(indices)) != len(indices):
             raise InputError(source, "two cylinders share an index")
         _validate_tree(program["boolean"], set(indices), source)
     return program
+
+
+def _validate_edge_blends(blends: object, source: str) -> None:
+    if not isinstance(blends, list):
+        raise InputError(source, "'edge_blends' is not a list")
+    for position, blend in enumerate(blends):
+        where = f"edge blend {position}"
+        if not isinstance(blend, dict) or blend.get("operation") not in ("fillet", "chamfer"):
+            raise InputError(source, f"{where}: 'operation' must be 'fillet' or 'chamfer'")
+        _require_finite(blend.get("size"), (), f"{where} 'size'", source)
+        if not float(blend["size"]) > 0.0:
+            raise InputError(source, f"{where}: 'size' must be positive, not {blend['size']!r}")
+        edges = blend.get("edges")
+        if not isinstance(edges, list) or not edges:
+            raise InputError(source, f"{where}: 'edges' must name at least one edge")
+        for point in edges:
+            _require_finite(point, (3,), f"{where} edge point", source)
 
 
 # Sketch relations among a cylinder's curves (the FreeCAD export turns them into constraints): the

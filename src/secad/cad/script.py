@@ -4,10 +4,11 @@ Each cylinder is a `BuildSketch` on the plane of its lower face, its loops drawn
 (`Line`, `ThreePointArc`, `BSpline`) and made a face, or drawn as a `Circle`; even-depth loops add
 and odd-depth ones subtract (`Mode.SUBTRACT`). `extrude(amount=HEIGHT)` makes the cylinder. A
 boolean tree nests `BuildPart`s (a difference subtracts its later operands from the first) and the
-trim is `Box(..., mode=Mode.INTERSECT)`. The script imports build123d and the standard library only;
-`python program.py [OUT.step]` writes the STEP and prints the volume (of a fine triangulation, since
-build123d's `Part.volume`, OpenCascade's exact integration, is off by percents on B-spline faces),
-and `import program; program.build()` returns the build123d Part.
+trim is `Box(..., mode=Mode.INTERSECT)`; edge blends are `fillet()` and `chamfer()` of the edges
+nearest their points (`model.edges().sort_by_distance(POINT)[0]`). The script imports build123d and
+the standard library only; `python program.py [OUT.step]` writes the STEP and prints the volume (of
+a fine triangulation, since build123d's `Part.volume`, OpenCascade's exact integration, is off by
+percents on B-spline faces), and `import program; program.build()` returns the build123d Part.
 
 secad's own builder (secad.cad.solid.build_solid) makes the same solid: one prism per cylinder
 from its lower face (an extrusion from the mid plane to both sides would split every B-spline side
@@ -131,6 +132,24 @@ class _ScriptWriter:
             self.body.append(f"{inner}make_face({subtract.removeprefix(', ')})")
         self.body.append(f"{indent}extrude(amount={height}{self.mode(mode, ', ')})")
 
+    def edge_blend(self, blend: dict[str, Any], position: int) -> None:
+        """A fillet (radius) or chamfer (length) of the model's edges, each the one nearest a point on it."""
+        operation = blend["operation"]
+        self.imports.add(operation)
+        size = self.constant(f"{'RADIUS' if operation == 'fillet' else 'CHAMFER'}_E{position}", float(blend["size"]))
+        picks = [f"model.edges().sort_by_distance({point(p)})[0]" for p in blend["edges"]]
+        keyword = "radius" if operation == "fillet" else "length"
+        indent = 2 * _INDENT
+        if len(picks) == 1:
+            self.body.append(f"{indent}{operation}({picks[0]}, {keyword}={size})")
+            return
+        self.body.append(f"{indent}{operation}(")
+        self.body.append(f"{indent}{_INDENT}[")
+        self.body += [f"{indent}{2 * _INDENT}{pick}," for pick in picks]
+        self.body.append(f"{indent}{_INDENT}],")
+        self.body.append(f"{indent}{_INDENT}{keyword}={size},")
+        self.body.append(f"{indent})")
+
     def patterns(self, loops: list[dict[str, Any]]) -> dict[int, Pattern | None]:
         """The loops drawn as patterns: the first of each pattern's circles (in drawing order) maps to
         its pattern, the others to None (drawn by the first)."""
@@ -201,8 +220,12 @@ def render_script(program: dict[str, Any], title: str = "") -> str:
             f"{2 * _INDENT}with Locations(TRIM_CORNER):  # keep what lies in the box",
             f"{3 * _INDENT}Box(*TRIM_SIZE, align=Align.MIN, mode=Mode.INTERSECT)",
         ]
+    for position, blend in enumerate(program.get("edge_blends", []), start=1):
+        writer.edge_blend(blend, position)
     combined = "union" if program.get("boolean", "union") == "union" else "boolean tree"
     trimmed = ", trimmed to a box" if trim is not None else ""
+    if program.get("edge_blends"):
+        trimmed += ", its edges then filleted and chamfered"
     name = f"{title}: " if title else ""
     lines = [
         f'"""{name}a sketch-extrude model written by `secad convert` ({program["units"]} units).',

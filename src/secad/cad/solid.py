@@ -1,5 +1,6 @@
 """The solid a program describes: each cylinder built and checked, combined by the program's boolean
-tree and trimmed to its box, through OpenCascade (secad.cad.brep).
+tree and trimmed to its box, its edge blends (fillets, chamfers) made last, through OpenCascade
+(secad.cad.brep).
 
 A cylinder that cannot be built, or that is invalid after one ShapeFix pass, is left out and reported,
 as is an operand whose union or difference with the others fails; building never raises for bad
@@ -14,6 +15,10 @@ from typing import Any
 from secad.cad import brep
 from secad.cad.curves import Curve
 from secad.cad.program import boolean_tree
+
+# how far (a share of the solid's diagonal) an edge blend's point may lie from the edge it names: the
+# program's points are rounded to about 1e-6 of the part's size
+EDGE_POINT_TOLERANCE = 1e-4
 
 
 @dataclass
@@ -124,6 +129,10 @@ def build_solid(program: dict[str, Any]) -> BuiltSolid:
             built.problems = brep.problems(built.shape)
         else:
             built.shape = merged
+        if not built.problems and program.get("edge_blends"):
+            built.shape, built.problems = _edge_blended(built.shape, program["edge_blends"])
+            if not built.problems:
+                built.cylinder_shapes = _shown_blended(built.cylinder_shapes, built.shape)
         if not built.problems:
             # a face the mesher cannot fill leaves no STL (and a hole in any viewer's mesh); then say
             # which cylinders hold such faces of their own, so the converter can refit their curves
@@ -136,6 +145,35 @@ def build_solid(program: dict[str, Any]) -> BuiltSolid:
     else:
         built.problems = ["no cylinder could be built"]
     return built
+
+
+def _edge_blended(shape: Any, blends: list[dict[str, Any]]) -> tuple[Any, list[str]]:
+    """The solid with its fillets and chamfers made in order, and what went wrong (the unblended
+    solid and the first failure when one cannot be made or leaves the solid invalid)."""
+    tolerance = EDGE_POINT_TOLERANCE * brep.diagonal(shape)
+    blended = shape
+    for position, blend in enumerate(blends):
+        try:
+            blended, found = brep.checked(
+                brep.edge_blended(blended, blend["operation"], blend["size"], blend["edges"], tolerance)
+            )
+        except brep.BrepError as error:
+            found = [str(error)]
+        if found:
+            return shape, [f"edge blend {position} ({blend['operation']} {blend['size']:.6g}): {'; '.join(found)}"]
+    return blended, []
+
+
+def _shown_blended(parts: dict[int, Any], blended: Any) -> dict[int, Any]:
+    """The per-cylinder parts (the GLB's) as the blended solid keeps them, so that a chamfered edge
+    shows chamfered (a part the common with it fails for is shown as it was)."""
+    shown = {}
+    for index, part in parts.items():
+        try:
+            shown[index] = brep.common(part, blended)
+        except Exception:  # OpenCascade's own exception types; only the display suffers
+            shown[index] = part
+    return shown
 
 
 def _evaluate(

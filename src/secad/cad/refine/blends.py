@@ -42,6 +42,10 @@ class BlendRegion:
     mean_deviation: float | None  # distance of the model's surface along the normals (None: beyond reach)
     max_deviation: float | None
     beyond_reach: float  # share of the probed samples with no model surface within RefineConfig.blend_reach
+    points: np.ndarray  # (K, 3) the region's surface samples
+    normals: np.ndarray  # (K, 3) their unit normals
+    # how the model has it, where it is made as an edge blend (secad.cad.refine.edge_blends)
+    made_as: dict[str, Any] | None = None
 
 
 def oblique_mask(normals: np.ndarray, axes: np.ndarray, degrees: float) -> np.ndarray:
@@ -93,10 +97,7 @@ def fit_torus(points: np.ndarray, normals: np.ndarray, axis: np.ndarray) -> tupl
     if np.count_nonzero(usable) < 3:
         return 0.0, 0.0, np.inf
     # lines through `across` along `facing`: the point nearest to all of them, in the plane across the axis
-    unit = facing[usable] / lengths[usable, None]
-    perpendicular = np.eye(2)[None] - unit[:, :, None] * unit[:, None, :]
-    centre = np.linalg.lstsq(perpendicular.sum(axis=0), (perpendicular @ across[usable, :, None]).sum(axis=0),
-                             rcond=None)[0].ravel()
+    centre = meeting_point(across[usable], facing[usable] / lengths[usable, None])
     outwards = across - centre
     distance = np.linalg.norm(outwards, axis=1)
     radial = outwards / np.maximum(distance[:, None], 1e-12)
@@ -111,6 +112,14 @@ def fit_torus(points: np.ndarray, normals: np.ndarray, axis: np.ndarray) -> tupl
     solution, *_ = np.linalg.lstsq(design, target, rcond=None)
     residual = design @ solution - target
     return float(solution[2]), float(solution[0]), float(np.sqrt(np.mean(residual**2) * 2))
+
+
+def meeting_point(points: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """The point nearest, by least squares, to the lines through `points` along unit `directions`
+    (2D: the axis of a surface of revolution seen along it, where its normals' lines meet)."""
+    perpendicular = np.eye(points.shape[1])[None] - directions[:, :, None] * directions[:, None, :]
+    return np.linalg.lstsq(perpendicular.sum(axis=0), (perpendicular @ points[:, :, None]).sum(axis=0),
+                           rcond=None)[0].ravel()
 
 
 def model_distance(
@@ -196,6 +205,8 @@ def blend_regions(surface: Any, program: dict[str, Any], config: Any) -> list[Bl
             mean_deviation=float(reached.mean()) if len(reached) else None,
             max_deviation=float(reached.max()) if len(reached) else None,
             beyond_reach=float(np.mean(~np.isfinite(distances))),
+            points=region_points,
+            normals=region_normals,
         ))
     return found
 
@@ -214,7 +225,11 @@ def blends_report(
 
     entries = []
     for region in found:
-        if region.beyond_reach > 0.5:
+        if region.made_as is not None:
+            made = region.made_as
+            approximation = (f"made as a {made['operation']} of {length(made['size'])} on "
+                             f"{made['edges']} edge{'s' if made['edges'] > 1 else ''} of the model")
+        elif region.beyond_reach > 0.5:
             approximation = f"not modelled: no surface of the model within {length(reach)} of most of it"
         else:
             approximation = (f"by the caps, walls and corners of the extrusions around it, within "

@@ -130,6 +130,50 @@ class TypedDimensionsConfig:
             raise ConfigError("TypedDimensionsConfig", "datums", f"some of {', '.join(DATUMS)}, not {self.datums!r}")
 
 
+@dataclass(frozen=True)
+class EdgeBlendsConfig:
+    """Fillets and chamfers made on the model's edges where the input has a blend across them
+    (secad.cad.refine.edge_blends)."""
+
+    enabled: bool = True
+    # the largest blend regions tried, in order of area (each try builds the model a few times)
+    max_regions: int = 4
+    # an edge is blended when this share of the points along it lies within the blend's width of the
+    # region (a designer blends whole edges: one the region runs along for only part of it is not)
+    edge_share: float = 0.95
+    # a region along more edges than this is left as it is: it runs along a polygon's many short
+    # edges (a profile left as its exact section), not along the edges a designer blended
+    max_edges: int = 16
+    # the points along an edge, this share of the blend's width apart
+    edge_spacing: float = 0.25
+    # ... and half of them at least this share of the blend's width from the region's surface: the
+    # sharp edge a blend replaces lies off it (a 90-degree round's edge 0.29 of its width, a chamfer's
+    # 0.5), while the edges of the steps that approximate it lie on it
+    sharp_share: float = 0.15
+    # the blended model's surface must lie within this share of the blend's width (plus the input's
+    # tessellation sagitta) of the region's points, on average over this many of them, and nearer
+    # them than the steps it replaces by at least this factor (an exact blend is some 10 times nearer)
+    max_deviation: float = 0.03
+    probes: int = 400
+    deviation_drop: float = 0.5
+    # a blend is kept only where it fits the occupancy samples better than the model without it by
+    # more than this IoU; a designer's round size is taken over the measured one where it fits as
+    # well to within typed.max_fit_loss
+    min_gain: float = 1e-4
+
+    def __post_init__(self) -> None:
+        if self.max_regions < 0:
+            raise ConfigError("EdgeBlendsConfig", "max_regions", f"must be >= 0, not {self.max_regions!r}")
+        for name in ("probes", "max_edges"):
+            if getattr(self, name) < 1:
+                raise ConfigError("EdgeBlendsConfig", name, f"must be at least 1, not {getattr(self, name)!r}")
+        if not self.max_deviation > 0:
+            raise ConfigError("EdgeBlendsConfig", "max_deviation", f"must be positive, not {self.max_deviation!r}")
+        for name in ("edge_share", "edge_spacing", "sharp_share", "deviation_drop"):
+            if not 0 < getattr(self, name) <= 1:
+                raise ConfigError("EdgeBlendsConfig", name, f"must be in (0, 1], not {getattr(self, name)!r}")
+
+
 @dataclass
 class RefineConfig:
     """Settings of `refine_program`. `mode`: "sections" refines the network's program from the input's
@@ -309,6 +353,8 @@ class RefineConfig:
     scan_surface: ScanSurfaceConfig = field(default_factory=ScanSurfaceConfig)
     # the designer's grid and the snapping of the refined program's numbers to it
     typed: TypedDimensionsConfig = field(default_factory=TypedDimensionsConfig)
+    # fillets and chamfers where the input's blends run along the model's edges
+    edge_blends: EdgeBlendsConfig = field(default_factory=EdgeBlendsConfig)
 
     def __post_init__(self) -> None:
         if self.mode not in REFINE_MODES:

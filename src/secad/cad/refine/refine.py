@@ -27,6 +27,7 @@ from secad.cad.refine.assembly import Extrusion, assemble, chosen_extrusions
 from secad.cad.refine.axes import candidate_axes, snap_axis
 from secad.cad.refine.blends import blend_regions, blends_report
 from secad.cad.refine.config import RefineConfig
+from secad.cad.refine.edge_blends import fit_edge_blends
 from secad.cad.refine.occupancy import cylinder_inside, occupancy_iou, program_inside, sketch_region
 from secad.cad.refine.regions import clean_region, overlay
 from secad.cad.refine.selection import (
@@ -318,8 +319,22 @@ def refine_program(
         refined, built, samples, surface, config, lambda p: _acceptable(p, config, units)
     )
     timings["typed"] = time.perf_counter() - started
+    # the faces no extrusion has, and those of them the designer made as fillets and chamfers of edges
+    started = time.perf_counter()
+    found = blend_regions(surface, refined, config) if refined is not None else []
+    timings["blends"] = time.perf_counter() - started
+    started = time.perf_counter()
+    refined, built, edge_blends = (
+        fit_edge_blends(refined, built, found, samples, config, lambda p: _acceptable(p, config, units), units, typed)
+        if refined is not None
+        else (refined, built, {"tried": 0, "made": []})
+    )
+    timings["edge_blends"] = time.perf_counter() - started
 
-    refined_inside = program_inside(refined, samples.points) if refined is not None else None
+    # a fillet or chamfer is no extrusion: the samples near one were tested against the built solid
+    refined_inside = edge_blends.pop("inside", None)
+    if refined_inside is None and refined is not None:
+        refined_inside = program_inside(refined, samples.points)
     fit_after = occupancy_iou(refined_inside, samples.inside) if refined_inside is not None else 0.0
     uniform_after = (
         occupancy_iou(refined_inside[uniform], samples.inside[uniform]) if refined_inside is not None else 0.0
@@ -368,11 +383,14 @@ def refine_program(
         report["relations"] = sum(len(c.get("relations", [])) for c in refined["cylinders"])
         report["num_primitives"] = count_primitives(refined)
         report["valid"] = bool(built is not None and built.valid)
+    report["edge_blends"] = edge_blends
     started = time.perf_counter()
     returned = refined if use_refined else program
     normalization = returned.get("normalization", {"center": [0.0, 0.0, 0.0], "scale": 1.0})
-    report["blends"] = blends_report(blend_regions(surface, returned, config), normalization, units, config.blend_reach)
-    report["timings"]["blends"] = round(time.perf_counter() - started, 4)
+    if not use_refined:
+        found = blend_regions(surface, returned, config)
+    report["blends"] = blends_report(found, normalization, units, config.blend_reach)
+    report["timings"]["blends"] = round(timings["blends"] + time.perf_counter() - started, 4)
     if not use_refined:
         reason = (
             "no extrusion fits the input"
@@ -391,7 +409,8 @@ def refine_program(
 
 def in_input_units(program: dict[str, Any]) -> dict[str, Any]:
     """A normalized program (what refine_program returns) in the input's units, by its normalization:
-    x_input = x * scale + center. Boolean tree and relations stay as they are (they name positions)."""
+    x_input = x * scale + center (edge blends' sizes and points too). Boolean tree and relations stay
+    as they are (they name positions)."""
     from secad.cad.curves import scale_curve
     from secad.cad.program import round_program
 
@@ -414,4 +433,10 @@ def in_input_units(program: dict[str, Any]) -> dict[str, Any]:
             key: (np.asarray(program["trim"][key], dtype=np.float64) * scale + center).tolist()
             for key in ("min", "max")
         }
+    if "edge_blends" in program:
+        converted["edge_blends"] = [
+            {**blend, "size": float(blend["size"]) * scale,
+             "edges": (np.asarray(blend["edges"], dtype=np.float64) * scale + center).tolist()}
+            for blend in program["edge_blends"]
+        ]
     return round_program(converted)

@@ -1,0 +1,367 @@
+"""Fillets and chamfers: the input's blends that run along an edge of the model, made as the designer
+made them, by a fillet() or chamfer() of that edge.
+
+A blend region (secad.cad.refine.blends) is a face no extrusion has; across an extrusion's cap the
+sections approximate it by steps, thin slabs cut or added beside the edge it rounds. A designer drew the
+sharp edge and blended it. So for each region, largest first:
+
+1. its width across the edge: the extent of its points in the plane across the blend (across its
+   axis for a cylindrical blend, in the meridian plane for one revolved about an axis, across its
+   longest direction for a flat chamfer);
+2. the steps: the extrusions whose removal changes the model only within that width of the region;
+   without them the model has the sharp edge;
+3. the edges of that sharp model which the region runs along their whole length;
+4. the size: how far the region reaches from those edges (a chamfer's legs, a fillet's tangent lines,
+   both at the size from the sharp edge), and the designer's round number for it where the typed
+   grid has one;
+5. kept where the model, blended, builds valid and fits the occupancy samples better than without it
+   (the samples near the region tested against the built solid's triangulation, as the blend is no
+   extrusion that the occupancy of secad.cad.refine.occupancy knows).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from secad.cad import brep
+from secad.cad.program import boolean_tree, tree_leaves
+from secad.cad.refine.blends import BlendRegion, meeting_point
+from secad.cad.refine.config import RefineConfig
+from secad.cad.refine.occupancy import occupancy_iou, program_inside
+from secad.cad.solid import EDGE_POINT_TOLERANCE
+
+# the operation that makes each kind of blend region (secad.cad.refine.blends); doubly curved ones have none
+OPERATIONS = {
+    "round": "fillet",
+    "fillet": "fillet",
+    "round on a circular edge": "fillet",
+    "fillet on a circular edge": "fillet",
+    "chamfer or draft": "chamfer",
+    "conical chamfer or draft": "chamfer",
+}
+
+log = logging.getLogger(__name__)
+
+# regions are one blend when their points, joined, lie across a section at most this much wider
+SAME_SECTION = 1.25
+
+Build = Callable[[dict[str, Any]], tuple[Any, list[str]]]
+
+
+def across_blend(region: BlendRegion) -> np.ndarray:
+    """The region's points in the plane across the blend, (K, 2)."""
+    points, normals = region.points, region.normals
+    if region.axis is None:
+        # a flat chamfer: it runs along the longest direction of its points
+        centred = points - points.mean(axis=0)
+        along = np.linalg.svd(centred, full_matrices=False)[2][0]
+    else:
+        along = np.asarray(region.axis, dtype=np.float64)
+    frame = np.linalg.svd(np.eye(3) - np.outer(along, along))[0][:, :2]
+    across = points @ frame
+    if region.axis is None or region.kind in ("round", "fillet"):
+        return across
+    # revolved about the axis: (distance from the axis, height along it), the meridian plane
+    facing = normals @ frame
+    lengths = np.linalg.norm(facing, axis=1)
+    usable = lengths > 1e-6
+    if np.count_nonzero(usable) < 3:
+        return across
+    centre = meeting_point(across[usable], facing[usable] / lengths[usable, None])
+    return np.stack([np.linalg.norm(across - centre, axis=1), points @ along], axis=1)
+
+
+def width(region: BlendRegion) -> float:
+    """The chord across the blend: the extent of its section along its own longest direction."""
+    section = across_blend(region)
+    centred = section - section.mean(axis=0)
+    direction = np.linalg.svd(centred, full_matrices=False)[2][0]
+    spread = centred @ direction
+    return float(spread.max() - spread.min())
+
+
+def merged_regions(found: list[BlendRegion], degrees: float) -> list[tuple[BlendRegion, list[BlendRegion]]]:
+    """The regions that are parts of one blend joined, each with the regions it joins, largest first.
+    A blend that some axis of the model sees edge-on along a stretch (a chamfer on a circle, where its
+    normals are square to a cross hole's axis) is split there into regions of the same operation,
+    axis and section; joined, they run along the whole edge again."""
+    groups: list[tuple[BlendRegion, list[BlendRegion]]] = []
+    for region in found:
+        operation = OPERATIONS.get(region.kind)
+        for position, (joined, members) in enumerate(groups):
+            if OPERATIONS.get(joined.kind) != operation or operation is None:
+                continue
+            if (joined.axis is None) != (region.axis is None):
+                continue
+            parallel = region.axis is None or abs(float(np.dot(joined.axis, region.axis))) >= math.cos(
+                math.radians(degrees))
+            if not parallel:
+                continue
+            both = replace(
+                joined,
+                points=np.concatenate([joined.points, region.points]),
+                normals=np.concatenate([joined.normals, region.normals]),
+                area_share=joined.area_share + region.area_share,
+                beyond_reach=min(joined.beyond_reach, region.beyond_reach),
+            )
+            if width(both) <= SAME_SECTION * max(width(joined), width(region)):
+                groups[position] = (both, [*members, region])
+                break
+        else:
+            groups.append((region, [region]))
+    return sorted(groups, key=lambda group: -group[0].area_share)
+
+
+def tree_without(node: int | dict[str, Any], drop: set[int]) -> int | dict[str, Any] | None:
+    """A boolean (sub)tree without the cylinders in `drop` (None: nothing left; a difference without
+    its base is gone, one without its tools is its base)."""
+    if isinstance(node, int):
+        return None if node in drop else node
+    operands = [tree_without(operand, drop) for operand in node["operands"]]
+    if node["operation"] == "difference":
+        if operands[0] is None:
+            return None
+        tools = [operand for operand in operands[1:] if operand is not None]
+        return {"operation": "difference", "operands": [operands[0], *tools]} if tools else operands[0]
+    kept = [operand for operand in operands if operand is not None]
+    if not kept:
+        return None
+    return kept[0] if len(kept) == 1 else {"operation": "union", "operands": kept}
+
+
+def program_without(program: dict[str, Any], drop: set[int]) -> dict[str, Any] | None:
+    """The program without the cylinders in `drop` (None when nothing is left)."""
+    tree = tree_without(boolean_tree(program), drop)
+    if tree is None:
+        return None
+    if isinstance(tree, int) or tree["operation"] != "union":
+        tree = {"operation": "union", "operands": [tree]}
+    kept = set(tree_leaves(tree))
+    cylinders = [c for p, c in enumerate(program["cylinders"]) if int(c.get("index", p)) in kept]
+    return {**program, "cylinders": cylinders, "boolean": tree}
+
+
+def steps_of(
+    program: dict[str, Any], inside: np.ndarray, points: np.ndarray, region: cKDTree, reach: float
+) -> set[int]:
+    """The cylinders whose removal changes the model (its inside at `points`) only within `reach` of
+    the region: the steps that stand for the blend."""
+    leaves = tree_leaves(boolean_tree(program))
+    if len(leaves) < 2:
+        return set()
+    steps = set()
+    for index in leaves:
+        without = program_without(program, {index})
+        if without is None:
+            continue
+        changed = program_inside(without, points) != inside
+        if changed.any() and float(region.query(points[changed])[0].max()) <= reach:
+            steps.add(index)
+    return steps
+
+
+class SolidFrame:
+    """Between the normalized units of the program and the units the solid is built in."""
+
+    def __init__(self, program: dict[str, Any], units: str) -> None:
+        normalization = program.get("normalization", {"center": [0.0, 0.0, 0.0], "scale": 1.0})
+        scaled = units == "input"
+        self.center = np.asarray(normalization["center"], dtype=np.float64) if scaled else np.zeros(3)
+        self.scale = float(normalization["scale"]) if scaled else 1.0
+
+    def normalized(self, points: Any) -> np.ndarray:
+        return (np.asarray(points, dtype=np.float64) - self.center) / self.scale
+
+    def model(self, points: Any) -> list[list[float]]:
+        return (np.asarray(points, dtype=np.float64) * self.scale + self.center).tolist()
+
+
+def edges_along(
+    shape: Any, region: cKDTree, reach: float, frame: SolidFrame, config: RefineConfig
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The sharp edges of the solid that the region runs along (`reach`: its width): per edge, a point
+    on it (its middle sample) and its samples, in normalized units."""
+    found = []
+    spacing = config.edge_blends.edge_spacing * reach * frame.scale
+    for edge in brep.edges(shape):
+        samples = frame.normalized(brep.edge_points(edge, spacing))
+        distances = region.query(samples)[0]
+        # along the region, and off its surface as the sharp edge it rounds is (a step's edges, which
+        # the steps of a staircase put on the blend's surface, are not)
+        along = np.mean(distances <= reach) >= config.edge_blends.edge_share
+        if along and np.median(distances) >= config.edge_blends.sharp_share * reach:
+            found.append((samples[len(samples) // 2], samples))
+    return found
+
+
+def solid_mesh(shape: Any, frame: SolidFrame) -> Any:
+    """A fine triangulation of the built solid, in normalized units (a trimesh)."""
+    from secad.cad.exporters import tessellate
+
+    mesh = tessellate(shape, 2e-4 * brep.diagonal(shape))
+    mesh.vertices = frame.normalized(mesh.vertices)
+    return mesh
+
+
+def solid_fit(mesh: Any, points: np.ndarray, probes: np.ndarray) -> tuple[np.ndarray, float]:
+    """Which points the solid (its triangulation) holds, by the winding number, and the mean distance
+    of the probes from its surface."""
+    import igl
+
+    from secad.cad.refine.surface import winding_inside
+
+    vertices = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
+    faces = np.ascontiguousarray(mesh.faces, dtype=np.int64)
+    squared = igl.point_mesh_squared_distance(np.ascontiguousarray(probes, dtype=np.float64), vertices, faces)[0]
+    return winding_inside(mesh)(points), float(np.mean(np.sqrt(squared)))
+
+
+def near_fit(
+    shape: Any, frame: SolidFrame, elsewhere: np.ndarray, near: np.ndarray, samples: Any, probes: np.ndarray
+) -> tuple[float, float]:
+    """The IoU on the occupancy samples of a model that holds `elsewhere` but, at the samples `near`
+    the region, the built solid; and the mean distance of the probes from the solid's surface."""
+    held = elsewhere.copy()
+    held[near], deviation = solid_fit(solid_mesh(shape, frame), samples.points[near], probes)
+    return occupancy_iou(held, samples.inside), deviation
+
+
+def size_candidates(measured: float, typed: dict[str, Any], scale: float, within: float) -> list[tuple[float, bool]]:
+    """The sizes to try, each with whether it is the designer's number for the measured size: the
+    multiples of the typed grid (input units; `scale` normalized ones) on either side of it, nearest
+    first, when a grid was found, then the measured size itself. A multiple is the designer's number
+    when it lies within `within` of the measured size (the input's faceting moves a blend's faces by
+    up to its sagitta)."""
+    candidates = []
+    step = typed.get("step_input_units")
+    if step:
+        step = float(step) / scale
+        multiples = {math.floor(measured / step) * step, math.ceil(measured / step) * step}
+        candidates = [(value, abs(value - measured) <= within)
+                      for value in sorted(multiples, key=lambda value: abs(value - measured)) if value > 0]
+    return [*candidates, (measured, False)]
+
+
+def chosen_size(
+    passing: list[tuple[bool, float, float, float]], max_fit_loss: float
+) -> tuple[bool, float, float, float]:
+    """Of the sizes that pass (designer's number or not, fit, deviation, size; in the order tried), the
+    designer's number where there is one; else the best fit, an earlier one (a grid value) kept unless
+    a later one fits better by more than `max_fit_loss`."""
+    designers = next((entry for entry in passing if entry[0]), None)
+    if designers is not None:
+        return designers
+    chosen = passing[0]
+    for entry in passing[1:]:
+        if entry[1] > chosen[1] + max_fit_loss:
+            chosen = entry
+    return chosen
+
+
+def fit_edge_blends(
+    program: dict[str, Any],
+    built: Any,
+    found: list[BlendRegion],
+    samples: Any,
+    config: RefineConfig,
+    build: Build,
+    units: str,
+    typed: dict[str, Any],
+) -> tuple[dict[str, Any], Any, dict[str, Any]]:
+    """The program (normalized) with the blends it can make as fillets and chamfers of its edges
+    (program["edge_blends"]), the solid built from it, and a report; each made region's `made_as`
+    is set. `build` builds a program as the refinement checks it; `typed` is the typed dimensions'
+    report (its grid gives the designer's sizes)."""
+    settings = config.edge_blends
+    report: dict[str, Any] = {"tried": 0, "made": []}
+    if not settings.enabled or built is None or not found:
+        return program, built, report
+    frame = SolidFrame(program, units)
+    points = samples.points
+    inside = program_inside(program, points)
+    blends: list[dict[str, Any]] = list(program.get("edge_blends", []))
+    made_near = np.zeros(len(points), dtype=bool)
+    for region, members in merged_regions(found, config.blend_degrees)[: settings.max_regions]:
+        operation = OPERATIONS.get(region.kind)
+        if operation is None or region.beyond_reach > 0.5:
+            continue
+        report["tried"] += 1
+        reach = width(region)
+        tree = cKDTree(region.points)
+        near = tree.query(points)[0] <= 2.0 * reach
+        probes = region.points[:: max(1, len(region.points) // settings.probes)]
+
+        steps = steps_of(program, inside, points, tree, reach)
+        sharp = program_without(program, steps) if steps else program
+        if sharp is None:
+            continue
+        sharp_built = built
+        if steps:
+            sharp_built, problems = build({**sharp, "edge_blends": blends})
+            if problems:
+                continue
+        along = edges_along(sharp_built.shape, tree, reach, frame, config)
+        if not along or len(along) > settings.max_edges:
+            continue  # many edges along one region are a polygon's, no designer's blend
+        current_fit, current_deviation = near_fit(built.shape, frame, inside, near, samples, probes)
+        edge_samples = np.concatenate([samples_of_edge for _, samples_of_edge in along])
+        measured = float(np.percentile(cKDTree(edge_samples).query(region.points)[0], 99))
+        sharp_inside = program_inside(sharp, points)
+        # the blend must lie on the region's surface, to within its faceting
+        allowed = settings.max_deviation * reach + config.tessellation_sagitta
+        points_on_edges = [point.tolist() for point, _ in along]
+        passing = []
+        for size, designers in size_candidates(measured, typed, float(program["normalization"]["scale"]),
+                                               config.tessellation_sagitta):
+            # tried on the sharp solid as it is built; the whole program is built for the one kept
+            try:
+                blended, problems = brep.checked(brep.edge_blended(
+                    sharp_built.shape, operation, size * frame.scale, frame.model(points_on_edges),
+                    EDGE_POINT_TOLERANCE * brep.diagonal(sharp_built.shape)))
+            except brep.BrepError as error:
+                blended, problems = None, [str(error)]
+            if problems:
+                log.debug("edge blend %s %.6g on %d edges: %s", operation, size, len(along), problems[0])
+                continue
+            fit, deviation = near_fit(blended, frame, sharp_inside, near, samples, probes)
+            log.debug("edge blend %s %.6g on %d edges: fit %.5f (was %.5f), deviation %.3g (was %.3g, allowed %.3g)",
+                      operation, size, len(along), fit, current_fit, deviation, current_deviation, allowed)
+            # on the region's surface, and nearer it than the steps were
+            on_surface = deviation <= min(allowed, settings.deviation_drop * current_deviation)
+            if on_surface and fit > current_fit + settings.min_gain:
+                passing.append((designers, fit, deviation, size))
+        if not passing:
+            continue
+        _, fit, deviation, size = chosen_size(passing, config.typed.max_fit_loss)
+        trial = {**sharp, "edge_blends": [*blends, {"operation": operation, "size": size, "edges": points_on_edges}]}
+        trial_built, problems = build(trial)
+        if problems:
+            log.debug("edge blend %s %.6g: the program does not build (%s)", operation, size, problems[0])
+            continue
+        program, built = trial, trial_built
+        blends = list(program["edge_blends"])
+        inside = sharp_inside
+        made_near |= near
+        for member in members:
+            member.made_as = {"operation": operation, "size": size, "edges": len(along)}
+        report["made"].append({
+            "kind": region.kind, "operation": operation, "size": round(size * frame.scale, 6), "edges": len(along),
+            "regions": len(members), "steps_removed": sorted(steps),
+            "fit_before": round(current_fit, 5), "fit_after": round(fit, 5),
+            "deviation_before": round(current_deviation * frame.scale, 6),
+            "deviation_after": round(deviation * frame.scale, 6),
+        })
+    if report["made"]:
+        # the samples near every blend made, tested against the final solid
+        inside = program_inside(program, points)
+        inside[made_near] = solid_fit(solid_mesh(built.shape, frame), points[made_near], points[:1])[0]
+        report["inside"] = inside
+    return program, built, report
+

@@ -1,0 +1,162 @@
+"""Fillets and chamfers: program.json's edge blends are built, validated and scaled, and the refinement
+makes the input's blends across an extrusion's cap as the designer did, a chamfer or fillet of the
+sharp edge with the designer's size, instead of a staircase of thin slabs."""
+
+from __future__ import annotations
+
+import copy
+import importlib
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from cad_programs import BLENDED_PLATE_VOLUME, blended_plate, empty_program
+from secad.cad import brep
+from secad.cad.program import validate_program
+from secad.cad.refine.config import RefineConfig
+from secad.cad.refine.edge_blends import program_without, tree_without
+from secad.cad.refine.refine import in_input_units, refine_program
+from secad.cad.refine.surface import MeshSurface
+from secad.cad.solid import build_solid
+from secad.data import geometry
+from secad.errors import InputError
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+
+
+def test_edge_blends_are_made_on_the_combined_solid() -> None:
+    built = build_solid(blended_plate())
+    assert built.valid, built.problems
+    assert brep.volume(built.shape) == pytest.approx(BLENDED_PLATE_VOLUME, rel=1e-4)
+    unblended = blended_plate()
+    del unblended["edge_blends"]
+    assert brep.volume(built.shape) < brep.volume(build_solid(unblended).shape) - 70.0
+
+
+def test_a_point_on_no_edge_is_a_problem_of_the_build() -> None:
+    program = blended_plate()
+    program["edge_blends"][1]["edges"] = [[0.0, -10.0, 3.0]]  # on the plate's top face, no edge
+    built = build_solid(program)
+    assert not built.valid
+    assert built.problems[0].startswith("edge blend 1 (fillet 2): no edge of the solid through")
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda b: b.update(operation="round"), "'operation' must be 'fillet' or 'chamfer'"),
+        (lambda b: b.update(size=-1.0), "'size' must be positive"),
+        (lambda b: b.update(size=float("nan")), "edge blend 0 'size'"),
+        (lambda b: b.update(edges=[]), "'edges' must name at least one edge"),
+        (lambda b: b.update(edges=[[1.0, 2.0]]), "edge blend 0 edge point"),
+    ],
+)
+def test_bad_edge_blends_are_named(change: Any, message: str) -> None:
+    program = blended_plate()
+    change(program["edge_blends"][0])
+    with pytest.raises(InputError, match="edge blend 0") as raised:
+        validate_program(program, "program.json")
+    assert message in str(raised.value)
+
+
+def test_edge_blends_are_scaled_into_the_input_units() -> None:
+    program = blended_plate()
+    normalized = copy.deepcopy(program)
+    center, scale = np.array([1.0, -2.0, 0.5]), 10.0
+    normalized.update(units="normalized", normalization={"center": center.tolist(), "scale": scale})
+    for cylinder in normalized["cylinders"]:
+        cylinder["origin"] = ((np.asarray(cylinder["origin"]) - center) / scale).tolist()
+        cylinder["half_height"] /= scale
+        for loop in cylinder["loops"]:
+            for curve in loop["curves"]:
+                for key in ("start", "end", "center"):
+                    if key in curve:
+                        curve[key] = (np.asarray(curve[key]) / scale).tolist()
+                if "radius" in curve:
+                    curve["radius"] /= scale
+    for blend in normalized["edge_blends"]:
+        blend["size"] /= scale
+        blend["edges"] = ((np.asarray(blend["edges"]) - center) / scale).tolist()
+    back = in_input_units(normalized)
+    for ours, theirs in zip(back["edge_blends"], program["edge_blends"], strict=True):
+        assert ours["operation"] == theirs["operation"]
+        assert ours["size"] == pytest.approx(theirs["size"], abs=1e-9)
+        assert np.allclose(ours["edges"], theirs["edges"], atol=1e-9)
+    assert build_solid(back).valid
+
+
+def test_leaving_out_cylinders_keeps_the_rest_of_the_tree() -> None:
+    tree = {"operation": "union", "operands": [{"operation": "difference", "operands": [0, 1, 2]}, 3]}
+    assert tree_without(tree, {1}) == {"operation": "union", "operands": [
+        {"operation": "difference", "operands": [0, 2]}, 3]}  # fmt: skip
+    assert tree_without(tree, {1, 2}) == {"operation": "union", "operands": [0, 3]}
+    assert tree_without(tree, {0}) == 3  # a difference without its base is gone, tools and all
+    assert tree_without(tree, {0, 3}) is None
+    program = blended_plate()
+    without = program_without(program, {1})
+    assert [c["index"] for c in without["cylinders"]] == [0]
+    assert without["boolean"] == {"operation": "union", "operands": [0]}
+
+
+def _surface(mesh: Any) -> MeshSurface:
+    center, scale = geometry.normalization(mesh)
+    return MeshSurface.from_input(mesh, center, scale)
+
+
+def _real_parts() -> Any:
+    folder = str(REPOSITORY / "benchmarks")
+    if folder not in sys.path:
+        sys.path.insert(0, folder)
+    return importlib.import_module("real_parts")
+
+
+def _refined(part: Any) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The refinement of a part's fine STL from an empty proposal: its program in the part's units
+    and its report."""
+    mesh = _real_parts().triangles(part, "fine")
+    result = refine_program(empty_program(mesh), _surface(mesh), RefineConfig(), units="input")
+    assert result.report["applied"]
+    return in_input_units(result.program), result.report
+
+
+def _puck() -> Any:
+    """A disc of radius 15, 10 high, its top edge rounded with radius 3, a bore of radius 4."""
+    from build123d import Align, BuildPart, Cylinder, Mode, fillet
+
+    with BuildPart() as puck:
+        Cylinder(15, 10, align=(Align.CENTER, Align.CENTER, Align.MIN))
+        fillet(puck.edges().group_by()[-1], 3)
+        Cylinder(4, 10, align=(Align.CENTER, Align.CENTER, Align.MIN), mode=Mode.SUBTRACT)
+    return puck.part
+
+
+@pytest.mark.slow
+def test_a_chamfered_boss_comes_back_with_its_chamfer() -> None:
+    """The boss's 2 mm chamfer on its top circle, from the part's fine STL: one chamfer of 2 on that
+    edge, the step that approximated it gone, and the solid the design's to within its tessellation."""
+    pytest.importorskip("build123d")
+    design = _real_parts().chamfered_boss()
+    program, report = _refined(design)
+    assert program["edge_blends"] == [{"operation": "chamfer", "size": 2.0, "edges": [[-2.0, 0.0, 22.0]]}]
+    made = report["edge_blends"]["made"]
+    assert len(made) == 1 and made[0]["steps_removed"]
+    assert made[0]["deviation_after"] < 0.1 * made[0]["deviation_before"]
+    assert report["blends"]["regions"][0]["approximation"] == "made as a chamfer of 2.0 on 1 edge of the model"
+    built = build_solid(program)
+    assert built.valid
+    assert brep.symmetric_difference_volume(built.shape, design.wrapped) < 1e-3 * brep.volume(design.wrapped)
+
+
+@pytest.mark.slow
+def test_a_rounded_edge_comes_back_as_a_fillet() -> None:
+    pytest.importorskip("build123d")
+    design = _puck()
+    program, report = _refined(design)
+    assert [(b["operation"], b["size"], len(b["edges"])) for b in program["edge_blends"]] == [("fillet", 3.0, 1)]
+    assert report["blends"]["regions"][0]["kind"] == "round on a circular edge"
+    built = build_solid(program)
+    assert built.valid
+    assert brep.symmetric_difference_volume(built.shape, design.wrapped) < 1e-3 * brep.volume(design.wrapped)
