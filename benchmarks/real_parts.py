@@ -38,6 +38,7 @@ from build123d import (
     BuildSketch,
     Circle,
     Cylinder,
+    GeomType,
     Locations,
     Mode,
     Plane,
@@ -183,6 +184,56 @@ def spur_gear():
     return gear.part
 
 
+def circles_of_radius(edges, radius: float):
+    """The circular edges of a radius."""
+    return edges.filter_by(GeomType.CIRCLE).filter_by(lambda edge: abs(edge.radius - radius) < 1e-6)
+
+
+def chamfered_bushing():
+    """A bushing of radius 10, 20 long, with a bore of radius 5 whose rim is chamfered by 1 at both
+    ends, and its outer top edge chamfered by 1.5."""
+    with BuildPart() as bushing:
+        Cylinder(10, 20, align=(Align.CENTER, Align.CENTER, Align.MIN))
+        Cylinder(5, 20, align=(Align.CENTER, Align.CENTER, Align.MIN), mode=Mode.SUBTRACT)
+        chamfer(circles_of_radius(bushing.edges(), 5), 1)
+        chamfer(circles_of_radius(bushing.edges(), 10).group_by(Axis.Z)[-1], 1.5)
+    return bushing.part
+
+
+def rounded_knob():
+    """A knob: a disc of radius 12, 15 high, its top edge rounded with radius 4, and a stem of
+    radius 5, 8 long, below it."""
+    with BuildPart() as knob:
+        Cylinder(12, 15, align=(Align.CENTER, Align.CENTER, Align.MIN))
+        fillet(knob.edges().group_by(Axis.Z)[-1], 4)
+        with Locations((0, 0, 0)):
+            Cylinder(5, 8, align=(Align.CENTER, Align.CENTER, Align.MAX))
+    return knob.part
+
+
+def boss_base_fillet():
+    """A 60 x 40 x 6 plate with a boss of radius 8, 10 high, filleted into the plate with radius 2,
+    and a hole of radius 4 through both."""
+    with BuildPart() as part:
+        Box(60, 40, 6, align=(Align.CENTER, Align.CENTER, Align.MIN))
+        with Locations((5, 0, 6)):
+            Cylinder(8, 10, align=(Align.CENTER, Align.CENTER, Align.MIN))
+        fillet(circles_of_radius(part.edges(), 8).group_by(Axis.Z)[0], 2)
+        with Locations((5, 0, 0)):
+            Cylinder(4, 16, align=(Align.CENTER, Align.CENTER, Align.MIN), mode=Mode.SUBTRACT)
+    return part.part
+
+
+def countersunk_plate():
+    """A 50 x 30 x 8 plate with two holes of radius 3, 30 apart, each countersunk by a 2 mm chamfer."""
+    with BuildPart() as plate:
+        Box(50, 30, 8, align=(Align.CENTER, Align.CENTER, Align.MIN))
+        with Locations((-15, 0, 0), (15, 0, 0)):
+            Cylinder(3, 8, align=(Align.CENTER, Align.CENTER, Align.MIN), mode=Mode.SUBTRACT)
+        chamfer(circles_of_radius(plate.edges(), 3).group_by(Axis.Z)[-1], 2)
+    return plate.part
+
+
 PARTS: dict[str, Callable] = {
     "pipe_tee": pipe_tee,
     "curved_strap": curved_strap,
@@ -190,6 +241,10 @@ PARTS: dict[str, Callable] = {
     "cross_hole_shaft": cross_hole_shaft,
     "chamfered_boss": chamfered_boss,
     "spur_gear": spur_gear,
+    "chamfered_bushing": chamfered_bushing,
+    "rounded_knob": rounded_knob,
+    "boss_base_fillet": boss_base_fillet,
+    "countersunk_plate": countersunk_plate,
 }
 
 

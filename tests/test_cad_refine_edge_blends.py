@@ -16,8 +16,8 @@ import pytest
 from cad_programs import BLENDED_PLATE_VOLUME, blended_plate, empty_program
 from secad.cad import brep
 from secad.cad.program import validate_program
-from secad.cad.refine.config import RefineConfig
-from secad.cad.refine.edge_blends import program_without, tree_without
+from secad.cad.refine.config import RefineConfig, TypedDimensionsConfig
+from secad.cad.refine.edge_blends import chosen_size, program_without, size_candidates, tree_without
 from secad.cad.refine.refine import in_input_units, refine_program
 from secad.cad.refine.surface import MeshSurface
 from secad.cad.solid import build_solid
@@ -99,6 +99,26 @@ def test_leaving_out_cylinders_keeps_the_rest_of_the_tree() -> None:
     without = program_without(program, {1})
     assert [c["index"] for c in without["cylinders"]] == [0]
     assert without["boolean"] == {"operation": "union", "operands": [0]}
+
+
+def test_a_blend_takes_the_designers_number_within_the_faceting() -> None:
+    """A 0.9976 mm chamfer on a part whose lengths are on a 10 mm grid is the designer's 1 mm (a finer
+    standard step of the grid's unit system); 1/16 inch on an inch part; off the grid by more than
+    the faceting, the measured size stays, tried after the grid's multiples."""
+    config = TypedDimensionsConfig()
+    metric = {"step_input_units": 10.0, "unit": "mm", "step": "10 mm"}
+    found = size_candidates(0.9976 / 20, metric, 20.0, 1e-3, config)
+    assert found[0] == (pytest.approx(1.0 / 20), True) and found[-1] == (0.9976 / 20, False)
+    inch = {"step_input_units": 0.125, "unit": "inch", "step": "1/8 inch"}
+    assert size_candidates(0.0631 / 3, inch, 3.0, 1e-3, config)[0] == (pytest.approx(0.0625 / 3), True)
+    fine = {"step_input_units": 0.5, "unit": "mm", "step": "0.5 mm"}
+    assert size_candidates(1.83 / 60, fine, 60.0, 1e-4, config) == [
+        (pytest.approx(2.0 / 60), False), (pytest.approx(1.5 / 60), False), (1.83 / 60, False)]
+    assert size_candidates(0.03, {"applied": False}, 60.0, 1e-3, config) == [(0.03, False)]
+    # the designer's number wins over a better fit; else a later size must fit clearly better
+    assert chosen_size([(False, 0.99, 0.0, 1.0), (True, 0.98, 0.0, 2.0)], 2e-4)[3] == 2.0
+    assert chosen_size([(False, 0.98, 0.0, 1.0), (False, 0.9801, 0.0, 2.0)], 2e-4)[3] == 1.0
+    assert chosen_size([(False, 0.98, 0.0, 1.0), (False, 0.99, 0.0, 2.0)], 2e-4)[3] == 2.0
 
 
 def _surface(mesh: Any) -> MeshSurface:

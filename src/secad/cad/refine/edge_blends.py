@@ -33,7 +33,7 @@ from scipy.spatial import cKDTree
 from secad.cad import brep
 from secad.cad.program import boolean_tree, tree_leaves
 from secad.cad.refine.blends import BlendRegion, meeting_point
-from secad.cad.refine.config import RefineConfig
+from secad.cad.refine.config import RefineConfig, TypedDimensionsConfig
 from secad.cad.refine.occupancy import occupancy_iou, program_inside
 from secad.cad.solid import EDGE_POINT_TOLERANCE
 
@@ -233,20 +233,34 @@ def near_fit(
     return occupancy_iou(held, samples.inside), deviation
 
 
-def size_candidates(measured: float, typed: dict[str, Any], scale: float, within: float) -> list[tuple[float, bool]]:
-    """The sizes to try, each with whether it is the designer's number for the measured size: the
-    multiples of the typed grid (input units; `scale` normalized ones) on either side of it, nearest
-    first, when a grid was found, then the measured size itself. A multiple is the designer's number
-    when it lies within `within` of the measured size (the input's faceting moves a blend's faces by
-    up to its sagitta)."""
-    candidates = []
-    step = typed.get("step_input_units")
-    if step:
-        step = float(step) / scale
-        multiples = {math.floor(measured / step) * step, math.ceil(measured / step) * step}
-        candidates = [(value, abs(value - measured) <= within)
-                      for value in sorted(multiples, key=lambda value: abs(value - measured)) if value > 0]
-    return [*candidates, (measured, False)]
+def size_candidates(
+    measured: float, typed: dict[str, Any], scale: float, within: float, config: TypedDimensionsConfig
+) -> list[tuple[float, bool]]:
+    """The sizes to try (normalized; `scale` input units each), each with whether it is a designer's
+    number for the measured size: first the round numbers of the typed grid's unit system, on its
+    step and the finer standard ones (a 1 mm chamfer on a part whose lengths are all on 10 mm), that
+    lie within `within` of the measured size (the input's faceting moves a blend's faces by up to its
+    sagitta), coarsest first; then the grid's multiples on either side of it (within half of it);
+    then the measured size."""
+    step, per_millimetre = typed.get("step_input_units"), dict(config.units).get(typed.get("unit"))
+    if not step or per_millimetre is None:
+        return [(measured, False)]
+    step = float(step)
+    metric = str(typed.get("step", "")).endswith("mm")
+    millimetres = config.metric_steps if metric else [s * 25.4 for s in config.inch_steps]
+    standard = [s * per_millimetre for s in millimetres]
+    steps = sorted({s for s in standard if s <= step * (1 + 1e-9)} | {step}, reverse=True)
+    designers: list[float] = []
+    for each in steps:
+        nearest = round(measured * scale / each) * each / scale
+        if nearest > 0 and abs(nearest - measured) <= within and all(abs(nearest - d) > 1e-12 for d in designers):
+            designers.append(nearest)
+    unit = step / scale
+    multiples = sorted({math.floor(measured / unit) * unit, math.ceil(measured / unit) * unit},
+                       key=lambda value: abs(value - measured))
+    others = [value for value in multiples
+              if 0 < value and abs(value - measured) <= measured / 2 and all(abs(value - d) > 1e-12 for d in designers)]
+    return [(value, True) for value in designers] + [(value, False) for value in others] + [(measured, False)]
 
 
 def chosen_size(
@@ -311,15 +325,18 @@ def fit_edge_blends(
         if not along or len(along) > settings.max_edges:
             continue  # many edges along one region are a polygon's, no designer's blend
         current_fit, current_deviation = near_fit(built.shape, frame, inside, near, samples, probes)
-        edge_samples = np.concatenate([samples_of_edge for _, samples_of_edge in along])
-        measured = float(np.percentile(cKDTree(edge_samples).query(region.points)[0], 99))
+        # a fillet's radius as fitted to its surface (its points near the faces it joins are no
+        # longer oblique, so they fall short of its tangent lines); a chamfer's size as far as its
+        # flat reaches from the edges
+        measured = region.radius if operation == "fillet" and region.radius is not None else float(np.percentile(
+            cKDTree(np.concatenate([samples_of_edge for _, samples_of_edge in along])).query(region.points)[0], 99))
         sharp_inside = program_inside(sharp, points)
         # the blend must lie on the region's surface, to within its faceting
         allowed = settings.max_deviation * reach + config.tessellation_sagitta
         points_on_edges = [point.tolist() for point, _ in along]
         passing = []
-        for size, designers in size_candidates(measured, typed, float(program["normalization"]["scale"]),
-                                               config.tessellation_sagitta):
+        scale = float(program["normalization"]["scale"])
+        for size, designers in size_candidates(measured, typed, scale, config.tessellation_sagitta, config.typed):
             # tried on the sharp solid as it is built; the whole program is built for the one kept
             try:
                 blended, problems = brep.checked(brep.edge_blended(
@@ -337,6 +354,8 @@ def fit_edge_blends(
             on_surface = deviation <= min(allowed, settings.deviation_drop * current_deviation)
             if on_surface and fit > current_fit + settings.min_gain:
                 passing.append((designers, fit, deviation, size))
+                if designers:
+                    break  # the simplest designer's number that fits: it is the one taken
         if not passing:
             continue
         _, fit, deviation, size = chosen_size(passing, config.typed.max_fit_loss)
