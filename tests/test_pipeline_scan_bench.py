@@ -18,8 +18,10 @@ def test_scan_benchmark_scores_every_input_against_the_mesh_and_resumes(tmp_path
     data.mkdir()
     trimesh.creation.box((30.0, 20.0, 6.0)).export(data / "plate.ply")
     out = tmp_path / "bench"
+    # the defaults' fine-tune where needed: none, the plate's refinement is exact (a fine-tune is the
+    # pipeline's, tested there)
     command = ["bench", "scan", str(data), "-o", str(out), "--variants", "noise_0.25_no_normals", "--points", "3000",
-               "--steps", "20", "--mc-resolution", "0", "--no-freecad"]
+               "--mc-resolution", "0", "--no-freecad"]
     assert main(command) == 0
     scan = out / "scans" / "plate__noise_0.25_no_normals.ply"
     assert scan.is_file() and len(trimesh.load(scan).vertices) == 3000

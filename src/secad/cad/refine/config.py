@@ -136,7 +136,7 @@ class EdgeBlendsConfig:
     (secad.cad.refine.edge_blends)."""
 
     enabled: bool = True
-    # the largest blend regions tried, in order of area (each try builds the model a few times)
+    # the largest blend regions tried, in order of area (each made one builds the whole model again)
     max_regions: int = 4
     # an edge is blended when this share of the points along it lies within the blend's width of the
     # region (a designer blends whole edges: one the region runs along for only part of it is not)
@@ -157,8 +157,8 @@ class EdgeBlendsConfig:
     probes: int = 400
     deviation_drop: float = 0.5
     # a blend is kept only where it fits the occupancy samples better than the model without it by
-    # more than this IoU; a designer's round size is taken over the measured one where it fits as
-    # well to within typed.max_fit_loss
+    # more than this IoU (of the sizes that do, a designer's number first; else a grid multiple unless
+    # the measured size fits better by more than typed.max_fit_loss)
     min_gain: float = 1e-4
 
     def __post_init__(self) -> None:

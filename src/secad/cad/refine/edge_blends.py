@@ -7,16 +7,19 @@ sharp edge and blended it. So for each region, largest first:
 
 1. its width across the edge: the extent of its points in the plane across the blend (across its
    axis for a cylindrical blend, in the meridian plane for one revolved about an axis, across its
-   longest direction for a flat chamfer);
+   longest direction for a flat chamfer); regions of one blend that an axis seen edge-on split are
+   joined first;
 2. the steps: the extrusions whose removal changes the model only within that width of the region;
    without them the model has the sharp edge;
-3. the edges of that sharp model which the region runs along their whole length;
-4. the size: how far the region reaches from those edges (a chamfer's legs, a fillet's tangent lines,
-   both at the size from the sharp edge), and the designer's round number for it where the typed
-   grid has one;
-5. kept where the model, blended, builds valid and fits the occupancy samples better than without it
-   (the samples near the region tested against the built solid's triangulation, as the blend is no
-   extrusion that the occupancy of secad.cad.refine.occupancy knows).
+3. the sharp edges of that model which the region runs along their whole length, off its surface
+   (the edges of steps lie on it), a few of them (many are a polygon's);
+4. the size: a fillet's radius as fitted to its surface, a chamfer's as far as it reaches from the
+   edges; the designer's round number for it (the typed grid's unit system) where one lies within
+   the input's faceting of it;
+5. kept where the model, blended, builds valid, lies on the region's surface (nearer it than the
+   steps) and fits the occupancy samples better than without it (the samples near the region
+   tested against the built solid's triangulation, as a blend is no extrusion that
+   secad.cad.refine.occupancy knows).
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ from secad.cad.refine.blends import BlendRegion, meeting_point
 from secad.cad.refine.config import RefineConfig, TypedDimensionsConfig
 from secad.cad.refine.occupancy import occupancy_iou, program_inside
 from secad.cad.solid import EDGE_POINT_TOLERANCE
+from secad.errors import SecadError
 
 # the operation that makes each kind of blend region (secad.cad.refine.blends); doubly curved ones have none
 OPERATIONS = {
@@ -347,7 +351,11 @@ def fit_edge_blends(
             if problems:
                 log.debug("edge blend %s %.6g on %d edges: %s", operation, size, len(along), problems[0])
                 continue
-            fit, deviation = near_fit(blended, frame, sharp_inside, near, samples, probes)
+            try:
+                fit, deviation = near_fit(blended, frame, sharp_inside, near, samples, probes)
+            except SecadError as error:  # the blended solid cannot be triangulated
+                log.debug("edge blend %s %.6g on %d edges: %s", operation, size, len(along), error)
+                continue
             log.debug("edge blend %s %.6g on %d edges: fit %.5f (was %.5f), deviation %.3g (was %.3g, allowed %.3g)",
                       operation, size, len(along), fit, current_fit, deviation, current_deviation, allowed)
             # on the region's surface, and nearer it than the steps were
