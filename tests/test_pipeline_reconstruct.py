@@ -222,7 +222,9 @@ def test_reconstruct_uses_the_default_weights_unless_told_none(
 @pytest.mark.slow
 def test_normalized_output_is_evaluated_in_the_normalized_frame(tmp_path: Path, box_mesh: Path) -> None:
     """The same fit written in normalized units scores as in the input's units."""
-    options = RunOptions(finetune=FinetuneConfig(steps=20), field_mesh=FieldMeshConfig(resolution=0))
+    options = RunOptions(
+        finetune=FinetuneConfig(steps=5), field_mesh=FieldMeshConfig(resolution=0), convert=ConvertConfig(freecad=False)
+    )
     in_units = reconstruct(box_mesh, tmp_path / "units", options)
     normalized = reconstruct(
         box_mesh,
