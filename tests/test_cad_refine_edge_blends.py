@@ -17,7 +17,13 @@ from cad_programs import BLENDED_PLATE_VOLUME, blended_plate, empty_program
 from secad.cad import brep
 from secad.cad.program import validate_program
 from secad.cad.refine.config import RefineConfig, TypedDimensionsConfig
-from secad.cad.refine.edge_blends import chosen_size, program_without, size_candidates, tree_without
+from secad.cad.refine.edge_blends import (
+    chosen_size,
+    fit_edge_blends,
+    program_without,
+    size_candidates,
+    tree_without,
+)
 from secad.cad.refine.refine import in_input_units, refine_program
 from secad.cad.refine.surface import MeshSurface
 from secad.cad.solid import build_solid
@@ -119,6 +125,18 @@ def test_a_blend_takes_the_designers_number_within_the_faceting() -> None:
     assert chosen_size([(False, 0.99, 0.0, 1.0), (True, 0.98, 0.0, 2.0)], 2e-4)[3] == 2.0
     assert chosen_size([(False, 0.98, 0.0, 1.0), (False, 0.9801, 0.0, 2.0)], 2e-4)[3] == 1.0
     assert chosen_size([(False, 0.98, 0.0, 1.0), (False, 0.99, 0.0, 2.0)], 2e-4)[3] == 2.0
+
+
+def test_no_edge_blend_is_made_on_an_input_read_as_points() -> None:
+    """A scan's or marching-cubes surface makes a chamfer fit as a round: its regions are left as the
+    extrusions approximate them, and the report says why."""
+    program = blended_plate()
+    built = build_solid(program)
+    program_back, built_back, report = fit_edge_blends(
+        program, built, [], None, RefineConfig(), lambda p: (build_solid(p), []), "input", {}, resolution=0.01
+    )
+    assert program_back is program and built_back is built
+    assert report["made"] == [] and "read as points" in report["skipped"]
 
 
 def _surface(mesh: Any) -> MeshSurface:

@@ -136,6 +136,10 @@ class EdgeBlendsConfig:
     (secad.cad.refine.edge_blends)."""
 
     enabled: bool = True
+    # also on an input read as points (a scan, a marching-cubes surface), where a region's kind is not
+    # to be trusted and both operations are tried: off, as the staircase or noise of such a surface
+    # makes a chamfer fit as a round
+    on_points: bool = False
     # the largest blend regions tried, in order of area (each made one builds the whole model again)
     max_regions: int = 4
     # an edge is blended when this share of the points along it lies within the blend's width of the

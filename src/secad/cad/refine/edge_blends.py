@@ -283,6 +283,53 @@ def chosen_size(
     return chosen
 
 
+class Trial:
+    """Blends of one region's edges tried on the sharp solid as it is built (cheap: no program is
+    built), each scored near the region and by its distance from the region's surface."""
+
+    def __init__(self, shape: Any, edge_points: list[list[float]], frame: SolidFrame, elsewhere: np.ndarray,
+                 near: np.ndarray, samples: Any, probes: np.ndarray, current_fit: float, allowed: float,
+                 nearer_than: float) -> None:
+        self.shape, self.edge_points, self.frame = shape, edge_points, frame
+        self.elsewhere, self.near, self.samples, self.probes = elsewhere, near, samples, probes
+        self.current_fit, self.allowed, self.nearer_than = current_fit, allowed, nearer_than
+
+    def score(self, operation: str, size: float) -> tuple[float, float] | None:
+        """The fit and surface deviation of the blend of that size (None: it cannot be made)."""
+        try:
+            blended, problems = brep.checked(brep.edge_blended(
+                self.shape, operation, size * self.frame.scale, self.frame.model(self.edge_points),
+                EDGE_POINT_TOLERANCE * brep.diagonal(self.shape)))
+            if problems:
+                raise brep.BrepError(problems[0])
+            return near_fit(blended, self.frame, self.elsewhere, self.near, self.samples, self.probes)
+        except (brep.BrepError, SecadError) as error:  # not made, or its solid cannot be triangulated
+            log.debug("edge blend %s %.6g on %d edges: %s", operation, size, len(self.edge_points), error)
+            return None
+
+    def best(self, operation: str, measured: float, typed: dict[str, Any], scale: float,
+             config: RefineConfig) -> tuple[float, float, float] | None:
+        """The fit, deviation and size of the size taken for the operation, or None where no size lies
+        on the region's surface (within `allowed`, nearer than the steps) and fits better."""
+        passing = []
+        for size, designers in size_candidates(measured, typed, scale, config.tessellation_sagitta, config.typed):
+            scored = self.score(operation, size)
+            if scored is None:
+                continue
+            fit, deviation = scored
+            log.debug("edge blend %s %.6g on %d edges: fit %.5f (was %.5f), deviation %.3g (allowed %.3g, %.3g)",
+                      operation, size, len(self.edge_points), fit, self.current_fit, deviation, self.allowed,
+                      self.nearer_than)
+            on_surface = deviation <= min(self.allowed, self.nearer_than)
+            if on_surface and fit > self.current_fit + config.edge_blends.min_gain:
+                passing.append((designers, fit, deviation, size))
+                if designers:
+                    break  # the simplest designer's number that fits: it is the one taken
+        if not passing:
+            return None
+        return chosen_size(passing, config.typed.max_fit_loss)[1:]
+
+
 def fit_edge_blends(
     program: dict[str, Any],
     built: Any,
@@ -292,13 +339,17 @@ def fit_edge_blends(
     build: Build,
     units: str,
     typed: dict[str, Any],
+    resolution: float = 0.0,
 ) -> tuple[dict[str, Any], Any, dict[str, Any]]:
     """The program (normalized) with the blends it can make as fillets and chamfers of its edges
     (program["edge_blends"]), the solid built from it, and a report; each made region's `made_as`
     is set. `build` builds a program as the refinement checks it; `typed` is the typed dimensions'
-    report (its grid gives the designer's sizes)."""
+    report (its grid gives the designer's sizes); `resolution` the input's (0: an exact mesh)."""
     settings = config.edge_blends
     report: dict[str, Any] = {"tried": 0, "made": []}
+    if resolution > 0 and not settings.on_points:
+        report["skipped"] = "the input is read as points, whose surface does not tell a round from a chamfer"
+        return program, built, report
     if not settings.enabled or built is None or not found:
         return program, built, report
     frame = SolidFrame(program, units)
@@ -329,50 +380,34 @@ def fit_edge_blends(
         if not along or len(along) > settings.max_edges:
             continue  # many edges along one region are a polygon's, no designer's blend
         current_fit, current_deviation = near_fit(built.shape, frame, inside, near, samples, probes)
-        # a fillet's radius as fitted to its surface (its points near the faces it joins are no
-        # longer oblique, so they fall short of its tangent lines); a chamfer's size as far as its
-        # flat reaches from the edges
-        measured = region.radius if operation == "fillet" and region.radius is not None else float(np.percentile(
-            cKDTree(np.concatenate([samples_of_edge for _, samples_of_edge in along])).query(region.points)[0], 99))
         sharp_inside = program_inside(sharp, points)
-        # the blend must lie on the region's surface, to within its faceting
-        allowed = settings.max_deviation * reach + config.tessellation_sagitta
-        points_on_edges = [point.tolist() for point, _ in along]
-        passing = []
-        scale = float(program["normalization"]["scale"])
-        for size, designers in size_candidates(measured, typed, scale, config.tessellation_sagitta, config.typed):
-            # tried on the sharp solid as it is built; the whole program is built for the one kept
-            try:
-                blended, problems = brep.checked(brep.edge_blended(
-                    sharp_built.shape, operation, size * frame.scale, frame.model(points_on_edges),
-                    EDGE_POINT_TOLERANCE * brep.diagonal(sharp_built.shape)))
-            except brep.BrepError as error:
-                blended, problems = None, [str(error)]
-            if problems:
-                log.debug("edge blend %s %.6g on %d edges: %s", operation, size, len(along), problems[0])
-                continue
-            try:
-                fit, deviation = near_fit(blended, frame, sharp_inside, near, samples, probes)
-            except SecadError as error:  # the blended solid cannot be triangulated
-                log.debug("edge blend %s %.6g on %d edges: %s", operation, size, len(along), error)
-                continue
-            log.debug("edge blend %s %.6g on %d edges: fit %.5f (was %.5f), deviation %.3g (was %.3g, allowed %.3g)",
-                      operation, size, len(along), fit, current_fit, deviation, current_deviation, allowed)
-            # on the region's surface, and nearer it than the steps were
-            on_surface = deviation <= min(allowed, settings.deviation_drop * current_deviation)
-            if on_surface and fit > current_fit + settings.min_gain:
-                passing.append((designers, fit, deviation, size))
-                if designers:
-                    break  # the simplest designer's number that fits: it is the one taken
-        if not passing:
+        trial = Trial(sharp_built.shape, [point.tolist() for point, _ in along], frame, sharp_inside, near, samples,
+                      probes, current_fit, settings.max_deviation * reach + config.tessellation_sagitta,
+                      settings.deviation_drop * current_deviation)
+        edge_distance = float(np.percentile(
+            cKDTree(np.concatenate([samples_of_edge for _, samples_of_edge in along])).query(region.points)[0], 99))
+        # on points the region's kind is not to be trusted (a chamfer's staircase reads as a round):
+        # both operations are tried, the better fit kept
+        tried = (operation,) if resolution <= 0 else ("chamfer", "fillet")
+        results = []
+        for each in tried:
+            # a fillet's radius as fitted to its surface (its points near the faces it joins are no
+            # longer oblique, so they fall short of its tangent lines); a chamfer's size as far as its
+            # flat reaches from the edges
+            measured = region.radius if each == "fillet" and region.radius is not None else edge_distance
+            best = trial.best(each, measured, typed, float(program["normalization"]["scale"]), config)
+            if best is not None:
+                results.append((best[0], each, best))
+        if not results:
             continue
-        _, fit, deviation, size = chosen_size(passing, config.typed.max_fit_loss)
-        trial = {**sharp, "edge_blends": [*blends, {"operation": operation, "size": size, "edges": points_on_edges}]}
-        trial_built, problems = build(trial)
+        _, operation, (fit, deviation, size) = max(results, key=lambda entry: entry[0])
+        blend = {"operation": operation, "size": size, "edges": trial.edge_points}
+        blended = {**sharp, "edge_blends": [*blends, blend]}
+        blended_built, problems = build(blended)
         if problems:
             log.debug("edge blend %s %.6g: the program does not build (%s)", operation, size, problems[0])
             continue
-        program, built = trial, trial_built
+        program, built = blended, blended_built
         blends = list(program["edge_blends"])
         inside = sharp_inside
         made_near |= near

@@ -325,7 +325,8 @@ def refine_program(
     timings["blends"] = time.perf_counter() - started
     started = time.perf_counter()
     refined, built, edge_blends = (
-        fit_edge_blends(refined, built, found, samples, config, lambda p: _acceptable(p, config, units), units, typed)
+        fit_edge_blends(refined, built, found, samples, config, lambda p: _acceptable(p, config, units), units, typed,
+                        float(surface.resolution))
         if refined is not None
         else (refined, built, {"tried": 0, "made": []})
     )
