@@ -269,6 +269,20 @@ def test_loops_that_cross_themselves_fail_with_a_clear_error(tmp_path: Path, nam
     assert (tmp_path / "model.FCMacro").is_file()
 
 
+def test_the_macro_is_one_file_that_imports_nothing_of_secad() -> None:
+    """FreeCAD runs the macro on its own: the modules it is made from are written into it."""
+    import ast
+
+    source = freecad_macro(ALL["blended"])
+    tree = ast.parse(source)
+    imported = {alias.name for node in ast.walk(tree) if isinstance(node, ast.Import) for alias in node.names}
+    imported |= {node.module or "" for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)}
+    assert not any(name.startswith("secad") for name in imported)
+    functions = {node.name for node in ast.walk(tree) if isinstance(node, ast.FunctionDef)}
+    assert {"rank_degrees_of_freedom", "edge_blend", "build"} <= functions
+    assert "EDGE_BLENDS = [{'operation': 'chamfer'" in source.replace('"', "'")
+
+
 def test_without_freecad_only_the_macro_is_written(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(freecad, "find_freecad", lambda: None)
     result = write_freecad(ALL["l-plate"], tmp_path)
