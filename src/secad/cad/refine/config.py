@@ -156,7 +156,8 @@ class EdgeBlendsConfig:
     sharp_share: float = 0.15
     # the blended model's surface must lie within this share of the blend's width (plus the input's
     # tessellation sagitta) of the region's points, on average over this many of them, and nearer
-    # them than the steps it replaces by at least this factor (an exact blend is some 10 times nearer)
+    # them than the steps it replaces by at least this factor (an exact blend lies on the surface to
+    # within its faceting, the steps up to their own height off it)
     max_deviation: float = 0.03
     probes: int = 400
     deviation_drop: float = 0.5
