@@ -42,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from secad.cad.circles import welded_circles
 from secad.cad.curves import CURVE_KINDS, scale_curve
 from secad.errors import InputError
 
@@ -76,10 +77,17 @@ def _round(value: Any, decimals: int) -> Any:
     return value
 
 
+# Circles of one plane direction whose centres and radii agree within this share of the shape's
+# size are one circle (secad.cad.circles): rounding an arc's three points moves its circle by many
+# times the rounding, and cylinders that nearly coincide leave faces no mesher can fill.
+SHARED_CIRCLE_SHARE = 1e-4
+
+
 def round_program(program: dict[str, Any]) -> dict[str, Any]:
     """The program with readable numbers: lengths to about 1e-6 of the shape's size (length_decimals;
     half heights so that the full height is so rounded; exact short numbers kept), directions and
-    knots to 1e-9. Shared vertices stay shared, since equal numbers round equally."""
+    knots to 1e-9. Shared vertices stay shared, since equal numbers round equally; arcs and circles
+    of one circle stay on one circle (their ends moved onto it, unrounded)."""
     scale = float(program["normalization"]["scale"]) if program["units"] == "input" else 1.0
     decimals = length_decimals(scale)
     rounded = dict(program)
@@ -110,7 +118,7 @@ def round_program(program: dict[str, Any]) -> dict[str, Any]:
              "edges": _round([[float(v) for v in point] for point in blend["edges"]], decimals)}
             for blend in program["edge_blends"]
         ]
-    return rounded
+    return welded_circles(rounded, SHARED_CIRCLE_SHARE * scale)
 
 
 def validate_program(program: object, source: str = "program") -> dict[str, Any]:
