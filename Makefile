@@ -23,7 +23,7 @@ install: $(STAMP)
 # cores of a 2-core machine without the two processes' thread pools competing.
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
-	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n 2
+	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n 2 --dist worksteal
 
 # Every example with the defaults (the shipped weights, src/secad/weights/secad-f360.pt, fine-tuned where the
 # refined proposal needs it), as one batch on two workers: the two cores reconstruct two parts at once.

@@ -36,8 +36,9 @@ METRICS = ("cd", "ecd", "nc", "num_primitives", "iou")
 
 
 def evaluate_state(state: FinetunedState, mesh: Path, grid: int) -> dict[str, object]:
-    """Convert a fine-tuned state as `secad reconstruct` does (without mc.obj) and evaluate its STEP."""
-    result = convert_field(shape_field(state), ConvertConfig(grid=grid))
+    """Convert a fine-tuned state as `secad reconstruct` does (without mc.obj and the FreeCAD document)
+    and evaluate its STEP."""
+    result = convert_field(shape_field(state), ConvertConfig(grid=grid, freecad=False))
     record: dict[str, object] = {"valid": bool(result.valid)}
     if result.valid:
         with tempfile.TemporaryDirectory() as scratch:

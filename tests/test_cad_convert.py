@@ -467,6 +467,25 @@ def test_a_fuse_that_comes_back_invalid_is_retried_glued(monkeypatch: pytest.Mon
     assert brep.volume(fused) == pytest.approx(3.0 * 3.0 * 0.2 + 0.02 * 3.0 * 1.5, rel=1e-6)
 
 
+@pytest.mark.parametrize("name", ["bspline-blob", "plate-holes-boss"])
+def test_the_trim_check_by_triangles_counts_as_the_classifier_does(name: str) -> None:
+    """The trim's check counts points by each solid's triangulation: on a B-spline part and on lines
+    and circles, as many points held and as many disagreeing as OpenCascade's classifier counts, up to
+    the points within the triangulation's deflection of a face; and material the trim lost shows."""
+    from cad_programs import all_programs
+
+    model = build_solid({k: v for k, v in all_programs()[name].items() if k != "trim"}).shape
+    lower, upper = brep.bounds(model)
+    middle = [(low + high) / 2 for low, high in zip(lower, upper, strict=True)]
+    half, _ = brep.trimmed(model, [*lower[:2], middle[2]], upper, check=False)  # the upper half only
+    for shape, expected_loss in ((model, False), (half, True)):
+        # 4^3 points: the classifier takes tens of milliseconds a point on the trimmed B-spline face
+        by_classifier = brep.disagreement(shape, [model], lower, upper, count=4)
+        by_triangles = brep.disagreement(shape, [model], lower, upper, count=4, by_triangles=True)
+        assert abs(by_triangles[0] - by_classifier[0]) <= 2 and abs(by_triangles[1] - by_classifier[1]) <= 2
+        assert (by_triangles[0] > max(3, brep.DISAGREEMENT * by_triangles[1])) is expected_loss
+
+
 def test_a_trim_that_loses_part_of_the_model_is_not_applied(tmp_path: Path) -> None:
     """A real fixture: a wall (volume 0.051) on a plate (1.554), from loops that cross themselves and
     that ShapeFix repaired. OpenCascade's booleans go wrong on them: the intersection with the box can

@@ -1,6 +1,7 @@
-"""Golden tests on the parts in examples/: each one reconstructed with the defaults of `secad reconstruct`
-(and `make demo`) stays a valid solid that scores within a margin of the figures recorded here, and the
-Z-bracket turned off the world axes is reconstructed as well as upright, on its own turned directions.
+"""Golden tests on the parts in examples/: each one reconstructed with the defaults of `secad
+reconstruct` (and `make demo`), less the FreeCAD document, stays a valid solid that scores within a
+margin of the figures recorded here, and the Z-bracket turned off the world axes is reconstructed as
+well as upright, on its own turned directions.
 
 The recorded figures are those of
 
@@ -23,6 +24,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from secad.cad.convert_config import ConvertConfig
 from secad.eval.metrics import evaluate
 from secad.pipeline.options import RunOptions
 from secad.pipeline.reconstruct import reconstruct
@@ -65,6 +67,9 @@ CD_FACTOR = 1.10
 CD_SLACK = 0.01
 IOU_DROP = 0.005
 MORE_CYLINDERS = 1
+# The default options but the FreeCAD document, which tests/test_cad_freecad.py checks on these
+# examples' converted programs: the metrics and program.json do not depend on it.
+OPTIONS = RunOptions(convert=ConvertConfig(freecad=False))
 
 # The Z-bracket turned 23 degrees about x, then 37 degrees about y: off every world axis.
 TURNED = "129414_61c80644_0000"
@@ -74,14 +79,14 @@ AXIS_TOLERANCE = 1e-3  # radians between a cylinder's frame axis and the nearest
 
 @pytest.fixture(scope="module")
 def reconstructed(tmp_path_factory: pytest.TempPathFactory) -> Callable[[str], Path]:
-    """The output folder of an example reconstructed with the default options (the shipped weights),
-    made once per module."""
+    """The output folder of an example reconstructed with OPTIONS (the shipped weights), made once per
+    module."""
     folders: dict[str, Path] = {}
 
     def folder(name: str) -> Path:
         if name not in folders:
             out = tmp_path_factory.mktemp(name) / "out"
-            reconstruct(EXAMPLES / f"{name}.ply", out, RunOptions())
+            reconstruct(EXAMPLES / f"{name}.ply", out, OPTIONS)
             folders[name] = out
         return folders[name]
 
@@ -119,7 +124,7 @@ def test_a_second_reconstruction_writes_the_same_program(tmp_path: Path, reconst
     """The smallest example reconstructed again: program.json byte for byte, and the same metrics."""
     name = "134027_a6a95d00_0004"
     first = reconstructed(name)
-    again = reconstruct(EXAMPLES / f"{name}.ply", tmp_path / "again", RunOptions())
+    again = reconstruct(EXAMPLES / f"{name}.ply", tmp_path / "again", OPTIONS)
     assert (tmp_path / "again" / "program.json").read_bytes() == (first / "program.json").read_bytes()
     assert again["metrics"] == json.loads((first / "report.json").read_text())["metrics"]
 
@@ -140,7 +145,7 @@ def test_a_part_turned_off_the_world_axes_is_reconstructed_on_its_own_directions
     mesh.apply_transform(transform)
     path = tmp_path / f"{TURNED}_turned.ply"
     mesh.export(path)
-    report = reconstruct(path, tmp_path / "out", RunOptions())
+    report = reconstruct(path, tmp_path / "out", OPTIONS)
     assert report["valid"] is True and report["metrics"]["valid"] is True
     golden = GOLDEN[TURNED]
     _assert_within(report["metrics"], golden.cd, golden.iou, "the turned part against its input")

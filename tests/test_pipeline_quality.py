@@ -199,7 +199,8 @@ def test_benchmark_with_the_real_reconstruction(tmp_path: Path) -> None:
     data.mkdir()
     trimesh.creation.box([1.0, 0.6, 0.3]).export(data / "plate.ply")
     out = tmp_path / "bench"
-    command = ["bench", "quality", str(data), "--n", "1", "--steps", "3", "--mc-resolution", "16", "-o", str(out)]
+    command = ["bench", "quality", str(data), "--n", "1", "--steps", "3", "--mc-resolution", "16", "--no-freecad"]
+    command += ["-o", str(out)]
     assert main(command) == 0
     (row,) = _read_csv(out / "results.csv")
     assert row["name"] == "plate" and not row["error"]

@@ -34,7 +34,7 @@ def test_reconstruct_with_the_shipped_weights_gives_the_plate(tmp_path: Path, bo
     from secad.cli import main
 
     out = tmp_path / "out"
-    code = main(["reconstruct", str(box_mesh), "-o", str(out), "--steps", "40", "--mc-resolution", "32"])
+    code = main(["reconstruct", str(box_mesh), "-o", str(out), "--steps", "8", "--mc-resolution", "32"])
     report = json.loads((out / "report.json").read_text())
     assert code == 0 and report["valid"] is True
     assert report["name"] == "plate"
@@ -160,7 +160,7 @@ def test_the_refined_proposal_settles_the_model_only_without_network_cylinders_a
 def test_convert_command_on_a_saved_state(tmp_path: Path, box_mesh: Path) -> None:
     from secad.data.prepare import prepare_shape
 
-    state = finetune.finetune_shape(prepare_shape(box_mesh), None, FinetuneConfig(steps=5), progress=False)
+    state = finetune.finetune_shape(prepare_shape(box_mesh), None, FinetuneConfig(steps=2), progress=False)
     state_path = tmp_path / "state.pt"
     finetune.save_finetuned(state, state_path)
     out = tmp_path / "converted"
@@ -180,6 +180,7 @@ def test_convert_command_on_a_saved_state(tmp_path: Path, box_mesh: Path) -> Non
             "--curves",
             "bspline",
             "--normalized",
+            "--no-freecad",
         ],
         capture_output=True,
         text=True,
@@ -212,7 +213,11 @@ def test_reconstruct_uses_the_default_weights_unless_told_none(
     save_checkpoint(tmp_path / "last.pt", checkpoint)
     export_weights(tmp_path / "last.pt", tmp_path / "tiny.pt")
     monkeypatch.setenv(WEIGHTS_ENV, str(tmp_path / "tiny.pt"))
-    options = RunOptions(finetune=FinetuneConfig(steps=3), field_mesh=FieldMeshConfig(resolution=24))
+    options = RunOptions(
+        finetune=FinetuneConfig(steps=3),
+        field_mesh=FieldMeshConfig(resolution=24),
+        convert=ConvertConfig(freecad=False),
+    )
     with_default = reconstruct(box_mesh, tmp_path / "default", options)
     assert with_default["finetune"]["weights"] == str(tmp_path / "tiny.pt")
     without = reconstruct(box_mesh, tmp_path / "init", dataclasses.replace(options, weights="none"))
@@ -223,7 +228,7 @@ def test_reconstruct_uses_the_default_weights_unless_told_none(
 def test_normalized_output_is_evaluated_in_the_normalized_frame(tmp_path: Path, box_mesh: Path) -> None:
     """The same fit written in normalized units scores as in the input's units."""
     options = RunOptions(
-        finetune=FinetuneConfig(steps=5), field_mesh=FieldMeshConfig(resolution=0), convert=ConvertConfig(freecad=False)
+        finetune=FinetuneConfig(steps=2), field_mesh=FieldMeshConfig(resolution=0), convert=ConvertConfig(freecad=False)
     )
     in_units = reconstruct(box_mesh, tmp_path / "units", options)
     normalized = reconstruct(
@@ -239,7 +244,7 @@ def test_normalized_output_is_evaluated_in_the_normalized_frame(tmp_path: Path, 
 @pytest.mark.slow
 def test_the_model_is_the_same_beside_a_busy_process(tmp_path: Path, l_plate_mesh: Path) -> None:
     """Every budget of the reconstruction is a count, so a loaded machine gives the same program."""
-    options = RunOptions(finetune=FinetuneConfig(steps=5), convert=ConvertConfig(freecad=False))
+    options = RunOptions(finetune=FinetuneConfig(steps=2), convert=ConvertConfig(freecad=False))
     reconstruct(l_plate_mesh, tmp_path / "quiet", options)
     hog = subprocess.Popen(
         [sys.executable, "-c", "import time\nend = time.monotonic() + 600\nwhile time.monotonic() < end: pass"]

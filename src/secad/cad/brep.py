@@ -1,9 +1,5 @@
 """B-rep construction of sketch-extrude cylinders from plain curve data, on OpenCascade.
 
-This module imports nothing from secad: `program.py`, the script that `secad convert` writes, embeds
-its source verbatim, so the solid that a designer rebuilds from the script is made by exactly the
-same code as the one in model.step.
-
 Sketch coordinates are 2D points in a cylinder's sketch plane. A plane is given by its origin and a
 rotation whose rows are the plane's x axis, y axis and normal in world coordinates, so a sketch point
 (u, v) at height w lies at  origin + u * rotation[0] + v * rotation[1] + w * rotation[2].
@@ -14,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 from OCP.Bnd import Bnd_Box
 from OCP.BOPAlgo import BOPAlgo_GlueEnum
 from OCP.BRep import BRep_Tool
@@ -55,6 +52,8 @@ from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SOLID, TopAbs_State
 from OCP.TopExp import TopExp, TopExp_Explorer
 from OCP.TopLoc import TopLoc_Location
 from OCP.TopoDS import TopoDS, TopoDS_Edge, TopoDS_Face, TopoDS_Shape, TopoDS_Wire
+
+from secad.cad.triangulation import wound
 
 Point2 = Sequence[float]
 
@@ -254,7 +253,7 @@ def trimmed(
         return model, "the trimmed solid is invalid: " + "; ".join(found)
     if not check:
         return inside, None
-    disagree, occupied = disagreement(inside, [model], lower, upper)
+    disagree, occupied = disagreement(inside, [model], lower, upper, by_triangles=True)
     if disagree > max(3, DISAGREEMENT * occupied):
         return model, (
             f"the trimmed solid and the model disagree at {disagree} sample points in the box"
@@ -274,29 +273,37 @@ def disagreement(
     lower: Sequence[float],
     upper: Sequence[float],
     count: int = 8,
+    by_triangles: bool = False,
 ) -> tuple[int, int]:
-    """At a count^3 grid of points in the box [lower, upper], how many `shape` classifies otherwise
-    than the union of the `reference` solids would, and how many lie in that union.
+    """At a count^3 grid of points in the box [lower, upper], how many `shape` holds otherwise than
+    the union of the `reference` solids would, and how many lie in that union.
 
-    OpenCascade's booleans can come back valid but wrong, and its point classifier, which works on
-    each operand alone, is the check: a trim can drop most of a plate from the solid while the
-    classifier still finds the plate inside the box.
+    OpenCascade's booleans can come back valid but wrong, and the points are the check. By default
+    OpenCascade's point classifier decides them: it reads each solid's faces as OpenCascade's later
+    operations on it will, so a glued union it finds wrong is refused even where the union's
+    triangles enclose the right volume. `by_triangles`: the winding number of each solid's
+    triangulation decides them, which sees missing material (a trim that drops most of a plate) at
+    the same cost on any surface, where the classifier takes tens of milliseconds a point on a
+    trimmed B-spline face. A point on a face, or within the triangulation's deflection of one, can
+    fall either way, which the callers' allowance covers.
     """
-    classifiers = [BRepClass3d_SolidClassifier(solid) for solid in (shape, *reference)]
-    disagree = occupied = 0
-    steps = [(index + 0.5) / count for index in range(count)]
-    for u in steps:
-        for v in steps:
-            for w in steps:
-                point = gp_Pnt(*(low + (high - low) * t for low, high, t in zip(lower, upper, (u, v, w), strict=True)))
-                states = []
-                for classifier in classifiers:
-                    classifier.Perform(point, 1e-7)
-                    states.append(classifier.State() != TopAbs_State.TopAbs_OUT)
-                inside = any(states[1:])
-                occupied += inside
-                disagree += states[0] != inside
-    return disagree, occupied
+    steps = (np.arange(count) + 0.5) / count
+    u, v, w = np.meshgrid(steps, steps, steps, indexing="ij")
+    low, high = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+    points = low + (high - low) * np.stack([u, v, w], axis=-1).reshape(-1, 3)
+    held = [(wound if by_triangles else _classified)(solid, points) for solid in (shape, *reference)]
+    inside = np.logical_or.reduce(held[1:]) if reference else np.zeros(len(points), dtype=bool)
+    return int(np.count_nonzero(held[0] != inside)), int(np.count_nonzero(inside))
+
+
+def _classified(solid: TopoDS_Shape, points: np.ndarray) -> np.ndarray:
+    """Which points OpenCascade's classifier finds inside the solid or on its boundary."""
+    classifier = BRepClass3d_SolidClassifier(solid)
+    held = np.zeros(len(points), dtype=bool)
+    for index, point in enumerate(points.tolist()):
+        classifier.Perform(gp_Pnt(*point), 1e-7)
+        held[index] = classifier.State() != TopAbs_State.TopAbs_OUT
+    return held
 
 
 def bounds(shape: TopoDS_Shape) -> tuple[list[float], list[float]]:
