@@ -608,6 +608,38 @@ def test_a_face_the_mesher_leaves_empty_at_the_stl_tolerance_is_meshed_finer(tmp
     assert abs(mesh.volume - brep.volume(shape)) < 1e-3 * abs(brep.volume(shape))
 
 
+
+def test_edges_the_mesher_leaves_open_at_the_stl_tolerance_are_meshed_finer(tmp_path: Path) -> None:
+    """A real fixture: the solid reconstructed from a coarse STL of a pipe tee (small step faces
+    where stacked extrusions' walls nearly meet), as a BREP. At the STL's chordal tolerance the
+    triangles of two faces stay apart along an edge they share; the STL is meshed finer, closed."""
+    import gzip
+
+    import trimesh
+    from OCP.BRep import BRep_Builder
+    from OCP.BRepMesh import BRepMesh_IncrementalMesh
+    from OCP.BRepTools import BRepTools
+    from OCP.TopoDS import TopoDS_Shape
+    from trimesh.grouping import group_rows
+
+    from secad.cad import exporters
+    from secad.cad.solid import as_build123d
+
+    unpacked = tmp_path / "solid.brep"
+    packed = Path(__file__).parent / "data" / "breps" / "edges_left_open.brep.gz"
+    unpacked.write_bytes(gzip.decompress(packed.read_bytes()))
+    shape = TopoDS_Shape()
+    BRepTools.Read_s(shape, str(unpacked), BRep_Builder())
+    tolerance = 0.06  # what the pipeline asked for: 1e-3 of the input's size
+    BRepMesh_IncrementalMesh(shape, tolerance, False, 0.2, True)
+    vertices, triangles = as_build123d(shape).tessellate(tolerance, 0.2)
+    at_tolerance = trimesh.Trimesh([[vertex.X, vertex.Y, vertex.Z] for vertex in vertices], triangles)
+    assert len(group_rows(at_tolerance.edges_sorted, require_count=1)) > 0  # the case this test is about
+    exporters.write_stl(shape, tmp_path / "model.stl", tolerance)
+    mesh = trimesh.load(tmp_path / "model.stl")
+    assert mesh.is_watertight
+    assert abs(mesh.volume - brep.volume(shape)) < 1e-3 * abs(brep.volume(shape))
+
 # ------------------------------------------------------------------ loops that cross themselves
 
 

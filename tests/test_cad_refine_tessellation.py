@@ -63,3 +63,27 @@ def test_a_coarsely_tessellated_tube_comes_back_as_two_circles() -> None:
     assert _curve_kinds(measured.program) == ["circle", "circle"]
     fixed = refine_program(empty_program(mesh), surface, RefineConfig(sagitta_margin=0.0))
     assert sorted(set(_curve_kinds(fixed.program))) == ["circle", "line"]
+
+
+
+def test_a_section_across_a_coarse_cylinders_triangles_is_one_circle() -> None:
+    """Where a section crosses the triangles of a coarsely tessellated cylinder whose strips are not
+    planar (as CAD programs' STL writers leave them around a cross hole), its vertices lie anywhere
+    from the circle to the chords' sagitta inside it and the ring turns back by a hair at some of
+    them. With the measured tessellation that ring is one circle, between the cylinder and its chords;
+    a dent twice the sagitta deep keeps it from being one."""
+    from secad.cad.refine.fitting import fit_ring, turning_angles
+
+    radius, strips = 0.1, 24  # normalized units: a bore of 6 in a part 60 across
+    sagitta = radius * (1 - np.cos(np.pi / strips))  # of the tessellation's chords
+    config = RefineConfig().for_tessellation(sagitta, 360.0 / strips)
+    angles = np.linspace(0.0, 2 * np.pi, 4 * strips, endpoint=False)
+    depth = np.random.default_rng(0).uniform(0.0, sagitta, len(angles))
+    points = (radius - depth)[:, None] * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    assert (turning_angles(points) < 0).any()
+    curves = fit_ring(points, config).curves
+    assert [curve["type"] for curve in curves] == ["circle"]
+    assert radius - sagitta <= curves[0]["radius"] <= radius
+    dented = points.copy()
+    dented[10:14] *= 1 - 2 * sagitta / radius
+    assert "circle" not in [curve["type"] for curve in fit_ring(dented, config).curves]

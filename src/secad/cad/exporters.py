@@ -70,20 +70,24 @@ def write_step(shape: Any, path: str | os.PathLike[str]) -> None:
             )
 
 
-_FINER_DEFLECTIONS = 4  # halvings of the chordal tolerance tried where a face is left without triangles
+_FINER_DEFLECTIONS = 4  # halvings of the chordal tolerance tried where a face or an edge is left open
 
 
 def tessellate(shape: Any, tolerance: float, angular_tolerance: float = 0.2) -> Any:
     """A trimesh of the shape's triangulation, at the chordal `tolerance` or, where OpenCascade's mesher
-    leaves a face without triangles there, at the first of a few finer ones that fills every face."""
+    leaves a face without triangles or two faces' triangles apart along an edge they share (small
+    faces between nearly coincident walls), at the first of a few finer ones that fills every face and
+    closes every edge; where none closes every edge, the one with the fewest open edges."""
     import trimesh
     from OCP.BRepMesh import BRepMesh_IncrementalMesh
     from OCP.BRepTools import BRepTools
+    from trimesh.grouping import group_rows
 
     from secad.cad.solid import as_build123d
 
     deflections = [tolerance / 2**halving for halving in range(_FINER_DEFLECTIONS + 1)]
     failure: AttributeError | None = None
+    best: tuple[int, Any] | None = None
     for deflection in deflections:
         try:
             # meshed first with an absolute deflection, as the solid's meshability check meshes it:
@@ -91,17 +95,23 @@ def tessellate(shape: Any, tolerance: float, angular_tolerance: float = 0.2) -> 
             BRepTools.Clean_s(shape)
             BRepMesh_IncrementalMesh(shape, deflection, False, angular_tolerance, True)
             vertices, triangles = as_build123d(shape).tessellate(deflection, angular_tolerance)
-            break
         except AttributeError as error:
             # build123d fails on the None triangulation of a face the mesher left empty; a face that
             # one deflection leaves empty, a finer one can fill
             failure = error
-    else:
+            continue
+        points = np.array([[v.X, v.Y, v.Z] for v in vertices], dtype=np.float64)
+        mesh = trimesh.Trimesh(points, np.asarray(triangles, dtype=np.int64), process=True)
+        open_edges = len(group_rows(mesh.edges_sorted, require_count=1))
+        if best is None or open_edges < best[0]:
+            best = (open_edges, mesh)
+        if open_edges == 0:
+            break
+    if best is None:
         # A SecadError, so that `secad` reports it as a message and a non-zero exit, not a traceback.
         raise SecadError(f"OpenCascade could not triangulate the solid for the STL at chordal tolerances "
                          f"{deflections[-1]:.3g} to {tolerance:.3g} ({failure})") from failure
-    points = np.array([[v.X, v.Y, v.Z] for v in vertices], dtype=np.float64)
-    return trimesh.Trimesh(points, np.asarray(triangles, dtype=np.int64), process=True)
+    return best[1]
 
 
 def write_stl(shape: Any, path: str | os.PathLike[str], tolerance: float) -> None:

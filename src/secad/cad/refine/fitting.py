@@ -288,13 +288,21 @@ def _grown_arc(points: np.ndarray, turning: np.ndarray, good: Piece, last: int, 
 
 
 def _circle(points: np.ndarray, config: RefineConfig) -> tuple[np.ndarray, float] | None:
+    """The circle a ring traces, or None: the ring goes round the fitted centre once, in one sense,
+    each vertex within the fit tolerance plus half the tessellation's sagitta of the circle and each
+    chord within the sagitta of it. A section across a tessellated cylinder has vertices where it
+    crosses the triangles' diagonals as well as where it crosses their edges on the surface: those
+    lie up to the sagitta inside the circle (up to half of it either side of the fitted one), and the
+    ring can turn back by a hair at them, which a test of its turning's sign would refuse."""
     if len(points) < 6:
         return None
-    turning = turning_angles(points)
-    if not (np.all(turning > 0) or np.all(turning < 0)):
-        return None
     center, radius = fit_circle(points)
-    if np.abs(np.linalg.norm(points - center, axis=1) - radius).max() > config.section_fit_tolerance:
+    radial = np.linalg.norm(points - center, axis=1) - radius
+    if np.abs(radial).max() > config.section_fit_tolerance + config.tessellation_sagitta / 2:
+        return None
+    angles = np.arctan2(points[:, 1] - center[1], points[:, 0] - center[0])
+    steps = np.angle(np.exp(1j * (np.roll(angles, -1) - angles)))  # each step wrapped to (-pi, pi]
+    if not (np.all(steps > 0) or np.all(steps < 0)) or abs(abs(steps.sum()) - 2 * np.pi) > 1e-6:
         return None
     chords = np.linalg.norm(points - np.roll(points, 1, axis=0), axis=1)
     if (radius - np.sqrt(np.maximum(radius**2 - (chords / 2) ** 2, 0.0))).max() > config.tessellation_sagitta:
