@@ -7,6 +7,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -582,63 +583,60 @@ def test_a_solid_with_faces_the_mesher_cannot_fill_is_not_valid() -> None:
     assert built.unmeshable == [0]
 
 
-def test_a_face_the_mesher_leaves_empty_at_the_stl_tolerance_is_meshed_finer(tmp_path: Path) -> None:
-    """A real fixture: the solid reconstructed from a scan of val 147082 with a side missing, as the
-    pipeline handed it to the STL writer (a BREP). At the STL's chordal tolerance OpenCascade's mesher
-    leaves one of its faces without triangles; at half of it, the face is filled."""
+def _fixture_solid(tmp_path: Path, name: str) -> Any:
+    """The solid of tests/data/breps/<name>.brep.gz."""
     import gzip
 
-    import trimesh
     from OCP.BRep import BRep_Builder
     from OCP.BRepTools import BRepTools
     from OCP.TopoDS import TopoDS_Shape
 
+    unpacked = tmp_path / "solid.brep"
+    unpacked.write_bytes(gzip.decompress((Path(__file__).parent / "data" / "breps" / f"{name}.brep.gz").read_bytes()))
+    shape = TopoDS_Shape()
+    assert BRepTools.Read_s(shape, str(unpacked), BRep_Builder())
+    return shape
+
+
+def _assert_the_stl_is_closed(shape: Any, tolerance: float, tmp_path: Path) -> None:
+    import trimesh
+
     from secad.cad import exporters
 
-    unpacked = tmp_path / "solid.brep"
-    packed = Path(__file__).parent / "data" / "breps" / "face_left_empty.brep.gz"
-    unpacked.write_bytes(gzip.decompress(packed.read_bytes()))
-    shape = TopoDS_Shape()
-    BRepTools.Read_s(shape, str(unpacked), BRep_Builder())
-    tolerance = 0.018137  # what the pipeline asked for: 1e-3 of the input's size
-    assert brep.untriangulated_faces(shape, tolerance / 1e-3) == 1  # the case this test is about (at 1e-3 of size)
     exporters.write_stl(shape, tmp_path / "model.stl", tolerance)
     mesh = trimesh.load(tmp_path / "model.stl")
     assert mesh.is_watertight
     assert abs(mesh.volume - brep.volume(shape)) < 1e-3 * abs(brep.volume(shape))
 
+
+def test_a_face_the_mesher_leaves_empty_at_the_stl_tolerance_is_meshed_finer(tmp_path: Path) -> None:
+    """A real fixture: the solid reconstructed from a scan of val 147082 with a side missing, as the
+    pipeline handed it to the STL writer (a BREP). At the STL's chordal tolerance OpenCascade's mesher
+    leaves one of its faces without triangles; at half of it, the face is filled."""
+    shape = _fixture_solid(tmp_path, "face_left_empty")
+    tolerance = 0.018137  # what the pipeline asked for: 1e-3 of the input's size
+    assert brep.untriangulated_faces(shape, tolerance / 1e-3) == 1  # the case this test is about (at 1e-3 of size)
+    _assert_the_stl_is_closed(shape, tolerance, tmp_path)
 
 
 def test_edges_the_mesher_leaves_open_at_the_stl_tolerance_are_meshed_finer(tmp_path: Path) -> None:
     """A real fixture: the solid reconstructed from a coarse STL of a pipe tee (small step faces
     where stacked extrusions' walls nearly meet), as a BREP. At the STL's chordal tolerance the
     triangles of two faces stay apart along an edge they share; the STL is meshed finer, closed."""
-    import gzip
-
     import trimesh
-    from OCP.BRep import BRep_Builder
     from OCP.BRepMesh import BRepMesh_IncrementalMesh
-    from OCP.BRepTools import BRepTools
-    from OCP.TopoDS import TopoDS_Shape
     from trimesh.grouping import group_rows
 
-    from secad.cad import exporters
     from secad.cad.solid import as_build123d
 
-    unpacked = tmp_path / "solid.brep"
-    packed = Path(__file__).parent / "data" / "breps" / "edges_left_open.brep.gz"
-    unpacked.write_bytes(gzip.decompress(packed.read_bytes()))
-    shape = TopoDS_Shape()
-    BRepTools.Read_s(shape, str(unpacked), BRep_Builder())
+    shape = _fixture_solid(tmp_path, "edges_left_open")
     tolerance = 0.06  # what the pipeline asked for: 1e-3 of the input's size
     BRepMesh_IncrementalMesh(shape, tolerance, False, 0.2, True)
     vertices, triangles = as_build123d(shape).tessellate(tolerance, 0.2)
     at_tolerance = trimesh.Trimesh([[vertex.X, vertex.Y, vertex.Z] for vertex in vertices], triangles)
     assert len(group_rows(at_tolerance.edges_sorted, require_count=1)) > 0  # the case this test is about
-    exporters.write_stl(shape, tmp_path / "model.stl", tolerance)
-    mesh = trimesh.load(tmp_path / "model.stl")
-    assert mesh.is_watertight
-    assert abs(mesh.volume - brep.volume(shape)) < 1e-3 * abs(brep.volume(shape))
+    _assert_the_stl_is_closed(shape, tolerance, tmp_path)
+
 
 # ------------------------------------------------------------------ loops that cross themselves
 
