@@ -65,7 +65,6 @@ def test_a_coarsely_tessellated_tube_comes_back_as_two_circles() -> None:
     assert sorted(set(_curve_kinds(fixed.program))) == ["circle", "line"]
 
 
-
 def test_a_section_across_a_coarse_cylinders_triangles_is_one_circle() -> None:
     """Where a section crosses the triangles of a coarsely tessellated cylinder whose strips are not
     planar (as CAD programs' STL writers leave them around a cross hole), its vertices lie anywhere
