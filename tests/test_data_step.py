@@ -44,3 +44,27 @@ def test_secad_prepare_reports_the_unmeshable_step_in_one_line(
     assert code == 1 and len(errors) == 1
     assert "unmeshable" in errors[0] and "could not triangulate every face" in errors[0]
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_a_step_face_left_empty_at_the_tolerance_is_meshed_finer(tmp_path: Path) -> None:
+    """A real fixture: the model reconstructed from a marching-cubes surface of a chamfered bushing. At
+    1e-3 of its extent OpenCascade's mesher leaves one of its faces empty; at a finer deflection it
+    fills every face, and the mesh holds the solid's volume."""
+    import gzip
+
+    from OCP.BRepMesh import BRepMesh_IncrementalMesh
+
+    from secad.data.mesh import read_step
+
+    path = tmp_path / "model.step"
+    packed = Path(__file__).parent / "data" / "breps" / "face_empty_at_first.step.gz"
+    path.write_bytes(gzip.decompress(packed.read_bytes()))
+    shape = read_step(path)
+    extent = max(shape.bounding_box().size.X, shape.bounding_box().size.Y, shape.bounding_box().size.Z)
+    BRepMesh_IncrementalMesh(shape.wrapped, 1e-3 * extent, False, 0.2, True)
+    with pytest.raises(AttributeError):  # the case this test is about
+        shape.tessellate(1e-3 * extent, 0.2)
+    from secad.cad import brep
+
+    mesh = load_mesh(path)
+    assert abs(mesh.volume - brep.volume(shape.wrapped)) < 1e-3 * brep.volume(shape.wrapped)

@@ -74,9 +74,14 @@ def read_step(path: str | os.PathLike[str]) -> Any:
         raise InputError(path, f"not a readable STEP file ({error})") from error
 
 
+# halvings of the chordal tolerance tried where OpenCascade's mesher leaves a face of the solid empty
+_STEP_FINER_DEFLECTIONS = 4
+
+
 def _load_step(path: Path, tolerance: float, shape: Any = None) -> trimesh.Trimesh:
     """Tessellate a STEP file (or its shape, where the caller has read it already) through OpenCascade."""
     from OCP.BRepMesh import BRepMesh_IncrementalMesh
+    from OCP.BRepTools import BRepTools
 
     if shape is None:
         shape = read_step(path)
@@ -84,15 +89,25 @@ def _load_step(path: Path, tolerance: float, shape: Any = None) -> trimesh.Trime
     extent = max(bounding_box.size.X, bounding_box.size.Y, bounding_box.size.Z)
     if not extent > 0:
         raise InputError(path, "STEP file holds no geometry")
-    try:
-        # meshed first with an absolute deflection: build123d's own meshing is relative to each edge,
-        # which can leave a face of a valid solid without triangles
-        BRepMesh_IncrementalMesh(shape.wrapped, tolerance * extent, False, 0.2, True)
-        vertices, triangles = shape.tessellate(tolerance * extent, 0.2)
-    except AttributeError as error:
-        # OpenCascade's mesher can leave a face without triangles; build123d then fails on its None
-        # triangulation ('NoneType' object has no attribute 'NbNodes').
-        raise InputError(path, f"OpenCascade could not triangulate every face of the STEP solid ({error})") from error
+    failure: AttributeError | None = None
+    for halving in range(_STEP_FINER_DEFLECTIONS + 1):
+        deflection = tolerance * extent / 2**halving
+        try:
+            # meshed first with an absolute deflection: build123d's own meshing is relative to each
+            # edge, which can leave a face of a valid solid without triangles
+            BRepTools.Clean_s(shape.wrapped)
+            BRepMesh_IncrementalMesh(shape.wrapped, deflection, False, 0.2, True)
+            vertices, triangles = shape.tessellate(deflection, 0.2)
+            break
+        except AttributeError as error:
+            # OpenCascade's mesher can leave a face without triangles at one deflection and fill it at
+            # a finer one; build123d fails on the None triangulation ('NoneType' object has no
+            # attribute 'NbNodes')
+            failure = error
+    else:
+        raise InputError(
+            path, f"OpenCascade could not triangulate every face of the STEP solid ({failure})"
+        ) from failure
     if not triangles:
         raise InputError(path, "STEP file holds no faces to tessellate")
     vertex_array = np.array([[v.X, v.Y, v.Z] for v in vertices], dtype=np.float64)
