@@ -54,6 +54,7 @@ def test_a_step_face_left_empty_at_the_tolerance_is_meshed_finer(tmp_path: Path)
 
     from OCP.BRepMesh import BRepMesh_IncrementalMesh
 
+    from secad.cad import brep
     from secad.data.mesh import read_step
 
     path = tmp_path / "model.step"
@@ -64,7 +65,5 @@ def test_a_step_face_left_empty_at_the_tolerance_is_meshed_finer(tmp_path: Path)
     BRepMesh_IncrementalMesh(shape.wrapped, 1e-3 * extent, False, 0.2, True)
     with pytest.raises(AttributeError):  # the case this test is about
         shape.tessellate(1e-3 * extent, 0.2)
-    from secad.cad import brep
-
     mesh = load_mesh(path)
     assert abs(mesh.volume - brep.volume(shape.wrapped)) < 1e-3 * brep.volume(shape.wrapped)
