@@ -35,9 +35,11 @@ def main() -> None:
         axes = candidate_axes(surface, config)
         print(path.name, [(np.round(axis.normal, 3).tolist(), round(axis.explained, 3)) for axis in axes])
         if args.rulings and hasattr(surface, "ruling_directions"):  # a checkout from before the rulings has none
-            rulings = surface.ruling_directions(
-                config.direction_cluster_degrees, config.corner_degrees, config.ruling_directions
-            )
+            arguments = [config.direction_cluster_degrees, config.corner_degrees, config.ruling_directions]
+            try:
+                rulings = surface.ruling_directions(*arguments, config.bent_edge_degrees, config.arc_chord_ratio)
+            except TypeError:  # a checkout from before the chords of curves were told apart
+                rulings = surface.ruling_directions(*arguments)
             print("  rulings", [(np.round(r.direction, 3).tolist(), round(r.turning, 3)) for r in rulings])
 
 

@@ -151,10 +151,10 @@ def _real_parts() -> Any:
     return importlib.import_module("real_parts")
 
 
-def _refined(part: Any) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The refinement of a part's fine STL from an empty proposal: its program in the part's units
-    and its report."""
-    mesh = _real_parts().triangles(part, "fine")
+def _refined(part: Any, tessellation: str = "fine") -> tuple[dict[str, Any], dict[str, Any]]:
+    """The refinement of a part's STL (benchmarks/real_parts.py's tessellation) from an empty
+    proposal: its program in the part's units and its report."""
+    mesh = _real_parts().triangles(part, tessellation)
     result = refine_program(empty_program(mesh), _surface(mesh), RefineConfig(), units="input")
     assert result.report["applied"]
     return in_input_units(result.program), result.report
@@ -195,6 +195,58 @@ def test_a_rounded_edge_comes_back_as_a_fillet() -> None:
     program, report = _refined(design)
     assert [(b["operation"], b["size"], len(b["edges"])) for b in program["edge_blends"]] == [("fillet", 3.0, 1)]
     assert report["blends"]["regions"][0]["kind"] == "round on a circular edge"
+    built = build_solid(program)
+    assert built.valid
+    assert brep.symmetric_difference_volume(built.shape, design.wrapped) < 1e-3 * brep.volume(design.wrapped)
+
+
+@pytest.mark.slow
+def test_a_pattern_of_countersinks_is_one_chamfer() -> None:
+    """Two holes countersunk by one 2 mm chamfer: the sections cut both countersinks with one stepped
+    sketch, which neither blend's removal alone leaves; as a family the two are one chamfer of 2 on
+    both holes' top edges, and the step is gone."""
+    pytest.importorskip("build123d")
+    design = _real_parts().countersunk_plate()
+    program, report = _refined(design)
+    [blend] = program["edge_blends"]
+    assert (blend["operation"], blend["size"], len(blend["edges"])) == ("chamfer", 2.0, 2)
+    for x, y, z in blend["edges"]:  # a point on each hole's top circle
+        assert abs(np.hypot(abs(x) - 15.0, y) - 3.0) < 1e-6 and abs(z - 8.0) < 1e-6
+    assert len({np.sign(edge[0]) for edge in blend["edges"]}) == 2
+    [made] = report["edge_blends"]["made"]
+    assert made["regions"] == 2 and made["steps_removed"]
+    built = build_solid(program)
+    assert built.valid
+    assert brep.symmetric_difference_volume(built.shape, design.wrapped) < 1e-3 * brep.volume(design.wrapped)
+
+
+@pytest.mark.slow
+def test_a_coarse_bushing_keeps_its_round_outline_and_its_chamfers() -> None:
+    """The bushing's coarse STL: its outline's box falls short of the cylinder by the facets'
+    sagitta, which is no overhang to trim; untrimmed, its outer top edge is one circle, and the
+    model is the design's three chamfers (1.5 on the outer edge, 1 on both rims of the bore, one
+    operation) with nothing else."""
+    pytest.importorskip("build123d")
+    design = _real_parts().chamfered_bushing()
+    program, report = _refined(design, "coarse")
+    assert "trim" not in program
+    made = sorted((b["operation"], b["size"], len(b["edges"])) for b in program["edge_blends"])
+    assert made == [("chamfer", 1.0, 2), ("chamfer", 1.5, 1)]
+    built = build_solid(program)
+    assert built.valid
+    assert brep.symmetric_difference_volume(built.shape, design.wrapped) < 1e-3 * brep.volume(design.wrapped)
+
+
+@pytest.mark.slow
+def test_a_coarse_knob_is_two_cylinders_and_its_fillet() -> None:
+    """The knob's coarse STL (0.5 rad): neither its strips nor its round's quads give an axis, the
+    fitted build holds, and the round is the design's fillet of 4 on the disc's top edge."""
+    pytest.importorskip("build123d")
+    design = _real_parts().rounded_knob()
+    program, report = _refined(design, "coarse")
+    assert [(b["operation"], b["size"], len(b["edges"])) for b in program["edge_blends"]] == [("fillet", 4.0, 1)]
+    assert len(program["cylinders"]) == 2
+    assert report["build"]["attempts"][0]["problems"] == []
     built = build_solid(program)
     assert built.valid
     assert brep.symmetric_difference_volume(built.shape, design.wrapped) < 1e-3 * brep.volume(design.wrapped)

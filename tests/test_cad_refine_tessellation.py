@@ -86,3 +86,23 @@ def test_a_section_across_a_coarse_cylinders_triangles_is_one_circle() -> None:
     dented = points.copy()
     dented[10:14] *= 1 - 2 * sagitta / radius
     assert "circle" not in [curve["type"] for curve in fit_ring(dented, config).curves]
+
+
+def test_an_outline_within_the_sagitta_of_the_inputs_box_is_no_overhang() -> None:
+    """A disc's outline in a sketch frame turned 30 degrees about z: its box's corners lie outside
+    the part, its vertices do not; and a circle that the coarse input's box falls short of by less
+    than the sagitta (the margin) is not trimmed, while one beyond it is."""
+    from shapely.geometry import MultiPolygon, Point
+
+    from secad.cad.refine.assembly import Extrusion, reaches_out
+    from secad.cad.refine.selection import ADD
+
+    turn = np.radians(30.0)
+    frame = np.array([[np.cos(turn), np.sin(turn), 0.0], [-np.sin(turn), np.cos(turn), 0.0], [0.0, 0.0, 1.0]])
+    disc = MultiPolygon([Point(0.0, 0.0).buffer(0.4, quad_segs=64)])
+    extrusion = Extrusion(ADD, frame, -0.2, 0.2, disc, ["section"], [])
+    bounds = np.array([[-0.4, -0.4, -0.2], [0.4, 0.4, 0.2]])
+    assert not reaches_out(extrusion, bounds, 1e-6)
+    coarse = bounds * np.array([[0.99, 0.99, 1.0]])  # the coarse input's box, 0.004 inside the circle
+    assert not reaches_out(extrusion, coarse, 0.005)
+    assert reaches_out(extrusion, coarse, 0.001)

@@ -50,12 +50,54 @@ def test_rulings_of_a_tilted_cylinder_are_its_axis() -> None:
     direction = np.array([1.0, 2.0, 2.0]) / 3.0
     cylinder = trimesh.creation.cylinder(radius=0.2, height=0.9, sections=40)
     cylinder.apply_transform(trimesh.geometry.align_vectors([0, 0, 1], direction))
-    rulings = _surface(cylinder).ruling_directions(0.5, 35.0, 4)
+    rulings = _surface(cylinder).ruling_directions(0.5, 35.0, 4, 0.5, 3.0)
     assert np.degrees(np.arccos(min(1.0, abs(rulings[0].direction @ direction)))) < 1e-6
     assert rulings[0].turning == pytest.approx(2 * np.pi * 0.9 / cylinder.extents.max(), rel=1e-6)
     sphere = _surface(trimesh.creation.icosphere(subdivisions=3))
     config = RefineConfig()
-    assert all(r.turning < config.ruling_min_turning for r in sphere.ruling_directions(0.5, 35.0, 4))
+    assert all(r.turning < config.ruling_min_turning for r in sphere.ruling_directions(0.5, 35.0, 4, 0.5, 3.0))
+
+
+def test_chords_of_a_polygon_are_told_from_a_split_straight_line() -> None:
+    """The edges of a 13-gon each go on into an equal edge turned by 27.7 degrees: chords of a
+    circle. A straight line split in three and a chord that goes on into an edge ten times its
+    length are not."""
+    from secad.cad.refine.surface import chords_of_curves
+
+    def edges_of(points: np.ndarray, closed: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        count = len(points)
+        edges = np.array([(i, (i + 1) % count) for i in range(count if closed else count - 1)])
+        vectors = points[edges[:, 1]] - points[edges[:, 0]]
+        return edges, vectors, np.linalg.norm(vectors, axis=1)
+
+    angles = np.linspace(0.0, 2 * np.pi, 13, endpoint=False)
+    polygon = np.stack([np.cos(angles), np.sin(angles), np.zeros(13)], axis=1)
+    assert chords_of_curves(*edges_of(polygon, True), 0.5, 35.0, 3.0).all()
+    line = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0], [3.0, 0.0, 0.0]])
+    assert not chords_of_curves(*edges_of(line, False), 0.5, 35.0, 3.0).any()
+    uneven = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.1, 0.0], [12.0, 1.0, 0.0]])
+    assert chords_of_curves(*edges_of(uneven, False), 0.5, 35.0, 3.0).tolist() == [False, False, False]
+
+
+def _measured(surface: MeshSurface) -> RefineConfig:
+    """The default settings grown to the surface's measured tessellation, as the refinement grows them."""
+    config = RefineConfig()
+    tessellation = surface.tessellation(config)
+    return config.for_tessellation(tessellation.sagitta, tessellation.turn_degrees)
+
+
+def test_a_coarse_rounds_chords_are_no_rulings() -> None:
+    """The knob's coarse STL (0.5 rad): the round on its top edge is tessellated into quads whose
+    edges along the ring are straight, each going on into the next one, turned by a step: chords of a
+    circle, no rulings. The knob's only axis is its own."""
+    pytest.importorskip("build123d")
+    surface = _surface(_real_parts().triangles(_real_parts().rounded_knob(), "coarse"))
+    config = _measured(surface)
+    rulings = surface.ruling_directions(config.direction_cluster_degrees, config.corner_degrees,
+                                        config.ruling_directions, config.bent_edge_degrees, config.arc_chord_ratio)
+    strong = [r.direction for r in rulings if r.turning >= config.ruling_min_turning]
+    assert len(strong) == 1 and np.allclose(strong[0], [0.0, 0.0, 1.0])
+    assert [tuple(axis.normal) for axis in candidate_axes(surface, config)] == [(0.0, 0.0, 1.0)]
 
 
 @pytest.mark.slow

@@ -201,20 +201,24 @@ def assemble(
         "cylinders": cylinders,
         "boolean": boolean,
     }
-    if bounds is not None and any(reaches_out(e, bounds) for e in extrusions if e.operation == ADD):
-        margin = config.overhang_trim_margin
+    margin = config.overhang_trim_margin + config.tessellation_sagitta
+    if bounds is not None and any(reaches_out(e, bounds, margin) for e in extrusions if e.operation == ADD):
         refined["trim"] = {"min": (bounds[0] - margin).tolist(), "max": (bounds[1] + margin).tolist()}
     return refined, indices
 
 
-def reaches_out(extrusion: Extrusion, bounds: np.ndarray) -> bool:
-    """Whether an added extrusion pokes out of the input's bounding box (a slanted envelope can)."""
+def reaches_out(extrusion: Extrusion, bounds: np.ndarray, margin: float) -> bool:
+    """Whether an added extrusion pokes out of the input's bounding box grown by `margin` (a slanted
+    envelope can)."""
     if extrusion.cylinder is not None or extrusion.region.is_empty:
         return extrusion.cylinder is not None
-    u0, v0, u1, v1 = extrusion.region.bounds
-    corners = np.array([[u, v, w] for u in (u0, u1) for v in (v0, v1) for w in (extrusion.low, extrusion.high)])
-    world = corners @ extrusion.frame
-    return bool(np.any(world < bounds[0] - 1e-6) or np.any(world > bounds[1] + 1e-6))
+    # the outlines' vertices, not the corners of their box: a sketch frame turned about the axis has
+    # its box's corners outside the part
+    outline = shapely.get_coordinates(extrusion.region.boundary)
+    world = np.concatenate([np.column_stack([outline, np.full(len(outline), w)]) for w in (extrusion.low,
+                                                                                            extrusion.high)])
+    world = world @ extrusion.frame
+    return bool(np.any(world < bounds[0] - margin) or np.any(world > bounds[1] + margin))
 
 
 def snapped_to_sketches(region: MultiPolygon, reference: shapely.Geometry | None, config: RefineConfig) -> MultiPolygon:

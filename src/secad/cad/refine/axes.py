@@ -84,7 +84,8 @@ def ruling_axes(surface: Surface, config: RefineConfig) -> list[np.ndarray]:
     """The directions along which the input's curved faces run straight (cylinder axes, arc bands,
     fillets) with at least `ruling_min_turning`, snapped to the world axes within float noise."""
     rulings = surface.ruling_directions(
-        config.direction_cluster_degrees, config.corner_degrees, config.ruling_directions
+        config.direction_cluster_degrees, config.corner_degrees, config.ruling_directions, config.bent_edge_degrees,
+        config.arc_chord_ratio,
     )
     return [
         canonical(snap_to_world(ruling.direction, config.world_axis_degrees))

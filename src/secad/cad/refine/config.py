@@ -140,7 +140,8 @@ class EdgeBlendsConfig:
     # to be trusted and both operations are tried: off, as the staircase or noise of such a surface
     # makes a chamfer fit as a round
     on_points: bool = False
-    # the largest blend regions tried, in order of area (each made one builds the whole model again)
+    # the most tries, largest blend first: a family of equal blends as one, then each of its blends
+    # (each made one builds the whole model again)
     max_regions: int = 4
     # an edge is blended when this share of the points along it lies within the blend's width of the
     # region (a designer blends whole edges: one the region runs along for only part of it is not)
@@ -326,6 +327,8 @@ class RefineConfig:
     range_budget: int = 120
     seed: int = 0
     # a model with an extrusion poking out of the input's bounding box is trimmed to the box grown by this
+    # and by the tessellation's sagitta (a tessellated part's vertices lie on its surface, its facets
+    # up to the sagitta inside it: a coarse cylinder's box falls short of the cylinder by that much)
     overhang_trim_margin: float = 1e-4
     # the built solid must also pass BRepCheck after a STEP write and read
     check_step: bool = True

@@ -330,6 +330,47 @@ class Trial:
         return chosen_size(passing, config.typed.max_fit_loss)[1:]
 
 
+def blend_families(
+    merged: list[tuple[BlendRegion, list[BlendRegion]]]
+) -> list[list[tuple[BlendRegion, list[BlendRegion]]]]:
+    """The blends grouped into families of equal ones (the same operation, width within
+    SAME_SECTION, a fillet's radius too), largest first: a designer chamfers a pattern of holes, or
+    rounds the edges of a pattern of bosses, in one operation, and the sections make one step for
+    all of them (one cut sketch with a loop at each hole), which no single blend's removal leaves."""
+    families: list[list[tuple[BlendRegion, list[BlendRegion]]]] = []
+    for entry in merged:
+        region = entry[0]
+        for family in families:
+            first = family[0][0]
+            if OPERATIONS.get(first.kind) != OPERATIONS.get(region.kind):
+                continue
+            widths = (width(first), width(region))
+            if max(widths) > SAME_SECTION * min(widths):
+                continue
+            radii = (first.radius, region.radius)
+            if OPERATIONS.get(region.kind) == "fillet" and None not in radii and max(radii) > SAME_SECTION * min(radii):
+                continue
+            family.append(entry)
+            break
+        else:
+            families.append([entry])
+    return families
+
+
+def blend_attempts(
+    merged: list[tuple[BlendRegion, list[BlendRegion]]]
+) -> list[list[tuple[BlendRegion, list[BlendRegion]]]]:
+    """The sets of blends to try, in order: each family of equal blends as one, then (where it has
+    several) its blends one by one, as a family whose members differ in a way the grouping cannot
+    see still has blends that can be made on their own."""
+    attempts = []
+    for family in blend_families(merged):
+        attempts.append(family)
+        if len(family) > 1:
+            attempts.extend([entry] for entry in family)
+    return attempts
+
+
 def fit_edge_blends(
     program: dict[str, Any],
     built: Any,
@@ -357,35 +398,56 @@ def fit_edge_blends(
     inside = program_inside(program, points)
     blends: list[dict[str, Any]] = list(program.get("edge_blends", []))
     made_near = np.zeros(len(points), dtype=bool)
-    for region, members in merged_regions(found, config.blend_degrees)[: settings.max_regions]:
-        operation = OPERATIONS.get(region.kind)
-        if operation is None or region.beyond_reach > 0.5:
+    made: set[int] = set()  # ids of the regions made
+    usable = [entry for entry in merged_regions(found, config.blend_degrees)
+              if OPERATIONS.get(entry[0].kind) is not None and entry[0].beyond_reach <= 0.5]
+    for attempt in blend_attempts(usable):
+        if report["tried"] >= settings.max_regions:
+            break
+        if any(id(region) in made for region, _ in attempt):
             continue
         report["tried"] += 1
-        reach = width(region)
-        tree = cKDTree(region.points)
+        regions = [region for region, _ in attempt]
+        operation = OPERATIONS[regions[0].kind]
+        reaches = [width(region) for region in regions]
+        reach = max(reaches)
+        trees = [cKDTree(region.points) for region in regions]
+        every_point = np.concatenate([region.points for region in regions])
+        tree = cKDTree(every_point)
         near = tree.query(points)[0] <= 2.0 * reach
-        probes = region.points[:: max(1, len(region.points) // settings.probes)]
+        probes = every_point[:: max(1, len(every_point) // settings.probes)]
 
         steps = steps_of(program, inside, points, tree, reach)
         sharp = program_without(program, steps) if steps else program
         if sharp is None:
+            log.debug("%s of %d regions: its steps are the whole model", operation, len(regions))
             continue
         sharp_built = built
         if steps:
             sharp_built, problems = build({**sharp, "edge_blends": blends})
             if problems:
+                log.debug("%s of %d regions: the model without steps %s does not build (%s)", operation,
+                          len(regions), sorted(steps), problems[0])
                 continue
-        along = edges_along(sharp_built.shape, tree, reach, frame, config)
-        if not along or len(along) > settings.max_edges:
-            continue  # many edges along one region are a polygon's, no designer's blend
+        # each blend runs along its own few edges (many along one are a polygon's, no designer's blend)
+        alongs = [edges_along(sharp_built.shape, each_tree, each_reach, frame, config)
+                  for each_tree, each_reach in zip(trees, reaches, strict=True)]
+        if not all(alongs) or max(len(along) for along in alongs) > settings.max_edges:
+            log.debug("%s of %d regions (steps %s): edges along them %s", operation, len(regions), sorted(steps),
+                      [len(along) for along in alongs])
+            continue
+        along = [edge for each in alongs for edge in each]
         current_fit, current_deviation = near_fit(built.shape, frame, inside, near, samples, probes)
         sharp_inside = program_inside(sharp, points)
         trial = Trial(sharp_built.shape, [point.tolist() for point, _ in along], frame, sharp_inside, near, samples,
                       probes, current_fit, settings.max_deviation * reach + config.tessellation_sagitta,
                       settings.deviation_drop * current_deviation)
-        edge_distance = float(np.percentile(
-            cKDTree(np.concatenate([samples_of_edge for _, samples_of_edge in along])).query(region.points)[0], 99))
+        # a chamfer's size as far as its flat reaches from its edges, the median over the family
+        edge_distance = float(np.median([
+            np.percentile(cKDTree(np.concatenate([samples_of_edge for _, samples_of_edge in each])).query(
+                region.points)[0], 99)
+            for region, each in zip(regions, alongs, strict=True)]))
+        radii = [region.radius for region in regions if region.radius is not None]
         # on points the region's kind is not to be trusted (a chamfer's staircase reads as a round):
         # both operations are tried, the better fit kept
         tried = (operation,) if resolution <= 0 else ("chamfer", "fillet")
@@ -394,7 +456,7 @@ def fit_edge_blends(
             # a fillet's radius as fitted to its surface (its points near the faces it joins are no
             # longer oblique, so they fall short of its tangent lines); a chamfer's size as far as its
             # flat reaches from the edges
-            measured = region.radius if each == "fillet" and region.radius is not None else edge_distance
+            measured = float(np.median(radii)) if each == "fillet" and radii else edge_distance
             best = trial.best(each, measured, typed, float(program["normalization"]["scale"]), config)
             if best is not None:
                 results.append((best[0], each, best))
@@ -411,11 +473,14 @@ def fit_edge_blends(
         blends = list(program["edge_blends"])
         inside = sharp_inside
         made_near |= near
-        for member in members:
-            member.made_as = {"operation": operation, "size": size, "edges": len(along)}
+        for region, members in attempt:
+            made.add(id(region))
+            for member in members:
+                member.made_as = {"operation": operation, "size": size, "edges": len(along)}
         report["made"].append({
-            "kind": region.kind, "operation": operation, "size": round(size * frame.scale, 6), "edges": len(along),
-            "regions": len(members), "steps_removed": sorted(steps),
+            "kind": regions[0].kind, "operation": operation, "size": round(size * frame.scale, 6),
+            "edges": len(along), "regions": sum(len(members) for _, members in attempt),
+            "steps_removed": sorted(steps),
             "fit_before": round(current_fit, 5), "fit_after": round(fit, 5),
             "deviation_before": round(current_deviation * frame.scale, 6),
             "deviation_after": round(deviation * frame.scale, 6),
@@ -426,4 +491,3 @@ def fit_edge_blends(
         inside[made_near] = solid_fit(solid_mesh(built.shape, frame), points[made_near], points[:1])[0]
         report["inside"] = inside
     return program, built, report
-

@@ -316,7 +316,7 @@ def refine_program(
     # the designer's numbers: the built program snapped to its grid where it still fits and builds
     started = time.perf_counter()
     refined, built, typed = refined_typed(
-        refined, built, samples, surface, config, lambda p: _acceptable(p, config, units)
+        refined, built, samples, surface, config, lambda p: _acceptable(p, config, units), tessellation.sagitta
     )
     timings["typed"] = time.perf_counter() - started
     # the faces no extrusion has, and those of them the designer made as fillets and chamfers of edges

@@ -158,7 +158,9 @@ class ScanSurface(MeshSurface):
         # follow the meshing grid, and the scan's resolution already bounds the tolerances
         return Tessellation(0.0, 0.0)
 
-    def ruling_directions(self, cluster_degrees: float, corner_degrees: float, count: int) -> list[RulingDirection]:
+    def ruling_directions(
+        self, cluster_degrees: float, corner_degrees: float, count: int, bent_degrees: float, chord_ratio: float
+    ) -> list[RulingDirection]:
         # the edges of a surface meshed from a scan's inside test follow the meshing grid, not the part:
         # they are no rulings (the scan's axes come from its points' planes)
         return []

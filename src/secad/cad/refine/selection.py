@@ -34,6 +34,9 @@ class Samples:
 
     points: np.ndarray
     inside: np.ndarray
+    # how far each point was placed off the input's surface along its normal (inf for the uniform
+    # ones): those nearer than the input's faceting are inside or outside by how it was tessellated
+    depth: np.ndarray | None = None
 
 
 def occupancy_samples(surface: Surface, config: RefineConfig) -> Samples:
@@ -43,7 +46,8 @@ def occupancy_samples(surface: Surface, config: RefineConfig) -> Samples:
     near, normals = surface.surface_samples(config.occupancy_surface, rng)
     offsets = rng.uniform(-config.surface_offset, config.surface_offset, size=(len(near), 1))
     points = np.vstack([uniform, near + offsets * normals])
-    return Samples(points, surface.inside(points))
+    depth = np.concatenate([np.full(len(uniform), np.inf), np.abs(offsets[:, 0])])
+    return Samples(points, surface.inside(points), depth)
 
 
 @dataclass

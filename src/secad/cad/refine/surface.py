@@ -79,9 +79,13 @@ class Surface(Protocol):
         fewer than `config.tessellation_min_edges` bent edges, or one that is not a tessellation (a scan)."""
         ...
 
-    def ruling_directions(self, cluster_degrees: float, corner_degrees: float, count: int) -> list[RulingDirection]:
+    def ruling_directions(
+        self, cluster_degrees: float, corner_degrees: float, count: int, bent_degrees: float, chord_ratio: float
+    ) -> list[RulingDirection]:
         """Up to `count` directions of the straight lines that run along curved faces, most turning
-        first (faces that meet at `corner_degrees` or more are not one curved face)."""
+        first (faces that meet at `corner_degrees` or more are not one curved face). An edge that
+        goes on at both ends into an edge of about its length (within `chord_ratio`) turning by
+        more than `bent_degrees` and less than a corner is a chord of a curve, no straight line."""
         ...
 
     def explained_area(self, axis: np.ndarray, angle_degrees: float, others: Sequence[np.ndarray] = ()) -> float:
@@ -116,6 +120,10 @@ class Surface(Protocol):
         """(points, unit normals) spread uniformly over the surface."""
         ...
 
+    def distances(self, points: np.ndarray) -> np.ndarray:
+        """How far each of the (M, 3) points lies from the surface, (M,)."""
+        ...
+
 
 def canonical(direction: np.ndarray) -> np.ndarray:
     """The unit direction with its largest component positive (a line's direction, sign-free)."""
@@ -147,6 +155,42 @@ def explained_share(
 
 InsideTest = Callable[[np.ndarray], np.ndarray]
 """(M, 3) normalized points -> (M,) bool, True inside the input."""
+
+
+def chords_of_curves(
+    edges: np.ndarray, vectors: np.ndarray, lengths: np.ndarray, bent_degrees: float, corner_degrees: float,
+    chord_ratio: float,
+) -> np.ndarray:
+    """Which of the (E, 2) edges (vectors from their first vertex to their second, and lengths) go on
+    at both ends into another of them that turns from it by more than `bent_degrees` and less than
+    `corner_degrees` and whose length is within `chord_ratio` of its own: the chords of a tessellated
+    curve. (E,) bool."""
+    count = len(edges)
+    if not count:
+        return np.zeros(0, dtype=bool)
+    units = vectors / np.maximum(lengths, 1e-300)[:, None]
+    # each edge at each of its vertices, pointing away from the vertex
+    vertex = np.concatenate([edges[:, 0], edges[:, 1]])
+    edge = np.tile(np.arange(count), 2)
+    away = np.concatenate([units, -units])
+    order = np.argsort(vertex, kind="stable")
+    vertex, edge, away = vertex[order], edge[order], away[order]
+    starts = np.flatnonzero(np.r_[True, vertex[1:] != vertex[:-1]])
+    sizes = np.diff(np.r_[starts, len(vertex)])
+    # every ordered pair of edges at one vertex
+    block = np.repeat(sizes, sizes)
+    first = np.repeat(np.arange(len(vertex)), block)
+    offsets = np.arange(len(first)) - np.repeat(np.cumsum(block) - block, block)
+    second = np.repeat(starts, sizes * sizes) + offsets % np.repeat(block, block)
+    distinct = edge[first] != edge[second]
+    first, second = first[distinct], second[distinct]
+    # going on through the vertex: the other edge leaves it nearly opposite to the way this one does
+    turn = np.degrees(np.arccos(np.clip(-np.einsum("ij,ij->i", away[first], away[second]), -1.0, 1.0)))
+    ratio = lengths[edge[first]] / lengths[edge[second]]
+    goes_on = (turn > bent_degrees) & (turn < corner_degrees) & (ratio <= chord_ratio) & (ratio >= 1 / chord_ratio)
+    ends = np.zeros(len(vertex), dtype=bool)
+    ends[first[goes_on]] = True
+    return np.bincount(edge[ends], minlength=count) == 2
 
 
 def winding_inside(mesh: trimesh.Trimesh) -> InsideTest:
@@ -282,14 +326,18 @@ class MeshSurface:
             float(np.quantile(sagitta, quantile)), float(np.degrees(np.quantile(angles[bent], quantile)))
         )
 
-    def ruling_directions(self, cluster_degrees: float, corner_degrees: float, count: int) -> list[RulingDirection]:
+    def ruling_directions(
+        self, cluster_degrees: float, corner_degrees: float, count: int, bent_degrees: float, chord_ratio: float
+    ) -> list[RulingDirection]:
         # A curved face that is straight along some direction (a cylinder, a cone, an extruded arc or
         # fillet) is tessellated by every CAD program into strips whose shared edges are its rulings: an
         # edge between two faces that turn by less than a corner is a line on the surface. Each such
         # edge votes for its direction with its length times the angle its faces turn by, so that a
         # cylinder's vote is its length times the angle it spans however finely it was tessellated.
         # Votes are gathered greedily: the heaviest cell of directions first, then every edge within
-        # the cone of its weighted mean.
+        # the cone of its weighted mean. A doubly curved face (a round on a circular edge, a sphere)
+        # has no rulings, yet its tessellation has smooth edges too: chords of its curves, each going
+        # on into the next chord, which turns a little and is about as long; those do not vote.
         mesh = self.mesh
         if not len(mesh.face_adjacency):
             return []
@@ -298,7 +346,7 @@ class MeshSurface:
         edges = mesh.face_adjacency_edges[smooth]
         vectors = self._vertices[edges[:, 1]] - self._vertices[edges[:, 0]]
         lengths = np.linalg.norm(vectors, axis=1)
-        keep = lengths > 0
+        keep = (lengths > 0) & ~chords_of_curves(edges, vectors, lengths, bent_degrees, corner_degrees, chord_ratio)
         vectors, weights = vectors[keep] / lengths[keep, None], (lengths * angles[smooth])[keep]
         flip = vectors[np.arange(len(vectors)), np.argmax(np.abs(vectors), axis=1)] < 0
         vectors[flip] *= -1.0
@@ -417,6 +465,13 @@ class MeshSurface:
         )
 
     # ---------------------------------------------------------------------------------- samples
+
+    def distances(self, points: np.ndarray) -> np.ndarray:
+        import igl
+
+        squared = igl.point_mesh_squared_distance(
+            np.ascontiguousarray(points, dtype=np.float64), self._vertices, np.ascontiguousarray(self._faces))[0]
+        return np.sqrt(np.asarray(squared, dtype=np.float64))
 
     def surface_samples(self, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         cumulative = np.cumsum(self._areas) / self._total_area

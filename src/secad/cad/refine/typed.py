@@ -290,12 +290,14 @@ def typed_program(
     resolution: float,
     config: TypedDimensionsConfig,
     build: Callable[[dict[str, Any]], tuple[Any, list[str]]],
+    ambiguous: np.ndarray | None = None,
 ) -> tuple[dict[str, Any], Any, dict[str, Any]]:
     """The refined program with the designer's numbers where they fit, its solid, and report.json's
     "typed_dimensions". `points`, `inside`: the refinement's occupancy samples and the input's inside
     test at them; `bounds`: the input's bounding box (normalized); `snap_distance`: the refinement's
     snap tolerance; `resolution`: the input's (0 for an exact mesh); `build`: the refinement's build
-    and check of a program (the solid and what is wrong with it)."""
+    and check of a program (the solid and what is wrong with it); `ambiguous`: the samples within the
+    input's faceting of its surface, which any program holds as well as another."""
     if not config.enabled:
         return program, solid, {"applied": False, "reason": "disabled"}
     positions, diameters = collect_values(program)
@@ -320,8 +322,13 @@ def typed_program(
     snapped, report["patterns"] = _with_patterns(snapped, grid, snap_tolerance, config)
     if grid is None and not report["patterns"]:
         return program, solid, {**report, "applied": False, "reason": "no grid explains the values, no pattern"}
-    fit = occupancy_iou(program_inside(program, points), inside)
-    fit_snapped = occupancy_iou(program_inside(snapped, points), inside)
+
+    def fit_of(candidate: dict[str, Any]) -> float:
+        held = program_inside(candidate, points)
+        # a sample within the input's faceting of its surface counts as held as the input holds it
+        return occupancy_iou(held, np.where(ambiguous, held, inside) if ambiguous is not None else inside)
+
+    fit, fit_snapped = fit_of(program), fit_of(snapped)
     report["fit"] = {"unsnapped": round(fit, 6), "snapped": round(fit_snapped, 6)}
     if fit_snapped < fit - config.max_fit_loss:
         return program, solid, {**report, "applied": False, "reason": "the snapped program fits the input worse"}
@@ -364,12 +371,24 @@ def refined_typed(
     surface: Any,
     config: RefineConfig,
     build: Callable[[dict[str, Any]], tuple[Any, list[str]]],
+    measured_sagitta: float,
 ) -> tuple[dict[str, Any] | None, Any, dict[str, Any]]:
     """`typed_program` for the refinement's built program (None: nothing was built), with its
-    occupancy samples (`.points`, `.inside`), the input surface (`.bounds`, `.resolution`) and its
-    settings."""
+    occupancy samples (`.points`, `.inside`, `.depth`), the input surface (`.bounds`,
+    `.resolution`), its settings and the sagitta measured on the input's facets
+    (`Surface.tessellation`)."""
     if program is None:
         return program, solid, {"applied": False, "reason": "no refined program"}
+    # Samples nearer the input's surface than its faceting do not judge a snap: a coarse cylinder's
+    # facets lie up to the sagitta inside the cylinder, so the designer's radius holds samples there
+    # that the input does not.
+    ambiguous = None
+    band = config.sagitta_margin * measured_sagitta
+    if samples.depth is not None and band > 0:
+        depth = samples.depth.copy()
+        unknown = ~np.isfinite(depth)  # the uniform samples
+        depth[unknown] = surface.distances(samples.points[unknown])
+        ambiguous = depth <= band
     return typed_program(
         program,
         solid,
@@ -380,4 +399,5 @@ def refined_typed(
         float(surface.resolution),
         config.typed,
         build,
+        ambiguous,
     )
