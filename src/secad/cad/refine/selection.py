@@ -36,7 +36,7 @@ class Samples:
     inside: np.ndarray
     # how far each point was placed off the input's surface along its normal (inf for the uniform
     # ones): those nearer than the input's faceting are inside or outside by how it was tessellated
-    depth: np.ndarray | None = None
+    depth: np.ndarray
 
 
 def occupancy_samples(surface: Surface, config: RefineConfig) -> Samples:

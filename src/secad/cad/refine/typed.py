@@ -384,7 +384,7 @@ def refined_typed(
     # that the input does not.
     ambiguous = None
     band = config.sagitta_margin * measured_sagitta
-    if samples.depth is not None and band > 0:
+    if band > 0:
         depth = samples.depth.copy()
         unknown = ~np.isfinite(depth)  # the uniform samples
         depth[unknown] = surface.distances(samples.points[unknown])
