@@ -321,3 +321,30 @@ def test_a_network_region_picks_parts_of_the_section_but_draws_none_of_its_edges
     one_leg = box(-0.45, -0.45, 0.45, -0.2)
     profile = _network_profile(section, one_leg, config)
     assert abs(profile.area - 0.8 * 0.2) < 1e-9
+
+
+def test_a_hole_cut_in_pieces_is_one_cut_across_a_thin_gap() -> None:
+    """Three cut pieces of one circle along an axis, the last two parted by a gap: touching pieces
+    are one cut first, then the gap is bridged where the circle fits the sections there, and only
+    there."""
+    from shapely.geometry import Point
+
+    from secad.cad.refine.assembly import SlabPiece, merge_stacked
+
+    circle = Point(0.0, 0.0).buffer(0.1, quad_segs=16)
+
+    def pieces() -> list[SlabPiece]:
+        return [SlabPiece("cut", 1, low, high, circle, {"complement"}, set())
+                for low, high in ((-0.3, -0.1), (0.0, 0.2), (-0.1, -0.05))]
+
+    asked: list[tuple[float, float]] = []
+
+    def fits(piece: SlabPiece, low: float, high: float) -> bool:
+        asked.append((low, high))
+        return True
+
+    merged = merge_stacked(pieces(), RefineConfig(), fits)
+    assert [(p.low, p.high) for p in merged] == [(-0.3, 0.2)]
+    assert asked == [(-0.05, 0.0)]  # the touching pieces first: only the gap is asked about
+    kept = merge_stacked(pieces(), RefineConfig(), lambda piece, low, high: False)
+    assert sorted((p.low, p.high) for p in kept) == [(-0.3, -0.05), (0.0, 0.2)]

@@ -113,3 +113,28 @@ def test_a_torus_fit_gives_the_tube_and_ring_radii_wherever_the_axis_is() -> Non
     assert radius == pytest.approx(2.0) and ring_radius == pytest.approx(9.0) and residual < 1e-9
     radius, _, _ = fit_torus(points, -normals, np.array([0.0, 0.0, 1.0]))
     assert radius == pytest.approx(-2.0)
+
+
+def test_a_cone_takes_back_its_samples_square_to_another_axis() -> None:
+    """A 45 degree chamfer round a z axis, in a part with a y axis too: where the cone faces +x and
+    -x its normals are square to y, so those samples are no blend and the cone falls in two. Grown
+    from one piece at its angle to z, it is the whole ring again, and the top face and the wall it
+    joins stay out."""
+    from secad.cad.refine.blends import grown_cone, regions
+
+    rng = np.random.default_rng(0)
+    turn, height = rng.uniform(0.0, 2 * np.pi, 3000), rng.uniform(0.0, 1.0, 3000)
+    radial = np.stack([np.cos(turn), np.sin(turn), np.zeros(3000)], axis=1)
+    cone = (0.10 - 0.02 * height)[:, None] * radial + np.c_[np.zeros((3000, 2)), 0.48 + 0.02 * height]
+    cone_normals = (radial + [0.0, 0.0, 1.0]) / np.sqrt(2.0)
+    top_radius = 0.08 * np.sqrt(rng.uniform(0.0, 1.0, 3000))[:, None]
+    top = top_radius * radial + [0.0, 0.0, 0.5]
+    wall = 0.10 * radial + np.c_[np.zeros((3000, 2)), 0.48 - 0.03 * height]
+    points = np.vstack([cone, top, wall])
+    normals = np.vstack([cone_normals, np.tile([0.0, 0.0, 1.0], (3000, 1)), radial])
+    axes = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
+    oblique = np.flatnonzero(oblique_mask(normals, axes, 5.0))
+    pieces = regions(points[oblique], 0.01, 10)
+    assert len(pieces) == 2  # parted where the cone faces +x and -x
+    grown = grown_cone(oblique[pieces[0]], points, normals, np.array([0.0, 0.0, 1.0]), 45.0, 0.01, 5.0)
+    assert grown.tolist() == list(range(3000))

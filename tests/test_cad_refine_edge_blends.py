@@ -250,3 +250,20 @@ def test_a_coarse_knob_is_two_cylinders_and_its_fillet() -> None:
     built = build_solid(program)
     assert built.valid
     assert brep.symmetric_difference_volume(built.shape, design.wrapped) < 1e-3 * brep.volume(design.wrapped)
+
+
+@pytest.mark.slow
+def test_a_coarse_shaft_is_three_cylinders_and_its_chamfer() -> None:
+    """The cross-hole shaft's coarse STL: its outline is one circle though the slab's sections meet
+    at vertices a hair apart, its cross hole one cut through though the sections along it split it
+    in pieces, and its top chamfer is made though the cone faces the hole's axis on two of its
+    facets: the shaft, the pin, the hole and a chamfer of 1.5."""
+    pytest.importorskip("build123d")
+    design = _real_parts().cross_hole_shaft()
+    program, report = _refined(design, "coarse")
+    assert [(b["operation"], b["size"], len(b["edges"])) for b in program["edge_blends"]] == [("chamfer", 1.5, 1)]
+    assert len(program["cylinders"]) == 3
+    assert all(loop["curves"][0]["type"] == "circle" for c in program["cylinders"] for loop in c["loops"])
+    built = build_solid(program)
+    assert built.valid
+    assert brep.symmetric_difference_volume(built.shape, design.wrapped) < 2e-3 * brep.volume(design.wrapped)

@@ -41,3 +41,27 @@ def test_a_tessellated_circle_is_a_circle_and_a_rectangle_four_lines() -> None:
     curves = fit_ring(rectangle, RefineConfig()).curves
     assert [curve["type"] for curve in curves] == ["line"] * 4
     assert sorted(map(tuple, (curve["start"] for curve in curves))) == sorted(map(tuple, rectangle.tolist()))
+
+
+
+def test_a_ring_that_steps_back_by_a_hair_is_a_circle() -> None:
+    """The envelope of a slab across a coarse cylinder whose triangles fan differently at each height
+    joins its sections' outlines, vertex of one beside vertex of the other: every few vertices it
+    steps back round the centre by a hair (here 3e-6 of the part, inside the circle by 5e-5). Still
+    one circle; a step back as long as the fit tolerance is not."""
+    radius, config = 0.15, RefineConfig()
+    circle = _tessellated_arc(radius, 0.0, 360.0, 1e-4)[:-1]
+
+    def stepping_back(arc_length: float) -> np.ndarray:
+        points = []
+        for index, point in enumerate(circle):
+            points.append(point)
+            if index % 5 == 2:
+                angle = np.arctan2(point[1], point[0]) - arc_length / radius
+                points.append((radius - 5e-5) * np.array([np.cos(angle), np.sin(angle)]))
+        return np.array(points)
+
+    (curve,) = fit_ring(stepping_back(3e-6), config).curves
+    assert curve["type"] == "circle" and abs(curve["radius"] - radius) < 1e-4
+    too_far = config.section_fit_tolerance + config.tessellation_sagitta
+    assert all(curve["type"] != "circle" for curve in fit_ring(stepping_back(too_far), config).curves)

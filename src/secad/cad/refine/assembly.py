@@ -4,6 +4,7 @@ circles (or kept as its exact polygon), and the cylinders, boolean tree and trim
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -12,7 +13,7 @@ import shapely
 from shapely.geometry import MultiPolygon, Polygon
 
 from secad.cad.program import PROGRAM_FORMAT, PROGRAM_VERSION
-from secad.cad.refine import fitting
+from secad.cad.refine import fitting, sections
 from secad.cad.refine.axes import matrix_to_quaternion
 from secad.cad.refine.config import RefineConfig
 from secad.cad.refine.regions import clean_region
@@ -61,27 +62,39 @@ class SlabPiece:
     network: set[int]
 
 
-def merge_stacked(pieces: list[SlabPiece], config: RefineConfig) -> list[SlabPiece]:
-    """One piece for the same polygon in adjacent ranges on one axis (one extrusion, as drawn, and no
-    pair of faces meeting in the plane between them)."""
-    merged = True
-    while merged:
-        merged = False
-        for a in range(len(pieces)):
-            for b in range(len(pieces)):
-                p, q = pieces[a], pieces[b]
-                if a == b or p.operation != q.operation or p.which != q.which or abs(p.high - q.low) > 1e-12:
-                    continue
-                difference = shapely.symmetric_difference(p.polygon, q.polygon).area
-                if difference <= config.merge_area_share * max(p.polygon.area, q.polygon.area) + config.min_region_area:
+def merge_stacked(
+    pieces: list[SlabPiece], config: RefineConfig, fits_between: Callable[[SlabPiece, float, float], bool]
+) -> list[SlabPiece]:
+    """One piece for the same polygon in ranges on one axis that touch, or that a gap parts where the
+    polygon `fits_between` the two (one extrusion, as drawn, and no pair of faces meeting in the plane
+    between them): a slab too thin for the selection to pay for it leaves no step in a hole. Touching
+    pieces are merged first, so that no piece of the polygon is left inside a merged gap."""
+    for across_gaps in (False, True):
+        merged = True
+        while merged:
+            merged = False
+            for a in range(len(pieces)):
+                for b in range(len(pieces)):
+                    p, q = pieces[a], pieces[b]
+                    if a == b or p.operation != q.operation or p.which != q.which or q.low < p.high - 1e-12:
+                        continue
+                    gap = q.low - p.high > 1e-12
+                    if gap and not across_gaps:
+                        continue
+                    difference = shapely.symmetric_difference(p.polygon, q.polygon).area
+                    largest = max(p.polygon.area, q.polygon.area)
+                    if difference > config.merge_area_share * largest + config.min_region_area:
+                        continue
+                    if gap and not fits_between(p, p.high, q.low):
+                        continue
                     pieces[a] = SlabPiece(
                         p.operation, p.which, p.low, q.high, p.polygon, p.sources | q.sources, p.network | q.network
                     )
                     del pieces[b]
                     merged = True
                     break
-            if merged:
-                break
+                if merged:
+                    break
     return pieces
 
 
@@ -100,7 +113,21 @@ def chosen_extrusions(choices: list[Choice], pool: Pool, config: RefineConfig) -
         network = {c.network_index} if c.network_index is not None else set()
         for polygon in choice.profile.geoms:
             pieces.append(SlabPiece(c.operation, c.decomposition, c.low, c.high, polygon, {c.source}, set(network)))
-    pieces = merge_stacked(pieces, config)
+
+    def fits_between(piece: SlabPiece, low: float, high: float) -> bool:
+        """Whether the piece's polygon lies within the sections from `low` to `high`: in what all of
+        them hold (an addition) or in what none of them does (a cut)."""
+        decomposition = pool.decompositions[piece.which]
+        levels = decomposition.levels
+        first, last = int(np.argmin(np.abs(levels - low))), int(np.argmin(np.abs(levels - high))) - 1
+        if abs(levels[first] - low) > 1e-12 or abs(levels[last + 1] - high) > 1e-12 or last < first:
+            return False
+        build = sections.range_intersection if piece.operation == ADD else sections.range_complement
+        region = build(decomposition, first, last, config.coordinate_grid, config.min_region_area)
+        beyond = shapely.difference(piece.polygon, region).area
+        return beyond <= config.merge_area_share * piece.polygon.area + config.min_region_area
+
+    pieces = merge_stacked(pieces, config, fits_between)
     groups: dict[tuple[Any, ...], list[SlabPiece]] = {}
     for piece in pieces:
         groups.setdefault((piece.operation, piece.which, round(piece.low, 9), round(piece.high, 9)), []).append(piece)

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from secad.cad.refine.config import RefineConfig
-from secad.cad.refine.surface import PlanarDirection, Surface, canonical
+from secad.cad.refine.surface import PlanarDirection, RulingDirection, Surface, canonical
 
 WORLD_AXES = np.eye(3)
 
@@ -47,7 +47,9 @@ def dominant_directions(surface: Surface, config: RefineConfig) -> list[PlanarDi
     """The planar directions holding at least `direction_min_area` of the surface, snapped to the
     world axes where they are within float noise of one, largest first."""
     found = []
-    for planar in surface.planar_directions(config.direction_cluster_degrees):
+    for planar in surface.planar_directions(
+        config.direction_cluster_degrees, config.bent_edge_degrees, config.corner_degrees, config.arc_chord_ratio
+    ):
         if planar.area < config.direction_min_area:
             break
         found.append(
@@ -80,17 +82,20 @@ def frame_for(normal: np.ndarray, directions: list[np.ndarray], config: RefineCo
     return frame
 
 
-def ruling_axes(surface: Surface, config: RefineConfig) -> list[np.ndarray]:
+def ruling_axes(surface: Surface, config: RefineConfig) -> list[RulingDirection]:
     """The directions along which the input's curved faces run straight (cylinder axes, arc bands,
-    fillets) with at least `ruling_min_turning`, snapped to the world axes within float noise."""
+    fillets) with at least `ruling_min_turning`, or whose cylindrical regions hold at least
+    `direction_min_area` of the surface, snapped to the world axes within float noise."""
     rulings = surface.ruling_directions(
         config.direction_cluster_degrees, config.corner_degrees, config.ruling_directions, config.bent_edge_degrees,
         config.arc_chord_ratio,
     )
     return [
-        canonical(snap_to_world(ruling.direction, config.world_axis_degrees))
+        RulingDirection(
+            canonical(snap_to_world(ruling.direction, config.world_axis_degrees)), ruling.turning, ruling.area
+        )
         for ruling in rulings
-        if ruling.turning >= config.ruling_min_turning
+        if ruling.turning >= config.ruling_min_turning or ruling.area >= config.direction_min_area
     ]
 
 
@@ -102,10 +107,19 @@ def candidate_axes(surface: Surface, config: RefineConfig) -> list[Axis]:
     vectors = [d.direction for d in directions]
     pool = list(vectors)
     # A ruling is the exact axis of its curved faces, while the planar directions near it may be the
-    # facets of those faces: it joins unless it is one of the directions already there.
+    # facets of those faces: it joins unless it is one of the directions already there, and takes the
+    # place of one that its cylindrical faces outweigh and that strays from it by more than float
+    # noise (a cap plane of a cylinder is square to its axis: its normal stays, as exact as the axis).
+    areas = [d.area for d in directions]
+    cone, noise = config.direction_cluster_degrees, config.world_axis_degrees
     for ruling in ruling_axes(surface, config):
-        if all(angle_between_lines(ruling, v) > config.direction_cluster_degrees for v in pool):
-            pool.append(ruling)
+        angles = [angle_between_lines(ruling.direction, vector) for vector in pool]
+        near = [i for i, angle in enumerate(angles) if angle <= cone]
+        if not near:
+            pool.append(ruling.direction)
+            areas.append(ruling.area)
+        elif areas[near[0]] < ruling.area and angles[near[0]] > noise:
+            pool[near[0]], areas[near[0]] = ruling.direction, ruling.area
     if not pool:
         pool = [WORLD_AXES[i] for i in range(3)]
     axes = []

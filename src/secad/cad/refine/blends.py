@@ -69,6 +69,30 @@ def regions(points: np.ndarray, link: float, min_points: int) -> list[np.ndarray
     return sorted((g for g in groups if len(g) >= min_points), key=lambda g: (-len(g), int(g[0])))
 
 
+def grown_cone(
+    members: np.ndarray, points: np.ndarray, normals: np.ndarray, axis: np.ndarray, half_angle: float,
+    link: float, degrees: float,
+) -> np.ndarray:
+    """The indices of a conical region's samples (`members` of all `points`) with the samples added
+    whose normals keep the region's `half_angle` to its `axis` (within `degrees`) and that lie within
+    `link` of it, again and again: the rest of the cone, where it was parted from the region."""
+    turning = np.degrees(np.arccos(np.clip(np.abs(normals @ axis), 0.0, 1.0)))
+    on_cone = np.abs(turning - half_angle) <= degrees
+    on_cone[members] = False
+    candidates = np.flatnonzero(on_cone)
+    if not len(candidates):
+        return members
+    tree = cKDTree(points[candidates])
+    taken = np.zeros(len(candidates), dtype=bool)
+    frontier = points[members]
+    while len(frontier):
+        near = {index for found in tree.query_ball_point(frontier, link) for index in found}
+        new = np.array(sorted(index for index in near if not taken[index]), dtype=np.int64)
+        taken[new] = True
+        frontier = points[candidates[new]]
+    return np.sort(np.concatenate([members, candidates[taken]]))
+
+
 def fit_cylinder(points: np.ndarray, normals: np.ndarray, axis: np.ndarray) -> tuple[float, float]:
     """The signed radius r (positive: convex, the centre behind the surface) and RMS residual of
     points = centre + r * normals, across `axis`, by least squares."""
@@ -154,8 +178,12 @@ def blend_regions(surface: Any, program: dict[str, Any], config: Any) -> list[Bl
     spacing = float(np.median(cKDTree(points).query(probes, k=2)[0][:, 1]))
     min_points = max(3, int(np.ceil(config.blend_min_share * len(points))))
     found = []
-    for group in regions(points[oblique], config.blend_link * spacing, min_points):
+    link = config.blend_link * spacing
+    claimed = np.zeros(len(points), dtype=bool)  # by a cone grown over the regions it was parted into
+    for group in regions(points[oblique], link, min_points):
         members = oblique[group]
+        if claimed[members].mean() > 0.5:
+            continue
         region_points, region_normals = points[members], normals[members]
         mean_normal = region_normals.mean(axis=0)
         mean_normal /= max(float(np.linalg.norm(mean_normal)), 1e-300)
@@ -187,6 +215,12 @@ def blend_regions(surface: Any, program: dict[str, Any], config: Any) -> list[Bl
                     kind, axis = "doubly curved", None
             else:
                 kind, half_angle = "conical chamfer or draft", float(np.median(turning))
+                # where the cone's normals pass through a direction square to another axis (a wall or
+                # a cap of it), its samples were no blend and parted it: it takes them back, and the
+                # rest of itself beyond them, as far as it goes on at its angle to its axis
+                members = grown_cone(members, points, normals, axis, half_angle, link, degrees)
+                region_points, region_normals = points[members], normals[members]
+                claimed[members] = True
         probed = members[rng.permutation(len(members))[: config.blend_probes]]
         distances = model_distance(program, points[probed], normals[probed], config.blend_reach,
                                    config.blend_probe_steps)

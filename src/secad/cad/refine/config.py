@@ -188,6 +188,7 @@ class RefineConfig:
     mode: str = "sections"
     # --- directions and levels
     # a planar direction is dominant when its planar faces hold at least this share of the surface area
+    # (and the axis of cylindrical faces is a candidate when they do)
     direction_min_area: float = 0.002
     # face normals closer than this (degrees) count as one planar direction
     direction_cluster_degrees: float = 0.5

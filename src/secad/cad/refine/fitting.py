@@ -293,16 +293,20 @@ def _circle(points: np.ndarray, config: RefineConfig) -> tuple[np.ndarray, float
     chord within the sagitta of it. A section across a tessellated cylinder has vertices where it
     crosses the triangles' diagonals as well as where it crosses their edges on the surface: those
     lie up to the sagitta inside the circle (up to half of it either side of the fitted one), and the
-    ring can turn back by a hair at them, which a test of its turning's sign would refuse."""
+    ring can turn back by a hair at them, which a test of its turning's sign would refuse. The union
+    of such sections (a slab's envelope) can also step back round the centre by a hair where the
+    sections' vertices lie at different angles: a step back is allowed along up to that tolerance."""
     if len(points) < 6:
         return None
     center, radius = fit_circle(points)
     radial = np.linalg.norm(points - center, axis=1) - radius
-    if np.abs(radial).max() > config.section_fit_tolerance + config.tessellation_sagitta / 2:
+    tolerance = config.section_fit_tolerance + config.tessellation_sagitta / 2
+    if np.abs(radial).max() > tolerance:
         return None
     angles = np.arctan2(points[:, 1] - center[1], points[:, 0] - center[0])
     steps = np.angle(np.exp(1j * (np.roll(angles, -1) - angles)))  # each step wrapped to (-pi, pi]
-    if not (np.all(steps > 0) or np.all(steps < 0)) or abs(abs(steps.sum()) - 2 * np.pi) > 1e-6:
+    back = steps * np.sign(steps.sum()) < 0
+    if np.any(np.abs(steps[back]) * radius > tolerance) or abs(abs(steps.sum()) - 2 * np.pi) > 1e-6:
         return None
     chords = np.linalg.norm(points - np.roll(points, 1, axis=0), axis=1)
     if (radius - np.sqrt(np.maximum(radius**2 - (chords / 2) ** 2, 0.0))).max() > config.tessellation_sagitta:

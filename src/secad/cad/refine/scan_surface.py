@@ -165,7 +165,9 @@ class ScanSurface(MeshSurface):
         # they are no rulings (the scan's axes come from its points' planes)
         return []
 
-    def planar_directions(self, cluster_degrees: float) -> list[PlanarDirection]:
+    def planar_directions(
+        self, cluster_degrees: float, bent_degrees: float, corner_degrees: float, chord_ratio: float
+    ) -> list[PlanarDirection]:
         # Mean shift on the sphere of (sign-free) normals: from the densest normal still unassigned, the
         # area-weighted mean of the normals within the cone, until it settles; then its members leave.
         # The density is kept on a fine lattice of directions (a Fibonacci sphere): each normal adds its

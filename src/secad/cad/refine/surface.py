@@ -22,6 +22,7 @@ import trimesh
 from shapely.geometry import MultiPolygon
 
 from secad.cad.refine.config import RefineConfig
+from secad.cad.refine.curved_faces import curved_facets, cylindrical_regions
 from secad.cad.refine.regions import clean_region, rings_to_region
 
 
@@ -40,6 +41,7 @@ class RulingDirection:
 
     direction: np.ndarray  # (3,) unit vector, its largest component positive
     turning: float  # length of the rulings times the angle they turn through (normalized units x radians)
+    area: float  # share of the surface in smooth regions whose normals all lie perpendicular to it
 
 
 @dataclass
@@ -68,8 +70,11 @@ class Surface(Protocol):
         """Boolean (M,): which of the (M, 3) points lie inside the shape."""
         ...
 
-    def planar_directions(self, cluster_degrees: float) -> list[PlanarDirection]:
-        """Directions of the planar faces, largest area first."""
+    def planar_directions(
+        self, cluster_degrees: float, bent_degrees: float, corner_degrees: float, chord_ratio: float
+    ) -> list[PlanarDirection]:
+        """Directions of the planar faces, largest area first, without the facets of tessellated
+        curved faces (`curved_faces.curved_facets` with the other arguments)."""
         ...
 
     def tessellation(self, config: RefineConfig) -> Tessellation:
@@ -85,7 +90,11 @@ class Surface(Protocol):
         """Up to `count` directions of the straight lines that run along curved faces, most turning
         first (faces that meet at `corner_degrees` or more are not one curved face). An edge that
         goes on at both ends into an edge of about its length (within `chord_ratio`) turning by
-        more than `bent_degrees` and less than a corner is a chord of a curve, no straight line."""
+        more than `bent_degrees` and less than a corner is a chord of a curve, no straight line.
+        Then the cylindrical regions (`curved_faces.cylindrical_regions`, their normals within
+        `cluster_degrees` of a plane): each adds its area to the first of those within
+        `cluster_degrees` of its axis, which then takes their area-weighted axis, or is a ruling of
+        its own."""
         ...
 
     def explained_area(self, axis: np.ndarray, angle_degrees: float, others: Sequence[np.ndarray] = ()) -> float:
@@ -245,12 +254,17 @@ class MeshSurface:
 
     # ------------------------------------------------------------------------ planar statistics
 
-    def planar_directions(self, cluster_degrees: float) -> list[PlanarDirection]:
-        # planar regions: groups of adjacent coplanar faces, and single faces outside any group
+    def planar_directions(
+        self, cluster_degrees: float, bent_degrees: float, corner_degrees: float, chord_ratio: float
+    ) -> list[PlanarDirection]:
+        # planar regions: groups of adjacent coplanar faces, and single faces outside any group; a
+        # facet of a tessellated cylinder or round faces a direction no designer drew a plane in
         facets = self.mesh.facets
-        in_facet = np.zeros(len(self._faces), dtype=bool)
+        in_facet = curved_facets(self.mesh, bent_degrees, corner_degrees, chord_ratio)
         normals, areas = [], []
         for group in facets:
+            if in_facet[group[0]]:
+                continue
             in_facet[group] = True
             weights = self._areas[group]
             normals.append(self._normals[group[np.argmax(weights)]])
@@ -363,10 +377,35 @@ class MeshSurface:
             members = left & (np.abs(vectors @ direction) >= threshold)
             signs = np.sign(vectors[members] @ direction)
             direction = canonical((weights[members, None] * signs[:, None] * vectors[members]).sum(axis=0))
-            found.append(RulingDirection(direction, float(weights[members].sum())))
+            found.append(RulingDirection(direction, float(weights[members].sum()), 0.0))
             left &= ~members
             left[peak] = False
-        return sorted(found, key=lambda d: -d.turning)
+        found.sort(key=lambda d: -d.turning)
+        # A smooth region whose normals all lie in one plane runs straight along its normal, however
+        # few or short its rulings: a shallow arc band of large radius turns little, yet holds much of
+        # the surface. Its normals fix that direction better than its edges do (some of which are
+        # chords), so a ruling that such regions join takes their area-weighted axis.
+        region_of = np.full(len(self._faces), -1)
+        regions = cylindrical_regions(mesh, self._normals, self._areas, corner_degrees, cluster_degrees)
+        for index, region in enumerate(regions):
+            region_of[region.faces] = index
+        owners = region_of[mesh.face_adjacency[smooth][:, 0]]
+        owned = owners >= 0
+        turning = np.bincount(owners[owned], weights=(lengths * angles[smooth])[owned], minlength=len(regions))
+        sums = [np.zeros(3) for _ in found]
+        for index, region in enumerate(regions):
+            near = [i for i, ruling in enumerate(found) if abs(float(ruling.direction @ region.axis)) >= threshold]
+            if not near:
+                found.append(RulingDirection(region.axis, float(turning[index]), 0.0))
+                sums.append(np.zeros(3))
+                near = [len(found) - 1]
+            ruling = found[near[0]]
+            ruling.area += region.area
+            sums[near[0]] += region.area * np.sign(float(ruling.direction @ region.axis)) * region.axis
+        for ruling, total in zip(found, sums, strict=True):
+            if ruling.area > 0:
+                ruling.direction = canonical(total)
+        return found
 
     def _alignment(self, axis: np.ndarray) -> np.ndarray:
         return axis_alignment(self._normals, axis)
