@@ -267,3 +267,22 @@ def test_a_coarse_shaft_is_three_cylinders_and_its_chamfer() -> None:
     built = build_solid(program)
     assert built.valid
     assert brep.symmetric_difference_volume(built.shape, design.wrapped) < 2e-3 * brep.volume(design.wrapped)
+
+
+@pytest.mark.slow
+def test_a_turned_knob_keeps_its_fillet_and_needs_no_trim() -> None:
+    """The knob turned off the world axes, its coarse STL: its disc's rim reaches out of the input's world-aligned
+    box where the designer rounded it, so the model is trimmed; the fillet is tried on the untrimmed
+    model, whose solid lies within the box once the fillet is made, and the trim is left out."""
+    pytest.importorskip("build123d")
+    from build123d import Rotation
+
+    design = Rotation(23, -31, 47) * _real_parts().rounded_knob()
+    program, report = _refined(design, "coarse")
+    assert "trim" not in program
+    made = [(b["operation"], len(b["edges"])) for b in program["edge_blends"]]
+    assert made == [("fillet", 1)]
+    assert abs(program["edge_blends"][0]["size"] - 4.0) < 0.05  # no grid in a turned frame: as fitted
+    built = build_solid(program)
+    assert built.valid
+    assert brep.symmetric_difference_volume(built.shape, design.wrapped) < 1e-2 * brep.volume(design.wrapped)

@@ -21,13 +21,14 @@ import numpy as np
 import shapely
 from shapely.geometry import MultiPolygon
 
+from secad.cad import brep
 from secad.cad.program import count_primitives
 from secad.cad.refine import sections
 from secad.cad.refine.assembly import Extrusion, assemble, chosen_extrusions
 from secad.cad.refine.axes import candidate_axes, snap_axis
 from secad.cad.refine.blends import blend_regions, blends_report
 from secad.cad.refine.config import RefineConfig
-from secad.cad.refine.edge_blends import fit_edge_blends
+from secad.cad.refine.edge_blends import OPERATIONS, fit_edge_blends
 from secad.cad.refine.occupancy import cylinder_inside, occupancy_iou, program_inside, sketch_region
 from secad.cad.refine.regions import clean_region, overlay
 from secad.cad.refine.selection import (
@@ -158,7 +159,6 @@ def step_problems(shape: Any) -> list[str]:
 
     import build123d
 
-    from secad.cad import brep
     from secad.cad.solid import as_build123d
 
     with tempfile.TemporaryDirectory(prefix="secad-refine-") as folder:
@@ -179,6 +179,33 @@ def _acceptable(program: dict[str, Any], config: RefineConfig, units: str) -> tu
     if not found and config.check_step:
         found = step_problems(built.shape)
     return built, found
+
+
+def _blended(
+    refined: dict[str, Any], built: Any, found: list[Any], samples: Any, config: RefineConfig, units: str,
+    typed: dict[str, Any], resolution: float,
+) -> tuple[dict[str, Any], Any, dict[str, Any]]:
+    """`fit_edge_blends` of the refined program. A trimmed program is tried without its trim first:
+    the rim of a tilted extrusion reaches out of the input's box where the designer rounded or
+    chamfered it, the trim cuts off the sharp edge the blend needs, and once the blend is made the
+    solid may lie within the box; then the trim is left out."""
+    def acceptable(program: dict[str, Any]) -> tuple[Any, list[str]]:
+        return _acceptable(program, config, units)
+
+    settings = config.edge_blends
+    can_blend = settings.enabled and (resolution == 0 or settings.on_points)
+    if "trim" in refined and can_blend and any(OPERATIONS.get(region.kind) is not None for region in found):
+        untrimmed = {key: value for key, value in refined.items() if key != "trim"}
+        untrimmed_built, problems = acceptable(untrimmed)
+        if not problems:
+            program, blended_built, report = fit_edge_blends(
+                untrimmed, untrimmed_built, found, samples, config, acceptable, units, typed, resolution
+            )
+            box = (in_input_units(refined) if units == "input" else refined)["trim"]
+            lower, upper = brep.bounds(blended_built.shape)
+            if report["made"] and np.all(np.asarray(lower) >= box["min"]) and np.all(np.asarray(upper) <= box["max"]):
+                return program, blended_built, report
+    return fit_edge_blends(refined, built, found, samples, config, acceptable, units, typed, resolution)
 
 
 def _build(
@@ -325,8 +352,7 @@ def refine_program(
     timings["blends"] = time.perf_counter() - started
     started = time.perf_counter()
     refined, built, edge_blends = (
-        fit_edge_blends(refined, built, found, samples, config, lambda p: _acceptable(p, config, units), units, typed,
-                        float(surface.resolution))
+        _blended(refined, built, found, samples, config, units, typed, float(surface.resolution))
         if refined is not None
         else (refined, built, {"tried": 0, "made": []})
     )
