@@ -8,7 +8,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import trimesh
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from mutations import BYTE_OPERATIONS, mutate_bytes
@@ -36,8 +36,19 @@ def mutated_mesh(draw: st.DrawFn) -> tuple[str, bytes]:
     return suffix, mutate_bytes(draw, SEEDS[suffix], operation, TOKENS)
 
 
+def _split_vertex_line(obj: bytes) -> bytes:
+    """The OBJ with its fourth vertex line broken in two inside a number: trimesh then reads vertices
+    of two coordinates."""
+    lines = obj.split(b"\n")
+    index = [i for i, line in enumerate(lines) if line.startswith(b"v ")][3]
+    middle = lines[index].rindex(b" ") - 6
+    lines[index] = lines[index][:middle] + b"\n" + lines[index][middle:]
+    return b"\n".join(lines)
+
+
 @settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(mutated_mesh())
+@example(("obj", _split_vertex_line(SEEDS["obj"])))
 def test_mutated_mesh_files_load_or_fail_clearly(case: tuple[str, bytes]) -> None:
     suffix, data = case
     with tempfile.TemporaryDirectory() as folder:

@@ -158,6 +158,9 @@ def load_mesh(
         if not isinstance(loaded, trimesh.Trimesh):
             raise InputError(path, "holds no triangle mesh")
         vertices, faces = np.asarray(loaded.vertices), np.asarray(loaded.faces)
+        if len(vertices) and (vertices.ndim != 2 or vertices.shape[1] != 3):
+            # a vertex line split in two reads as vertices of two coordinates
+            raise InputError(path, f"mesh vertices have {vertices.shape[-1]} coordinates, not 3")
         if len(vertices) and not np.isfinite(vertices).all():
             raise InputError(path, "mesh has NaN or infinite vertex coordinates")
         if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
