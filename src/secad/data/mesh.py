@@ -160,7 +160,8 @@ def load_mesh(
         vertices, faces = np.asarray(loaded.vertices), np.asarray(loaded.faces)
         if len(vertices) and (vertices.ndim != 2 or vertices.shape[1] != 3):
             # a vertex line split in two reads as vertices of two coordinates
-            raise InputError(path, f"mesh vertices have {vertices.shape[-1]} coordinates, not 3")
+            count = vertices.shape[1] if vertices.ndim == 2 else "no row of"
+            raise InputError(path, f"mesh vertices have {count} coordinates, not 3")
         if len(vertices) and not np.isfinite(vertices).all():
             raise InputError(path, "mesh has NaN or infinite vertex coordinates")
         if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):

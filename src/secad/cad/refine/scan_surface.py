@@ -168,6 +168,7 @@ class ScanSurface(MeshSurface):
     def planar_directions(
         self, cluster_degrees: float, bent_degrees: float, corner_degrees: float, chord_ratio: float
     ) -> list[PlanarDirection]:
+        # The points of a scan have no facets, so nothing of a tessellation is left out here.
         # Mean shift on the sphere of (sign-free) normals: from the densest normal still unassigned, the
         # area-weighted mean of the normals within the cone, until it settles; then its members leave.
         # The density is kept on a fine lattice of directions (a Fibonacci sphere): each normal adds its
