@@ -1,6 +1,6 @@
 """The single `secad` command: the list of command modules.
 
-Each module in COMMAND_MODULES exposes ``register(subparsers)`` and may expose
+Each module in COMMAND_MODULES may expose ``register(subparsers)`` and
 ``register_bench(bench_subparsers)`` for `secad bench <name>`. Handlers import their heavy
 dependencies lazily, and the stages' config dataclasses live in modules of their own
 (secad.cad.convert_config, secad.pipeline.field_mesh_config, secad.eval.keys), so that building the
@@ -23,6 +23,7 @@ COMMAND_MODULES = (
     "secad.data.commands",
     "secad.train.commands",
     "secad.pipeline.commands",
+    "secad.pipeline.image_commands",
     "secad.eval.commands",
 )
 
@@ -41,7 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.set_defaults(handler=lambda args: _missing_subcommand(bench))
     for module_name in COMMAND_MODULES:
         module = importlib.import_module(module_name)
-        module.register(subparsers)
+        if hasattr(module, "register"):
+            module.register(subparsers)
         if hasattr(module, "register_bench"):
             module.register_bench(bench_subparsers)
     return parser

@@ -25,6 +25,8 @@ STATE = "state.pt"  # the fine-tuned network state the model was converted from
 REPORT_JSON = "report.json"
 REPORT_HTML = "report.html"
 INPUT_GLB = "input.glb"  # the input, shown beside the model in report.html
+INPUT_IMAGE = "input.png"  # a picture input as given (grey, at most 512 pixels a side), shown in report.html
+ENCODER_IMAGE = "input_framed.png"  # the picture framed as the image encoder read it
 SKETCHES = "sketches"
 SKETCH_SUFFIXES = ("png", "svg", "dxf")
 

@@ -1,4 +1,4 @@
-"""Sub-commands of the data stage: `secad prepare` and `secad bench prepare`."""
+"""Sub-commands of the data stage: `secad prepare`, `secad render` and `secad bench prepare`."""
 
 from __future__ import annotations
 
@@ -36,6 +36,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(handler=run_prepare)
 
+    render = subparsers.add_parser(
+        "render",
+        help="render meshes as shaded grey pictures, for training and testing the image encoder",
+        description="Render each mesh, normalized as `secad prepare` normalizes it, as grey PNG images on a "
+        "white background from viewpoints drawn over the upper hemisphere with randomized light and shading. "
+        "Each shape gets DIR/<name>/view_KK.png and cameras.json (the cameras, lights and normalization).",
+    )
+    render.add_argument("inputs", nargs="+", metavar="MESH", help="mesh or STEP files, or folders of them")
+    render.add_argument("-o", "--output", required=True, metavar="DIR", help="folder of renders to write")
+    render.add_argument("--views", type=int, help="viewpoints per mesh (default 8)")
+    render.add_argument("--size", type=int, help="pixels per side (default 128)")
+    render.add_argument("--seed", type=int, help="viewpoint and shading seed (default 0); another seed draws "
+                                                  "viewpoints the encoder was not trained on")
+    render.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
+    render.add_argument("--resume", action="store_true", help="continue an interrupted run")
+    render.add_argument("--no-progress", action="store_true", help="no progress bar")
+    render.set_defaults(handler=run_render)
+
 
 def register_bench(subparsers: argparse._SubParsersAction) -> None:
     """Add `secad bench prepare`."""
@@ -67,6 +85,20 @@ def run_prepare(args: argparse.Namespace) -> int:
     for name, reason in summary.failed:
         print(f"  failed {name}: {reason}")
     return 0
+
+
+def run_render(args: argparse.Namespace) -> int:
+    """`secad render`: meshes into a folder of grey renders; 1 when any mesh could not be rendered."""
+    from secad.data.render import RenderConfig, render_meshes
+
+    chosen = {name: getattr(args, name) for name in ("views", "size", "seed") if getattr(args, name) is not None}
+    summary = render_meshes(args.inputs, args.output, RenderConfig(**chosen), workers=args.workers,
+                            resume=args.resume, progress=not args.no_progress)
+    resumed = f", {summary.skipped} from the interrupted run" if summary.skipped else ""
+    print(f"{summary.output}: {summary.done} shapes rendered{resumed}, {len(summary.failed)} failed")
+    for name, reason in summary.failed:
+        print(f"  failed {name}: {reason}")
+    return 1 if summary.failed else 0
 
 
 def run_bench_prepare(args: argparse.Namespace) -> int:

@@ -318,6 +318,16 @@ def write_report(
         if key not in metrics and key in report:
             metrics[key] = report[key]
     parts = [f"<h1>SECAD reconstruction: {html.escape(name)}</h1>"]
+    picture = out_dir / layout.INPUT_IMAGE
+    if picture.is_file():
+        framed = out_dir / layout.ENCODER_IMAGE
+        parts.append('<div class="sketches input-picture">')
+        parts.append(f'<figure><img alt="input picture" src="data:image/png;base64,{_b64(picture)}">'
+                     "<figcaption>the input picture</figcaption></figure>")
+        if framed.is_file():
+            parts.append(f'<figure><img alt="as the image encoder read it" src="data:image/png;base64,'
+                         f'{_b64(framed)}"><figcaption>as the image encoder read it</figcaption></figure>')
+        parts.append("</div>")
     if viewer_data is not None:
         parts.append(
             '<div class="viewer-wrap"><canvas id="viewer"></canvas><div class="pane-titles">'

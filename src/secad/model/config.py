@@ -78,3 +78,43 @@ def tiny_config(**overrides: Any) -> ModelConfig:
     base: dict[str, Any] = dict(latent_dim=32, sketch_width=64, encoder_channels=(4, 8, 16, 32, 32))
     base.update(overrides)
     return ModelConfig(**base)
+
+
+@dataclass(frozen=True)
+class ImageEncoderConfig:
+    """The single-view image encoder (paper section 5.4): a residual 2D CNN from a framed grey picture to
+    the voxel encoder's shape code z, which the box and sketch heads then decode."""
+
+    # pixels per side of the framed input (secad.data.images.frame_image): the renders are drawn at 128
+    # and read at 64, which keeps a training epoch of the Fusion 360 train split within minutes on a
+    # laptop CPU; the decoded extrusions are coarser than what 64 pixels show
+    image_size: int = 64
+    # Channels of the residual stages; each stage after the first halves the resolution. With the stem's
+    # stride 4 a 128-pixel input leaves 4x4 cells for the last stage.
+    stage_channels: tuple[int, ...] = (32, 64, 128, 256)
+    blocks_per_stage: int = 2
+    latent_dim: int = 256  # must equal the voxel network's ModelConfig.latent_dim
+
+    def __post_init__(self) -> None:
+        if self.image_size < 16 or not self.stage_channels or self.blocks_per_stage < 1 or self.latent_dim < 1:
+            raise SecadError(f"invalid image encoder config: {self}")
+        if any(channels < 1 for channels in self.stage_channels):
+            raise SecadError(f"invalid image encoder config: stage channels {self.stage_channels}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """As plain data, for checkpoints."""
+        data = dataclasses.asdict(self)
+        data["stage_channels"] = list(self.stage_channels)
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ImageEncoderConfig:
+        """From a checkpoint's plain data; unknown keys are an error."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise SecadError(f"unknown image encoder config keys: {sorted(unknown)}")
+        values = dict(data)
+        if "stage_channels" in values:
+            values["stage_channels"] = tuple(int(c) for c in values["stage_channels"])
+        return cls(**values)

@@ -183,6 +183,7 @@ def run_options(args: argparse.Namespace) -> RunOptions:
         shape_timeout = getattr(args, "shape_timeout", defaults.shape_timeout)
         return RunOptions(
             weights=getattr(args, "weights", None),
+            image_weights=getattr(args, "image_weights", None),
             finetune=finetune,
             convert=convert,
             refine=refine,
@@ -217,7 +218,8 @@ def register(subparsers: Any) -> None:
         ),
     )
     reconstruct.add_argument(
-        "input", nargs="+", metavar="INPUT", help="mesh or STEP file, prepared .h5 file, or folder of meshes"
+        "input", nargs="+", metavar="INPUT",
+        help="mesh or STEP file, point cloud, prepared .h5 file, folder of meshes, or a PNG/JPEG picture of a part",
     )
     add_output_option(reconstruct)
     add_conversion_options(reconstruct)
@@ -228,6 +230,16 @@ def register(subparsers: Any) -> None:
     selection.add_argument("--name", metavar="N", help="entry of the .h5 file by name")
     reconstruct.add_argument(
         "--workers", type=int, default=1, metavar="K", help="shapes reconstructed in parallel (many shapes; 1)"
+    )
+    reconstruct.add_argument(
+        "--image-weights", metavar="CKPT",
+        help="image-encoder weights for a picture input (default: $SECAD_IMAGE_WEIGHTS, else the package's "
+        "secad/weights/secad-f360-image.pt)",
+    )
+    reconstruct.add_argument(
+        "--mask", metavar="PNG",
+        help="for one picture: an image of its size, white where the part is (default: the picture's alpha "
+        "channel, else its plain background)",
     )
     reconstruct.set_defaults(handler=run_reconstruct)
 
@@ -268,7 +280,7 @@ def register(subparsers: Any) -> None:
 
 
 def register_bench(bench_subparsers: Any) -> None:
-    """Add `secad bench quality`."""
+    """Add `secad bench quality` and `scan` (`image`: secad.pipeline.image_commands)."""
     from secad.pipeline.quality import QualityConfig
 
     defaults = QualityConfig()
@@ -419,6 +431,8 @@ def run_reconstruct(args: argparse.Namespace) -> int:
     """`secad reconstruct`: one shape, or many (a batch)."""
     options = run_options(args)
     if _is_batch(args):
+        if args.mask is not None:
+            raise SecadError("--mask goes with one picture; a batch reads each picture's alpha channel or background")
         return run_reconstruct_batch(args, options)
     if int(os.environ.get("WORLD_SIZE", "1")) > 1:
         raise SecadError(
@@ -428,7 +442,7 @@ def run_reconstruct(args: argparse.Namespace) -> int:
     (input_path,) = args.input
     if not sys.stderr.isatty():  # no progress bar then; say what the next minutes are spent on
         print(f"secad: reconstructing {input_path} ...", file=sys.stderr, flush=True)
-    arguments = (input_path, args.output, options, args.index, args.name, sys.stderr.isatty())
+    arguments = (input_path, args.output, options, args.index, args.name, sys.stderr.isatty(), args.mask)
     if options.shape_timeout is None:
         report = reconstruct_one(*arguments)
     else:
@@ -437,12 +451,13 @@ def run_reconstruct(args: argparse.Namespace) -> int:
 
 
 def reconstruct_one(
-    input_path: str, output: str, options: RunOptions, index: int | None, name: str | None, progress: bool
+    input_path: str, output: str, options: RunOptions, index: int | None, name: str | None, progress: bool,
+    mask: str | None = None,
 ) -> dict[str, Any]:
     """One shape's `secad reconstruct` (in this process or in a bounded worker)."""
     from secad.pipeline.reconstruct import reconstruct
 
-    return reconstruct(input_path, output, options, index=index, name=name, progress=progress)
+    return reconstruct(input_path, output, options, index=index, name=name, progress=progress, mask=mask)
 
 
 def _worker_logging(level: int) -> None:

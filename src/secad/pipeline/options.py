@@ -22,6 +22,9 @@ class RunOptions:
     `weights`: the pre-trained weights to fine-tune from; None takes the shipped weights (or
     $SECAD_WEIGHTS), "none" the initialization.
 
+    `image_weights`: the image encoder that reads a picture input (secad.pipeline.reconstruct.reconstruct_image); None
+    takes $SECAD_IMAGE_WEIGHTS, else the shipped ones.
+
     `shape_timeout`: seconds one shape's reconstruction may take before its worker process is stopped
     and the shape fails with that reason (None: no limit, and a single shape or a one-worker batch
     runs in this process). It guards against the work that counts cannot bound (one OpenCascade
@@ -31,6 +34,7 @@ class RunOptions:
     """
 
     weights: str | None = None
+    image_weights: str | None = None
     finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
     convert: ConvertConfig = field(default_factory=ConvertConfig)
     refine: RefineConfig = field(default_factory=RefineConfig)
@@ -45,9 +49,10 @@ class RunOptions:
         """The settings as plain data with the defaults resolved (the weights file actually used, the
         fine-tune weighting and steps actually run): what a resumed batch must share with the run that
         made its folder."""
-        from secad.train.weights import resolve_weights
+        from secad.train.weights import image_weights_path, resolve_weights
 
         weights = resolve_weights(self.weights)
+        image_weights = image_weights_path(self.image_weights)
         pretrained = weights is not None
         finetune = dataclasses.asdict(self.finetune)
         finetune["weighting"] = self.finetune.weighting_for(pretrained)
@@ -55,6 +60,7 @@ class RunOptions:
         return {
             "format": SETTINGS_FORMAT,
             "weights": None if weights is None else str(weights.resolve()),
+            "image_weights": None if image_weights is None else str(image_weights.resolve()),
             "finetune": _json_ready(finetune),
             "convert": _json_ready(dataclasses.asdict(self.convert)),
             "refine": _json_ready(dataclasses.asdict(self.refine)),

@@ -13,6 +13,7 @@ import numpy as np
 
 from secad import layout
 from secad.errors import InputError
+from secad.layout import ENCODER_IMAGE, INPUT_IMAGE
 from secad.pipeline.options import RunOptions
 
 if TYPE_CHECKING:
@@ -21,6 +22,8 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 HDF5_SUFFIXES = (".h5", ".hdf5")
+# A picture input as report.html shows it: at most this many pixels on its longer side.
+SHOWN_IMAGE_SIZE = 512
 # The stages report.json times, and the columns of the batch and benchmark summaries.
 # "convert" includes writing the model's files; "freecad" is the FreeCAD document (FreeCAD's own time)
 TIMED_STAGES = ("prepare", "finetune", "convert", "refine", "freecad", "evaluate", "total")
@@ -275,13 +278,16 @@ def reconstruct(
     progress: bool = False,
     report_assets: Path | None = None,
     compare_network: bool = False,
+    mask: str | Path | None = None,
 ) -> dict[str, Any]:
-    """Reconstruct one mesh (or one entry of a prepared .h5 file, by `index` or `name`) as a CAD
-    model in `out_dir`, with report.html; returns the report, which is also out_dir/report.json.
+    """Reconstruct one mesh (or one entry of a prepared .h5 file, by `index` or `name`, or a picture,
+    with its `mask` when it has one: `reconstruct_image`) as a CAD model in `out_dir`, with
+    report.html; returns the report, which is also out_dir/report.json.
     `report_assets`: a folder whose copy of the viewer's scripts the page shares (a batch's) instead
     of holding its own. `compare_network`: also score the paper's conversion of the network's
     sketches, unrefined, into report.json's "network_metrics" (the benchmark shows both)."""
     from secad.atomic import check_writable
+    from secad.data.images import is_image_file
     from secad.eval.metrics import evaluate
     from secad.eval.report import write_report
     from secad.model.network import resolve_impl, resolve_precision, select_device
@@ -289,10 +295,16 @@ def reconstruct(
     from secad.train.weights import resolve_weights
 
     options = options or RunOptions()
-    weights = resolve_weights(options.weights)
     input_path = Path(input_path)
     if not input_path.exists():
         raise InputError(input_path, "no such file")
+    if is_image_file(input_path):
+        if index is not None or name is not None:
+            raise InputError(input_path, "--index and --name select an entry of a prepared .h5 file, not of a picture")
+        return reconstruct_image(input_path, out_dir, options, mask=mask, report_assets=report_assets)
+    if mask is not None:
+        raise InputError(input_path, "--mask tells the part from the background of a picture, not of a mesh")
+    weights = resolve_weights(options.weights)
     # Before minutes of fine-tuning, not after: an output folder that cannot be written (read-only, not
     # a folder) is an error now. A disk that fills up meanwhile still fails the write, leaving nothing.
     check_writable(out_dir)
@@ -387,4 +399,103 @@ def reconstruct(
         result, out_dir, options, state=state, report_extra=report_extra, before_commit=evaluate_and_time
     )
     write_report(out_dir, input_mesh=None if is_dataset else input_path, shared_assets=report_assets)
+    return report
+
+
+def reconstruct_image(
+    input_path: Path,
+    out_dir: str | Path,
+    options: RunOptions,
+    *,
+    mask: str | Path | None = None,
+    report_assets: Path | None = None,
+) -> dict[str, Any]:
+    """Reconstruct a PNG or JPEG picture of a part into `out_dir`; returns the report, which is also
+    out_dir/report.json.
+
+    A picture has no 3D evidence: nothing refines the network's extrusions or fine-tunes its code (the
+    learned prior is the whole model), and there is no ground truth to score it against. The image
+    encoder (secad.train.image_encoder) gives the shape code that the voxel network's heads decode; the
+    model is in the normalized units (the part's largest extent 1): a picture has no scale.
+    """
+    import torch
+    from PIL import Image
+
+    from secad.atomic import check_writable
+    from secad.data.images import frame_image, read_image
+    from secad.eval.report import write_report
+    from secad.train.finetune import FinetunedState
+    from secad.train.image_encoder import read_image_weights
+    from secad.train.weights import resolve_image_weights
+
+    check_writable(out_dir)
+    timings: dict[str, float] = {}
+    total_started = started = time.perf_counter()
+    weights_path = resolve_image_weights(options.image_weights)
+    grey, part = read_image(input_path, mask)
+    weights = read_image_weights(weights_path)
+    framing = weights.framing
+    framed = frame_image(grey, part, weights.encoder.config.image_size, framing["fill"], framing["background"])
+    timings["prepare"] = time.perf_counter() - started
+
+    started = time.perf_counter()
+    latent = weights.encode(framed)
+    state = FinetunedState(
+        model_config=weights.model_config,
+        latent=latent.detach().clone(),
+        box_head=weights.box_head,
+        sketch_heads=weights.sketch_heads,
+        name=input_path.stem,
+        center=np.zeros(3),
+        scale=1.0,
+        metrics={},
+    )
+    # nothing to refine against; the model in the normalized units the network draws in
+    unrefined = dataclasses.replace(options, refine=dataclasses.replace(options.refine, mode="none"),
+                                    convert=dataclasses.replace(options.convert, normalized=True))
+    result, _ = refine_conversion(convert_state(state, unrefined), None, unrefined)
+    timings["finetune"] = timings["refine"] = 0.0
+    timings["convert"] = time.perf_counter() - started
+
+    def finish(folder: Path, report: dict[str, Any]) -> None:
+        shown = Image.fromarray(np.rint(grey * 255).astype(np.uint8), mode="L")
+        shown.thumbnail((SHOWN_IMAGE_SIZE, SHOWN_IMAGE_SIZE))
+        shown.save(folder / INPUT_IMAGE)
+        Image.fromarray(np.rint(np.clip(framed, 0, 1) * 255).astype(np.uint8), mode="L").save(folder / ENCODER_IMAGE)
+        report["files"].extend([INPUT_IMAGE, ENCODER_IMAGE])
+        report["metrics"] = None
+        report["metrics_note"] = "not evaluated: a picture has no 3D ground truth to score the model against"
+        writing = ("export", "sketch_files", "marching_cubes")
+        timings["convert"] += sum(report["convert_stages"].get(stage, 0.0) for stage in writing)
+        timings["freecad"] = report["convert_stages"].get("freecad", 0.0)
+        timings["evaluate"] = 0.0
+        timings["total"] = time.perf_counter() - total_started
+        report["timings"] = {key: round(value, 3) for key, value in timings.items()}
+
+    report_extra: dict[str, Any] = {
+        "name": input_path.stem,
+        "input": str(input_path.resolve()),
+        "input_kind": "image",
+        "image": {
+            "size": [int(grey.shape[1]), int(grey.shape[0])],
+            "part_pixels": int(part.sum()),
+            "mask": str(Path(mask).resolve()) if mask is not None else None,
+            "encoder_input": ENCODER_IMAGE,
+            "framing": framing,
+            "units": "normalized: the part's largest extent is 1 (a picture has no scale)",
+        },
+        "image_encoder": {
+            "weights": str(weights_path),
+            "step": weights.step,
+            "voxel_weights": weights.voxel_weights,
+            "voxel_weights_sha256": weights.voxel_weights_sha256,
+            "latent_norm": round(float(torch.linalg.vector_norm(latent)), 4),
+        },
+        "refinement": {"mode": "none", "applied": False,
+                       "kept_network_because": "a picture has no 3D input to refine against"},
+        "finetune": {"fine_tuned": False, "because": "a picture has no 3D samples to fine-tune on", "steps": 0},
+    }
+    report = write_conversion(result, out_dir, unrefined, state=state, report_extra=report_extra,
+                              before_commit=finish)
+    write_report(out_dir, shared_assets=report_assets)
     return report

@@ -1,4 +1,4 @@
-"""`secad train`, `secad finetune` and `secad bench step`."""
+"""`secad train`, `secad train-image`, `secad finetune`, `secad export-weights` and `secad bench step`."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ IMPL_HELP = "fast, reference (the authors' computation), or auto (the default): 
 PRECISION_HELP = "bf16, fp32, or auto (the default): bf16 where the CPU has AMX or AVX-512 BF16 or the GPU has bf16"
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add `secad train`, `finetune` and `export-weights`."""
+    """Add `secad train`, `train-image`, `finetune` and `export-weights`."""
     train = subparsers.add_parser("train", help="pre-train SECAD-Net on a prepared dataset (torchrun for DDP)")
     train.add_argument("--data", required=True, help="training dataset (HDF5 from `secad prepare`)")
     train.add_argument("--val", help="validation dataset; best.pt follows its loss")
@@ -56,8 +56,33 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     finetune.add_argument("--no-progress", action="store_true")
     finetune.set_defaults(handler=run_finetune)
 
+    image = subparsers.add_parser(
+        "train-image",
+        help="train the single-view image encoder on renders of a prepared dataset (torchrun for DDP)",
+        description="Train a 2D CNN to give, from a render of a shape, the code the frozen voxel encoder "
+        "gives from its voxels (MSE); the voxel network's box and sketch heads decode it. The run folder "
+        "holds last.pt, best.pt, TensorBoard logs and the training shapes' voxel codes.",
+    )
+    image.add_argument("--data", required=True, help="training dataset (HDF5 from `secad prepare`)")
+    image.add_argument("--renders", required=True, help="renders of its shapes (folder from `secad render`)")
+    image.add_argument("--weights", help="voxel network weights whose codes are learned (default: the shipped ones)")
+    image.add_argument("--val", help="validation dataset; best.pt follows its code error")
+    image.add_argument("--val-renders", help="renders of the validation shapes")
+    image.add_argument("-o", "--output", required=True, help="run folder for checkpoints and TensorBoard logs")
+    image_length = image.add_mutually_exclusive_group()
+    image_length.add_argument("--epochs", type=int)
+    image_length.add_argument("--steps", type=int)
+    image.add_argument("--batch-size", type=int, help="images per step over all processes (default 64)")
+    image.add_argument("--resume", action="store_true", help="continue from RUN_DIR/last.pt")
+    image.add_argument("--seed", type=int)
+    image.add_argument("--config", help='JSON file: {"image": {...}, "train": {...}}')
+    image.add_argument("--no-progress", action="store_true")
+    image.set_defaults(handler=run_train_image)
+
     export = subparsers.add_parser(
-        "export-weights", help="write a training checkpoint's model as a small weights file (no optimizer state)"
+        "export-weights", help="write a training checkpoint's model as a small weights file (no optimizer state)",
+        description="Write the model of a `secad train` or `secad train-image` checkpoint without its optimizer "
+        "and RNG state. An image encoder is written in fp32 whatever --dtype says.",
     )
     export.add_argument("checkpoint", metavar="CKPT", help="training checkpoint (RUN_DIR/best.pt or last.pt)")
     export.add_argument("-o", "--output", required=True, metavar="OUT", help="weights file to write (.pt)")
@@ -130,6 +155,45 @@ def run_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_train_image(args: argparse.Namespace) -> int:
+    """`secad train-image`."""
+    from secad.errors import InputError
+    from secad.model.config import ImageEncoderConfig
+    from secad.train.config import ImageTrainConfig, config_from_dict
+    from secad.train.image_encoder import train_image_encoder
+    from secad.train.weights import resolve_weights
+
+    sections: dict[str, Any] = {}
+    if args.config:
+        try:
+            sections = json.loads(Path(args.config).read_text())
+        except FileNotFoundError as error:
+            raise InputError(args.config, "no such config file") from error
+        except (OSError, ValueError) as error:
+            raise InputError(args.config, f"not a readable JSON config ({error})") from error
+        if not isinstance(sections, dict) or set(sections) - {"image", "train"}:
+            raise InputError(args.config, 'expected a JSON object with sections "image" and/or "train"')
+    source = args.config or "config"
+    image_config = config_from_dict(ImageEncoderConfig, sections.get("image", {}), source)
+    values = {**sections.get("train", {}),
+              **_overrides(args, {"epochs": "epochs", "steps": "steps", "batch_size": "batch_size", "seed": "seed"})}
+    if args.epochs is not None:
+        values["steps"] = None
+    config = config_from_dict(ImageTrainConfig, values, source)
+    if args.resume and args.steps is None and args.epochs is None:
+        config = None  # the resumed run keeps its own length
+    weights = resolve_weights(args.weights)
+    if weights is None:
+        raise SecadError("--weights: the image encoder learns the codes of trained voxel weights, not of none")
+    outcome = train_image_encoder(
+        args.data, args.renders, args.output, config, image_config, voxel_weights=weights, val=args.val,
+        val_renders=args.val_renders, resume=args.resume, progress=not args.no_progress,
+    )
+    if os.environ.get("RANK", "0") == "0":
+        print(outcome.last_checkpoint)
+    return 0
+
+
 def run_finetune(args: argparse.Namespace) -> int:
     """`secad finetune`."""
     from secad.data.dataset import read_shape
@@ -168,9 +232,14 @@ def run_finetune(args: argparse.Namespace) -> int:
 
 def run_export_weights(args: argparse.Namespace) -> int:
     """`secad export-weights`."""
+    from secad.train.image_encoder import export_image_weights, is_image_checkpoint
     from secad.train.weights import export_weights
 
-    summary = export_weights(args.checkpoint, args.output, args.dtype, notes={"source": Path(args.checkpoint).name})
+    notes = {"source": Path(args.checkpoint).name}
+    if is_image_checkpoint(args.checkpoint):
+        summary = export_image_weights(args.checkpoint, args.output, notes=notes)
+    else:
+        summary = export_weights(args.checkpoint, args.output, args.dtype, notes=notes)
     print(
         f"{args.output}: step {summary['step']}, {summary['parameters']:,} parameters in {summary['storage_dtype']}, "
         f"{summary['bytes'] / 2**20:.1f} MiB"

@@ -35,6 +35,44 @@ class TrainConfig:
     inside_fraction: float | None = 0.5
 
 
+@dataclass
+class ImageTrainConfig:
+    """Training the single-view image encoder (`secad train-image`): schedule, batch, optimizer, the
+    framing jitter of the inputs, logging."""
+
+    epochs: int = 20
+    steps: int | None = None  # when set, train this many optimizer steps instead of `epochs`
+    batch_size: int = 64  # images per step over all processes
+    # AdamW with a cosine decay from learning_rate to min_learning_rate over the run (a ResNet from
+    # scratch; the paper's regression of the voxel code by MSE)
+    learning_rate: float = 1e-3
+    min_learning_rate: float = 2e-5
+    weight_decay: float = 1e-4
+    # Each training image is scaled by up to this share and shifted by up to this share of its side:
+    # a user's picture is framed from a mask that may be a few pixels off the render's exact box.
+    jitter: float = 0.04
+    seed: int = 0
+    log_every: int = 20  # steps between TensorBoard scalars
+    checkpoint_every: int = 200  # steps between last.pt writes (also written at each epoch end)
+    val_every_epochs: int = 1
+
+    def __post_init__(self) -> None:
+        name = "ImageTrainConfig"
+        if self.steps is not None and self.steps < 0:
+            raise ConfigError(name, "steps", f"{self.steps} is negative")
+        if self.epochs < 0:
+            raise ConfigError(name, "epochs", f"{self.epochs} is negative")
+        if self.batch_size < 1:
+            raise ConfigError(name, "batch_size", f"{self.batch_size} is not positive")
+        if not 0.0 < self.min_learning_rate <= self.learning_rate:
+            raise ConfigError(name, "min_learning_rate", "must be positive and at most learning_rate")
+        if not 0.0 <= self.jitter < 0.5:
+            raise ConfigError(name, "jitter", f"{self.jitter} is not a share in [0, 0.5)")
+        for field in ("log_every", "checkpoint_every", "val_every_epochs"):
+            if getattr(self, field) < 1:
+                raise ConfigError(name, field, f"{getattr(self, field)} is not positive")
+
+
 # Fine-tune steps when none are asked for. From the shipped weights the fit is the proposal that the
 # refinement (secad.cad.refine) makes exact from the input, and on tuning shapes the refined models
 # came out the same after 100 steps as after two fits of 300 (benchmarks/results/model.md, "Fine-tune

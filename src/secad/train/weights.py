@@ -22,6 +22,8 @@ log = logging.getLogger(__name__)
 
 WEIGHTS_ENV = "SECAD_WEIGHTS"  # a path to use instead of the shipped weights; "none" for initialization
 SHIPPED_WEIGHTS_NAME = "secad-f360.pt"
+IMAGE_WEIGHTS_ENV = "SECAD_IMAGE_WEIGHTS"  # a path to use instead of the shipped image-encoder weights
+SHIPPED_IMAGE_WEIGHTS_NAME = "secad-f360-image.pt"
 STORAGE_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16, "fp32": torch.float32}
 
 
@@ -54,6 +56,28 @@ def resolve_weights(weights: str | Path | None) -> Path | None:
     if str(weights).strip().lower() == "none":
         return None
     return Path(weights)
+
+
+def image_weights_path(weights: str | Path | None) -> Path | None:
+    """The image-encoder weights an `--image-weights` value names: the value, else $SECAD_IMAGE_WEIGHTS,
+    else the shipped file; None when there are none."""
+    if weights is not None:
+        return Path(weights)
+    chosen = os.environ.get(IMAGE_WEIGHTS_ENV)
+    if chosen:
+        return Path(chosen)
+    shipped = Path(str(importlib.resources.files("secad").joinpath("weights", SHIPPED_IMAGE_WEIGHTS_NAME)))
+    return shipped if shipped.is_file() else None
+
+
+def resolve_image_weights(weights: str | Path | None) -> Path:
+    """`image_weights_path`, or an error saying how to get image-encoder weights."""
+    path = image_weights_path(weights)
+    if path is None:
+        raise SecadError(f"no image-encoder weights: this installation ships none ({SHIPPED_IMAGE_WEIGHTS_NAME}); "
+                         f"train them with `secad train-image` and name them with --image-weights or "
+                         f"${IMAGE_WEIGHTS_ENV}")
+    return path
 
 
 def export_weights(
