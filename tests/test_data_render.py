@@ -96,15 +96,15 @@ def test_the_part_is_framed_centred_at_the_configured_share_of_the_image() -> No
         assert abs((rows[0] + rows[-1]) / 2 - 31.5) <= 1.5 and abs((columns[0] + columns[-1]) / 2 - 31.5) <= 1.5
 
 
-def test_cameras_cover_the_upper_hemisphere_band_and_follow_the_seed() -> None:
+def test_cameras_cover_the_front_right_band_and_follow_the_seed() -> None:
     config = RenderConfig(views=400)
     cameras = draw_cameras(7, config)
     elevations = np.array([c.elevation_degrees for c in cameras])
     azimuths = np.array([c.azimuth_degrees for c in cameras])
     assert elevations.min() >= 10.0 and elevations.max() <= 80.0
-    assert np.histogram(azimuths, bins=4, range=(0, 360))[0].min() > 60  # all around the part
+    assert np.histogram(azimuths, bins=5, range=(-70, -20))[0].min() > 50  # over the whole range
     for camera in cameras[:20]:
-        assert camera.eye[2] > 0.0
+        assert camera.eye[0] > 0.0 and camera.eye[1] < 0.0 and camera.eye[2] > 0.0  # front, right, above
         assert np.dot(camera.light_direction, np.asarray(camera.eye)) > 0.0  # lit from the camera's side
         assert 0.45 <= camera.albedo <= 0.85
     assert draw_cameras(7, config)[:3] == cameras[:3]
@@ -116,6 +116,10 @@ def test_render_config_refuses_what_it_cannot_draw() -> None:
         RenderConfig(min_elevation_degrees=50.0, max_elevation_degrees=40.0)
     with pytest.raises(ConfigError, match="views"):
         RenderConfig(views=0)
+    with pytest.raises(ConfigError, match="azimuth_degrees"):
+        RenderConfig(azimuth_degrees=(30.0, 10.0))
+    around = draw_cameras(0, RenderConfig(views=200, azimuth_degrees=(0.0, 360.0)))
+    assert np.histogram([c.azimuth_degrees for c in around], bins=4, range=(0, 360))[0].min() > 30
 
 
 def test_a_folder_of_renders_is_complete_resumable_and_lists_what_failed(tmp_path: Path) -> None:

@@ -5,11 +5,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import socket
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+import torch.multiprocessing as mp
 import trimesh
 from PIL import Image
 
@@ -20,6 +23,7 @@ from secad.data.prepare import PrepareConfig, prepare_dataset
 from secad.data.render import RenderConfig, render_meshes
 from secad.errors import InputError, SecadError
 from secad.model.config import ImageEncoderConfig, tiny_config
+from secad.model.image_encoder import ImageEncoder
 from secad.model.network import SECADNet
 from secad.pipeline.image_bench import ImageBenchConfig, run_image_benchmark
 from secad.pipeline.options import RunOptions
@@ -182,3 +186,41 @@ def test_the_image_bench_scores_held_apart_views_beside_the_voxel_input(image_da
     with pytest.raises(SecadError, match="learned the codes of the voxel weights voxel.pt"):
         run_image_benchmark([image_data["root"] / "meshes" / "slab.stl"], tmp_path / "bench2",
                             dataclasses.replace(config, options=other))
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def _ddp_worker(rank: int, world_size: int, port: int, paths: dict[str, str], run_dir: str) -> None:
+    import torch.distributed as dist
+
+    os.environ.update(
+        MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), WORLD_SIZE=str(world_size), RANK=str(rank), LOCAL_RANK=str(rank)
+    )
+    torch.set_num_threads(1)
+    config = ImageTrainConfig(steps=3, batch_size=6, learning_rate=3e-3, checkpoint_every=1000)
+    outcome = train_image_encoder(paths["data"], paths["renders"], run_dir, config, IMAGE_CONFIG,
+                                  voxel_weights=paths["weights"], progress=False)
+    torch.save(outcome.encoder.state_dict(), Path(run_dir) / f"rank{rank}.pt")
+    dist.destroy_process_group()
+
+
+def test_two_process_ddp_keeps_the_encoders_identical(image_data: dict, tmp_path: Path) -> None:
+    run = tmp_path / "ddp"
+    run.mkdir()
+    paths = {key: str(image_data[key]) for key in ("data", "renders", "weights")}
+    mp.start_processes(_ddp_worker, args=(2, _free_port(), paths, str(run)), nprocs=2, start_method="spawn")
+    first = torch.load(run / "rank0.pt", weights_only=True)
+    second = torch.load(run / "rank1.pt", weights_only=True)
+    for name, tensor in first.items():
+        torch.testing.assert_close(tensor, second[name], rtol=0, atol=0, msg=name)
+    checkpoint = read_image_checkpoint(run / "last.pt")
+    assert checkpoint["step"] == 3
+    for name, tensor in checkpoint["model"].items():
+        torch.testing.assert_close(tensor, first[name], rtol=0, atol=0, msg=name)
+    torch.manual_seed(0)
+    fresh = ImageEncoder(IMAGE_CONFIG).state_dict()
+    assert any(not torch.equal(fresh[name], first[name]) for name in fresh if fresh[name].is_floating_point())

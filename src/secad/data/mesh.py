@@ -120,12 +120,14 @@ def load_mesh(
     *,
     fix_orientation: bool = True,
     step_shape: Any = None,
+    warn_open: bool = True,
 ) -> trimesh.Trimesh:
     """Load a mesh (OBJ, STL, PLY, OFF, GLB/GLTF) or a STEP solid as one checked triangle mesh.
 
     Raises `InputError` for a missing, empty, corrupt or degenerate input. `step_tolerance` is the
     chordal deviation of STEP tessellation relative to the largest extent (the shared data uses 0.1 %).
-    An open mesh is kept with a warning (inside is then decided by the generalized winding number).
+    An open mesh is kept with a warning (inside is then decided by the generalized winding number), unless
+    `warn_open` is false: a caller that never asks what is inside (a renderer) has nothing to be warned of.
     With `fix_orientation`, a consistently wound mesh with inward normals (negative volume) is turned
     inside out with a warning; otherwise its winding number would be -1 inside and it would read as empty.
     `step_shape`: the STEP file's shape as `read_step` gave it, so that a caller who needs both reads the
@@ -174,7 +176,7 @@ def load_mesh(
         known = ", ".join(MESH_SUFFIXES + STEP_SUFFIXES)
         raise InputError(path, f"unsupported file type '{suffix}' (use one of {known}, or a point cloud)")
     check_mesh(mesh, path)
-    if not mesh.is_watertight:
+    if warn_open and not mesh.is_watertight:
         log.warning("%s: mesh is not watertight; inside and outside follow its generalized winding number", path)
     if fix_orientation and mesh.is_winding_consistent and float(mesh.volume) < 0:
         log.warning("%s: mesh normals point inwards; turned it inside out", path)

@@ -44,6 +44,12 @@ class RenderConfig:
     # views from the horizon show no top, views from the zenith no sides.
     min_elevation_degrees: float = 10.0
     max_elevation_degrees: float = 80.0
+    # ...and between these azimuths, counterclockwise from +x about +z: the front-right quadrant, from
+    # which CAD programs draw their isometric view (front is -y, right is +x). The range is narrower than
+    # a quarter turn because a part turned a quarter turn about z and seen from a quarter turn further
+    # round makes the same picture but has another shape code: from all round, a picture could not tell
+    # the part's x from its y.
+    azimuth_degrees: tuple[float, float] = (-70.0, -20.0)
     albedo: tuple[float, float] = (0.45, 0.85)  # the part's grey, drawn per view
     ambient: tuple[float, float] = (0.15, 0.4)  # share of unlit brightness, drawn per view
     light_spread_degrees: float = 50.0  # the light comes from within this angle of the camera
@@ -64,6 +70,9 @@ class RenderConfig:
         if not 0.0 <= self.min_elevation_degrees <= self.max_elevation_degrees < 90.0:
             raise ConfigError(name, "max_elevation_degrees",
                               "elevations must satisfy 0 <= min <= max < 90 degrees")
+        low, high = self.azimuth_degrees
+        if not low <= high <= low + 360.0:
+            raise ConfigError(name, "azimuth_degrees", f"({low}, {high}) is not a range of at most 360 degrees")
         for field in ("albedo", "ambient"):
             low, high = getattr(self, field)
             if not 0.0 <= low <= high <= 1.0:
@@ -102,15 +111,15 @@ BOUNDING_RADIUS = math.sqrt(3.0) / 2.0
 
 
 def draw_cameras(seed: int, config: RenderConfig) -> list[Camera]:
-    """`config.views` viewpoints from `seed`: azimuth uniform, elevation uniform over the sphere's band,
-    far enough that the part's bounding sphere fills the field of view."""
+    """`config.views` viewpoints from `seed`: uniform over the sphere's band of the config's elevations and
+    azimuths, far enough that the part's bounding sphere fills the field of view."""
     rng = np.random.default_rng(seed)
     distance = BOUNDING_RADIUS / math.sin(math.radians(config.fov_degrees) / 2.0)
     low, high = (math.sin(math.radians(config.min_elevation_degrees)),
                  math.sin(math.radians(config.max_elevation_degrees)))
     cameras = []
     for _ in range(config.views):
-        azimuth = rng.uniform(0.0, 2.0 * math.pi)
+        azimuth = math.radians(rng.uniform(*config.azimuth_degrees))
         elevation = math.asin(rng.uniform(low, high))
         towards_eye = np.array([math.cos(elevation) * math.cos(azimuth), math.cos(elevation) * math.sin(azimuth),
                                 math.sin(elevation)])
@@ -282,7 +291,7 @@ def render_shape(path: Path, config: RenderConfig) -> tuple[list[np.ndarray], di
     from secad.data.mesh import load_mesh
     from secad.data.shape import shape_seed
 
-    mesh = load_mesh(path)
+    mesh = load_mesh(path, warn_open=False)
     normalized, center, scale = geometry.normalized_copy(mesh)
     cameras = draw_cameras(shape_seed(path.stem, config.seed), config)
     rendered = [render(normalized.vertices, normalized.faces, camera, config) for camera in cameras]

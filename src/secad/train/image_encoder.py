@@ -390,6 +390,10 @@ def train_image_encoder(
         if writer is not None:
             writer.close()
     if group.world_size > 1:
+        # DDP hands rank 0's batch-norm statistics to every forward, but the last step's update stays each
+        # rank's own: every rank returns the encoder the checkpoints hold.
+        for buffer in encoder.buffers():
+            dist.broadcast(buffer, 0)
         dist.barrier()
     return ImageTrainOutcome(last_path, encoder, step)
 
