@@ -26,11 +26,12 @@ test: $(STAMP)
 	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n 2 --dist worksteal
 
 # Every example with the defaults (the shipped weights, src/secad/weights/secad-f360.pt, fine-tuned where the
-# refined proposal needs it), as one batch on two workers: the two cores reconstruct two parts at once.
+# refined proposal needs it; the picture through the shipped image encoder, secad-f360-image.pt), as one batch
+# on two workers: the two cores reconstruct two parts at once.
 # out/ is the demo's own folder, made afresh (a batch would resume from the folders already there).
 demo: $(STAMP)
 	rm -rf out
-	$(BIN)/secad reconstruct examples/*.ply -o out --workers 2
+	$(BIN)/secad reconstruct examples/*.ply examples/*.png -o out --workers 2
 	@echo "outputs in out/<name>/ (model.step, program.py, sketches/, report.html); out/summary.csv lists them"
 
 lint: $(STAMP)

@@ -9,7 +9,13 @@ The recorded figures are those of
     secad evaluate out/129414_61c80644_0000_scan examples/129414_61c80644_0000.ply --json
 
 (report.json's "metrics" and program.json's cylinders; the second command scores the scan's model against
-the mesh it was scanned from, which report.json does not hold).
+the mesh it was scanned from, which report.json does not hold). The picture's are those of
+
+    secad reconstruct examples/134027_a6a95d00_0004_picture.png -o out/picture
+    secad evaluate out/picture examples/134027_a6a95d00_0004.ply --json
+
+(a picture has no 3D input to score against: its model, in normalized units, against the mesh it was
+rendered from, as `secad bench image` scores it).
 """
 
 from __future__ import annotations
@@ -70,6 +76,11 @@ MORE_CYLINDERS = 1
 # The default options but the FreeCAD document, which tests/test_cad_freecad.py checks on these
 # examples' converted programs: the metrics and program.json do not depend on it.
 OPTIONS = RunOptions(convert=ConvertConfig(freecad=False))
+
+# The picture, read by the shipped image encoder (secad-f360-image.pt): no refinement makes its model exact,
+# so the figures are the network's own; the margins are the same.
+PICTURE = "134027_a6a95d00_0004_picture"
+PICTURE_GOLDEN = Golden(cd=2.05518, iou=0.71184, cylinders=3, truth="134027_a6a95d00_0004")
 
 # The Z-bracket turned 23 degrees about x, then 37 degrees about y: off every world axis.
 TURNED = "129414_61c80644_0000"
@@ -158,3 +169,19 @@ def test_a_part_turned_off_the_world_axes_is_reconstructed_on_its_own_directions
             alignment = np.abs(turned_axes.T @ row).max() / np.linalg.norm(row)
             angle = float(np.arccos(min(1.0, alignment)))
             assert angle < AXIS_TOLERANCE, f"cylinder {cylinder['index']}: {row} is {angle:.2e} rad off"
+
+
+def test_the_example_picture_is_reconstructed_as_well_as_recorded_and_the_same_again(tmp_path: Path) -> None:
+    """The picture through the shipped image encoder: a valid solid from the picture's own code, scored
+    against the mesh it was rendered from within the margins, and program.json byte for byte again."""
+    picture = EXAMPLES / f"{PICTURE}.png"
+    report = reconstruct(picture, tmp_path / "out", OPTIONS)
+    assert report["valid"] is True and report["input_kind"] == "image"
+    assert report["image_encoder"]["code"] == {"source": "picture"}
+    assert len(_cylinders(tmp_path / "out")) <= PICTURE_GOLDEN.cylinders + MORE_CYLINDERS
+    assert PICTURE_GOLDEN.truth is not None
+    truth = evaluate(tmp_path / "out", EXAMPLES / f"{PICTURE_GOLDEN.truth}.ply")
+    assert truth["valid"] is True
+    _assert_within(truth, PICTURE_GOLDEN.cd, PICTURE_GOLDEN.iou, f"{PICTURE} against {PICTURE_GOLDEN.truth}")
+    reconstruct(picture, tmp_path / "again", OPTIONS)
+    assert (tmp_path / "again" / "program.json").read_bytes() == (tmp_path / "out" / "program.json").read_bytes()

@@ -21,12 +21,12 @@ from secad.cli import main
 from secad.data.dataset import ShapeFile
 from secad.data.prepare import PrepareConfig, prepare_dataset
 from secad.data.render import RenderConfig, render_meshes
-from secad.errors import InputError, SecadError
+from secad.errors import ConfigError, InputError, SecadError
 from secad.model.config import ImageEncoderConfig, tiny_config
 from secad.model.image_encoder import ImageEncoder
 from secad.model.network import SECADNet
 from secad.pipeline.image_bench import ImageBenchConfig, run_image_benchmark
-from secad.pipeline.options import RunOptions
+from secad.pipeline.options import PictureConfig, RunOptions
 from secad.pipeline.reconstruct import reconstruct
 from secad.train.checkpoints import atomic_torch_save, save_checkpoint
 from secad.train.config import ImageTrainConfig
@@ -147,6 +147,47 @@ def test_a_picture_reconstructs_into_a_model_folder_with_the_picture_in_its_repo
         assert (out / name).is_file(), name
     assert json.loads((out / "report.json").read_text())["image"]["framing"]["fill"] == 0.85
     assert "the input picture" in (out / "report.html").read_text()
+
+
+def test_a_code_that_decodes_to_no_solid_is_moved_towards_the_nearest_training_shape(
+        image_data: dict, tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    _train(image_data, tmp_path / "run", steps=2)
+    export_image_weights(tmp_path / "run" / "last.pt", tmp_path / "image.pt")
+    weights = read_image_weights(tmp_path / "image.pt")
+    shapes = ShapeFile(image_data["data"])
+    assert weights.training_names == tuple(shapes.names)
+    targets = training_targets(tmp_path / "run", shapes, image_data["weights"], progress=False)
+    slab = shapes.names.index("slab")
+    ((name, distance, code),) = weights.nearest_training_codes(torch.from_numpy(targets[slab]), 1)
+    assert name == "slab" and distance < 1e-2 and torch.allclose(code, torch.from_numpy(targets[slab]), atol=1e-2)
+
+    # an encoder whose every picture gives a code far from the training shapes': the heads draw nothing
+    data = read_image_checkpoint(tmp_path / "image.pt")
+    data["model"]["head.weight"].zero_()
+    data["model"]["head.bias"].fill_(-100.0)
+    atomic_torch_save(data, tmp_path / "far.pt")
+    picture = image_data["renders"] / "slab" / "view_00.png"
+    options = RunOptions(image_weights=str(tmp_path / "far.pt"), convert=ConvertConfig(freecad=False),
+                         picture=PictureConfig(neighbours=0))
+    kept = reconstruct(picture, tmp_path / "kept", options)
+    assert kept["valid"] is False and kept["image_encoder"]["code"]["decoded_to_no_solid"] is True
+    moved = reconstruct(picture, tmp_path / "moved", dataclasses.replace(options, picture=PictureConfig()))
+    entry = moved["image_encoder"]["code"]
+    assert moved["valid"] is True and entry["share"] in PictureConfig().shares
+    far = torch.full((IMAGE_CONFIG.latent_dim,), -100.0)
+    nearest = [name for name, _, _ in read_image_weights(tmp_path / "far.pt").nearest_training_codes(far, 3)]
+    assert entry["training_shape"] in nearest
+    assert entry["codes_tried"] == nearest.index(entry["training_shape"]) * len(PictureConfig().shares) + \
+        PictureConfig().shares.index(entry["share"]) + 1
+
+    # a checkpoint away from its run folder exports without training codes, and says so
+    (tmp_path / "alone").mkdir()
+    (tmp_path / "alone" / "last.pt").write_bytes((tmp_path / "run" / "last.pt").read_bytes())
+    export_image_weights(tmp_path / "alone" / "last.pt", tmp_path / "bare.pt")
+    assert "holds no training codes" in caplog.text
+    assert read_image_weights(tmp_path / "bare.pt").training_codes is None
+    with pytest.raises(ConfigError, match="shares"):
+        PictureConfig(shares=(0.5, 0.25))
 
 
 def test_a_picture_without_a_part_fails_by_name_and_leaves_nothing(

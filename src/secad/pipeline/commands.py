@@ -19,7 +19,7 @@ from secad.cad.convert_config import CURVE_MODES, ConvertConfig
 from secad.cad.refine.config import REFINE_MODES, RefineConfig
 from secad.errors import ConfigError, SecadError
 from secad.pipeline.field_mesh_config import FieldMeshConfig
-from secad.pipeline.options import RunOptions
+from secad.pipeline.options import PictureConfig, RunOptions
 from secad.train.config import FINETUNE_WHEN, WEIGHTING_FROM_INIT, WEIGHTING_FROM_WEIGHTS, WEIGHTINGS, FinetuneConfig
 
 # (config class, field) -> the flag that sets it, so that a config's error names what the user typed.
@@ -32,6 +32,7 @@ FLAGS = {
     ("FinetuneConfig", "steps"): "--steps / --finetune-steps",
     ("FinetuneConfig", "weighting"): "--weighting",
     ("RunOptions", "shape_timeout"): "--shape-timeout",
+    ("PictureConfig", "neighbours"): "--picture-neighbours",
 }
 
 
@@ -181,6 +182,9 @@ def run_options(args: argparse.Namespace) -> RunOptions:
         if hasattr(args, "finetune_when"):
             finetune = dataclasses.replace(finetune, when=args.finetune_when)
         shape_timeout = getattr(args, "shape_timeout", defaults.shape_timeout)
+        picture = defaults.picture
+        if getattr(args, "picture_neighbours", None) is not None:
+            picture = dataclasses.replace(picture, neighbours=args.picture_neighbours)
         return RunOptions(
             weights=getattr(args, "weights", None),
             image_weights=getattr(args, "image_weights", None),
@@ -188,8 +192,19 @@ def run_options(args: argparse.Namespace) -> RunOptions:
             convert=convert,
             refine=refine,
             field_mesh=field_mesh,
+            picture=picture,
             shape_timeout=shape_timeout or None,
         )
+
+
+def add_picture_options(parser: argparse.ArgumentParser) -> None:
+    """What becomes of a picture's code that decodes to no solid (PictureConfig)."""
+    neighbours = PictureConfig().neighbours
+    parser.add_argument(
+        "--picture-neighbours", type=int, metavar="K",
+        help="a picture whose code decodes to no solid: move its code towards the codes of up to K nearest "
+        f"training shapes until the model builds; 0 keeps the picture's own code ({neighbours})",
+    )
 
 
 def register(subparsers: Any) -> None:
@@ -236,6 +251,7 @@ def register(subparsers: Any) -> None:
         help="image-encoder weights for a picture input (default: $SECAD_IMAGE_WEIGHTS, else the package's "
         "secad/weights/secad-f360-image.pt)",
     )
+    add_picture_options(reconstruct)
     reconstruct.add_argument(
         "--mask", metavar="PNG",
         help="for one picture: an image of its size, white where the part is (default: the picture's alpha "

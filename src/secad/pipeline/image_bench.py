@@ -33,8 +33,8 @@ from secad.pipeline.quality import _cell, _metric_row, collect_jobs, shape_dir, 
 log = logging.getLogger(__name__)
 
 VOXEL_KEYS = tuple(f"network_{key}" for key in METRIC_KEYS)  # the voxel input's metrics, as quality's network_
-CSV_COLUMNS = ("name", *METRIC_KEYS, "views", "views_valid", "worst_view_iou", *VOXEL_KEYS, "image_s", "voxel_s",
-               "error")
+CSV_COLUMNS = ("name", *METRIC_KEYS, "views", "views_valid", "views_moved", "worst_view_iou", *VOXEL_KEYS, "image_s",
+               "voxel_s", "error")
 
 
 @dataclass(frozen=True)
@@ -93,6 +93,7 @@ def run_image_shape(job: ShapeJob, out_dir: Path, config: ImageBenchConfig) -> d
                                pred_normalized=True) if report["valid"] else None
             views.append({"file": view["file"], "azimuth_degrees": view["azimuth_degrees"],
                           "elevation_degrees": view["elevation_degrees"], "valid": bool(report["valid"]),
+                          "moved_to_training_shape": report["image_encoder"]["code"].get("training_shape"),
                           "metrics": metrics, "seconds": round(time.perf_counter() - started, 3)})
         started = time.perf_counter()
         voxel = reconstruct(job.input_path, folder / "voxel", voxel_options(config.options))
@@ -120,6 +121,7 @@ def row_from_summary(name: str, summary: dict[str, Any] | None, error: str | Non
         row[key] = statistics.fmean(values) if values else None
     row["valid"] = all(view["valid"] for view in views)
     row["views"], row["views_valid"] = len(views), sum(view["valid"] for view in views)
+    row["views_moved"] = sum(view.get("moved_to_training_shape") is not None for view in views)
     ious = [float(m["iou"]) for m in scored if m.get("iou") is not None]
     row["worst_view_iou"] = min(ious) if ious else None
     voxel = summary["voxel"]
@@ -186,14 +188,16 @@ def summary_markdown(rows: Sequence[dict[str, Any]], config: ImageBenchConfig, c
     failed = [row for row in rows if row.get("error")]
     views = sum(int(row["views"] or 0) for row in finished)
     valid_views = sum(int(row["views_valid"] or 0) for row in finished)
+    moved_views = sum(int(row["views_moved"] or 0) for row in finished)
     lines = ["# SECAD single-view benchmark", ""]
     if command:
         lines += [f"Command: `{command}`", ""]
     lines += [
         f"Date: {datetime.date.today().isoformat()}. Shapes: {len(rows)} ({len(finished)} finished, {len(failed)} "
         f"failed), {config.views} views of each drawn with seed {config.seed} (viewpoints the training renders did "
-        f"not use): {valid_views} of {views} pictures gave a valid solid. Each shape's metrics are the mean over "
-        "its views; models and meshes are normalized by the mesh's bounding box (the paper's protocol). The "
+        f"not use): {valid_views} of {views} pictures gave a valid solid, {moved_views} of them from a code moved "
+        "towards a training shape's because the picture's own decoded to no solid. Each shape's metrics are the "
+        "mean over its views; models and meshes are normalized by the mesh's bounding box (the paper's protocol). The "
         "voxel input is the same network on the shape's 64^3 voxels, without fine-tune or refinement.",
         "",
         "| input | CD ×1000 ↓ | ECD ×100 ↓ | NC ↑ | #P ↓ | IoU ↑ | valid ↑ |",

@@ -9,7 +9,13 @@ from pathlib import Path
 from typing import Any
 
 from secad.errors import SecadError
-from secad.pipeline.commands import add_conversion_options, add_finetune_options, add_limit_options, run_options
+from secad.pipeline.commands import (
+    add_conversion_options,
+    add_finetune_options,
+    add_limit_options,
+    add_picture_options,
+    run_options,
+)
 
 
 def register_bench(bench_subparsers: Any) -> None:
@@ -34,6 +40,7 @@ def register_bench(bench_subparsers: Any) -> None:
     image.add_argument("--workers", type=int, default=image_defaults.workers, help="shapes in parallel")
     image.add_argument("--image-weights", metavar="CKPT", help="image-encoder weights (default: the shipped ones)")
     image.add_argument("-o", "--output", type=Path, required=True, help="output folder")
+    add_picture_options(image)
     add_conversion_options(image)
     add_finetune_options(image)
     add_limit_options(image)

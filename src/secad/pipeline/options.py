@@ -16,6 +16,28 @@ SETTINGS_FORMAT = "secad-run"
 
 
 @dataclass(frozen=True)
+class PictureConfig:
+    """How a picture's shape code becomes a model when it decodes to no solid.
+
+    The image encoder's code of a picture can fall where the voxel network never put a shape, and the heads
+    then draw empty sketches. Such a code is moved `shares` of the way, in turn, towards the code of the
+    nearest training shape (the weights file keeps them), then of the next, `neighbours` in all, and the
+    first that builds a valid solid is the model: at share 1 it is that training shape's own code, which the
+    network drew as a solid. report.json's "image_encoder" says which code the model came from.
+    """
+
+    shares: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0)
+    neighbours: int = 3  # 0: keep the picture's own code, solid or not
+
+    def __post_init__(self) -> None:
+        if not self.shares or any(not 0.0 < share <= 1.0 for share in self.shares) or list(self.shares) != sorted(
+                set(self.shares)):
+            raise ConfigError("PictureConfig", "shares", f"must rise within (0, 1], not {self.shares!r}")
+        if self.neighbours < 0:
+            raise ConfigError("PictureConfig", "neighbours", f"must be 0 or more, not {self.neighbours!r}")
+
+
+@dataclass(frozen=True)
 class RunOptions:
     """Everything a reconstruction's result depends on, one config per stage.
 
@@ -23,7 +45,8 @@ class RunOptions:
     $SECAD_WEIGHTS), "none" the initialization.
 
     `image_weights`: the image encoder that reads a picture input (secad.pipeline.reconstruct.reconstruct_image); None
-    takes $SECAD_IMAGE_WEIGHTS, else the shipped ones.
+    takes $SECAD_IMAGE_WEIGHTS, else the shipped ones. `picture`: what becomes of a picture's code that
+    decodes to no solid.
 
     `shape_timeout`: seconds one shape's reconstruction may take before its worker process is stopped
     and the shape fails with that reason (None: no limit, and a single shape or a one-worker batch
@@ -39,6 +62,7 @@ class RunOptions:
     convert: ConvertConfig = field(default_factory=ConvertConfig)
     refine: RefineConfig = field(default_factory=RefineConfig)
     field_mesh: FieldMeshConfig = field(default_factory=FieldMeshConfig)
+    picture: PictureConfig = field(default_factory=PictureConfig)
     shape_timeout: float | None = 600.0
 
     def __post_init__(self) -> None:
@@ -65,6 +89,7 @@ class RunOptions:
             "convert": _json_ready(dataclasses.asdict(self.convert)),
             "refine": _json_ready(dataclasses.asdict(self.refine)),
             "field_mesh": _json_ready(dataclasses.asdict(self.field_mesh)),
+            "picture": _json_ready(dataclasses.asdict(self.picture)),
         }
 
 

@@ -14,10 +14,16 @@ import numpy as np
 from secad import layout
 from secad.errors import InputError
 from secad.layout import ENCODER_IMAGE, INPUT_IMAGE
-from secad.pipeline.options import RunOptions
+from secad.pipeline.options import PictureConfig, RunOptions
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    import torch
+
     from secad.train.config import FinetuneConfig
+    from secad.train.finetune import FinetunedState
+    from secad.train.image_encoder import ImageWeights
 
 log = logging.getLogger(__name__)
 
@@ -402,6 +408,32 @@ def reconstruct(
     return report
 
 
+def decoded_towards_training_shapes(
+    latent: torch.Tensor,
+    weights: ImageWeights,
+    decoded: Callable[[torch.Tensor], tuple[FinetunedState, Any]],
+    config: PictureConfig,
+    unbuilt: tuple[FinetunedState, Any],
+) -> tuple[FinetunedState, Any, dict[str, Any]]:
+    """A picture's code that decoded to no solid, moved towards the nearest training shapes' codes as
+    `config` (PictureConfig) says: the first (state, conversion) that builds a valid solid, or `unbuilt`
+    when none does, and what report.json's image_encoder.code says of it."""
+    tried = 0
+    for name, distance, code in weights.nearest_training_codes(latent, config.neighbours):
+        for share in config.shares:
+            tried += 1
+            state, result = decoded((1.0 - share) * latent + share * code)
+            if result.valid:
+                return state, result, {
+                    "source": "moved towards a training shape's code: the picture's own decoded to no solid",
+                    "training_shape": name, "distance": round(distance, 4), "share": share, "codes_tried": tried,
+                }
+    because = ("no training code decoded to a solid" if tried else
+               "the image-encoder weights hold no training codes" if weights.training_codes is None else
+               "moving towards training codes is switched off (neighbours 0)")
+    return *unbuilt, {"source": "picture", "decoded_to_no_solid": True, "codes_tried": tried, "because": because}
+
+
 def reconstruct_image(
     input_path: Path,
     out_dir: str | Path,
@@ -439,21 +471,22 @@ def reconstruct_image(
     timings["prepare"] = time.perf_counter() - started
 
     started = time.perf_counter()
-    latent = weights.encode(framed)
-    state = FinetunedState(
-        model_config=weights.model_config,
-        latent=latent.detach().clone(),
-        box_head=weights.box_head,
-        sketch_heads=weights.sketch_heads,
-        name=input_path.stem,
-        center=np.zeros(3),
-        scale=1.0,
-        metrics={},
-    )
     # nothing to refine against; the model in the normalized units the network draws in
     unrefined = dataclasses.replace(options, refine=dataclasses.replace(options.refine, mode="none"),
                                     convert=dataclasses.replace(options.convert, normalized=True))
-    result, _ = refine_conversion(convert_state(state, unrefined), None, unrefined)
+
+    def decoded(code: torch.Tensor) -> tuple[FinetunedState, Any]:
+        state = FinetunedState(model_config=weights.model_config, latent=code.detach().clone(),
+                               box_head=weights.box_head, sketch_heads=weights.sketch_heads, name=input_path.stem,
+                               center=np.zeros(3), scale=1.0, metrics={})
+        return state, refine_conversion(convert_state(state, unrefined), None, unrefined)[0]
+
+    latent = weights.encode(framed)
+    state, result = decoded(latent)
+    code_source: dict[str, Any] = {"source": "picture"}
+    if not result.valid:
+        state, result, code_source = decoded_towards_training_shapes(latent, weights, decoded, options.picture,
+                                                                     (state, result))
     timings["finetune"] = timings["refine"] = 0.0
     timings["convert"] = time.perf_counter() - started
 
@@ -490,6 +523,7 @@ def reconstruct_image(
             "voxel_weights": weights.voxel_weights,
             "voxel_weights_sha256": weights.voxel_weights_sha256,
             "latent_norm": round(float(torch.linalg.vector_norm(latent)), 4),
+            "code": code_source,
         },
         "refinement": {"mode": "none", "applied": False,
                        "kept_network_because": "a picture has no 3D input to refine against"},

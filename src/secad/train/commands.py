@@ -243,6 +243,7 @@ def run_export_weights(args: argparse.Namespace) -> int:
     print(
         f"{args.output}: step {summary['step']}, {summary['parameters']:,} parameters in {summary['storage_dtype']}, "
         f"{summary['bytes'] / 2**20:.1f} MiB"
+        + (f", {summary['training_codes']:,} training codes" if summary.get("training_codes") else "")
     )
     return 0
 

@@ -55,6 +55,9 @@ log = logging.getLogger(__name__)
 
 IMAGE_FORMAT = "secad-image-encoder"
 TARGETS_FILE = "targets.npz"
+# An exported weights file keeps the training shapes' codes under its decoder: a picture whose code decodes
+# to no solid is moved towards the nearest of them (secad.pipeline.reconstruct.reconstruct_image).
+TRAINING_CODES_KEY = "training_codes"
 # The image encoder's parameter count is bounded as the voxel network's is (a hostile or broken file).
 MAX_PARAMETERS = 250_000_000
 
@@ -446,6 +449,19 @@ class ImageWeights:
     voxel_weights_sha256: str
     step: int
     framing: dict[str, float]  # RenderedViews.framing of the renders it was trained on
+    # the voxel codes of the shapes it was trained on (K, Z) and their names; None when the file has none
+    training_codes: np.ndarray | None = None
+    training_names: tuple[str, ...] = ()
+
+    def nearest_training_codes(self, code: torch.Tensor, count: int) -> list[tuple[str, float, torch.Tensor]]:
+        """The `count` training shapes whose codes lie nearest `code` (Euclidean), nearest first (ties by
+        index): name, distance and code."""
+        if self.training_codes is None or count < 1:
+            return []
+        distances = np.linalg.norm(self.training_codes - code.detach().numpy().astype(np.float32), axis=1)
+        order = np.argsort(distances, kind="stable")[:count]
+        return [(self.training_names[i], float(distances[i]), torch.from_numpy(self.training_codes[i].copy()))
+                for i in order]
 
     def encode(self, framed: np.ndarray) -> torch.Tensor:
         """(S, S) float framed picture in [0, 1] -> (Z,) shape code."""
@@ -484,16 +500,56 @@ def read_image_weights(path: str | Path) -> ImageWeights:
         raise InputError(path, f"its framing {framing!r} is not a fill and a background") from error
     if not (0.1 <= framing["fill"] <= 1.0 and 0.0 <= framing["background"] <= 1.0):
         raise InputError(path, f"its framing {framing} is out of range")
+    codes, names = _read_training_codes(path, decoder.get(TRAINING_CODES_KEY), config.latent_dim)
     return ImageWeights(path, encoder.eval(), model_config, decoder["box_head"], decoder["sketch_heads"],
-                        str(decoder.get("weights", "")), str(decoder["weights_sha256"]), int(data["step"]), framing)
+                        str(decoder.get("weights", "")), str(decoder["weights_sha256"]), int(data["step"]), framing,
+                        codes, names)
+
+
+def _read_training_codes(path: Path, entry: Any, latent_dim: int) -> tuple[np.ndarray | None, tuple[str, ...]]:
+    """A weights file's training codes (TRAINING_CODES_KEY), checked; (None, ()) when it has none."""
+    if entry is None:
+        return None, ()
+    codes, names = (entry.get("codes"), entry.get("names")) if isinstance(entry, dict) else (None, None)
+    if (not isinstance(codes, torch.Tensor) or codes.ndim != 2 or codes.shape[1] != latent_dim
+            or not codes.is_floating_point() or not isinstance(names, list) or len(names) != codes.shape[0]
+            or not all(isinstance(name, str) for name in names)):
+        raise InputError(path, f"its training codes are not a ({len(names or [])}, {latent_dim}) array with a name "
+                               "per code")
+    array = codes.float().numpy()
+    if not np.isfinite(array).all():
+        raise InputError(path, "its training codes hold NaN or infinite values")
+    return array, tuple(names)
+
+
+def run_training_codes(run_dir: Path, voxel_weights_sha256: str) -> dict[str, Any] | None:
+    """The training shapes' codes that a run folder holds (TARGETS_FILE) for these voxel weights, as a
+    weights file stores them (fp16: they only pick and blend codes), or None."""
+    path = run_dir / TARGETS_FILE
+    if not path.is_file():
+        return None
+    with np.load(path, allow_pickle=False) as cached:
+        if str(cached["weights_sha256"]) != voxel_weights_sha256:
+            return None
+        return {"codes": torch.from_numpy(cached["codes"].astype(np.float16)),
+                "names": [str(name) for name in cached["names"]]}
 
 
 def export_image_weights(checkpoint: str | Path, out_path: str | Path,
                          notes: dict[str, Any] | None = None) -> dict[str, Any]:
     """Write an image-encoder checkpoint without its optimizer and RNG state (fp32: the batch norms'
-    running statistics lose too much in bf16); returns its summary."""
+    running statistics lose too much in bf16), with the training shapes' codes from its run folder;
+    returns its summary."""
     data = read_image_checkpoint(checkpoint)
     config = image_encoder_config(checkpoint, data)
+    decoder = dict(data["decoder"])
+    if TRAINING_CODES_KEY not in decoder:
+        codes = run_training_codes(Path(checkpoint).parent, str(decoder["weights_sha256"]))
+        if codes is None:
+            log.warning("%s: no %s of its voxel weights beside it: the weights file holds no training codes, and a "
+                        "picture whose code decodes to no solid stays without one", checkpoint, TARGETS_FILE)
+        else:
+            decoder[TRAINING_CODES_KEY] = codes
     payload = {
         "format": IMAGE_FORMAT,
         "format_version": FORMAT_VERSION,
@@ -503,7 +559,7 @@ def export_image_weights(checkpoint: str | Path, out_path: str | Path,
         "step": int(data["step"]),
         "epoch": int(data.get("epoch", 0)),
         "best_metric": float(data.get("best_metric", float("nan"))),
-        "decoder": data["decoder"],
+        "decoder": decoder,
         "framing": data["framing"],
         "notes": {str(k): str(v) for k, v in (notes or {}).items()},
     }
@@ -514,6 +570,7 @@ def export_image_weights(checkpoint: str | Path, out_path: str | Path,
         "parameters": sum(t.numel() for t in data["model"].values()),
         "bytes": Path(out_path).stat().st_size,
         "storage_dtype": "fp32",
+        "training_codes": len(decoder.get(TRAINING_CODES_KEY, {}).get("names", ())),
     }
 
 
