@@ -186,6 +186,10 @@ def test_a_code_that_decodes_to_no_solid_is_moved_towards_the_nearest_training_s
     export_image_weights(tmp_path / "alone" / "last.pt", tmp_path / "bare.pt")
     assert "holds no training codes" in caplog.text
     assert read_image_weights(tmp_path / "bare.pt").training_codes is None
+    data["decoder"]["training_codes"] = {"codes": torch.zeros(2, IMAGE_CONFIG.latent_dim + 1), "names": ["a", "b"]}
+    atomic_torch_save(data, tmp_path / "odd_codes.pt")
+    with pytest.raises(InputError, match="odd_codes.pt: its training codes are not a"):
+        read_image_weights(tmp_path / "odd_codes.pt")
     with pytest.raises(ConfigError, match="shares"):
         PictureConfig(shares=(0.5, 0.25))
 

@@ -514,8 +514,7 @@ def _read_training_codes(path: Path, entry: Any, latent_dim: int) -> tuple[np.nd
     if (not isinstance(codes, torch.Tensor) or codes.ndim != 2 or codes.shape[1] != latent_dim
             or not codes.is_floating_point() or not isinstance(names, list) or len(names) != codes.shape[0]
             or not all(isinstance(name, str) for name in names)):
-        raise InputError(path, f"its training codes are not a ({len(names or [])}, {latent_dim}) array with a name "
-                               "per code")
+        raise InputError(path, f"its training codes are not a (K, {latent_dim}) array with a name per code")
     array = codes.float().numpy()
     if not np.isfinite(array).all():
         raise InputError(path, "its training codes hold NaN or infinite values")
