@@ -421,12 +421,14 @@ def edge_blend(doc, model, blend, number):
 
 
 def mesh_volume(shape):
-    """The volume of a triangulation to 1e-3 of the shape's size, good to about 5e-4: Shape.Volume,
-    OpenCascade's exact integration, is percent-level off on extruded B-spline faces (and a finer
-    triangulation takes seconds on them)."""
-    import Mesh
+    """The volume of a triangulation within 1e-3 of the shape's size and 0.1 rad of its curves, good
+    to about 5e-4: Shape.Volume, OpenCascade's exact integration, is percent-level off on extruded
+    B-spline faces, and Shape.tessellate meshes such a face with a hundred times the triangles its
+    deflection needs (minutes where MeshPart's mesher takes a fraction of a second)."""
+    import MeshPart
 
-    return Mesh.Mesh(shape.tessellate(1e-3 * shape.BoundBox.DiagonalLength)).Volume
+    return MeshPart.meshFromShape(Shape=shape, LinearDeflection=1e-3 * shape.BoundBox.DiagonalLength,
+                                  AngularDeflection=0.1, Relative=False).Volume
 
 
 def show_only(path, model, features):
