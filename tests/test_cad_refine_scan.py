@@ -227,3 +227,60 @@ def test_a_marching_cubes_mesh_is_read_as_the_points_of_its_surface(tmp_path: Pa
     for (low, high), (true_low, true_high) in zip(spans, truth, strict=True):
         assert abs(low * scale + center[2] - true_low) < pitch
         assert abs(high * scale + center[2] - true_high) < pitch
+
+
+def _strap_mesh() -> trimesh.Trimesh:
+    """A band whose section is an arc (radius 30 outside, 3 thick), 16 wide, on two flat lugs."""
+    from build123d import Box, BuildPart, BuildSketch, Circle, Locations, Mode, Plane, Rectangle, extrude
+
+    with BuildPart() as strap:
+        with BuildSketch(Plane.XZ):
+            Circle(30)
+            Circle(27, mode=Mode.SUBTRACT)
+            with Locations((0, -15)):
+                Rectangle(70, 30, mode=Mode.SUBTRACT)
+        extrude(amount=8, both=True)
+        for side in (-1, 1):
+            with Locations((side * 35, 0, 1.5)):
+                Box(13, 16, 3)
+    vertices, triangles = strap.part.tessellate(0.01, 0.1)
+    return trimesh.Trimesh(np.array([[v.X, v.Y, v.Z] for v in vertices]), np.asarray(triangles))
+
+
+def test_a_scanned_band_keeps_its_radii(tmp_path: Path) -> None:
+    """The band's arcs are fitted to the scan's points, not only to the mesh of its inside test, whose
+    section lies off the band (a wall 4 % of the part thick, 17 noise deviations) by a fraction of the
+    scan's resolution and has its corners cut: fitted to that section alone, the outer arc comes back
+    half a millimetre too wide (IoU 0.96)."""
+    mesh = _strap_mesh()
+    points, _ = synthetic_scan(mesh, points=40_000, noise=0.0025, normals=False, seed=1)
+    path = tmp_path / "strap.ply"
+    write_ply(path, points)
+    loaded = load_input(path)
+    surface = refinement_surface(loaded)
+    center, scale = np.asarray(loaded.shape.center), float(loaded.shape.scale)
+    empty = {"cylinders": [], "normalization": {"center": [0.0, 0.0, 0.0], "scale": 1.0}}
+    refined = refine_program(empty, surface)
+    assert refined.report["valid"]
+    # the radii of the arcs round the band's axis (y), in millimetres
+    radii = []
+    for cylinder in refined.program["cylinders"]:
+        rotation = np.asarray(cylinder["rotation"])
+        if abs(rotation[2, 1]) != 1.0:
+            continue
+        for loop in cylinder["loops"]:
+            for curve in loop["curves"]:
+                if curve["type"] == "arc":
+                    start, mid, end = (np.asarray(curve[key]) for key in ("start", "mid", "end"))
+                    a, b = mid - start, end - start
+                    cross = a[0] * b[1] - a[1] * b[0]
+                    radius = np.linalg.norm(a) * np.linalg.norm(b) * np.linalg.norm(end - mid) / (2 * abs(cross))
+                    radii.append(float(radius) * scale)
+    assert len(radii) == 2
+    np.testing.assert_allclose(sorted(radii), [27.0, 30.0], atol=0.15)
+    queries = np.random.default_rng(0).uniform(-0.5, 0.5, (60_000, 3))
+    vertices = (np.asarray(mesh.vertices) - center) / scale
+    truth = np.asarray(igl.winding_number(vertices, np.asarray(mesh.faces, dtype=np.int64), queries)) >= 0.5
+    model = program_inside(refined.program, queries)
+    iou = np.count_nonzero(truth & model) / np.count_nonzero(truth | model)
+    assert iou > 0.975

@@ -61,7 +61,7 @@ GOLDEN: dict[str, Golden] = {
     # through (report.json's preparation.inside_check says "filled"). Its CD is to the cleaned points
     # and its IoU against the scan's own inside test; these figures are floors against regressions.
     "129414_61c80644_0000_scan": Golden(
-        cd=1.48696, iou=0.62761, cylinders=4, truth="129414_61c80644_0000", truth_cd=0.80850, truth_iou=0.67011
+        cd=1.50489, iou=0.65043, cylinders=4, truth="129414_61c80644_0000", truth_cd=0.82165, truth_iou=0.70756
     ),
 }
 

@@ -163,6 +163,23 @@ def chosen_extrusions(choices: list[Choice], pool: Pool, config: RefineConfig) -
     return verbatim + extrusions
 
 
+def wall_points(
+    oriented: tuple[np.ndarray, np.ndarray] | None, extrusion: Extrusion, config: RefineConfig
+) -> fitting.WallPoints | None:
+    """The input's oriented points that may lie on the extrusion's walls, in its sketch frame: those
+    between its caps whose normals lie within `wall_refit_degrees` of its sketch plane. None where
+    nothing is refitted (an exact mesh, or refitting off)."""
+    if oriented is None or config.wall_refit_reach <= 0:
+        return None
+    points, normals = oriented
+    frame = np.asarray(extrusion.frame, dtype=np.float64)
+    heights = points @ frame[2]
+    keep = (heights >= extrusion.low) & (heights <= extrusion.high)
+    keep &= np.abs(normals @ frame[2]) <= np.sin(np.radians(config.wall_refit_degrees))
+    side = 1.0 if extrusion.operation == ADD else -1.0
+    return fitting.WallPoints(points[keep] @ frame[:2].T, normals[keep] @ frame.T, side)
+
+
 def assemble(
     extrusions: list[Extrusion],
     program: dict[str, Any],
@@ -171,10 +188,12 @@ def assemble(
     exact: set[int],
     bounds: np.ndarray | None = None,
     shared: bool = True,
+    oriented: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[dict[str, Any], list[int]]:
     """A program of the extrusions; those whose position is in `exact` get the section polygon's lines
     instead of fitted curves; `shared`: sketches on one plane direction share near points, circles and
-    edges. Returns the program and each extrusion's cylinder index."""
+    edges; `oriented`: the input's points and normals that fitted curves are refitted to (see
+    `wall_points`). Returns the program and each extrusion's cylinder index."""
     cylinders, adds, cuts, indices = [], [], [], []
     registries: dict[tuple[float, ...], fitting.SketchRegistry] = {}
     references: dict[tuple[float, ...], shapely.Geometry] = {}
@@ -186,7 +205,7 @@ def assemble(
                 registry = registries.setdefault(
                     key, fitting.SketchRegistry(config.share_distance, config.snap_distance)
                 )
-                fitting.fit_region(extrusion.region, config, registry)
+                fitting.fit_region(extrusion.region, config, registry, wall_points(oriented, extrusion, config))
         registries = {key: registry.second_pass() for key, registry in registries.items()}
     next_index = first_index
     for position, extrusion in enumerate(extrusions):
@@ -207,7 +226,7 @@ def assemble(
             if position in exact:
                 profile = fitting.FittedProfile(polygon_loops(region, config, registry), [])
             else:
-                profile = fitting.fit_region(region, config, registry)
+                profile = fitting.fit_region(region, config, registry, wall_points(oriented, extrusion, config))
             index = next_index
             next_index += 1
             entry = cylinder_entry(index, extrusion.frame, extrusion.low, extrusion.high, profile)

@@ -42,6 +42,10 @@ class ScanTolerances:
     snap_distance: float = 1.0
     share_distance: float = 1.0
     min_region_area: float = 4.0
+    # a profile's curves are fitted again to the scan's points within this many resolutions of them,
+    # those within `wall_refit_reach` of their ends left out (a scan's corners are rounded over a few)
+    wall_refit_band: float = 1.5
+    wall_refit_reach: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -308,6 +312,16 @@ class RefineConfig:
     snap_degrees: float = 0.5
     # radii, lengths and centres that agree within this are made equal
     snap_distance: float = 2e-4
+    # on an input read as points (0 here: an exact mesh's sections lie on its faces, and a scan's
+    # `scan` tolerances set them), each line and arc of a profile is fitted again to the input's
+    # oriented points that lie within `wall_refit_band` of it, face the way its side of the profile
+    # does within `wall_refit_degrees`, and lie beyond `wall_refit_reach` of its ends; each vertex moves
+    # to where the refitted curves meet, at most `wall_refit_reach` away. A curve with fewer points
+    # than `wall_refit_min_points`, or one refitted farther than the reach from its ends, stays.
+    wall_refit_band: float = 0.0
+    wall_refit_reach: float = 0.0
+    wall_refit_degrees: float = 30.0
+    wall_refit_min_points: int = 12
 
     # --- selection of extrusions
     occupancy_uniform: int = 24_000  # uniform samples in the part's bounding box
@@ -428,6 +442,8 @@ class RefineConfig:
             "tessellation_sagitta",
             "snap_distance",
             "share_distance",
+            "wall_refit_band",
+            "wall_refit_reach",
         )
         grown = {name: max(getattr(self, name), getattr(scan, name) * resolution) for name in lengths}
         grown["min_region_area"] = max(self.min_region_area, scan.min_region_area * resolution**2)

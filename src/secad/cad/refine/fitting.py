@@ -6,20 +6,33 @@ edge each, and a curved wall gives a run of short edges that turn a little at ea
 chords stay within the tessellation's sagitta of the true circle. So a loop is cut at its corners,
 each stretch between corners is covered by as few lines and arcs as fit its vertices, and a
 loop whose vertices all lie on one circle is a circle.
+
+A section of an input read as points (a scan) is a mesh of its inside test: it lies off the part by
+the noise and the meshing, and its corners are rounded. There each line and arc is fitted again to
+the scan's own oriented points along it (`WallPoints`), and the loop's vertices are put where the
+refitted curves meet.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import shapely
 from shapely.geometry import LinearRing, MultiPolygon, Polygon
 from shapely.geometry.polygon import orient
 
-from secad.cad.curves import Curve, arc_angles, sample_curve
-from secad.cad.fitting import fit_circle
+from secad.cad.curves import (
+    Curve,
+    arc_angles,
+    circle_intersections,
+    line_circle_intersections,
+    line_intersection,
+    sample_curve,
+)
+from secad.cad.fitting import fit_circle, fit_line
 from secad.cad.refine.config import RefineConfig
 from secad.cad.refine.relations import circle_relations, equal_lengths, snap_lines, tangent_relations
 
@@ -31,6 +44,25 @@ class Piece:
     last: int  # vertex index where it ends (may exceed the count: the loop wraps)
     center: np.ndarray | None = None
     radius: float = 0.0
+
+
+# a refitted curve's carrier: ("line", a point on it, its unit direction) or ("circle", centre, radius)
+Carrier = tuple[str, np.ndarray, Any]
+
+
+@dataclass
+class WallPoints:
+    """An input's oriented points in a sketch's frame, for refitting its curves: their sketch
+    coordinates (N, 2) and their unit normals (N, 3) in the frame (sketch x, y and the extrusion
+    axis). `side` is +1 where the part's outside lies to the right of a counter-clockwise loop's travel
+    (an addition's outline), -1 where it lies to the left (a cut's, or a hole's)."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    side: float = 1.0
+
+    def flipped(self) -> WallPoints:
+        return WallPoints(self.points, self.normals, -self.side)
 
 
 @dataclass
@@ -416,26 +448,191 @@ def _loop_deviation(curves: list[Curve], points: np.ndarray, tolerance: float) -
     return float(max(shapely.hausdorff_distance(loop, ring), 0.0))
 
 
-def fit_ring(points: np.ndarray, config: RefineConfig, registry: SketchRegistry | None = None) -> FittedLoop:
-    """Curves for one counter-clockwise ring of a section polygon, with their relations."""
+def _facing(normals: np.ndarray, outward: np.ndarray, config: RefineConfig) -> np.ndarray:
+    """Which of the normals (N, 3) face the way `outward` ((2,) or (N, 2), unit, in the sketch
+    plane) does."""
+    cosine = normals[:, :2] @ outward if outward.ndim == 1 else np.einsum("ij,ij->i", normals[:, :2], outward)
+    return cosine >= np.cos(np.radians(config.wall_refit_degrees))
+
+
+def _refitted_line(start: np.ndarray, end: np.ndarray, walls: WallPoints, config: RefineConfig) -> Carrier | None:
+    """("line", a point, the direction) fitted to the points along the chord start-end, or None."""
+    reach, band = config.wall_refit_reach, config.wall_refit_band
+    chord = end - start
+    length = float(np.linalg.norm(chord))
+    if length <= 2 * reach:
+        return None
+    direction = chord / length
+    offsets = walls.points - start
+    along = offsets @ direction
+    across = offsets[:, 0] * direction[1] - offsets[:, 1] * direction[0]
+    near = (along > reach) & (along < length - reach) & (np.abs(across) <= band)
+    outward = walls.side * np.array([direction[1], -direction[0]])
+    near[near] &= _facing(walls.normals[near], outward, config)
+    if np.count_nonzero(near) < config.wall_refit_min_points:
+        return None
+    anchor, fitted = fit_line(walls.points[near])
+    fitted = fitted if fitted @ direction >= 0 else -fitted
+    # the refitted line stays within reach of the chord's ends
+    for point in (start, end):
+        offset = point - anchor
+        if abs(offset[0] * fitted[1] - offset[1] * fitted[0]) > reach:
+            return None
+    return ("line", anchor, fitted)
+
+
+def _refitted_circle(
+    center: np.ndarray, radius: float, start_angle: float, sweep: float, walls: WallPoints, config: RefineConfig
+) -> Carrier | None:
+    """("circle", centre, radius) fitted to the points along the arc of `sweep` radians from
+    `start_angle` (a full circle: sweep 2 pi), or None."""
+    reach, band = config.wall_refit_reach, config.wall_refit_band
+    offsets = walls.points - center
+    distances = np.linalg.norm(offsets, axis=1)
+    near = np.abs(distances - radius) <= band
+    full = abs(abs(sweep) - 2 * np.pi) < 1e-9
+    if not full:
+        margin = reach / max(radius, 1e-300)
+        if abs(sweep) <= 2 * margin:
+            return None
+        angles = np.arctan2(offsets[:, 1], offsets[:, 0])
+        travelled = np.mod((angles - start_angle) * np.sign(sweep), 2 * np.pi)
+        near &= (travelled > margin) & (travelled < abs(sweep) - margin)
+    radial = offsets[near] / np.maximum(distances[near], 1e-300)[:, None]
+    # a counter-clockwise arc's right-hand side is away from its centre
+    outward = walls.side * (1.0 if sweep > 0 else -1.0) * radial
+    near[near] &= _facing(walls.normals[near], outward, config)
+    if np.count_nonzero(near) < config.wall_refit_min_points:
+        return None
+    fitted_center, fitted_radius = fit_circle(walls.points[near])
+    if not np.isfinite(fitted_radius) or fitted_radius > config.max_arc_radius:
+        return None
+    # the refitted circle stays within reach of the arc at its ends and middle (a shallow arc's centre
+    # may move far where the arc itself moves a little)
+    if full:
+        return ("circle", fitted_center, float(fitted_radius)) if (
+            np.linalg.norm(fitted_center - center) + abs(fitted_radius - radius) <= reach) else None
+    for angle in (start_angle, start_angle + sweep / 2, start_angle + sweep):
+        point = center + radius * np.array([np.cos(angle), np.sin(angle)])
+        if abs(np.linalg.norm(point - fitted_center) - fitted_radius) > reach:
+            return None
+    return ("circle", fitted_center, float(fitted_radius))
+
+
+def _projected(point: np.ndarray, carrier: Carrier) -> np.ndarray:
+    kind, anchor, value = carrier
+    if kind == "line":
+        return anchor + ((point - anchor) @ value) * value
+    offset = point - anchor
+    return anchor + value * offset / max(float(np.linalg.norm(offset)), 1e-300)
+
+
+def _meeting(old: np.ndarray, before: Carrier | None, after: Carrier | None, config: RefineConfig) -> np.ndarray:
+    """Where two refitted carriers (either None: not refitted) meet nearest the old vertex, within
+    reach of it; where they do not meet there (tangent or nearly parallel curves), the middle of the
+    old vertex's projections onto them; the old vertex where neither is within reach."""
+    reach = config.wall_refit_reach
+    carriers = [c for c in (before, after) if c is not None]
+    found: list[np.ndarray] = []
+    if len(carriers) == 2:
+        (kind_a, a, u), (kind_b, b, v) = carriers
+        if kind_a == "line" and kind_b == "line":
+            if abs(u[0] * v[1] - u[1] * v[0]) >= np.sin(np.radians(config.meet_degrees)):
+                crossing = line_intersection(a, u, b, v)
+                found = [] if crossing is None else [crossing]
+        elif kind_a == "line":
+            found = line_circle_intersections(a, u, b, v)
+        elif kind_b == "line":
+            found = line_circle_intersections(b, v, a, u)
+        else:
+            found = circle_intersections(a, u, b, v)
+    near = [point for point in found if np.linalg.norm(point - old) <= reach]
+    if near:
+        return min(near, key=lambda point: float(np.linalg.norm(point - old)))
+    projections = [_projected(old, carrier) for carrier in carriers]
+    projections = [point for point in projections if np.linalg.norm(point - old) <= reach]
+    return np.mean(projections, axis=0) if projections else old
+
+
+def _known(center: np.ndarray, radius: float, circles: Sequence[tuple[np.ndarray, float]]) -> bool:
+    return any(radius == known_radius and np.array_equal(center, known) for known, known_radius in circles)
+
+
+def refit_pieces(
+    points: np.ndarray,
+    pieces: list[Piece],
+    vertices: np.ndarray,
+    walls: WallPoints,
+    config: RefineConfig,
+    circles: Sequence[tuple[np.ndarray, float]] = (),
+) -> tuple[list[Piece], np.ndarray]:
+    """The pieces and their vertices (each piece's first) with every line and arc fitted again to the
+    wall points along it, those within `wall_refit_reach` of its ends (rounded corners) left out, and
+    each vertex where the refitted curves meet. An arc on one of `circles` (another sketch of the
+    plane has it, refitted already) keeps it, so that the sketches sharing a wall still draw it alike."""
+    count = len(pieces)
+    carriers: list[Carrier | None] = []
+    refitted: list[Piece] = []
+    for position, piece in enumerate(pieces):
+        start, end = vertices[position], vertices[(position + 1) % count]
+        piece = Piece(piece.kind, piece.first, piece.last, piece.center, piece.radius)
+        if piece.kind == "line":
+            carrier = _refitted_line(start, end, walls, config)
+        elif _known(piece.center, piece.radius, circles):  # type: ignore[arg-type]
+            assert piece.center is not None
+            carrier = ("circle", piece.center, piece.radius)
+        else:
+            assert piece.center is not None
+            segment = points[np.arange(piece.first, piece.last + 1) % len(points)]
+            angles = np.unwrap(np.arctan2(segment[:, 1] - piece.center[1], segment[:, 0] - piece.center[0]))
+            carrier = _refitted_circle(piece.center, piece.radius, angles[0], angles[-1] - angles[0], walls, config)
+            if carrier is not None:
+                piece.center, piece.radius = carrier[1], carrier[2]
+        carriers.append(carrier)
+        refitted.append(piece)
+    moved = np.array([_meeting(vertices[k], carriers[k - 1], carriers[k], config) for k in range(count)])
+    return refitted, moved
+
+
+def fit_ring(
+    points: np.ndarray, config: RefineConfig, registry: SketchRegistry | None = None, walls: WallPoints | None = None
+) -> FittedLoop:
+    """Curves for one counter-clockwise ring of a section polygon, with their relations; with `walls`
+    (an input read as points), refitted to them where the loop still follows the ring."""
     points = clean_ring(points, config.min_edge)
+    refit = walls is not None and config.wall_refit_reach > 0 and len(walls.points) > 0
     fitted = fit_pieces(points, config, registry.known_circles if registry is not None else ())
     if isinstance(fitted, Piece):
         assert fitted.center is not None
         center, radius = fitted.center, fitted.radius
+        known = registry.known_circles if registry is not None else ()
+        carrier = (
+            _refitted_circle(center, radius, 0.0, 2 * np.pi, walls, config)  # type: ignore[arg-type]
+            if refit and not _known(center, radius, known)
+            else None
+        )
+        if carrier is not None:
+            center, radius = carrier[1], carrier[2]
         if registry is not None:
             center, radius = registry.circle(center, radius)
         return FittedLoop([{"type": "circle", "center": center.tolist(), "radius": float(radius)}])
     points, pieces = fitted
     plain = np.array([points[piece.first % len(points)] for piece in pieces])
-    snapped, relations = snap_lines(plain, [i for i, piece in enumerate(pieces) if piece.kind == "line"], config)
-    curves = _curves(points, *_registered(pieces, snapped, registry))
-    if relations and not _acceptable(curves, points, config):
-        curves, relations = _curves(points, *_registered(pieces, plain, registry)), []
-    if not _acceptable(curves, points, config):
+    attempts = [(pieces, plain)]
+    if refit:
+        known = registry.known_circles if registry is not None else ()
+        attempts.insert(0, refit_pieces(points, pieces, plain, walls, config, known))  # type: ignore[arg-type]
+    lines = [i for i, piece in enumerate(pieces) if piece.kind == "line"]
+    for trial, vertices in attempts:
+        snapped, relations = snap_lines(vertices, lines, config)
+        curves = _curves(points, *_registered(trial, snapped, registry))
+        if relations and not _acceptable(curves, points, config):
+            curves, relations = _curves(points, *_registered(trial, vertices, registry)), []
+        if _acceptable(curves, points, config):
+            break
+    else:
         curves = polygon_curves(points)
         relations = []
-        pieces = [Piece("line", i, i + 1) for i in range(len(points))]
     lengths = {
         i: float(np.linalg.norm(np.subtract(c["end"], c["start"]))) for i, c in enumerate(curves) if c["type"] == "line"
     }
@@ -477,9 +674,12 @@ class FittedProfile:
     relations: list[dict]
 
 
-def fit_region(region: MultiPolygon, config: RefineConfig, registry: SketchRegistry | None = None) -> FittedProfile:
+def fit_region(
+    region: MultiPolygon, config: RefineConfig, registry: SketchRegistry | None = None, walls: WallPoints | None = None
+) -> FittedProfile:
     """Loops of a region: each polygon's exterior (depth 0) and its holes (depth 1), all counter-
-    clockwise, with relations as program.json records them ([loop, curve] pairs)."""
+    clockwise, with relations as program.json records them ([loop, curve] pairs). `walls`: the input's
+    oriented points in the region's frame, `side` as for its exteriors (see `fit_ring`)."""
     loops: list[dict] = []
     relations: list[dict] = []
     for polygon in region.geoms:
@@ -488,7 +688,8 @@ def fit_region(region: MultiPolygon, config: RefineConfig, registry: SketchRegis
         rings = [(np.asarray(polygon.exterior.coords), 0, None)]
         rings += [(np.asarray(hole.coords)[::-1], 1, outer) for hole in polygon.interiors]
         for coordinates, depth, parent in rings:
-            fitted = fit_ring(coordinates, config, registry)
+            facing = None if walls is None else walls if depth == 0 else walls.flipped()
+            fitted = fit_ring(coordinates, config, registry, facing)
             position = len(loops)
             loops.append(
                 {"depth": depth, "operation": "add" if depth == 0 else "cut", "parent": parent, "curves": fitted.curves}

@@ -215,14 +215,16 @@ def _build(
     config: RefineConfig,
     bounds: np.ndarray | None,
     units: str,
+    oriented: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[dict[str, Any] | None, Any, dict[str, Any]]:
     """Assemble and build the extrusions: with fitted curves; else with the exact section polygons
     where cylinders failed (or everywhere); else one extrusion at a time, leaving out those that
-    break the solid."""
+    break the solid. `oriented`: the input's points and normals that fitted curves are refitted to
+    (`Surface.oriented_points`)."""
     notes: dict[str, Any] = {"attempts": []}
     exact: set[int] = set()
     for attempt, shared in (("fitted", True), ("exact", True), ("exact, unshared", False)):
-        refined, indices = assemble(extrusions, program, first_index, config, exact, bounds, shared)
+        refined, indices = assemble(extrusions, program, first_index, config, exact, bounds, shared, oriented)
         built, found = _acceptable(refined, config, units)
         notes["attempts"].append({"curves": attempt, "problems": found[:3]})
         if not found:
@@ -244,7 +246,7 @@ def _build(
             if builds == config.fallback_builds:
                 break
             builds += 1
-            refined, _ = assemble(chosen, program, first_index, config, exact_positions, bounds, shared)
+            refined, _ = assemble(chosen, program, first_index, config, exact_positions, bounds, shared, oriented)
             built, found = _acceptable(refined, config, units)
             if not found:
                 kept, best = trial, (refined, built)
@@ -337,7 +339,9 @@ def refine_program(
     first_index = 1 + max([int(c.get("index", p)) for p, c in enumerate(program["cylinders"])], default=-1)
     extrusions = chosen_extrusions(selection.choices, pool, config)
     refined, built, notes = (
-        _build(extrusions, program, first_index, config, surface.bounds, units) if extrusions else (None, None, {})
+        _build(extrusions, program, first_index, config, surface.bounds, units, surface.oriented_points())
+        if extrusions
+        else (None, None, {})
     )
     timings["build"] = time.perf_counter() - started
     # the designer's numbers: the built program snapped to its grid where it still fits and builds

@@ -322,6 +322,9 @@ class ScanSurface(MeshSurface):
             map_rings(region, lambda ring: sharpen_corners(ring, span, turn), grid, min_area) for region in smoothed
         ]
 
+    def oriented_points(self) -> tuple[np.ndarray, np.ndarray] | None:
+        return self._points, self._point_normals
+
     def surface_samples(self, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         chosen = rng.choice(len(self._points), count, p=self._point_areas / self._point_area)
         return self._points[chosen], self._point_normals[chosen]

@@ -133,6 +133,12 @@ class Surface(Protocol):
         """How far each of the (M, 3) points lies from the surface, (M,)."""
         ...
 
+    def oriented_points(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The input's own points and unit outward normals where its sections only approximate it (a
+        scan: they come from a mesh of its inside test), for refitting the curves drawn on them; None
+        where the sections lie on the input's faces (a mesh)."""
+        ...
+
 
 def canonical(direction: np.ndarray) -> np.ndarray:
     """The unit direction with its largest component positive (a line's direction, sign-free)."""
@@ -511,6 +517,9 @@ class MeshSurface:
         squared = igl.point_mesh_squared_distance(
             np.ascontiguousarray(points, dtype=np.float64), self._vertices, np.ascontiguousarray(self._faces))[0]
         return np.sqrt(np.asarray(squared, dtype=np.float64))
+
+    def oriented_points(self) -> tuple[np.ndarray, np.ndarray] | None:
+        return None
 
     def surface_samples(self, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         cumulative = np.cumsum(self._areas) / self._total_area
