@@ -224,3 +224,45 @@ def test_the_sketch_sampling_script_compares_the_grids_of_a_box(tmp_path: Path) 
     total = json.loads(out.read_text())["total"]
     assert total["sketches"] > 0 and total["differing_pixels"] == 0
     assert total["coarse_points"] < 0.5 * total["full_points"]
+
+
+def test_a_scanned_band_keeps_its_radii(tmp_path: Path) -> None:
+    """The curved strap's band is fitted to the scan's points, not only to the mesh of its inside test,
+    whose section lies off the band (a wall 4 % of the part thick, 17 noise deviations) by a fraction of
+    the scan's resolution and has its corners cut: fitted to that section alone, the outer arc comes
+    back half a millimetre too wide, and the model scores IoU 0.91 here (0.97 refitted)."""
+    pytest.importorskip("build123d")
+    import igl
+
+    from secad.cad.curves import arc_circle
+    from secad.cad.refine.occupancy import program_inside
+    from secad.data.pointcloud import write_ply
+    from secad.data.synthetic import synthetic_scan
+    from secad.pipeline.reconstruct import load_input, refinement_surface
+
+    mesh = _real_parts().triangles(_real_parts().curved_strap(), "fine")
+    points, _ = synthetic_scan(mesh, points=40_000, noise=0.0025, normals=False, seed=1)
+    path = tmp_path / "strap.ply"
+    write_ply(path, points)
+    loaded = load_input(path)
+    center, scale = np.asarray(loaded.shape.center), float(loaded.shape.scale)
+    empty = {"cylinders": [], "normalization": {"center": [0.0, 0.0, 0.0], "scale": 1.0}}
+    refined = refine_program(empty, refinement_surface(loaded))
+    assert refined.report["valid"]
+    # the radii of the arcs drawn round the band's axis (y), in millimetres
+    radii = []
+    for cylinder in refined.program["cylinders"]:
+        if abs(np.asarray(cylinder["rotation"])[2, 1]) != 1.0:
+            continue
+        for curve in (curve for loop in cylinder["loops"] for curve in loop["curves"] if curve["type"] == "arc"):
+            _, radius = arc_circle(*(np.asarray(curve[key]) for key in ("start", "mid", "end")))
+            radii.append(float(radius) * scale)
+    inner, outer = [r for r in radii if r < 28.5], [r for r in radii if r >= 28.5]
+    assert inner and outer
+    np.testing.assert_allclose(inner, 27.0, atol=0.15)
+    np.testing.assert_allclose(outer, 30.0, atol=0.15)
+    vertices = (np.asarray(mesh.vertices) - center) / scale
+    queries = np.random.default_rng(0).uniform(vertices.min(axis=0), vertices.max(axis=0), (60_000, 3))
+    truth = np.asarray(igl.winding_number(vertices, np.asarray(mesh.faces, dtype=np.int64), queries)) >= 0.5
+    model = program_inside(refined.program, queries)
+    assert np.count_nonzero(truth & model) / np.count_nonzero(truth | model) > 0.96
