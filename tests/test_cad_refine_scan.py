@@ -227,4 +227,3 @@ def test_a_marching_cubes_mesh_is_read_as_the_points_of_its_surface(tmp_path: Pa
     for (low, high), (true_low, true_high) in zip(spans, truth, strict=True):
         assert abs(low * scale + center[2] - true_low) < pitch
         assert abs(high * scale + center[2] - true_high) < pitch
-
