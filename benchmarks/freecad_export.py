@@ -6,9 +6,10 @@ Without arguments it times the hand-made test parts (tests/cad_programs.py) and 
 programs in tests/data/programs/converted_*.json. For each program it runs `write_freecad` with
 freecadcmd and, where FreeCAD's Python module is importable by this Python, with the module in a
 plain Python process (what `find_freecad` falls back to), and prints the best of `--repeats` runs of
-each, with the model's curves, the sketches' remaining degrees of freedom and the time secad's own
-build_solid takes for comparison (--no-build: not timed), and at the end how many sketches are fully
-constrained (0 DoF). --runners picks freecadcmd, module or both. A run of freecadcmd on an empty
+each, with the model's curves, the sketches' remaining degrees of freedom, the seconds of the macro's
+volume check and that volume's relative error against build_solid's, and the time secad's own
+build_solid takes for comparison (--no-build: neither timed nor compared), and at the end how many
+sketches are fully constrained (0 DoF). --runners picks freecadcmd, module or both. A run of freecadcmd on an empty
 macro gives its start-up time.
 """
 
@@ -72,18 +73,25 @@ def main() -> None:
             start_up = best_of(args.repeats, lambda: subprocess.run([executable, str(empty)], capture_output=True))
             print(f"freecadcmd start-up (empty macro): {start_up:.2f} s")
         header = f"{'program':34} {'curves':>6} {'build_solid':>11} " + " ".join(f"{name:>10}" for name in runners)
-        print(header + "  dof per sketch")
+        print(header + f" {'volume s':>9} {'vol. error':>10}  dof per sketch")
         totals = dict.fromkeys(runners, 0.0)
         sketches = constrained = 0
         for name, program in programs.items():
             curves = sum(len(loop["curves"]) for cylinder in program["cylinders"] for loop in cylinder["loops"])
-            package = None if args.no_build else best_of(1, lambda program=program: build_solid(program))
+            built: list = []
+
+            def build(program=program, built=built) -> None:
+                built.append(build_solid(program))
+
+            package = None if args.no_build else best_of(1, build)
             row = f"{name:34} {curves:6d} " + ("          -" if package is None else f"{package:10.2f}s")
             for runner, path in runners.items():
                 seconds = best_of(args.repeats, lambda path=path, program=program: write_freecad(program, folder, path))
                 totals[runner] += seconds
                 row += f" {seconds:9.2f}s"
             result = write_freecad(program, folder)
+            error = "-" if not built else f"{(result['volume'] - built[0].volume()) / built[0].volume():+.1e}"
+            row += f" {result['stages']['volume']:8.2f}s {error:>10}"
             sketches += len(result["sketches"])
             constrained += sum(sketch["dof"] == 0 for sketch in result["sketches"])
             print(row + "  " + " ".join(str(sketch["dof"]) for sketch in result["sketches"]))

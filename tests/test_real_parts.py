@@ -230,7 +230,7 @@ def test_a_scanned_band_keeps_its_radii(tmp_path: Path) -> None:
     """The curved strap's band is fitted to the scan's points, not only to the mesh of its inside test,
     whose section lies off the band (a wall 4 % of the part thick, 17 noise deviations) by a fraction of
     the scan's resolution and has its corners cut: fitted to that section alone, the outer arc comes
-    back half a millimetre too wide, and the model scores IoU 0.91 here (0.97 refitted)."""
+    back too wide, beyond the tolerance below."""
     pytest.importorskip("build123d")
     import igl
 
