@@ -126,6 +126,66 @@ def test_tolerances_grow_to_the_resolution() -> None:
     assert config.for_resolution(1e-9).section_fit_tolerance == config.section_fit_tolerance
 
 
+def _sampled_surface(mesh: trimesh.Trimesh, noise_degrees: float, count: int = 20_000) -> ScanSurface:
+    """A ScanSurface of points on a mesh whose normals are turned at random by about `noise_degrees`."""
+    rng = np.random.default_rng(3)
+    points, faces = trimesh.sample.sample_surface(mesh, count, seed=3)
+    normals = mesh.face_normals[faces] + rng.normal(0.0, np.radians(noise_degrees), (count, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    areas = np.full(count, mesh.area / count)
+    return ScanSurface(mesh, points, normals, areas, lambda q: mesh.contains(q), 0.005)
+
+
+def test_a_scan_has_the_rulings_of_its_curved_faces() -> None:
+    # A cylinder's normals run all the way round its axis; a box's four side faces are square to its z
+    # axis too, but as four sectors apart, which is no curved face; a plate's hole is one.
+    config = RefineConfig().for_resolution(0.005)
+    arguments = (config.direction_cluster_degrees, config.corner_degrees, config.ruling_directions,
+                 config.bent_edge_degrees, config.arc_chord_ratio)
+    tilted = trimesh.creation.cylinder(radius=0.1, height=0.8, sections=256)
+    turn = trimesh.transformations.rotation_matrix(np.radians(30.0), [1.0, 0.0, 0.0])
+    tilted.apply_transform(turn)
+    rulings = _sampled_surface(tilted, noise_degrees=4.0).ruling_directions(*arguments)
+    assert len(rulings) == 1
+    axis = turn[:3, 2]
+    assert abs(float(rulings[0].direction @ axis)) > np.cos(np.radians(0.5))
+    assert rulings[0].area > 0.7 and rulings[0].turning == pytest.approx(0.9 * 0.8 * 2 * np.pi, rel=0.1)
+    box = _sampled_surface(trimesh.creation.box((0.8, 0.5, 0.3)), noise_degrees=4.0)
+    assert box.ruling_directions(*arguments) == []
+    from build123d import Box, BuildPart, Cylinder, Mode
+
+    with BuildPart() as plate:
+        Box(0.8, 0.6, 0.1)
+        Cylinder(0.15, 0.1, mode=Mode.SUBTRACT)
+    vertices, triangles = plate.part.tessellate(0.001, 0.1)
+    mesh = trimesh.Trimesh(np.array([[v.X, v.Y, v.Z] for v in vertices]), np.asarray(triangles))
+    rulings = _sampled_surface(mesh, noise_degrees=4.0).ruling_directions(*arguments)
+    assert len(rulings) == 1 and abs(rulings[0].direction[2]) > np.cos(np.radians(0.5))
+
+
+def test_a_scanned_rod_is_one_slab_of_its_circle(tmp_path: Path) -> None:
+    # A rod 13 times as long as it is wide: its points lie closer than the cells of a grid of 128 per
+    # length, and the surface meshed on such a grid wobbles by a cell, which reads as cap planes across
+    # the rod and sections that differ along it. Meshed as fine as the points lie, the rod is one slab
+    # whose section is its circle.
+    from secad.cad.refine import sections
+    from secad.data.scan_sampling import SCAN_SURFACE_RESOLUTION
+
+    rod = trimesh.creation.cylinder(radius=0.5, height=6.5, sections=256)
+    points, _ = synthetic_scan(rod, points=100_000, noise=0.0025, outliers=0.01, normals=False, seed=5)
+    path = tmp_path / "rod.ply"
+    write_ply(path, points)
+    surface = refinement_surface(load_input(path))
+    assert surface.resolution < 1.0 / SCAN_SURFACE_RESOLUTION
+    config = RefineConfig().for_resolution(surface.resolution)
+    along = next(axis for axis in candidate_axes(surface, config) if abs(axis.normal[2]) > 0.999)
+    decomposition = sections.decompose(surface, along, config)
+    assert decomposition is not None and len(decomposition.slabs) == 1
+    circle = np.pi * (0.5 / 6.5) ** 2
+    assert decomposition.slabs[0].union.area == pytest.approx(circle, rel=0.05)
+    assert decomposition.slabs[0].intersection.area == pytest.approx(circle, rel=0.05)
+
+
 def _scanned_faces(heights_and_signs: list[tuple[float, float]], noise: float) -> ScanSurface:
     """A ScanSurface of square faces across z, each at a height with its normal facing +z or -z."""
     rng = np.random.default_rng(0)

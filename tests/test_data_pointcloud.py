@@ -24,6 +24,7 @@ from secad.data.scan_sampling import (
     scan_voxels,
 )
 from secad.data.scan_walls import enclosed_cells, pooled_moments, wall_half_thickness
+from secad.data.shape import shape_seed
 from secad.data.synthetic import synthetic_scan
 from secad.errors import InputError, SecadError
 
@@ -386,6 +387,9 @@ def test_evaluate_against_a_point_cloud(tmp_path: Path) -> None:
     (folder / "report.json").write_text('{"name": "box", "normalized": false}')
     from_folder = evaluate(folder, tmp_path / "given.ply")
     assert from_folder["valid"] is True and from_folder["iou"] > 0.97 and from_folder["cd"] < 0.3
+    # the cloud as a reconstruction cleaned it, not cleaned again: the same figures
+    cleaned = load_scan(tmp_path / "bare.ply", seed=shape_seed("bare", 0))
+    assert evaluate(BOX, tmp_path / "bare.ply", scan=cleaned) == bare
 
 
 def test_report_shows_a_point_cloud_input(tmp_path: Path) -> None:
@@ -434,3 +438,27 @@ def test_report_says_whether_the_inside_test_filled_what_the_scan_sees_through(t
     check = prepare_shape(path, SMALL).preparation["inside_check"]
     assert 0 < check["samples"] <= ScanConfig().escape_samples
     assert check["seeing_out_share"] == 0 and check["filled"] is False and "rays" in check["rule"]
+
+
+def test_the_plane_neighbourhood_grows_wider_than_the_noise() -> None:
+    # A rod 40 times as long as it is wide, scanned with a noise of 0.25 % of its size: its points lie
+    # closer together than the noise is wide, and 24 neighbours fit the noise. The neighbourhood grows
+    # until it is wider; a compact box keeps 24, and so does a thin plate, whose points a wider
+    # neighbourhood finds farther from its plane too, but in two layers: its two faces.
+    rod = trimesh.creation.cylinder(radius=0.25, height=20.0, sections=128)
+    points, _ = synthetic_scan(rod, points=60_000, noise=0.0025, normals=False, seed=2)
+    errors = {}
+    for widest in (24, 96):
+        scan = clean_scan(PointCloud(points, None, "xyz"), "rod", ScanConfig(max_plane_neighbours=widest))
+        assert f"their {widest} nearest" in scan.report["denoised"]
+        side = np.abs(scan.points[:, 2]) < 9.0
+        radial = scan.points[side, :2] / np.linalg.norm(scan.points[side, :2], axis=1, keepdims=True)
+        cosine = np.abs(np.einsum("ij,ij->i", scan.normals[side, :2], radial))
+        errors[widest] = float(np.degrees(np.median(np.arccos(np.clip(cosine, 0.0, 1.0)))))
+    assert errors[96] < 10.0 < errors[24]
+    box = trimesh.creation.box((1.0, 0.8, 0.6))
+    points, _ = synthetic_scan(box, points=60_000, noise=0.0025, normals=False, seed=2)
+    assert "their 24 nearest" in clean_scan(PointCloud(points, None, "xyz"), "box").report["denoised"]
+    plate = trimesh.creation.box((1.0, 0.7, 0.012))
+    points, _ = synthetic_scan(plate, points=60_000, noise=0.0025, normals=False, seed=2)
+    assert "their 24 nearest" in clean_scan(PointCloud(points, None, "xyz"), "plate").report["denoised"]

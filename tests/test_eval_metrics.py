@@ -243,3 +243,14 @@ def test_prediction_in_normalized_coordinates(tmp_path: Path) -> None:
     gt.export(gt_path)
     metrics = evaluate(folder, gt_path)
     assert metrics["iou"] > 0.99 and metrics["cd"] < 1.0
+
+
+def test_iou_of_a_slender_bar_is_measured_finely() -> None:
+    # A bar 2 % by 2 % of its length holds about 40 of 100,000 points of the normalized cube, so the
+    # cube's IoU moves by several per cent with one point; in the box holding both bars it is exact
+    # to a few thousandths. Shifted by a tenth of its width, the IoU is 0.18 / 0.22.
+    gt = trimesh.creation.box([0.2, 0.2, 10.0])
+    shifted = trimesh.creation.box([0.2, 0.2, 10.0])
+    shifted.apply_translation([0.02, 0.0, 0.0])
+    assert evaluate(shifted, gt)["iou"] == pytest.approx(0.18 / 0.22, abs=0.005)
+    assert evaluate(gt, gt)["iou"] == 1.0

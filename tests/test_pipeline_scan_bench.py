@@ -30,7 +30,7 @@ def test_scan_benchmark_scores_every_input_against_the_mesh_and_resumes(tmp_path
     assert sorted(rows) == ["mesh", "noise_0.25_no_normals"]
     for row in rows.values():
         # both scored against the plate itself: valid and near it
-        assert row["error"] == "" and row["valid"] == "True"
+        assert row["error"] == "" and row["valid"] == "True" and row["closed"] == "True"
         assert float(row["iou"]) > 0.6 and float(row["cd"]) < 5.0
     summary = (out / "summary.md").read_text(encoding="utf-8")
     assert "| mesh |" in summary and "| noise_0.25_no_normals |" in summary and "IoU − mesh" in summary
@@ -44,9 +44,10 @@ def test_the_worst_shape_is_reported_beside_the_mean(tmp_path: Path) -> None:
     """Four shapes whose scans lose 0.01 IoU and one that loses its walls (0.6): the mean (-0.128) is
     not the story, the worst shape is, and the per-shape bar names it."""
     losses = {"a": 0.01, "b": 0.01, "c": 0.01, "d": 0.01, "thin": 0.6}
-    rows = [{"shape": shape, "variant": "mesh", "iou": 0.99, "valid": True, "error": None} for shape in losses]
-    rows += [{"shape": shape, "variant": "noise_0.25_no_normals", "iou": 0.99 - loss, "valid": True, "error": None}
-             for shape, loss in losses.items()]
+    rows = [{"shape": shape, "variant": "mesh", "iou": 0.99, "valid": True, "closed": shape != "d", "error": None}
+            for shape in losses]
+    rows += [{"shape": shape, "variant": "noise_0.25_no_normals", "iou": 0.99 - loss, "valid": True,
+              "closed": shape != "d", "error": None} for shape, loss in losses.items()]
     means = variant_means(rows, ("mesh", "noise_0.25_no_normals"))["noise_0.25_no_normals"]
     assert means["worst_shape"] == "thin"
     assert means["worst_iou_minus_mesh"] == pytest.approx(-0.6)
@@ -55,3 +56,9 @@ def test_the_worst_shape_is_reported_beside_the_mean(tmp_path: Path) -> None:
     summary = (tmp_path / "summary.md").read_text(encoding="utf-8")
     assert "-0.600 (thin)" in summary
     assert "noise_0.25_no_normals, each shape: 4 of 5 within 0.05; beyond it: thin" in summary
+    assert "ground truth not a closed solid" not in summary  # d is not closed, but within the bar
+    rows[-1]["iou"] = rows[-2]["iou"] = 0.5
+    write_scan_results(tmp_path, rows, ("mesh", "noise_0.25_no_normals"), command=None)
+    summary = (tmp_path / "summary.md").read_text(encoding="utf-8")
+    assert "beyond it: d, thin" in summary
+    assert "ground truth not a closed solid (its inside is its generalized winding number): d" in summary

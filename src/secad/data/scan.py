@@ -16,7 +16,8 @@ so a point cloud is prepared into exactly those:
 3. Degenerate clouds (all points on a line or a plane, by their principal extents) are refused.
 4. Noise: where the points lie off their neighbours' planes by more than a small share of their
    spacing, each is moved onto that plane (noise averaged over the neighbourhood; edges are rounded by
-   about its size, so a noise-free scan is left as it is).
+   about its size, so a noise-free scan is left as it is). The neighbourhood grows while growing it
+   moves the points much farther from their planes: one narrower than the noise fits the noise.
 5. Normals, where the file has none: the smallest principal direction of the k nearest neighbours,
    oriented by propagation along a minimum spanning tree of the neighbour graph (Hoppe et al. 1992),
    whose edges avoid crossing thin walls; each connected part is then turned so that the winding
@@ -76,6 +77,7 @@ from secad.data.scan_sampling import (
 from secad.data.scan_walls import (
     close_unseen_side,
     rebuild_thin_walls,
+    wall_half_thickness,
 )
 from secad.errors import InputError
 
@@ -221,13 +223,16 @@ def clean_scan(cloud: PointCloud, path: object, config: ScanConfig | None = None
     _check_not_flat(points, config, path)
 
     k = min(config.normal_neighbours, len(points) - 1)
-    _, neighbours = cKDTree(points).query(points, k=k + 1)
+    tree = cKDTree(points)
+    _, neighbours = tree.query(points, k=k + 1)
     projected = project_to_planes(points, neighbours)
     spacing = math.sqrt(float(np.median(point_areas(points, config.area_neighbours))))
     residual = float(np.median(np.linalg.norm(projected - points, axis=1)))
     denoised = residual > config.noise_to_denoise * spacing
     measured = points
+    plane_k = k
     if denoised:
+        projected, residual, plane_k = _planes_wider_than_the_noise(points, tree, projected, residual, k, config)
         points = projected
         _, neighbours = cKDTree(points).query(points, k=k + 1)
     areas = point_areas(points, config.area_neighbours)
@@ -242,8 +247,8 @@ def clean_scan(cloud: PointCloud, path: object, config: ScanConfig | None = None
                         f"{config.outlier_distance:g} x the cloud's median k-th-neighbour distance or "
                         f"{config.outlier_local_distance:g} x its neighbours' median",
         "points_used": len(points),
-        "denoised": (f"projected onto the planes of their {k} nearest neighbours (median distance from them "
-                     f"{residual / spacing:.2f} x the point spacing)") if denoised else False,
+        "denoised": (f"projected onto the planes of their {plane_k} nearest neighbours (median distance from "
+                     f"them {residual / spacing:.2f} x the point spacing)") if denoised else False,
     }
     if normals is not None:
         report["normals"] = "given"
@@ -253,12 +258,13 @@ def clean_scan(cloud: PointCloud, path: object, config: ScanConfig | None = None
             report["normals_note"] = "the file's normals pointed inwards; turned outwards"
         parts = 1
     else:
-        normals = estimate_normals(points, neighbours)
+        plane_neighbours = neighbours if plane_k == k else cKDTree(points).query(points, k=plane_k + 1)[1]
+        normals = estimate_normals(points, plane_neighbours)
         normals, parts = orient_normals(points, normals, neighbours, areas, config)
         report["normals"] = "estimated"
-        report["normal_estimation"] = (f"least principal direction of the {k} nearest neighbours, oriented along a "
-                                       "minimum spanning tree of the neighbour graph, each part outwards by the "
-                                       "winding number")
+        report["normal_estimation"] = (f"least principal direction of the {plane_k} nearest neighbours, oriented "
+                                       f"along a minimum spanning tree of the {k}-neighbour graph, each part "
+                                       "outwards by the winding number")
         report["oriented_parts"] = int(parts)
         if normals_note:
             report["normals_note"] = normals_note
@@ -271,6 +277,29 @@ def clean_scan(cloud: PointCloud, path: object, config: ScanConfig | None = None
                              f"{config.area_neighbours} nearest neighbours; inside where >= 0.5")
     return Scan(points, normals, areas, report, normals_given=report["normals"] == "given", config=config,
                 wall_thickness=walls["median_thickness"] if walls else 0.0, closing_points=len(points) - measured_count)
+
+
+def _planes_wider_than_the_noise(points: np.ndarray, tree: cKDTree, projected: np.ndarray, residual: float, k: int,
+                                 config: ScanConfig) -> tuple[np.ndarray, float, int]:
+    """The points projected onto the planes of their k nearest neighbours, k doubled from the given
+    one while that moves the points' median distance from their planes (`residual`) up by more than
+    `plane_noise_growth` (ScanConfig), up to `max_plane_neighbours`: the projection, its median
+    distance and the k taken. A wider neighbourhood that reaches the far face of a thin wall moves the
+    points farther from its plane too, but then their distances form two layers (`wall_half_thickness`
+    of their moments, as thin walls are told: at least `sheet_two_layers`), where noise spreads them
+    in one: that growth is the wall's, and k stays (the wall is rebuilt from the measured points)."""
+    while 2 * k <= min(config.max_plane_neighbours, len(points) - 1):
+        _, wider = tree.query(points, k=2 * k + 1)
+        wider_projected = project_to_planes(points, wider)
+        distances = np.linalg.norm(wider_projected - points, axis=1)
+        wider_residual = float(np.median(distances))
+        if wider_residual <= config.plane_noise_growth * residual:
+            break
+        _, two_layers = wall_half_thickness(np.array([[np.mean(distances**2), np.mean(distances**4)]]))
+        if two_layers[0] >= config.sheet_two_layers:
+            break
+        projected, residual, k = wider_projected, wider_residual, 2 * k
+    return projected, residual, k
 
 
 def samples_its_surface(mesh: Any, config: ScanConfig | None = None) -> bool:

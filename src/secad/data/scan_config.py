@@ -31,6 +31,18 @@ class ScanConfig:
     # Points are moved onto their neighbours' planes when their median distance from those planes is
     # above this share of the point spacing (a noise-free scan is left as it is, its edges sharp).
     noise_to_denoise: float = 0.05
+    # The neighbourhood the points are moved onto the plane of (and their normals are read from) is
+    # doubled from normal_neighbours, up to max_plane_neighbours, while each doubling moves the points'
+    # median distance from their planes up by more than plane_noise_growth times: a neighbourhood
+    # narrower than the noise fits the noise, and a wider one finds the points much farther from its
+    # plane. On a
+    # compact part the distance grows by 1.1 at most (the part's own curvature); where the noise is
+    # wider than a few point spacings (a slender part: its points lie closer together, its noise is a
+    # share of its size), by 1.3-1.8, and the wider planes' normals are several times more exact. A
+    # neighbourhood reaching a thin wall's far face finds the points farther too, but in two layers
+    # (sheet_two_layers, below): that is no noise, and the neighbourhood stays.
+    max_plane_neighbours: int = 96
+    plane_noise_growth: float = 1.25
     winding_expansion_order: int = 1  # order 2 is 3x slower for the same IoU on train shapes
     winding_accuracy: float = 2.0  # libigl's beta: near/far-field split of the Barnes-Hut sum
     # Thin walls: a point is on a wall the inside test cannot see when, a point spacing behind it, the
@@ -86,6 +98,10 @@ class ScanConfig:
             raise SecadError(f"min_points must be at least 4, got {self.min_points}")
         if self.max_points < self.min_points:
             raise SecadError("max_points must be at least min_points")
+        if self.max_plane_neighbours < self.normal_neighbours:
+            raise SecadError("max_plane_neighbours must be at least normal_neighbours")
+        if not self.plane_noise_growth > 1.0:
+            raise SecadError(f"plane_noise_growth must be above 1, got {self.plane_noise_growth}")
         for name in ("outlier_neighbours", "normal_neighbours", "area_neighbours"):
             if getattr(self, name) < 3:
                 raise SecadError(f"{name} must be at least 3, got {getattr(self, name)}")

@@ -164,52 +164,68 @@ CELLS_ACROSS_WALL = 2
 MAX_SCAN_SURFACE_RESOLUTION = 320
 
 
+# A cell of the meshing grid spans this many point spacings at most (within the resolutions above). The
+# band the winding number is evaluated in is a few cells around each point, so its cost follows the
+# number of points, whatever the grid.
+SPACINGS_PER_CELL = 1.5
+
+
 def scan_surface_resolution(unit: Scan) -> int:
-    """The meshing grid for a normalized scan's surface: `SCAN_SURFACE_RESOLUTION`, finer where thin walls
-    were rebuilt so that a wall spans `CELLS_ACROSS_WALL` cells (a wall thinner than a cell meshes as
-    scattered fragments, and its sections come out empty)."""
-    if unit.wall_thickness <= 0.0:
-        return SCAN_SURFACE_RESOLUTION
-    wanted = math.ceil(CELLS_ACROSS_WALL / unit.wall_thickness)
+    """The meshing grid for a normalized scan's surface: at least `SCAN_SURFACE_RESOLUTION`; finer where
+    the points are closer together, so that a cell spans `SPACINGS_PER_CELL` point spacings (the points
+    of a slender part lie closer than those of a compact one, and a grid coarser than they are makes
+    its sections wobble by a cell); and finer where thin walls were rebuilt, so that a wall spans
+    `CELLS_ACROSS_WALL` cells (a wall thinner than a cell meshes as scattered fragments, and its
+    sections come out empty). Never finer than `MAX_SCAN_SURFACE_RESOLUTION`."""
+    spacing = math.sqrt(float(np.median(unit.areas)))
+    wanted = math.ceil(1.0 / (SPACINGS_PER_CELL * spacing))
+    if unit.wall_thickness > 0.0:
+        wanted = max(wanted, math.ceil(CELLS_ACROSS_WALL / unit.wall_thickness))
     return int(min(max(SCAN_SURFACE_RESOLUTION, wanted), MAX_SCAN_SURFACE_RESOLUTION))
 
 
 def scan_surface_mesh(unit: Scan, resolution: int | None = None):  # noqa: ANN201 (trimesh.Trimesh)
-    """The level 0.5 of a normalized scan's winding number, by marching cubes on a resolution^3 grid
-    (`scan_surface_resolution` unless given) over [-0.5, 0.5]^3 (closed at the cube's faces): a surface
-    of the scan for what needs a mesh (sections, planar directions). The winding number is evaluated
-    only in a band around the points; beyond it each voxel takes the side of the band voxel nearest to
-    it."""
+    """The level 0.5 of a normalized scan's winding number, by marching cubes on the cells of a
+    resolution^3 grid over [-0.5, 0.5]^3 (`scan_surface_resolution` unless given) that the points' box
+    reaches, grown by a few cells (closed at the grid's faces): a surface of the scan for what needs a
+    mesh (sections, planar directions). The winding number is evaluated only in a band around the
+    points; beyond it each voxel takes the side of the band voxel nearest to it. Beyond the points' box
+    it is 0, as the inside test is, so the cells left out of a slender part's grid hold nothing."""
     import trimesh
     from skimage.measure import marching_cubes
 
     resolution = resolution or scan_surface_resolution(unit)
     pitch = 1.0 / resolution
-    cells = np.clip(np.floor((unit.points + 0.5) * resolution).astype(np.int64), 0, resolution - 1)
-    band = np.zeros((resolution,) * 3, dtype=bool)
+    margin = 0.5 * math.sqrt(float(np.median(unit.areas)))
+    low, high = unit.points.min(axis=0) - margin, unit.points.max(axis=0) + margin
+    # the box's cells and 3 more each way (the band's 2 and one of zeros), within the cube
+    first = np.clip(np.floor((low + 0.5) * resolution).astype(np.int64) - 3, 0, resolution)
+    last = np.clip(np.ceil((high + 0.5) * resolution).astype(np.int64) + 3, 0, resolution)
+    shape = tuple(int(n) for n in last - first)
+    cells = np.clip(np.floor((unit.points + 0.5) * resolution).astype(np.int64) - first, 0, np.asarray(shape) - 1)
+    band = np.zeros(shape, dtype=bool)
     band[cells[:, 0], cells[:, 1], cells[:, 2]] = True
     band = ndimage.binary_dilation(band, iterations=2)
-    values = np.zeros((resolution,) * 3, dtype=np.float32)
+    values = np.zeros(shape, dtype=np.float32)
     near = np.argwhere(band)
-    values[band] = unit.winding_numbers((near + 0.5) * pitch - 0.5).astype(np.float32)
+    values[band] = unit.winding_numbers((near + first + 0.5) * pitch - 0.5).astype(np.float32)
     # off the band the field is flat: the value of the nearest band voxel (gathered a slab at a time,
     # so that no index array of the grid's size is made beyond the transform's own)
     nearest = ndimage.distance_transform_edt(~band, return_distances=False, return_indices=True)
     flat = values.reshape(-1)
     filled = np.empty_like(values)
-    for x in range(resolution):
+    for x in range(shape[0]):
         filled[x] = flat[np.ravel_multi_index(tuple(nearest[:, x]), values.shape)]
     del nearest
     values = filled
     # as the inside test, nothing beyond the points' bounding box
-    margin = 0.5 * math.sqrt(float(np.median(unit.areas)))
-    centres = (np.arange(resolution) + 0.5) * pitch - 0.5
     for axis in range(3):
-        outside = (centres < unit.points[:, axis].min() - margin) | (centres > unit.points[:, axis].max() + margin)
+        centres = (first[axis] + np.arange(shape[axis]) + 0.5) * pitch - 0.5
+        outside = (centres < low[axis]) | (centres > high[axis])
         values[(slice(None),) * axis + (outside,)] = 0.0
     if not values.min() < 0.5 < values.max():
         raise SecadError("the scan's inside test finds no surface to mesh")
     padded = np.pad(values, 1, constant_values=0.0)
     vertices, faces, _, _ = marching_cubes(padded, level=0.5)
-    vertices = (vertices - 1 + 0.5) * pitch - 0.5
+    vertices = (vertices - 1 + first + 0.5) * pitch - 0.5
     return trimesh.Trimesh(vertices, faces[:, ::-1], process=True)

@@ -45,6 +45,9 @@ class EvaluationConfig:
     edge_samples: int = 12000
     edge_radius: float = 0.01
     edge_normal_dot: float = 0.1
+    # The IoU's points are uniform in the box that holds both shapes, not in the normalized cube: the
+    # IoU is the same over any region that holds them, and a slender part fills a far larger share of
+    # that box (a bar 1 % by 3 % of its length holds about 30 of the cube's 100,000 points).
     occupancy_points: int = 100_000
     # the IoU's inside test sums the winding number exactly up to this many triangle-point pairs and uses
     # libigl's fast, tree-based sum above it, where the exact one takes seconds on the long thin
@@ -247,11 +250,12 @@ def evaluate(
     seed: int = 0,
     pred_normalized: bool | None = None,
     config: EvaluationConfig | None = None,
+    scan: Any = None,
 ) -> dict[str, Any]:
     """Compare a prediction with the ground truth; returns the JSON-ready dict of `METRIC_KEYS`.
 
     `pred` and `gt` are meshes or paths to mesh/STEP files (`gt` also a point cloud: see
-    `evaluate_against_points`); `pred` may also be a `secad reconstruct`
+    `evaluate_against_points`, which `scan` goes to); `pred` may also be a `secad reconstruct`
     output folder (its model.step, and its program.json unless `program` is given). `num_primitives`
     is None without a program. `pred_normalized`: the prediction is already in the ground truth's
     normalized frame (a reconstruction written with `normalized=True`), so only the ground truth
@@ -263,7 +267,8 @@ def evaluate(
 
     config = config or EvaluationConfig()
     if not isinstance(gt, trimesh.Trimesh) and is_point_cloud_file(gt):
-        return evaluate_against_points(pred, gt, program, seed=seed, pred_normalized=pred_normalized, config=config)
+        return evaluate_against_points(pred, gt, program, seed=seed, pred_normalized=pred_normalized, config=config,
+                                       scan=scan)
     pred_mesh, valid, program, pred_normalized = _prediction(pred, program, pred_normalized)
     if not isinstance(gt, trimesh.Trimesh) and not Path(gt).exists():
         raise InputError(gt, "ground truth does not exist")
@@ -295,7 +300,8 @@ def evaluate(
         edge_sets.append(points[sharp_edge_mask(points, normals, config.edge_radius, config.edge_normal_dot)])
     edge_chamfer = edge_chamfer_distance(edge_sets[0], edge_sets[1])
 
-    queries = sampling.occupancy_points(config.occupancy_points, sampling.generator(seed, sampling.OCCUPANCY_STREAM))
+    queries = sampling.occupancy_points(config.occupancy_points, sampling.generator(seed, sampling.OCCUPANCY_STREAM),
+                                        sampling.joint_bounds(pred_unit.bounds, gt_unit.bounds))
     pairs = config.exact_winding_pairs
     iou = occupancy_iou(
         inside_by_winding_number(pred_unit, queries, pairs), inside_by_winding_number(gt_unit, queries, pairs)
@@ -365,11 +371,14 @@ def evaluate_against_points(
     seed: int = 0,
     pred_normalized: bool | None = None,
     config: Any = None,
+    scan: Any = None,
 ) -> dict[str, Any]:
     """As `secad.eval.evaluate`, with a point-cloud file as the ground truth.
 
     Returns the metrics dict (`METRIC_KEYS`, NC and ECD None where the cloud has no normals) with
-    "ground_truth": "points" and a "note" on what was measured against what.
+    "ground_truth": "points" and a "note" on what was measured against what. `scan`: the cloud as
+    `secad.data.scan.load_scan` cleaned it for its reconstruction (a `Scan`), so that it is not cleaned
+    again; None: cleaned here the same way.
     """
     from secad.data.scan import load_scan, scan_normalization
     from secad.data.shape import shape_seed
@@ -380,7 +389,8 @@ def evaluate_against_points(
         raise InputError(cloud_path, "ground truth does not exist")
     pred_mesh, valid, program, pred_normalized = _prediction(pred, program, pred_normalized)
     # The same cleaning (and, for a very dense cloud, the same thinning) as preparation gave this shape.
-    scan = load_scan(cloud_path, seed=shape_seed(cloud_path.stem, 0))
+    if scan is None:
+        scan = load_scan(cloud_path, seed=shape_seed(cloud_path.stem, 0))
     num_primitives = count_primitives(program) if program is not None else None
 
     center, scale = scan_normalization(scan)
@@ -409,7 +419,9 @@ def evaluate_against_points(
         normal_consistency = edge_chamfer = None
         note = "ground truth: the cleaned input points; they have no normals, so NC and ECD are not measured"
 
-    queries = sampling.occupancy_points(config.occupancy_points, sampling.generator(seed, sampling.OCCUPANCY_STREAM))
+    gt_bounds = np.stack([gt.points.min(axis=0), gt.points.max(axis=0)])
+    queries = sampling.occupancy_points(config.occupancy_points, sampling.generator(seed, sampling.OCCUPANCY_STREAM),
+                                        sampling.joint_bounds(pred_unit.bounds, gt_bounds))
     pred_inside = inside_by_winding_number(pred_unit, queries, config.exact_winding_pairs)
     iou = occupancy_iou(pred_inside, gt.inside(queries))
     return {

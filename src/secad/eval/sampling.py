@@ -1,4 +1,4 @@
-"""Seeded, area-uniform surface samples and the fixed occupancy points of the evaluation.
+"""Seeded, area-uniform surface samples and the occupancy points of the evaluation.
 
 Every random draw goes through a `numpy.random.Generator` built from the caller's seed, so that a
 re-run of an evaluation gives the same numbers to the last bit.
@@ -48,6 +48,17 @@ def sample_surface(mesh: trimesh.Trimesh, count: int, rng: np.random.Generator) 
     return points, normals
 
 
-def occupancy_points(count: int, rng: np.random.Generator) -> np.ndarray:
-    """`count` points uniform in the normalized cube [-0.5, 0.5]^3."""
-    return rng.random((count, 3)) - 0.5
+def occupancy_points(count: int, rng: np.random.Generator, bounds: np.ndarray | None = None) -> np.ndarray:
+    """`count` points uniform in the box `bounds` (2, 3): lower and upper corner; the normalized cube
+    [-0.5, 0.5]^3 when None."""
+    unit = rng.random((count, 3))
+    if bounds is None:
+        return unit - 0.5
+    low, high = np.asarray(bounds, dtype=np.float64)
+    return low + unit * (high - low)
+
+
+def joint_bounds(*bounds: np.ndarray) -> np.ndarray:
+    """The box (2, 3) that holds every given box (each (2, 3): lower and upper corner)."""
+    stacked = np.asarray(bounds, dtype=np.float64)
+    return np.stack([stacked[:, 0].min(axis=0), stacked[:, 1].max(axis=0)])

@@ -171,9 +171,10 @@ def refine_conversion(result: Any, surface: Any, options: RunOptions) -> tuple[A
     return dataclasses.replace(network, program=program, built=build_solid(program), config=options.convert), entry
 
 
-def network_metrics(network: Any, ground_truth: Any, options: RunOptions) -> dict[str, Any] | None:
+def network_metrics(network: Any, ground_truth: Any, options: RunOptions, scan: Any = None) -> dict[str, Any] | None:
     """The metrics of the network's own conversion (what `--refine none` would have written), scored
-    from its triangulation; None when it gives no valid solid."""
+    from its triangulation (against `scan`, the cleaned input, where the ground truth is its point
+    cloud); None when it gives no valid solid."""
     from secad.cad import exporters
     from secad.cad.convert import build_conversion
     from secad.cad.refine.refine import in_input_units
@@ -187,7 +188,7 @@ def network_metrics(network: Any, ground_truth: Any, options: RunOptions) -> dic
         return None
     size = float(program["normalization"]["scale"]) if program["units"] == "input" else 1.0
     mesh = exporters.tessellate(solid.shape, options.convert.mesh_tolerance * size)
-    return evaluate(mesh, ground_truth, program=program, pred_normalized=options.convert.normalized)
+    return evaluate(mesh, ground_truth, program=program, pred_normalized=options.convert.normalized, scan=scan)
 
 
 def settled_without_finetune(refinement: dict[str, Any], config: FinetuneConfig, scan: bool) -> tuple[bool, str]:
@@ -363,6 +364,7 @@ def reconstruct(
                 ground_truth,
                 program=result.program,
                 pred_normalized=options.convert.normalized,
+                scan=loaded.scan,
             )
             if is_dataset:
                 report["metrics_note"] = "ground truth: the surface of the entry's voxels"
@@ -374,7 +376,7 @@ def reconstruct(
             # the benchmark's score of the network's own conversion: built and evaluated for the
             # comparison only, so its seconds are kept apart from the reconstruction's
             comparison_started = time.perf_counter()
-            report["network_metrics"] = network_metrics(network, ground_truth, options)
+            report["network_metrics"] = network_metrics(network, ground_truth, options, loaded.scan)
             comparison_seconds = time.perf_counter() - comparison_started
             report["network_metrics_seconds"] = round(comparison_seconds, 3)
         writing = ("export", "sketch_files", "marching_cubes")

@@ -31,7 +31,10 @@ log = logging.getLogger(__name__)
 
 MESH_VARIANT = "mesh"
 SCORES = ("cd", "ecd", "nc", "iou", "valid")
-CSV_COLUMNS = ("shape", "variant", *SCORES, "num_primitives", "total_s", "error")
+# closed: whether the original mesh is a closed solid. Where it is not (open edges, overlapping
+# shells), its inside is its generalized winding number, which need not be any solid's, so an IoU
+# against it says how well a model agrees with that number, not with a part.
+CSV_COLUMNS = ("shape", "variant", *SCORES, "num_primitives", "total_s", "closed", "error")
 # The issue's bars: the mean IoU of these variants within this much of the mesh input's.
 IOU_BARS = {"noise_0.25_no_normals": 0.05, "missing_side": 0.10}
 
@@ -99,11 +102,13 @@ def run_scan_job(job: ShapeJob, out_dir: Path, config: ScanBenchConfig) -> dict[
     """Reconstruct one scan (or mesh) and score the result against the original mesh."""
     import json
 
+    from secad.data.mesh import load_mesh
     from secad.eval.metrics import evaluate
 
     base = out_dir / layout.BENCH_SHAPES
     report = layout.read_report(base / job.name) or reconstruct_job(job, base, config.options)
     scores: dict[str, Any] = {"valid": bool(report.get("valid"))}
+    scores["closed"] = bool(load_mesh(config.meshes[job.name]).is_watertight)
     if report.get("valid"):
         metrics = evaluate(base / job.name / layout.MODEL_STEP, config.meshes[job.name], program=None)
         scores.update({key: metrics[key] for key in SCORES})
@@ -234,6 +239,7 @@ def write_scan_results(
             f"{cell(entry.get('nc'))} | {cell(entry.get('iou'))} | {cell(entry.get('iou_minus_mesh'))} | {worst} | "
             f"{cell(entry.get('total_s'), 1)} | {entry.get('failed', 0)} |"
         )
+    not_closed = {row["shape"] for row in rows if row.get("closed") is False}
     bars = ", ".join(f"{b} of the mesh input's for {v}" for v, b in IOU_BARS.items())
     lines += ["", f"Bars: 100 % valid; mean IoU within {bars}; the same for each shape.", ""]
     for variant, bar in IOU_BARS.items():
@@ -248,6 +254,12 @@ def write_scan_results(
                 f"- {variant}, each shape: {len(by_shape) - len(beyond)} of {len(by_shape)} within {bar}"
                 + (f"; beyond it: {', '.join(beyond)}" if beyond else "")
             )
+            open_meshes = [shape for shape in beyond if shape in not_closed]
+            if open_meshes:
+                lines.append(
+                    f"- {variant}, of those beyond it, ground truth not a closed solid (its inside is its "
+                    f"generalized winding number): {', '.join(open_meshes)}"
+                )
     failed = [row for row in rows if row.get("error")]
     if failed:
         lines += ["", "Failed:", ""] + [f"- {row['shape']} ({row['variant']}): {row['error']}" for row in failed]

@@ -68,6 +68,16 @@ class ScanSurfaceConfig:
     min_plane_points: int = 30
     # a cap level holds at least this many points
     min_cap_points: int = 12
+    # rulings (the axes of cylinders and bands): directions of a lattice of this many on the sphere,
+    # each scored on at most this many of the points' normals
+    ruling_lattice: int = 2000
+    ruling_samples: int = 10_000
+    # ... a sector of the band of normals round a ruling is part of a curved face where its area is that
+    # of a cylinder of at least this many resolutions' radius (the rounded strip along a sharp edge,
+    # a few point spacings wide, is none), and the curved face's sectors run on without a gap through
+    # at least this many degrees (a flat face square to the ruling fills a sector or two)
+    ruling_min_radius: float = 2.0
+    ruling_min_degrees: float = 45.0
     # a group of cap points whose heights spread wider than one level tolerance is two planes that stray
     # points joined, and is split where the two sides spread least, when its heights span at most this
     # many tolerances; a wider group is no plane at all (a slanted or curved face's points) and is dropped

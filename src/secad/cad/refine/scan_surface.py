@@ -161,9 +161,83 @@ class ScanSurface(MeshSurface):
     def ruling_directions(
         self, cluster_degrees: float, corner_degrees: float, count: int, bent_degrees: float, chord_ratio: float
     ) -> list[RulingDirection]:
-        # the edges of a surface meshed from a scan's inside test follow the meshing grid, not the part:
-        # they are no rulings (the scan's axes come from its points' planes)
-        return []
+        # The edges of a surface meshed from a scan's inside test follow the meshing grid, not the part,
+        # so the rulings come from the points' normals: a face that runs straight along a direction
+        # (a cylinder, a band whose section is an arc, a fillet) has its normals square to it, spread
+        # round it, a band of the sphere of normals. The lattice direction whose band (normals within
+        # `cluster_degrees` of square to it) holds the most area is settled on the plane that band's
+        # normals lie in; its members leave, and the next band is sought, `count` times in all. The
+        # planes square to a direction (a plate's two faces, a box's four) fill such a band too, but
+        # as isolated sectors round it: a band is a ruling where its normals run round it without a
+        # gap (`_band_ruling`).
+        normals, areas = self._point_normals, self._point_areas
+        sine = np.sin(np.radians(cluster_degrees))
+        lattice = fibonacci_sphere(2 * self.config.ruling_lattice)
+        lattice = lattice[lattice[:, 2] >= 0.0]  # a direction and its opposite have one band
+        sampled = np.arange(0, len(normals), max(1, len(normals) // self.config.ruling_samples))
+        in_band = np.abs(lattice @ normals[sampled].T) < sine  # (lattice, sampled)
+        remaining = np.ones(len(normals), dtype=bool)
+        found: list[RulingDirection] = []
+        for _ in range(count):
+            weights = np.where(remaining[sampled], areas[sampled], 0.0)
+            if not weights.any():
+                break
+            direction = lattice[int(np.argmax(in_band @ weights))]
+            for _ in range(self.config.mean_shift_steps):
+                band = remaining & (np.abs(normals @ direction) < sine)
+                if band.sum() < self.config.min_plane_points:
+                    break
+                scatter = (normals[band] * areas[band, None]).T @ normals[band]
+                direction = np.linalg.eigh(scatter)[1][:, 0]
+            band = np.flatnonzero(remaining & (np.abs(normals @ direction) < sine))
+            if len(band) < self.config.min_plane_points:
+                break
+            remaining[band] = False
+            ruling = self._band_ruling(direction, band, cluster_degrees)
+            if ruling is not None:
+                found.append(ruling)
+        return sorted(found, key=lambda ruling: -ruling.turning)
+
+    def _band_ruling(self, direction: np.ndarray, band: np.ndarray, cluster_degrees: float) -> RulingDirection | None:
+        """The ruling of the points `band`, whose normals are square to `direction`, or None. The band's
+        normals are parted into sectors of `cluster_degrees` round the direction; a sector is part of a
+        curved face where it holds the area of a cylinder of `ruling_min_radius` resolutions, as long as
+        the band, through the sector's angle. The longest circular run of such sectors is the curved
+        face: a ruling where it turns through `ruling_min_degrees` at least. Its turning is the band's
+        length times the run's angle (as a tessellation's rulings would give: secad.cad.refine.surface),
+        its area the run's share of the surface."""
+        first = np.eye(3)[int(np.argmin(np.abs(direction)))]
+        first = first - (first @ direction) * direction
+        first /= np.linalg.norm(first)
+        second = np.cross(direction, first)
+        normals, areas = self._point_normals[band], self._point_areas[band]
+        sectors = max(4, int(round(360.0 / cluster_degrees)))
+        width = 2.0 * np.pi / sectors
+        angle = np.mod(np.arctan2(normals @ second, normals @ first), 2.0 * np.pi)
+        sector = np.minimum((angle / width).astype(np.int64), sectors - 1)
+        held = np.bincount(sector, weights=areas, minlength=sectors)
+        heights = self._points[band] @ direction
+        length = float(np.quantile(heights, 0.95) - np.quantile(heights, 0.05))
+        if length <= 0.0:
+            return None
+        curved = held >= self.config.ruling_min_radius * self.resolution * length * width
+        if curved.all():
+            run = np.arange(sectors)
+        else:
+            # the longest run of curved sectors, going round past the last sector into the first
+            start = int(np.flatnonzero(~curved)[0]) + 1
+            order = (start + np.arange(sectors)) % sectors
+            best: list[int] = []
+            current: list[int] = []
+            for index in order.tolist():
+                current = [*current, index] if curved[index] else []
+                if len(current) > len(best):
+                    best = current
+            run = np.asarray(best, dtype=np.int64)
+        if len(run) * width < np.radians(self.config.ruling_min_degrees):
+            return None
+        share = float(held[run].sum() / self._point_area)
+        return RulingDirection(canonical(direction), length * len(run) * width, share)
 
     def planar_directions(
         self, cluster_degrees: float, bent_degrees: float, corner_degrees: float, chord_ratio: float
