@@ -47,6 +47,7 @@ surface mesh of a prepared scan in scan_sampling.py.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import os
@@ -231,8 +232,9 @@ def clean_scan(cloud: PointCloud, path: object, config: ScanConfig | None = None
     denoised = residual > config.noise_to_denoise * spacing
     measured = points
     plane_k = k
-    if denoised:
+    if denoised and residual >= config.plane_noise_floor * spacing:
         projected, residual, plane_k = _planes_wider_than_the_noise(points, tree, projected, residual, k, config)
+    if denoised:
         points = projected
         _, neighbours = cKDTree(points).query(points, k=k + 1)
     areas = point_areas(points, config.area_neighbours)
@@ -318,7 +320,10 @@ def mesh_surface_scan(mesh: Any, path: object, config: ScanConfig | None = None,
 
     config = config or ScanConfig()
     points, _ = trimesh.sample.sample_surface(mesh, config.max_points, seed=seed)
-    scan = clean_scan(PointCloud(np.asarray(points, dtype=np.float64), None, "mesh"), path, config, seed)
+    # a staircase of facets is no measurement noise: its points lie off their planes by the grid's
+    # steps, which a wider neighbourhood would round the part's edges over, not average out
+    plain = dataclasses.replace(config, max_plane_neighbours=config.normal_neighbours)
+    scan = clean_scan(PointCloud(np.asarray(points, dtype=np.float64), None, "mesh"), path, plain, seed)
     longest = float(np.asarray(mesh.edges_unique_length).max())
     scan.report["input"] = "mesh surface points"
     scan.report["mesh_as_points"] = (

@@ -40,9 +40,12 @@ class ScanConfig:
     # wider than a few point spacings (a slender part: its points lie closer together, its noise is a
     # share of its size), by 1.3-1.8, and the wider planes' normals are several times more exact. A
     # neighbourhood reaching a thin wall's far face finds the points farther too, but in two layers
-    # (sheet_two_layers, below): that is no noise, and the neighbourhood stays.
+    # (sheet_two_layers, below): that is no noise, and the neighbourhood stays. So does one whose points
+    # lie off their 24 neighbours' planes by less than plane_noise_floor of their spacing: with so little
+    # noise the distance grows with a sparse scan's edges and curves, which a wider plane rounds.
     max_plane_neighbours: int = 96
     plane_noise_growth: float = 1.25
+    plane_noise_floor: float = 0.15
     winding_expansion_order: int = 1  # order 2 is 3x slower for the same IoU on train shapes
     winding_accuracy: float = 2.0  # libigl's beta: near/far-field split of the Barnes-Hut sum
     # Thin walls: a point is on a wall the inside test cannot see when, a point spacing behind it, the
@@ -100,6 +103,8 @@ class ScanConfig:
             raise SecadError("max_points must be at least min_points")
         if self.max_plane_neighbours < self.normal_neighbours:
             raise SecadError("max_plane_neighbours must be at least normal_neighbours")
+        if self.plane_noise_floor < 0.0:
+            raise SecadError(f"plane_noise_floor must be at least 0, got {self.plane_noise_floor}")
         if not self.plane_noise_growth > 1.0:
             raise SecadError(f"plane_noise_growth must be above 1, got {self.plane_noise_growth}")
         for name in ("outlier_neighbours", "normal_neighbours", "area_neighbours"):
