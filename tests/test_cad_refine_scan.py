@@ -129,11 +129,12 @@ def test_tolerances_grow_to_the_resolution() -> None:
 def _sampled_surface(mesh: trimesh.Trimesh, noise_degrees: float, count: int = 20_000) -> ScanSurface:
     """A ScanSurface of points on a mesh whose normals are turned at random by about `noise_degrees`."""
     rng = np.random.default_rng(3)
-    points, faces = trimesh.sample.sample_surface(mesh, count, seed=3)
-    normals = mesh.face_normals[faces] + rng.normal(0.0, np.radians(noise_degrees), (count, 3))
+    points, sampled = trimesh.sample.sample_surface(mesh, count, seed=3)
+    normals = mesh.face_normals[sampled] + rng.normal(0.0, np.radians(noise_degrees), (count, 3))
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)
     areas = np.full(count, mesh.area / count)
-    return ScanSurface(mesh, points, normals, areas, lambda q: mesh.contains(q), 0.005)
+    vertices, faces = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
+    return ScanSurface(mesh, points, normals, areas, lambda q: igl.winding_number(vertices, faces, q) > 0.5, 0.005)
 
 
 def test_a_scan_has_the_rulings_of_its_curved_faces() -> None:

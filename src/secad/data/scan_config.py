@@ -35,14 +35,13 @@ class ScanConfig:
     # doubled from normal_neighbours, up to max_plane_neighbours, while each doubling moves the points'
     # median distance from their planes up by more than plane_noise_growth times: a neighbourhood
     # narrower than the noise fits the noise, and a wider one finds the points much farther from its
-    # plane. On a
-    # compact part the distance grows by 1.1 at most (the part's own curvature); where the noise is
+    # plane. On a compact part the distance grows little (the part's own curvature); where the noise is
     # wider than a few point spacings (a slender part: its points lie closer together, its noise is a
-    # share of its size), by 1.3-1.8, and the wider planes' normals are several times more exact. A
+    # share of its size) it grows much more, and the wider planes' normals are far more exact. A
     # neighbourhood reaching a thin wall's far face finds the points farther too, but in two layers
     # (sheet_two_layers, below): that is no noise, and the neighbourhood stays. So does one whose points
-    # lie off their 24 neighbours' planes by less than plane_noise_floor of their spacing: with so little
-    # noise the distance grows with a sparse scan's edges and curves, which a wider plane rounds.
+    # lie off their first planes by less than plane_noise_floor of their spacing: with so little noise
+    # the distance grows with a sparse scan's edges and curves, which a wider plane rounds.
     max_plane_neighbours: int = 96
     plane_noise_growth: float = 1.25
     plane_noise_floor: float = 0.15
