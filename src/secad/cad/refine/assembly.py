@@ -197,15 +197,16 @@ def assemble(
     cylinders, adds, cuts, indices = [], [], [], []
     registries: dict[tuple[float, ...], fitting.SketchRegistry] = {}
     references: dict[tuple[float, ...], shapely.Geometry] = {}
+    walls = [wall_points(oriented, extrusion, config) for extrusion in extrusions]
     if shared:
         # a first pass finds every plane's circles, so that the second draws each shared wall alike
-        for extrusion in extrusions:
+        for extrusion, along in zip(extrusions, walls, strict=True):
             if extrusion.cylinder is None:
                 key = tuple(np.round(extrusion.frame.ravel(), 12))
                 registry = registries.setdefault(
                     key, fitting.SketchRegistry(config.share_distance, config.snap_distance)
                 )
-                fitting.fit_region(extrusion.region, config, registry, wall_points(oriented, extrusion, config))
+                fitting.fit_region(extrusion.region, config, registry, along)
         registries = {key: registry.second_pass() for key, registry in registries.items()}
     next_index = first_index
     for position, extrusion in enumerate(extrusions):
@@ -226,7 +227,7 @@ def assemble(
             if position in exact:
                 profile = fitting.FittedProfile(polygon_loops(region, config, registry), [])
             else:
-                profile = fitting.fit_region(region, config, registry, wall_points(oriented, extrusion, config))
+                profile = fitting.fit_region(region, config, registry, walls[position])
             index = next_index
             next_index += 1
             entry = cylinder_entry(index, extrusion.frame, extrusion.low, extrusion.high, profile)
