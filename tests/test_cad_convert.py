@@ -563,6 +563,42 @@ def test_a_solid_with_faces_the_mesher_cannot_fill_is_not_valid() -> None:
     assert built.unmeshable == [0]
 
 
+def test_a_face_only_the_booleans_make_names_the_cylinders_that_bring_it() -> None:
+    """A real fixture: five cylinders of a turned pipe tee's scan model (refitted arcs). Each meshes
+    on its own, but their union and difference leave one planar face the mesher cannot fill. The
+    cylinders on whose boundary it lies are named, not the others, and with their loops as polygons
+    the solid is valid and meshes."""
+    from secad.cad.curves import sample_loop
+    from secad.cad.fitting import polygon_curves
+    from secad.cad.solid import build_cylinder
+
+    program = load_program(PROGRAMS / "sliver_between_cylinders.json")
+    built = build_solid(program)
+    assert not built.valid and built.problems == ["OpenCascade cannot triangulate 1 face"]
+    size = brep.diagonal(built.shape)
+    assert all(brep.untriangulated_faces(build_cylinder(c), size) == 0 for c in program["cylinders"])
+    assert built.unmeshable == [9, 11, 12]
+    tolerance = 0.002 * program["normalization"]["scale"]
+    for cylinder in program["cylinders"]:
+        if cylinder["index"] in built.unmeshable:
+            for loop in cylinder["loops"]:
+                loop["curves"] = polygon_curves(sample_loop(loop["curves"], 32), tolerance)
+    refitted = build_solid(program)
+    assert refitted.valid and refitted.unmeshable == [] and not refitted.failures
+    assert refitted.volume() == pytest.approx(built.volume(), rel=0.01)
+
+
+
+def test_a_face_the_step_round_trip_leaves_unmeshable_is_a_problem_of_the_refined_solid() -> None:
+    """A real fixture: five cylinders of a tube's scan model with a side missing. The solid is valid
+    and meshes; written to STEP and read back (as `secad evaluate` and every CAD program read it),
+    one face no longer meshes, so the refinement does not accept it."""
+    from secad.cad.refine.refine import step_problems
+
+    built = build_solid(load_program(PROGRAMS / "unmeshable_after_step.json"))
+    assert built.valid and not built.problems
+    assert step_problems(built.shape) == ["after a STEP round trip: OpenCascade cannot triangulate 1 face"]
+
 # ------------------------------------------------------------------ loops that cross themselves
 
 

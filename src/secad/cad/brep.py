@@ -14,7 +14,7 @@ import numpy as np
 from OCP.Bnd import Bnd_Box
 from OCP.BOPAlgo import BOPAlgo_GlueEnum
 from OCP.BRep import BRep_Tool
-from OCP.BRepAdaptor import BRepAdaptor_Curve
+from OCP.BRepAdaptor import BRepAdaptor_Curve, BRepAdaptor_Surface
 from OCP.BRepAlgoAPI import BRepAlgoAPI_Common, BRepAlgoAPI_Cut, BRepAlgoAPI_Fuse
 from OCP.BRepBndLib import BRepBndLib
 from OCP.BRepBuilderAPI import (
@@ -25,6 +25,7 @@ from OCP.BRepBuilderAPI import (
     BRepBuilderAPI_Transform,
 )
 from OCP.BRepCheck import BRepCheck_Analyzer
+from OCP.BRepClass import BRepClass_FaceClassifier
 from OCP.BRepClass3d import BRepClass3d_SolidClassifier
 from OCP.BRepExtrema import BRepExtrema_DistShapeShape
 from OCP.BRepFilletAPI import BRepFilletAPI_MakeChamfer, BRepFilletAPI_MakeFillet
@@ -42,7 +43,7 @@ from OCP.collections import (
 from OCP.GC import GC_MakeArcOfCircle, GC_MakeSegment
 from OCP.GCPnts import GCPnts_AbscissaPoint
 from OCP.Geom import Geom_BSplineCurve
-from OCP.gp import gp_Ax2, gp_Ax3, gp_Circ, gp_Dir, gp_Pln, gp_Pnt, gp_Trsf, gp_Vec
+from OCP.gp import gp_Ax2, gp_Ax3, gp_Circ, gp_Dir, gp_Pln, gp_Pnt, gp_Pnt2d, gp_Trsf, gp_Vec
 from OCP.GProp import GProp_GProps
 from OCP.IFSelect import IFSelect_ReturnStatus
 from OCP.ShapeFix import ShapeFix_Shape
@@ -349,14 +350,54 @@ def untriangulated_faces(shape: TopoDS_Shape, size: float) -> int:
     loops of one sketch cross, whose wire runs back over itself; a STEP with such a face opens, but
     its STL has a hole and some CAD programs reject the face, so it counts as a defect.
     """
+    return len(untriangulated_face_points(shape, size))
+
+
+def untriangulated_face_points(shape: TopoDS_Shape, size: float) -> list[tuple[float, float, float]]:
+    """A point on each face that OpenCascade's mesher leaves without triangles (see
+    `untriangulated_faces`): where the face lies, to tell which of the shapes combined into it
+    brought the face."""
     BRepMesh_IncrementalMesh(shape, max(size * 1e-3, 1e-9), False, 0.2, True)
-    count = 0
+    points = []
     explorer = TopExp_Explorer(shape, TopAbs_FACE)
     while explorer.More():
-        count += BRep_Tool.Triangulation_s(TopoDS.Face(explorer.Current()), TopLoc_Location()) is None
+        face = TopoDS.Face(explorer.Current())
+        if BRep_Tool.Triangulation_s(face, TopLoc_Location()) is None:
+            points.append(_point_on_face(face))
         explorer.Next()
     BRepTools.Clean_s(shape)  # so the export meshes afresh at its own tolerance
-    return count
+    return points
+
+
+def _point_on_face(face: TopoDS_Face, steps: int = 16) -> tuple[float, float, float]:
+    """A point inside a face: the first of a grid over its parameter range that the face holds (an
+    annulus's or a sliver's centre of mass lies off it), else the middle of that range."""
+    surface = BRepAdaptor_Surface(face)
+    u_low, u_high, v_low, v_high = BRepTools.UVBounds_s(face)
+    tolerance = BRep_Tool.Tolerance_s(face)
+    middle = ((u_low + u_high) / 2, (v_low + v_high) / 2)
+    grid = [(u_low + (u_high - u_low) * (i + 0.5) / steps, v_low + (v_high - v_low) * (j + 0.5) / steps)
+            for i in range(steps) for j in range(steps)]
+    for u, v in [middle, *grid]:
+        if BRepClass_FaceClassifier(face, gp_Pnt2d(u, v), tolerance).State() == TopAbs_State.TopAbs_IN:
+            break
+    else:
+        u, v = middle
+    point = surface.Value(u, v)
+    return (point.X(), point.Y(), point.Z())
+
+
+def distance_to_boundary(shape: TopoDS_Shape, point: Sequence[float]) -> float:
+    """How far a point lies from the nearest face of a shape (inside a solid too: from its boundary)."""
+    vertex = BRepBuilderAPI_MakeVertex(gp_Pnt(*(float(v) for v in point))).Vertex()
+    nearest = float("inf")
+    explorer = TopExp_Explorer(shape, TopAbs_FACE)
+    while explorer.More():
+        measure = BRepExtrema_DistShapeShape(vertex, explorer.Current())
+        if measure.IsDone():
+            nearest = min(nearest, measure.Value())
+        explorer.Next()
+    return nearest
 
 
 def _defects(analyzer: BRepCheck_Analyzer, shape: TopoDS_Shape) -> list[str]:

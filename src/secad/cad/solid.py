@@ -19,6 +19,9 @@ from secad.cad.program import boolean_tree
 # how far (a share of the solid's diagonal) an edge blend's point may lie from the edge it names: the
 # program's points are rounded to about 1e-6 of the part's size
 EDGE_POINT_TOLERANCE = 1e-4
+# how near (a share of the solid's diagonal) a face the mesher cannot fill lies to a cylinder's boundary
+# for the cylinder to be the one that brought it
+UNMESHED_FACE_TOLERANCE = 1e-6
 
 
 @dataclass
@@ -45,7 +48,7 @@ class BuiltSolid:
     valid: bool = False
     problems: list[str] = field(default_factory=list)  # what BRepCheck says about the union, if invalid
     trim_failure: str | None = None  # why the program's trim box was not applied (the solid is untrimmed)
-    unmeshable: list[int] = field(default_factory=list)  # cylinders with faces the mesher cannot fill
+    unmeshable: list[int] = field(default_factory=list)  # cylinders bringing faces the mesher cannot fill
     # cylinders valid only after ShapeFix (e.g. loops that cross themselves): program.py, which draws the
     # loops as they are, cannot build them
     repaired: list[int] = field(default_factory=list)
@@ -137,14 +140,29 @@ def build_solid(program: dict[str, Any]) -> BuiltSolid:
             # a face the mesher cannot fill leaves no STL (and a hole in any viewer's mesh); then say
             # which cylinders hold such faces of their own, so the converter can refit their curves
             size = brep.diagonal(built.shape)
-            unmeshed = brep.untriangulated_faces(built.shape, size)
+            unmeshed = brep.untriangulated_face_points(built.shape, size)
             if unmeshed:
-                built.problems = [f"OpenCascade cannot triangulate {unmeshed} face{'s' if unmeshed > 1 else ''}"]
-                built.unmeshable = [i for i, shape in built_shapes.items() if brep.untriangulated_faces(shape, size)]
+                count = len(unmeshed)
+                built.problems = [f"OpenCascade cannot triangulate {count} face{'s' if count > 1 else ''}"]
+                built.unmeshable = _unmeshable_cylinders(built_shapes, unmeshed, size)
         built.valid = not built.problems
     else:
         built.problems = ["no cylinder could be built"]
     return built
+
+
+def _unmeshable_cylinders(
+    shapes: dict[int, Any], unmeshed: list[tuple[float, float, float]], size: float
+) -> list[int]:
+    """The cylinders that bring a face the mesher cannot fill: one of their own, or one that only the
+    booleans made (a sliver between two cylinders' faces) that lies on their boundary."""
+    tolerance = UNMESHED_FACE_TOLERANCE * size
+    return [
+        index
+        for index, shape in shapes.items()
+        if brep.untriangulated_faces(shape, size)
+        or any(brep.distance_to_boundary(shape, point) <= tolerance for point in unmeshed)
+    ]
 
 
 def _edge_blended(shape: Any, blends: list[dict[str, Any]]) -> tuple[Any, list[str]]:

@@ -153,7 +153,9 @@ def _projected_region(cylinder: dict[str, Any], frame: np.ndarray) -> shapely.Ge
 
 
 def step_problems(shape: Any) -> list[str]:
-    """What BRepCheck finds wrong with the solid once written to STEP and read back."""
+    """What BRepCheck finds wrong with the solid once written to STEP and read back, or which of its
+    faces the mesher then cannot fill (the STEP writer can turn a face's curves into ones that no
+    longer bound it cleanly)."""
     import tempfile
     from pathlib import Path
 
@@ -168,7 +170,11 @@ def step_problems(shape: Any) -> list[str]:
             read = build123d.import_step(str(path)).wrapped
         except Exception as error:  # OpenCascade's writer and reader raise their own types
             return [f"the STEP round trip failed ({error})"]
-        return [f"after a STEP round trip: {problem}" for problem in brep.problems(read)]
+        found = brep.problems(read)
+        if not found:
+            unmeshed = brep.untriangulated_faces(read, brep.diagonal(read))
+            found = [f"OpenCascade cannot triangulate {unmeshed} face{'s' if unmeshed > 1 else ''}"] if unmeshed else []
+        return [f"after a STEP round trip: {problem}" for problem in found]
 
 
 def _acceptable(program: dict[str, Any], config: RefineConfig, units: str) -> tuple[Any, list[str]]:
