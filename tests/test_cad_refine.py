@@ -348,3 +348,26 @@ def test_a_hole_cut_in_pieces_is_one_cut_across_a_thin_gap() -> None:
     assert asked == [(-0.05, 0.0)]  # the touching pieces first: only the gap is asked about
     kept = merge_stacked(pieces(), RefineConfig(), lambda piece, low, high: False)
     assert sorted((p.low, p.high) for p in kept) == [(-0.3, -0.05), (0.0, 0.2)]
+
+
+def test_a_sliver_between_cylinders_is_drawn_away_on_the_smallest_of_them() -> None:
+    """After a fitted build fails, the fewest extrusions drawn as exact polygons: those that failed,
+    and for each face the mesher cannot fill, the least voluminous of the cylinders it lies on (unless
+    one of them is drawn otherwise already); and every one named, for the next attempt."""
+    from shapely.geometry import MultiPolygon, box
+
+    from secad.cad.refine.assembly import Extrusion
+    from secad.cad.refine.refine import _exact_positions
+    from secad.cad.solid import BuiltSolid, CylinderFailure
+
+    def extrusion(size: float, height: float) -> Extrusion:
+        return Extrusion("add", np.eye(3), 0.0, height, MultiPolygon([box(0, 0, size, size)]), [], [])
+
+    extrusions = [extrusion(1.0, 1.0), extrusion(0.5, 1.0), extrusion(0.2, 0.1), extrusion(2.0, 1.0)]
+    indices = [10, 11, 12, 13]
+    built = BuiltSolid(shape=None, failures=[CylinderFailure(13, "union", "invalid")],
+                       unmeshable=[10, 11, 12, 13], unmeshed_face_owners=[[10, 11], [12, 13], [10, 12]])
+    fewest, named = _exact_positions(built, indices, extrusions)
+    # [10, 11]: 11 is the smaller; [12, 13]: 13 failed already; [10, 12]: 12 is the smaller
+    assert fewest == {1, 2, 3}
+    assert named == {0, 1, 2, 3}

@@ -49,6 +49,9 @@ class BuiltSolid:
     problems: list[str] = field(default_factory=list)  # what BRepCheck says about the union, if invalid
     trim_failure: str | None = None  # why the program's trim box was not applied (the solid is untrimmed)
     unmeshable: list[int] = field(default_factory=list)  # cylinders bringing faces the mesher cannot fill
+    # per face of the solid that the mesher cannot fill, the cylinders on whose boundary it lies (a
+    # sliver the booleans made lies on two or more: changing any one of them may do)
+    unmeshed_face_owners: list[list[int]] = field(default_factory=list)
     # cylinders valid only after ShapeFix (e.g. loops that cross themselves): program.py, which draws the
     # loops as they are, cannot build them
     repaired: list[int] = field(default_factory=list)
@@ -138,30 +141,29 @@ def build_solid(program: dict[str, Any]) -> BuiltSolid:
                 built.cylinder_shapes = _shown_blended(built.cylinder_shapes, built.shape)
         if not built.problems:
             # a face the mesher cannot fill leaves no STL (and a hole in any viewer's mesh); then say
-            # which cylinders hold such faces of their own, so the converter can refit their curves
+            # which cylinders bring such faces, so that the converter can refit their curves
             size = brep.diagonal(built.shape)
             unmeshed = brep.untriangulated_face_points(built.shape, size)
             if unmeshed:
                 count = len(unmeshed)
                 built.problems = [f"OpenCascade cannot triangulate {count} face{'s' if count > 1 else ''}"]
-                built.unmeshable = _unmeshable_cylinders(built_shapes, unmeshed, size)
+                own = [i for i, shape in built_shapes.items() if brep.untriangulated_faces(shape, size)]
+                built.unmeshed_face_owners = [o for o in _face_owners(built_shapes, unmeshed, size) if o]
+                built.unmeshable = sorted(set(own).union(*built.unmeshed_face_owners))
         built.valid = not built.problems
     else:
         built.problems = ["no cylinder could be built"]
     return built
 
 
-def _unmeshable_cylinders(
-    shapes: dict[int, Any], unmeshed: list[tuple[float, float, float]], size: float
-) -> list[int]:
-    """The cylinders that bring a face the mesher cannot fill: one of their own, or one that only the
-    booleans made (a sliver between two cylinders' faces) that lies on their boundary."""
+def _face_owners(
+    shapes: dict[int, Any], points: list[tuple[float, float, float]], size: float
+) -> list[list[int]]:
+    """For each point on a face of the solid, the cylinders on whose boundary it lies."""
     tolerance = UNMESHED_FACE_TOLERANCE * size
     return [
-        index
-        for index, shape in shapes.items()
-        if brep.untriangulated_faces(shape, size)
-        or any(brep.distance_to_boundary(shape, point) <= tolerance for point in unmeshed)
+        [index for index, shape in shapes.items() if brep.distance_to_boundary(shape, point) <= tolerance]
+        for point in points
     ]
 
 

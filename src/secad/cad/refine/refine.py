@@ -214,6 +214,25 @@ def _blended(
     return fit_edge_blends(refined, built, found, samples, config, acceptable, units, typed, resolution)
 
 
+def _exact_positions(built: Any, indices: list[int], extrusions: list[Extrusion]) -> tuple[set[int], set[int]]:
+    """Which extrusions (positions) to draw with their exact section polygons after a fitted build
+    failed: the fewest (those that failed, and of the cylinders sharing a face the mesher cannot fill,
+    the one of least volume: a sliver between two is gone once either is drawn otherwise), and every
+    one named (the fewest, and all cylinders that bring such faces)."""
+    position = {index: p for p, index in enumerate(indices)}
+    failed = {position[f.index] for f in built.failures if f.index in position}
+    named = failed | {position[i] for i in built.unmeshable if i in position}
+    fewest = set(failed)
+    owned = {i for owners in built.unmeshed_face_owners for i in owners}
+    fewest |= {position[i] for i in built.unmeshable if i in position and i not in owned}
+    for owners in built.unmeshed_face_owners:
+        candidates = [position[i] for i in owners if i in position]
+        if candidates and not fewest.intersection(candidates):
+            fewest.add(min(candidates, key=lambda p: (extrusions[p].region.area * (extrusions[p].high
+                                                                                   - extrusions[p].low), p)))
+    return fewest, named
+
+
 def _build(
     extrusions: list[Extrusion],
     program: dict[str, Any],
@@ -228,17 +247,23 @@ def _build(
     break the solid. `oriented`: the input's points and normals that fitted curves are refitted to
     (`Surface.oriented_points`)."""
     notes: dict[str, Any] = {"attempts": []}
-    exact: set[int] = set()
-    for attempt, shared in (("fitted", True), ("exact", True), ("exact, unshared", False)):
+    refined, indices = assemble(extrusions, program, first_index, config, set(), bounds, True, oriented)
+    built, found = _acceptable(refined, config, units)
+    notes["attempts"].append({"curves": "fitted", "problems": found[:3]})
+    if not found:
+        notes["exact_polygons"] = []
+        return refined, built, notes
+    every = set(range(len(extrusions)))
+    fewest, named = _exact_positions(built, indices, extrusions)
+    ladder = [("exact where it failed", fewest, True)] if fewest != named else []
+    ladder += [("exact", named or every, True), ("exact, unshared", every, False)]
+    for attempt, exact, shared in ladder:
         refined, indices = assemble(extrusions, program, first_index, config, exact, bounds, shared, oriented)
         built, found = _acceptable(refined, config, units)
         notes["attempts"].append({"curves": attempt, "problems": found[:3]})
         if not found:
             notes["exact_polygons"] = sorted(indices[p] for p in exact)
             return refined, built, notes
-        failed = {f.index for f in built.failures} | set(built.unmeshable)
-        positions = {indices.index(i) for i in failed if i in indices}
-        exact = exact | positions if positions and attempt == "fitted" else set(range(len(extrusions)))
     kept: list[int] = []
     best: tuple[dict[str, Any], Any] | None = None
     builds = 0
