@@ -62,3 +62,16 @@ def test_the_worst_shape_is_reported_beside_the_mean(tmp_path: Path) -> None:
     summary = (tmp_path / "summary.md").read_text(encoding="utf-8")
     assert "beyond it: d, thin" in summary
     assert "ground truth not a closed solid (its inside is its generalized winding number): d" in summary
+
+
+def test_the_scan_with_outliers_has_the_noisy_scans_bar(tmp_path: Path) -> None:
+    """The scans are judged by 0.25 % noise, 1 % outliers and no normals (`outliers_1`): its mean and
+    each shape are held to 0.05 of the mesh input's, as the noise alone is."""
+    rows = [{"shape": shape, "variant": "mesh", "iou": 0.99, "valid": True, "closed": True, "error": None}
+            for shape in ("a", "b")]
+    rows += [{"shape": "a", "variant": "outliers_1", "iou": 0.97, "valid": True, "closed": True, "error": None},
+             {"shape": "b", "variant": "outliers_1", "iou": 0.93, "valid": True, "closed": True, "error": None}]
+    write_scan_results(tmp_path, rows, ("mesh", "outliers_1"), command=None)
+    summary = (tmp_path / "summary.md").read_text(encoding="utf-8")
+    assert "- outliers_1: IoU − mesh -0.040, valid 1.00: met" in summary
+    assert "- outliers_1, each shape: 1 of 2 within 0.05; beyond it: b" in summary

@@ -35,8 +35,9 @@ SCORES = ("cd", "ecd", "nc", "iou", "valid")
 # shells), its inside is its generalized winding number, which need not be any solid's, so an IoU
 # against it says how well a model agrees with that number, not with a part.
 CSV_COLUMNS = ("shape", "variant", *SCORES, "num_primitives", "total_s", "closed", "error")
-# The bars: the mean IoU of these variants within this much of the mesh input's.
-IOU_BARS = {"noise_0.25_no_normals": 0.05, "missing_side": 0.10}
+# The bars: the mean IoU of these variants, and each shape's, within this much of the mesh input's.
+# outliers_1 is the scan that scans are judged by: 0.25 % noise, 1 % outliers, no normals.
+IOU_BARS = {"noise_0.25_no_normals": 0.05, "outliers_1": 0.05, "missing_side": 0.10}
 
 
 @dataclass(frozen=True)
