@@ -591,7 +591,6 @@ def test_a_face_only_the_booleans_make_names_the_cylinders_that_bring_it() -> No
         assert refitted.volume() == pytest.approx(built.volume(), rel=0.01)
 
 
-
 def test_a_face_the_step_round_trip_leaves_unmeshable_is_a_problem_of_the_refined_solid() -> None:
     """A real fixture: five cylinders of a tube's scan model with a side missing. The solid is valid
     and meshes; written to STEP and read back (as `secad evaluate` and every CAD program read it),
@@ -601,6 +600,7 @@ def test_a_face_the_step_round_trip_leaves_unmeshable_is_a_problem_of_the_refine
     built = build_solid(load_program(PROGRAMS / "unmeshable_after_step.json"))
     assert built.valid and not built.problems
     assert step_problems(built.shape) == ["after a STEP round trip: OpenCascade cannot triangulate 1 face"]
+
 
 # ------------------------------------------------------------------ loops that cross themselves
 

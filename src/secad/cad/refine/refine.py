@@ -243,9 +243,9 @@ def _build(
     oriented: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[dict[str, Any] | None, Any, dict[str, Any]]:
     """Assemble and build the extrusions: with fitted curves; else with the exact section polygons
-    where cylinders failed (or everywhere); else one extrusion at a time, leaving out those that
-    break the solid. `oriented`: the input's points and normals that fitted curves are refitted to
-    (`Surface.oriented_points`)."""
+    on the fewest cylinders, then on every one named, then everywhere (`_exact_positions`); else one
+    extrusion at a time, leaving out those that break the solid. `oriented`: the input's points and
+    normals that fitted curves are refitted to (`Surface.oriented_points`)."""
     notes: dict[str, Any] = {"attempts": []}
     refined, indices = assemble(extrusions, program, first_index, config, set(), bounds, True, oriented)
     built, found = _acceptable(refined, config, units)
