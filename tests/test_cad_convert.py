@@ -3,7 +3,6 @@ STEP, program.py, post-processing and failure reporting."""
 
 from __future__ import annotations
 
-import copy
 import json
 import subprocess
 import sys
@@ -567,8 +566,8 @@ def test_a_solid_with_faces_the_mesher_cannot_fill_is_not_valid() -> None:
 def test_a_face_only_the_booleans_make_names_the_cylinders_that_bring_it() -> None:
     """A real fixture: five cylinders of a turned pipe tee's scan model (refitted arcs). Each meshes
     on its own, but their union and difference leave one planar face the mesher cannot fill. The
-    cylinders on whose boundary it lies are named, not the others, and with the loops of any one of
-    them as polygons the solid is valid and meshes."""
+    cylinder on whose boundary it lies is named, not the others, and with its loops as polygons the
+    solid is valid and meshes."""
     from secad.cad.curves import sample_loop
     from secad.cad.fitting import polygon_curves
     from secad.cad.solid import build_cylinder
@@ -578,17 +577,16 @@ def test_a_face_only_the_booleans_make_names_the_cylinders_that_bring_it() -> No
     assert not built.valid and built.problems == ["OpenCascade cannot triangulate 1 face"]
     size = brep.diagonal(built.shape)
     assert all(brep.untriangulated_faces(build_cylinder(c), size) == 0 for c in program["cylinders"])
-    assert built.unmeshable == [9, 11, 12] and built.unmeshed_face_owners == [[9, 11, 12]]
+    # the face's corners and a point inside it lie on cylinder 11's boundary only (9 and 12 touch it)
+    assert built.unmeshable == [11] and built.unmeshed_face_owners == [[11]]
     tolerance = 0.002 * program["normalization"]["scale"]
-    for owner in built.unmeshable:  # the sliver lies on all three: drawing any one otherwise removes it
-        changed = copy.deepcopy(program)
-        for cylinder in changed["cylinders"]:
-            if cylinder["index"] == owner:
-                for loop in cylinder["loops"]:
-                    loop["curves"] = polygon_curves(sample_loop(loop["curves"], 32), tolerance)
-        refitted = build_solid(changed)
-        assert refitted.valid and refitted.unmeshable == [] and not refitted.failures
-        assert refitted.volume() == pytest.approx(built.volume(), rel=0.01)
+    for cylinder in program["cylinders"]:
+        if cylinder["index"] == 11:
+            for loop in cylinder["loops"]:
+                loop["curves"] = polygon_curves(sample_loop(loop["curves"], 32), tolerance)
+    refitted = build_solid(program)
+    assert refitted.valid and refitted.unmeshable == [] and not refitted.failures
+    assert refitted.volume() == pytest.approx(built.volume(), rel=0.01)
 
 
 def test_a_face_the_step_round_trip_leaves_unmeshable_is_a_problem_of_the_refined_solid() -> None:

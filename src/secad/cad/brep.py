@@ -49,7 +49,7 @@ from OCP.IFSelect import IFSelect_ReturnStatus
 from OCP.ShapeFix import ShapeFix_Shape
 from OCP.ShapeUpgrade import ShapeUpgrade_UnifySameDomain
 from OCP.STEPControl import STEPControl_Reader
-from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SOLID, TopAbs_State
+from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SOLID, TopAbs_State, TopAbs_VERTEX
 from OCP.TopExp import TopExp, TopExp_Explorer
 from OCP.TopLoc import TopLoc_Location
 from OCP.TopoDS import TopoDS, TopoDS_Edge, TopoDS_Face, TopoDS_Shape, TopoDS_Wire
@@ -353,25 +353,32 @@ def untriangulated_faces(shape: TopoDS_Shape, size: float) -> int:
     return len(untriangulated_face_points(shape, size))
 
 
-def untriangulated_face_points(shape: TopoDS_Shape, size: float) -> list[tuple[float, float, float]]:
-    """A point on each face that OpenCascade's mesher leaves without triangles (see
-    `untriangulated_faces`): where the face lies, to tell which of the shapes combined into it
-    brought the face."""
+def untriangulated_face_points(shape: TopoDS_Shape, size: float) -> list[list[tuple[float, float, float]]]:
+    """For each face that OpenCascade's mesher leaves without triangles (see `untriangulated_faces`),
+    points of it: its vertices, and a point inside it where the face classifier finds one (a face the
+    mesher cannot fill may be one it cannot classify either). Where the face lies, to tell which of
+    the shapes combined into it brought the face."""
     BRepMesh_IncrementalMesh(shape, max(size * 1e-3, 1e-9), False, 0.2, True)
-    points = []
+    faces = []
     explorer = TopExp_Explorer(shape, TopAbs_FACE)
     while explorer.More():
         face = TopoDS.Face(explorer.Current())
         if BRep_Tool.Triangulation_s(face, TopLoc_Location()) is None:
-            points.append(_point_on_face(face))
+            found = IndexedMap_TopoDS_Shape_TopTools_ShapeMapHasher()
+            TopExp.MapShapes_s(face, TopAbs_VERTEX, found)
+            points = [BRep_Tool.Pnt_s(TopoDS.Vertex(found.FindKey(k))) for k in range(1, found.Extent() + 1)]
+            corners = [(point.X(), point.Y(), point.Z()) for point in points]
+            inside = _point_inside_face(face)
+            faces.append(corners + ([inside] if inside is not None else []))
         explorer.Next()
     BRepTools.Clean_s(shape)  # so the export meshes afresh at its own tolerance
-    return points
+    return faces
 
 
-def _point_on_face(face: TopoDS_Face, steps: int = 16) -> tuple[float, float, float]:
-    """A point inside a face: the first of a grid over its parameter range that the face holds (an
-    annulus's or a sliver's centre of mass lies off it), else the middle of that range."""
+def _point_inside_face(face: TopoDS_Face, steps: int = 16) -> tuple[float, float, float] | None:
+    """A point inside a face: the middle of its parameter range or the first point of a grid over it
+    that the face classifier puts inside (an annulus's or a sliver's centre of mass lies off it);
+    None where it puts none there."""
     surface = BRepAdaptor_Surface(face)
     u_low, u_high, v_low, v_high = BRepTools.UVBounds_s(face)
     tolerance = BRep_Tool.Tolerance_s(face)
@@ -380,11 +387,9 @@ def _point_on_face(face: TopoDS_Face, steps: int = 16) -> tuple[float, float, fl
             for i in range(steps) for j in range(steps)]
     for u, v in [middle, *grid]:
         if BRepClass_FaceClassifier(face, gp_Pnt2d(u, v), tolerance).State() == TopAbs_State.TopAbs_IN:
-            break
-    else:
-        u, v = middle
-    point = surface.Value(u, v)
-    return (point.X(), point.Y(), point.Z())
+            point = surface.Value(u, v)
+            return (point.X(), point.Y(), point.Z())
+    return None
 
 
 def distance_to_boundary(shape: TopoDS_Shape, point: Sequence[float]) -> float:

@@ -157,13 +157,14 @@ def build_solid(program: dict[str, Any]) -> BuiltSolid:
 
 
 def _face_owners(
-    shapes: dict[int, Any], points: list[tuple[float, float, float]], size: float
+    shapes: dict[int, Any], faces: list[list[tuple[float, float, float]]], size: float
 ) -> list[list[int]]:
-    """For each point on a face of the solid, the cylinders on whose boundary it lies."""
+    """For each face of the solid (as points of it), the cylinders on whose boundary all of it lies."""
     tolerance = UNMESHED_FACE_TOLERANCE * size
     return [
-        [index for index, shape in shapes.items() if brep.distance_to_boundary(shape, point) <= tolerance]
-        for point in points
+        [index for index, shape in shapes.items()
+         if all(brep.distance_to_boundary(shape, point) <= tolerance for point in points)]
+        for points in faces
     ]
 
 
