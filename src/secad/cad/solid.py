@@ -145,8 +145,7 @@ def build_solid(program: dict[str, Any]) -> BuiltSolid:
             size = brep.diagonal(built.shape)
             unmeshed = brep.untriangulated_face_points(built.shape, size)
             if unmeshed:
-                count = len(unmeshed)
-                built.problems = [f"OpenCascade cannot triangulate {count} face{'s' if count > 1 else ''}"]
+                built.problems = [unmeshed_problem(len(unmeshed))]
                 own = [i for i, shape in built_shapes.items() if brep.untriangulated_faces(shape, size)]
                 built.unmeshed_face_owners = [o for o in _face_owners(built_shapes, unmeshed, size) if o]
                 built.unmeshable = sorted(set(own).union(*built.unmeshed_face_owners))
@@ -154,6 +153,11 @@ def build_solid(program: dict[str, Any]) -> BuiltSolid:
     else:
         built.problems = ["no cylinder could be built"]
     return built
+
+
+def unmeshed_problem(count: int) -> str:
+    """The problem a solid has where the mesher leaves `count` of its faces empty."""
+    return f"OpenCascade cannot triangulate {count} face{'s' if count > 1 else ''}"
 
 
 def _face_owners(

@@ -42,7 +42,7 @@ from secad.cad.refine.selection import (
 )
 from secad.cad.refine.surface import Surface
 from secad.cad.refine.typed import refined_typed
-from secad.cad.solid import build_solid
+from secad.cad.solid import build_solid, unmeshed_problem
 
 log = logging.getLogger(__name__)
 
@@ -173,7 +173,7 @@ def step_problems(shape: Any) -> list[str]:
         found = brep.problems(read)
         if not found:
             unmeshed = brep.untriangulated_faces(read, brep.diagonal(read))
-            found = [f"OpenCascade cannot triangulate {unmeshed} face{'s' if unmeshed > 1 else ''}"] if unmeshed else []
+            found = [unmeshed_problem(unmeshed)] if unmeshed else []
         return [f"after a STEP round trip: {problem}" for problem in found]
 
 
