@@ -23,7 +23,7 @@ from secad.data.scan_sampling import (
     scan_surface_resolution,
     scan_voxels,
 )
-from secad.data.scan_walls import enclosed_cells, pooled_moments, wall_half_thickness
+from secad.data.scan_walls import enclosed_cells, pooled_moments, wall_half_thickness, wall_moments, wall_planes
 from secad.data.shape import shape_seed
 from secad.data.synthetic import synthetic_scan
 from secad.errors import InputError, SecadError
@@ -287,6 +287,50 @@ def test_pooling_along_a_wall_narrows_the_two_layer_measure() -> None:
         assert np.mean(pooled) == pytest.approx(expected, abs=0.02)
 
 
+def test_the_points_across_a_wall_are_taken_in_a_cylinder() -> None:
+    # Two faces 2.5 noise deviations apart, their points two noise deviations apart along them (a plate
+    # 1.25 % of its size with 0.25 % noise, 60,000 points), measured from points on the mid-plane. The
+    # nearest points in space would be a sphere around each, which holds more of each face's inner
+    # noise than of its outer: the moments then read the wall about 4 % thin.
+    rng = np.random.default_rng(0)
+    half, noise = 0.16, 0.064
+    face = rng.choice([-half, half], 60000)
+    measured = np.column_stack([rng.uniform(-11.0, 11.0, (60000, 2)), face]) + rng.normal(scale=noise, size=(60000, 3))
+    centres = np.column_stack([rng.uniform(-5.0, 5.0, (400, 2)), np.zeros(400)])
+    _, normals, offsets = wall_planes(measured, centres, 256)
+    assert offsets.shape == (400, 256) and np.all(np.abs(normals[:, 2]) > 0.995)
+    distances = offsets.astype(np.float64)
+    estimate, _ = wall_half_thickness(np.array([[np.mean(distances**2), np.mean(distances**4)]]))
+    assert estimate[0] == pytest.approx(half, rel=0.01)
+
+
+def test_stray_points_are_left_out_of_a_walls_thickness() -> None:
+    # 256 distances per neighbourhood from two faces 2.5 noise deviations apart, and about two of them
+    # stray points 3 to 7 noise deviations beyond a face (nearer, the outlier test does not see them).
+    rng = np.random.default_rng(0)
+    side = 40
+    grid = np.stack(np.meshgrid(np.arange(side), np.arange(side), indexing="ij"), axis=-1).reshape(-1, 2)
+    _, near = cKDTree(grid).query(grid, k=25)
+    half = 2.5
+    offsets = rng.choice([-half, half], (len(grid), 256)) + rng.normal(size=(len(grid), 256))
+    strays = rng.random(offsets.shape) < 1 / 128
+    count = int(strays.sum())
+    offsets[strays] = rng.choice([-1.0, 1.0], count) * rng.uniform(half + 3.0, half + 7.0, count)
+    kept = wall_moments(offsets, near, ScanConfig())
+    plain = wall_moments(offsets, near, ScanConfig(sheet_trim_passes=0))
+    assert np.median(wall_half_thickness(plain)[0]) < 0.97 * half
+    assert np.median(wall_half_thickness(kept)[0]) == pytest.approx(half, rel=0.005)
+
+
+@pytest.mark.parametrize("outliers", [0.0, 0.01], ids=["noise", "outliers"])
+def test_a_thin_plates_thickness_is_read_through_noise_and_strays(outliers: float) -> None:
+    # 2.4 noise deviations thick, as a plate 1.2 % of its size scanned with 0.25 % noise
+    plate = trimesh.creation.box(extents=(1.0, 0.75, 0.012))
+    points, _ = synthetic_scan(plate, points=30000, noise=0.0025, outliers=outliers, normals=False, seed=5)
+    walls = clean_scan(PointCloud(points, None, "xyz"), "plate").report["thin_walls"]
+    assert walls and walls["median_thickness"] == pytest.approx(0.012, rel=0.02)
+
+
 def test_thick_parts_and_unseen_sides_are_no_walls() -> None:
     for missing_side in (None, "-z"):
         points, _ = synthetic_scan(BOX, points=8000, noise=0.0025, missing_side=missing_side, normals=False, seed=2)
@@ -294,7 +338,8 @@ def test_thick_parts_and_unseen_sides_are_no_walls() -> None:
 
 
 @pytest.mark.parametrize("setting", [{"sheet_inside": 0.5}, {"sheet_two_layers": 0.7}, {"sheet_min_share": 1.5},
-                                     {"sheet_neighbours": 4}, {"sheet_pooling": -1}, {"unseen_side_share": 0.0},
+                                     {"sheet_neighbours": 4}, {"sheet_pooling": -1}, {"sheet_trim": 0.0},
+                                     {"sheet_trim_passes": -1}, {"unseen_side_share": 0.0},
                                      {"rim_shift": 1.0}, {"rim_window": 0.0}, {"unseen_side_area_tolerance": -0.1},
                                      {"unseen_side_past_share": 1.5}])
 def test_wall_settings_are_checked(setting: dict) -> None:
@@ -462,3 +507,4 @@ def test_the_plane_neighbourhood_grows_wider_than_the_noise() -> None:
     plate = trimesh.creation.box((1.0, 0.7, 0.012))
     points, _ = synthetic_scan(plate, points=60_000, noise=0.0025, normals=False, seed=2)
     assert "their 24 nearest" in clean_scan(PointCloud(points, None, "xyz"), "plate").report["denoised"]
+

@@ -62,6 +62,11 @@ class ScanConfig:
     # A wall's mid-plane and thickness are read from this many of the uncollapsed points around each
     # wall point: enough that the neighbourhood is far wider than the wall and its noise.
     sheet_neighbours: int = 256
+    # Of those, the ones farther from the wall's mid-plane than its half thickness plus sheet_trim noise
+    # deviations are stray points, left out of its thickness (`wall_moments`); the bound is read again
+    # without them sheet_trim_passes times.
+    sheet_trim: float = 4.0
+    sheet_trim_passes: int = 2
     # A side never scanned (`close_unseen_side`): the points' area-weighted normals sum to more than
     # this share of their area (a closed scan's sum to about 0).
     unseen_side_share: float = 0.2
@@ -117,6 +122,8 @@ class ScanConfig:
             raise SecadError(f"sheet_two_layers must be in (0, 2/3), got {self.sheet_two_layers}")
         if not 0.0 <= self.sheet_min_share <= 1.0:
             raise SecadError(f"sheet_min_share must be in [0, 1], got {self.sheet_min_share}")
+        if not self.sheet_trim > 0.0 or self.sheet_trim_passes < 0:
+            raise SecadError("sheet_trim must be above 0 and sheet_trim_passes at least 0")
         if self.sheet_pooling < 0:
             raise SecadError(f"sheet_pooling must be at least 0, got {self.sheet_pooling}")
         if not 0.0 < self.unseen_side_share <= 1.0:

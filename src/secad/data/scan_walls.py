@@ -14,10 +14,8 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from secad.data.scan_config import ScanConfig
-from secad.data.scan_normals import (
-    local_planes,
-    point_winding_numbers,
-)
+from secad.data.scan_normals import point_winding_numbers
+from secad.planes import fit_planes
 
 
 def points_on_unseen_walls(points: np.ndarray, normals: np.ndarray, areas: np.ndarray, neighbours: np.ndarray,
@@ -36,19 +34,65 @@ def points_on_unseen_walls(points: np.ndarray, normals: np.ndarray, areas: np.nd
 
 def wall_planes(measured: np.ndarray, centres: np.ndarray, neighbours: int,
                 chunk: int = 4096) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """For each centre, the plane of its `neighbours` nearest measured points (centroid, unit normal) and
-    the second and fourth moments of their distances from it, (M, 2)."""
+    """For each centre, the plane of the measured points around it (centroid, unit normal) and the
+    distances from it of the `neighbours` measured points nearest the centre along the plane, (M, k)
+    float32.
+
+    The plane is fitted to twice as many points, the nearest in space; the distances are those of the
+    half of them nearest along the plane, which on a wall thinner than the neighbourhood is wide is a
+    cylinder across it. The nearest in space would favour the points near a centre on the mid-plane
+    (a sphere around it reaches less far along the wall at the faces than at the middle): both layers
+    drawn in and their outer noise cut, a wall of a few noise deviations comes out a few percent thin.
+    """
     tree = cKDTree(measured)
     k = min(neighbours, len(measured))
+    wide = min(2 * k, len(measured))
     centroids, normals = np.empty_like(centres), np.empty_like(centres)
-    moments = np.empty((len(centres), 2))
+    offsets = np.empty((len(centres), k), dtype=np.float32)
     for start in range(0, len(centres), chunk):
-        _, index = tree.query(centres[start:start + chunk], k=k)
-        centroid, normal = local_planes(measured, index)
-        offset = np.einsum("nkj,nj->nk", measured[index] - centroid[:, None, :], normal)
-        centroids[start:start + chunk], normals[start:start + chunk] = centroid, normal
-        moments[start:start + chunk] = np.stack([(offset**2).mean(axis=1), (offset**4).mean(axis=1)], axis=1)
-    return centroids, normals, moments
+        stop = min(start + chunk, len(centres))
+        _, index = tree.query(centres[start:stop], k=wide)
+        group = measured[index.reshape(stop - start, wide)]
+        centroid, normal, _ = fit_planes(group)
+        relative = group - centres[start:stop, None, :]
+        across = np.matmul(relative, normal[:, :, None])[:, :, 0]
+        along = np.square(relative).sum(axis=2) - np.square(across)
+        cylinder = np.argpartition(along, k - 1, axis=1)[:, :k]
+        centroids[start:stop], normals[start:stop] = centroid, normal
+        # distances from the plane through the centroid rather than the centre
+        offsets[start:stop] = np.take_along_axis(across, cylinder, axis=1) - np.einsum(
+            "nj,nj->n", centroid - centres[start:stop], normal)[:, None]
+    return centroids, normals, offsets
+
+
+def wall_moments(offsets: np.ndarray, neighbours: np.ndarray, config: ScanConfig) -> np.ndarray:
+    """The second and fourth moments (M, 2) of the wall points' distances from their planes (M, k),
+    pooled along the wall (`pooled_moments` over the neighbour graph (M, n)), without the distances
+    that neither face gives.
+
+    A distance beyond the half thickness plus `sheet_trim` noise deviations (both as the pooled moments
+    read them) is a stray point the outlier test left: in a thin plate's box many lie within a few
+    noise deviations of it, and the fourth moment weighs them so much that one per neighbourhood thins
+    the wall by several percent. The bound is read again from the moments without them,
+    `sheet_trim_passes` times; a two-layer Gaussian keeps all but a few in 10,000 of its points.
+    """
+    squares = np.square(offsets, dtype=np.float32)
+
+    def pooled_without(kept: np.ndarray) -> np.ndarray:
+        count = np.maximum(kept.sum(axis=1), 1)
+        kept_squares = np.where(kept, squares, np.float32(0.0))
+        moments = np.stack([kept_squares.sum(axis=1, dtype=np.float64),
+                            np.square(kept_squares).sum(axis=1, dtype=np.float64)], axis=1) / count[:, None]
+        return pooled_moments(moments, neighbours, config.sheet_pooling)
+
+    pooled = pooled_without(np.ones(offsets.shape, dtype=bool))
+    for _ in range(config.sheet_trim_passes):
+        half, _ = wall_half_thickness(pooled)
+        noise = np.sqrt(np.clip(pooled[:, 0] - half**2, 0.0, None))
+        # relative slack: two noise-free faces sit at exactly the half thickness, up to rounding
+        bound = (half + config.sheet_trim * noise) * (1.0 + 1e-6)
+        pooled = pooled_without(squares <= (bound**2)[:, None])
+    return pooled
 
 
 def wall_half_thickness(moments: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -84,9 +128,9 @@ def rebuild_thin_walls(points: np.ndarray, normals: np.ndarray, areas: np.ndarra
 
     Each point on such a wall (`points_on_unseen_walls`) whose measured (not denoised) points around it
     form two layers is replaced by two, on the wall's faces (`wall_planes`; `wall_half_thickness` of the
-    moments pooled along the wall by `pooled_moments`: one neighbourhood's measure is too noisy to tell
-    a wall under three noise deviations thick from one noisy face, a region's is not), each with the
-    point's area and the face's outward normal. The winding number of the result is then about 1
+    moments pooled along the wall, stray points left out, by `wall_moments`: one neighbourhood's measure
+    is too noisy to tell a wall under three noise deviations thick from one noisy face, a region's is
+    not), each with the point's area and the face's outward normal. The winding number of the result is then about 1
     between the faces. Returns the points, normals and areas, and a report (None where no wall was found).
     """
     wall = points_on_unseen_walls(points, normals, areas, neighbours, config)
@@ -94,10 +138,10 @@ def rebuild_thin_walls(points: np.ndarray, normals: np.ndarray, areas: np.ndarra
     if wall.sum() < enough:
         return points, normals, areas, None
     candidates = np.flatnonzero(wall)
-    centroids, plane_normals, moments = wall_planes(measured, points[candidates], config.sheet_neighbours)
+    centroids, plane_normals, offsets = wall_planes(measured, points[candidates], config.sheet_neighbours)
     _, near = cKDTree(points[candidates]).query(points[candidates], k=min(config.normal_neighbours + 1,
                                                                            len(candidates)))
-    half, two_layers = wall_half_thickness(pooled_moments(moments, near, config.sheet_pooling))
+    half, two_layers = wall_half_thickness(wall_moments(offsets, near, config))
     # One noisy face (as at the rim of a side the scanner never saw) is no wall.
     layered = two_layers >= config.sheet_two_layers
     wall[candidates[~layered]] = False
@@ -116,9 +160,10 @@ def rebuild_thin_walls(points: np.ndarray, normals: np.ndarray, areas: np.ndarra
         "share": round(count / len(wall), 4),
         "median_thickness": float(2.0 * np.median(half)),
         "rule": (f"winding number one point spacing behind the point below {config.sheet_inside:g} (median over "
-                 f"its neighbours) and its {config.sheet_neighbours} nearest measured points in two layers "
-                 f"(at least {config.sheet_two_layers:g}, pooled over {config.sheet_pooling} steps along the "
-                 "wall); each such point replaced by two, on the wall's faces"),
+                 f"its neighbours) and its {config.sheet_neighbours} nearest measured points along the wall in "
+                 f"two layers (at least {config.sheet_two_layers:g}, pooled over {config.sheet_pooling} steps "
+                 f"along the wall, points beyond the half thickness plus {config.sheet_trim:g} noise deviations "
+                 "left out); each such point replaced by two, on the wall's faces"),
     }
     return points, normals, areas, report
 
