@@ -134,3 +134,24 @@ def test_an_arc_follows_the_points() -> None:
     # without the points the arc is the section's, half a resolution out
     (plain_arc,) = [c for c in fit_ring(ring, _config()).curves if c["type"] == "arc"]
     assert np.linalg.norm(plain_arc["mid"]) == pytest.approx(grown, abs=0.1 * RESOLUTION)
+
+
+def test_a_noisy_circle_is_read_from_its_measured_points() -> None:
+    # A rod scanned with noise an eighth of its radius (five resolutions). Its denoised points lie inside
+    # it (each moved onto its neighbours' plane, which cuts the circle as a chord does), and so does the
+    # section, here 3 % small. The positions as measured lie about the rod, but a band of 1.5
+    # resolutions round the section holds only the noise nearest it, and noise along the circle carries
+    # each point out by its square over twice the radius. Read with the noise (3 deviations each side,
+    # the radius corrected), the circle is the rod's.
+    radius, noise = 0.4, 0.05
+    rng = np.random.default_rng(4)
+    angles = rng.uniform(0, 2 * np.pi, 6000)
+    directions = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    points = directions * radius + rng.normal(0.0, noise, (6000, 2))
+    normals = np.column_stack([directions, np.zeros(6000)])
+    section = np.linspace(0, 2 * np.pi, 90, endpoint=False)
+    ring = np.stack([np.cos(section), np.sin(section)], axis=1) * 0.97 * radius
+    (measured,) = fit_ring(ring, _config(), walls=WallPoints(points, normals, noise=noise)).curves
+    assert measured["type"] == "circle" and measured["radius"] == pytest.approx(radius, rel=0.005)
+    (plain,) = fit_ring(ring, _config(), walls=WallPoints(points, normals)).curves
+    assert plain["radius"] < 0.98 * radius

@@ -84,6 +84,10 @@ from secad.errors import InputError
 
 log = logging.getLogger(__name__)
 
+# the median of |x| for x drawn from the standard normal distribution: a Gaussian noise's median
+# distance from the surface over its standard deviation
+_MEDIAN_OF_ABSOLUTE_NORMAL = 0.6744897501960817
+
 
 @dataclass
 class Scan:
@@ -98,6 +102,13 @@ class Scan:
     wall_thickness: float = 0.0  # median thickness of the thin walls rebuilt (`rebuild_thin_walls`); 0: none
     # the last points, which no scanner measured: the plane closing a side never scanned (`close_unseen_side`)
     closing_points: int = 0
+    # Where the points were denoised: each one's position as measured (on a rebuilt thin wall and on a
+    # closing plane, the point itself), and the standard deviation of the noise across the surface.
+    # A fit to the measured positions has the noise to average out but not the denoising's bias: the
+    # points of a curved wall moved onto their neighbours' planes lie inside it by the neighbourhood's
+    # sagitta, and a corner's are rounded.
+    measured: np.ndarray | None = None
+    noise: float = 0.0
 
     def winding_numbers(self, queries: np.ndarray) -> np.ndarray:
         """Fast winding number of the oriented points at each query (about 1 inside, 0 outside)."""
@@ -118,8 +129,10 @@ class Scan:
 
     def normalized(self, center: np.ndarray, scale: float) -> Scan:
         """The scan moved and scaled by (x - center) / scale."""
+        measured = None if self.measured is None else (self.measured - center) / scale
         return Scan((self.points - center) / scale, self.normals, self.areas / scale**2, self.report,
-                    self.normals_given, self.config, self.wall_thickness / scale, self.closing_points)
+                    self.normals_given, self.config, self.wall_thickness / scale, self.closing_points,
+                    measured, self.noise / scale)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -252,6 +265,10 @@ def clean_scan(cloud: PointCloud, path: object, config: ScanConfig | None = None
         "denoised": (f"projected onto the planes of their {plane_k} nearest neighbours (median distance from "
                      f"them {residual / spacing:.2f} x the point spacing)") if denoised else False,
     }
+    noise = residual / _MEDIAN_OF_ABSOLUTE_NORMAL if denoised else 0.0
+    if denoised:
+        report["noise"] = {"deviation": noise, "rule": "the points' median distance from their neighbours' planes "
+                           "over a Gaussian noise's (0.674 deviations)"}
     if normals is not None:
         report["normals"] = "given"
         # Given normals are trusted for direction; a file whose normals all point inwards is turned.
@@ -270,15 +287,18 @@ def clean_scan(cloud: PointCloud, path: object, config: ScanConfig | None = None
         report["oriented_parts"] = int(parts)
         if normals_note:
             report["normals_note"] = normals_note
-    points, normals, areas, walls = rebuild_thin_walls(points, normals, areas, measured, neighbours, config)
+    points, normals, areas, measured, walls = rebuild_thin_walls(points, normals, areas, measured, neighbours,
+                                                                 config)
     report["thin_walls"] = walls or False
     measured_count = len(points)
     points, normals, areas, report["unseen_side"] = close_unseen_side(points, normals, areas, config)
+    measured = np.concatenate([measured, points[measured_count:]])
     report["inside_test"] = (f"fast winding number of the oriented points (libigl, order "
                              f"{config.winding_expansion_order}), area per point from its "
                              f"{config.area_neighbours} nearest neighbours; inside where >= 0.5")
     return Scan(points, normals, areas, report, normals_given=report["normals"] == "given", config=config,
-                wall_thickness=walls["median_thickness"] if walls else 0.0, closing_points=len(points) - measured_count)
+                wall_thickness=walls["median_thickness"] if walls else 0.0, closing_points=len(points) - measured_count,
+                measured=measured if denoised else None, noise=noise)
 
 
 def _planes_wider_than_the_noise(points: np.ndarray, tree: cKDTree, projected: np.ndarray, residual: float, k: int,

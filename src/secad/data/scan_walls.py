@@ -123,7 +123,7 @@ def pooled_moments(moments: np.ndarray, neighbours: np.ndarray, steps: int) -> n
 
 def rebuild_thin_walls(points: np.ndarray, normals: np.ndarray, areas: np.ndarray, measured: np.ndarray,
                        neighbours: np.ndarray, config: ScanConfig
-                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any] | None]:
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any] | None]:
     """Walls the inside test cannot see, rebuilt as their two faces.
 
     Each point on such a wall (`points_on_unseen_walls`) whose measured (not denoised) points around it
@@ -131,12 +131,13 @@ def rebuild_thin_walls(points: np.ndarray, normals: np.ndarray, areas: np.ndarra
     moments pooled along the wall, stray points left out, by `wall_moments`: one neighbourhood's measure
     is too noisy to tell a wall under three noise deviations thick from one noisy face, a region's is
     not), each with the point's area and the face's outward normal. The winding number of the result is then about 1
-    between the faces. Returns the points, normals and areas, and a report (None where no wall was found).
+    between the faces. Returns the points, normals and areas, the measured positions beside them (a
+    rebuilt point's own), and a report (None where no wall was found).
     """
     wall = points_on_unseen_walls(points, normals, areas, neighbours, config)
     enough = max(1, math.ceil(config.sheet_min_share * len(points)))
     if wall.sum() < enough:
-        return points, normals, areas, None
+        return points, normals, areas, measured, None
     candidates = np.flatnonzero(wall)
     centroids, plane_normals, offsets = wall_planes(measured, points[candidates], config.sheet_neighbours)
     _, near = cKDTree(points[candidates]).query(points[candidates], k=min(config.normal_neighbours + 1,
@@ -147,12 +148,13 @@ def rebuild_thin_walls(points: np.ndarray, normals: np.ndarray, areas: np.ndarra
     wall[candidates[~layered]] = False
     count = int(wall.sum())
     if count < enough:
-        return points, normals, areas, None
+        return points, normals, areas, measured, None
     on_wall, centroids, plane_normals, half = (points[wall], centroids[layered], plane_normals[layered],
                                                half[layered])
     mid = on_wall - np.einsum("ij,ij->i", on_wall - centroids, plane_normals)[:, None] * plane_normals
     offset = half[:, None] * plane_normals
     points = np.concatenate([points[~wall], mid + offset, mid - offset])
+    measured = np.concatenate([measured[~wall], points[len(measured) - count:]])
     normals = np.concatenate([normals[~wall], plane_normals, -plane_normals])
     areas = np.concatenate([areas[~wall], areas[wall], areas[wall]])
     report = {
@@ -165,7 +167,7 @@ def rebuild_thin_walls(points: np.ndarray, normals: np.ndarray, areas: np.ndarra
                  f"along the wall, points beyond the half thickness plus {config.sheet_trim:g} noise deviations "
                  "left out); each such point replaced by two, on the wall's faces"),
     }
-    return points, normals, areas, report
+    return points, normals, areas, measured, report
 
 
 def rim_points(points: np.ndarray, neighbours: np.ndarray, open_towards: np.ndarray, shift: float,

@@ -111,7 +111,7 @@ def refinement_surface(loaded: LoadedInput, scan_surface: Any = None) -> Any:
         spacing = float(np.sqrt(np.median(unit.areas)))
         resolution = max(spacing, 1.0 / scan_surface_resolution(unit))
         return ScanSurface(scan_surface_mesh(unit), unit.points, unit.normals, unit.areas, unit.inside, resolution,
-                           scan_surface)
+                           scan_surface, unit.measured, unit.noise)
     if loaded.mesh is not None:
         vertices = (np.asarray(loaded.mesh.vertices, dtype=np.float64) - center) / scale
         mesh = trimesh.Trimesh(vertices, np.asarray(loaded.mesh.faces), process=False)

@@ -164,20 +164,20 @@ def chosen_extrusions(choices: list[Choice], pool: Pool, config: RefineConfig) -
 
 
 def wall_points(
-    oriented: tuple[np.ndarray, np.ndarray] | None, extrusion: Extrusion, config: RefineConfig
+    oriented: fitting.OrientedPoints | None, extrusion: Extrusion, config: RefineConfig
 ) -> fitting.WallPoints | None:
     """The input's oriented points that may lie on the extrusion's walls, in its sketch frame: those
     between its caps whose normals lie within `wall_refit_degrees` of its sketch plane. None where
     nothing is refitted (an exact mesh, or refitting off)."""
     if oriented is None or config.wall_refit_reach <= 0:
         return None
-    points, normals = oriented
+    points, normals = oriented.points, oriented.normals
     frame = np.asarray(extrusion.frame, dtype=np.float64)
     heights = points @ frame[2]
     keep = (heights >= extrusion.low) & (heights <= extrusion.high)
     keep &= np.abs(normals @ frame[2]) <= np.sin(np.radians(config.wall_refit_degrees))
     side = 1.0 if extrusion.operation == ADD else -1.0
-    return fitting.WallPoints(points[keep] @ frame[:2].T, normals[keep] @ frame.T, side)
+    return fitting.WallPoints(points[keep] @ frame[:2].T, normals[keep] @ frame.T, side, oriented.noise)
 
 
 def assemble(
@@ -188,7 +188,7 @@ def assemble(
     exact: set[int],
     bounds: np.ndarray | None = None,
     shared: bool = True,
-    oriented: tuple[np.ndarray, np.ndarray] | None = None,
+    oriented: fitting.OrientedPoints | None = None,
 ) -> tuple[dict[str, Any], list[int]]:
     """A program of the extrusions; those whose position is in `exact` get the section polygon's lines
     instead of fitted curves; `shared`: sketches on one plane direction share near points, circles and

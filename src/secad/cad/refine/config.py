@@ -332,6 +332,10 @@ class RefineConfig:
     wall_refit_reach: float = 0.0
     wall_refit_degrees: float = 30.0
     wall_refit_min_points: int = 12
+    # Where the points are the scan's as measured (`fitting.OrientedPoints.noise` above 0), the band
+    # is at least this many of their noise deviations wide on either side: a band narrower than the
+    # noise holds its near half only, which draws the fit towards the curve it starts from.
+    wall_refit_noise: float = 3.0
 
     # --- selection of extrusions
     occupancy_uniform: int = 24_000  # uniform samples in the part's bounding box

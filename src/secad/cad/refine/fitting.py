@@ -50,19 +50,39 @@ class Piece:
 Carrier = tuple[str, np.ndarray, Any]
 
 
+@dataclass(frozen=True)
+class OrientedPoints:
+    """An input's own points (N, 3) and unit outward normals, which the curves drawn on its sections are
+    refitted to. `noise`: the standard deviation of the points' noise across the surface where they
+    are a scan's positions as measured, 0 where they lie on it. Measured positions keep the noise but
+    not the averaging's bias: averaged onto their neighbours' planes, the points of a curved wall move
+    towards its inside by about the neighbourhood's sagitta, and a corner's are rounded."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    noise: float = 0.0
+
+
 @dataclass
 class WallPoints:
     """An input's oriented points in a sketch's frame, for refitting its curves: their sketch
     coordinates (N, 2) and their unit normals (N, 3) in the frame (sketch x, y and the extrusion
     axis). `side` is +1 where the part's outside lies to the right of a counter-clockwise loop's travel
-    (an addition's outline), -1 where it lies to the left (a cut's, or a hole's)."""
+    (an addition's outline), -1 where it lies to the left (a cut's, or a hole's). `noise`: as in
+    `OrientedPoints`."""
 
     points: np.ndarray
     normals: np.ndarray
     side: float = 1.0
+    noise: float = 0.0
 
     def flipped(self) -> WallPoints:
-        return WallPoints(self.points, self.normals, -self.side)
+        return WallPoints(self.points, self.normals, -self.side, self.noise)
+
+    def band(self, config: RefineConfig) -> float:
+        """How far from a curve its points are looked for: `wall_refit_band`, and wide enough to hold
+        the noise (`wall_refit_noise` deviations)."""
+        return max(config.wall_refit_band, config.wall_refit_noise * self.noise)
 
 
 @dataclass
@@ -457,7 +477,7 @@ def _facing(normals: np.ndarray, outward: np.ndarray, config: RefineConfig) -> n
 
 def _refitted_line(start: np.ndarray, end: np.ndarray, walls: WallPoints, config: RefineConfig) -> Carrier | None:
     """("line", a point, the direction) fitted to the points along the chord start-end, or None."""
-    reach, band = config.wall_refit_reach, config.wall_refit_band
+    reach, band = config.wall_refit_reach, walls.band(config)
     chord = end - start
     length = float(np.linalg.norm(chord))
     if length <= 2 * reach:
@@ -485,8 +505,10 @@ def _refitted_circle(
     center: np.ndarray, radius: float, start_angle: float, sweep: float, walls: WallPoints, config: RefineConfig
 ) -> Carrier | None:
     """("circle", centre, radius) fitted to the points along the arc of `sweep` radians from
-    `start_angle` (a full circle: sweep 2 pi), or None."""
-    reach, band = config.wall_refit_reach, config.wall_refit_band
+    `start_angle` (a full circle: sweep 2 pi), or None. On measured points the radius is corrected
+    for their noise: noise along the circle moves a point out by its square over twice the radius, so
+    that a least-squares fit comes out that much too large."""
+    reach, band = config.wall_refit_reach, walls.band(config)
     offsets = walls.points - center
     distances = np.linalg.norm(offsets, axis=1)
     near = np.abs(distances - radius) <= band
@@ -505,8 +527,9 @@ def _refitted_circle(
     if np.count_nonzero(near) < config.wall_refit_min_points:
         return None
     fitted_center, fitted_radius = fit_circle(walls.points[near])
-    if not np.isfinite(fitted_radius) or fitted_radius > config.max_arc_radius:
+    if not np.isfinite(fitted_radius) or fitted_radius > config.max_arc_radius or walls.noise > fitted_radius / 2:
         return None
+    fitted_radius -= walls.noise**2 / (2 * fitted_radius)
     # the refitted circle stays within reach of the arc at its ends and middle (a shallow arc's centre
     # may move far where the arc itself moves a little)
     if full:

@@ -29,6 +29,7 @@ from secad.cad.refine.axes import candidate_axes, snap_axis
 from secad.cad.refine.blends import blend_regions, blends_report
 from secad.cad.refine.config import RefineConfig
 from secad.cad.refine.edge_blends import OPERATIONS, fit_edge_blends
+from secad.cad.refine.fitting import OrientedPoints
 from secad.cad.refine.occupancy import cylinder_inside, occupancy_iou, program_inside, sketch_region
 from secad.cad.refine.regions import clean_region, overlay
 from secad.cad.refine.selection import (
@@ -240,7 +241,7 @@ def _build(
     config: RefineConfig,
     bounds: np.ndarray | None,
     units: str,
-    oriented: tuple[np.ndarray, np.ndarray] | None = None,
+    oriented: OrientedPoints | None = None,
 ) -> tuple[dict[str, Any] | None, Any, dict[str, Any]]:
     """Assemble and build the extrusions: with fitted curves; else with the exact section polygons
     on the fewest cylinders, then on every one named, then everywhere (`_exact_positions`); else one

@@ -14,6 +14,7 @@ from shapely.geometry import MultiPolygon, Polygon
 
 from secad.cad.curves import line_intersection
 from secad.cad.refine.config import RefineConfig, ScanSurfaceConfig
+from secad.cad.refine.fitting import OrientedPoints
 from secad.cad.refine.regions import clean_region
 from secad.cad.refine.surface import (
     CapLevel,
@@ -132,6 +133,9 @@ class ScanSurface(MeshSurface):
 
     `resolution` is the smallest length the scan resolves (the larger of its point spacing and the
     meshing grid's pitch); the refinement's tolerances grow to it (`RefineConfig.for_resolution`).
+    `measured`: each point's position as measured, its noise not averaged out, which the curves are
+    refitted to (`oriented_points`; the points themselves where None), and `noise` that noise's
+    standard deviation.
     """
 
     def __init__(
@@ -143,6 +147,8 @@ class ScanSurface(MeshSurface):
         inside: InsideTest,
         resolution: float,
         config: ScanSurfaceConfig | None = None,
+        measured: np.ndarray | None = None,
+        noise: float = 0.0,
     ) -> None:
         super().__init__(mesh, inside)
         self.resolution = float(resolution)
@@ -152,6 +158,8 @@ class ScanSurface(MeshSurface):
         self._point_normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
         self._point_areas = np.asarray(areas, dtype=np.float64)
         self._point_area = float(self._point_areas.sum())
+        self._measured = self._points if measured is None else np.asarray(measured, dtype=np.float64)
+        self._noise = float(noise) if measured is not None else 0.0
 
     def tessellation(self, config: RefineConfig) -> Tessellation:
         # the surface is meshed from the scan's inside test, not tessellated from curves: its facets
@@ -396,8 +404,8 @@ class ScanSurface(MeshSurface):
             map_rings(region, lambda ring: sharpen_corners(ring, span, turn), grid, min_area) for region in smoothed
         ]
 
-    def oriented_points(self) -> tuple[np.ndarray, np.ndarray] | None:
-        return self._points, self._point_normals
+    def oriented_points(self) -> OrientedPoints | None:
+        return OrientedPoints(self._measured, self._point_normals, self._noise)
 
     def surface_samples(self, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         chosen = rng.choice(len(self._points), count, p=self._point_areas / self._point_area)

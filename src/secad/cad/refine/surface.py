@@ -23,6 +23,7 @@ from shapely.geometry import MultiPolygon
 
 from secad.cad.refine.config import RefineConfig
 from secad.cad.refine.curved_faces import curved_facets, cylindrical_regions
+from secad.cad.refine.fitting import OrientedPoints
 from secad.cad.refine.regions import clean_region, rings_to_region
 
 
@@ -133,7 +134,7 @@ class Surface(Protocol):
         """How far each of the (M, 3) points lies from the surface, (M,)."""
         ...
 
-    def oriented_points(self) -> tuple[np.ndarray, np.ndarray] | None:
+    def oriented_points(self) -> OrientedPoints | None:
         """The input's own points and unit outward normals where its sections only approximate it (a
         scan: they come from a mesh of its inside test), for refitting the curves drawn on them; None
         where the sections lie on the input's faces (a mesh)."""
@@ -518,7 +519,7 @@ class MeshSurface:
             np.ascontiguousarray(points, dtype=np.float64), self._vertices, np.ascontiguousarray(self._faces))[0]
         return np.sqrt(np.asarray(squared, dtype=np.float64))
 
-    def oriented_points(self) -> tuple[np.ndarray, np.ndarray] | None:
+    def oriented_points(self) -> OrientedPoints | None:
         return None
 
     def surface_samples(self, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
