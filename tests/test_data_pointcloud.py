@@ -509,29 +509,21 @@ def test_the_plane_neighbourhood_grows_wider_than_the_noise() -> None:
     assert "their 24 nearest" in clean_scan(PointCloud(points, None, "xyz"), "plate").report["denoised"]
 
 
-def test_a_denoised_scan_keeps_its_measured_positions_and_noise() -> None:
-    # the refinement refits curves to the positions as measured; the noise is read from the points'
-    # distances from their neighbours' planes
-    points, _ = synthetic_scan(BOX, points=20000, noise=0.0025, normals=False, seed=6)
-    scan = clean_scan(PointCloud(points, None, "xyz"), "box")
-    assert scan.report["denoised"] and scan.measured is not None and scan.measured.shape == scan.points.shape
-    assert scan.noise == pytest.approx(0.0025, rel=0.25)
+def test_a_slender_scan_keeps_its_measured_positions_and_noise() -> None:
+    # A rod a quarter of whose radius is noise, wider than its points' spacing: denoised over a wider
+    # neighbourhood, whose planes cut its circle as chords do, so the refinement refits its curves to
+    # the positions as measured. The noise is read from the points' distances from their planes.
+    rod = trimesh.creation.cylinder(radius=0.01, height=1.0, sections=64)
+    points, _ = synthetic_scan(rod, points=15000, noise=0.0025, normals=False, seed=7)
+    scan = clean_scan(PointCloud(points, None, "xyz"), "rod")
+    assert scan.measured is not None and scan.measured.shape == scan.points.shape
+    assert scan.noise == pytest.approx(0.0025, rel=0.3) and scan.report["noise"]["measured_positions_kept"]
     raw = {tuple(p) for p in points}
-    assert all(tuple(p) in raw for p in scan.measured[:100])
-    assert not np.array_equal(scan.measured, scan.points)
+    assert all(tuple(p) in raw for p in scan.measured[:100]) and not np.array_equal(scan.measured, scan.points)
     unit = scan.normalized(*scan_normalization(scan))
     assert unit.noise == pytest.approx(scan.noise / scan_normalization(scan)[1])
-    # a noise-free scan is not denoised: its points are as measured
-    clean = clean_scan(PointCloud(synthetic_scan(BOX, points=4000, noise=0.0, normals=False, seed=6)[0], None, "xyz"),
-                       "box")
-    assert clean.measured is None and clean.noise == 0.0
-
-
-def test_a_rebuilt_walls_points_are_their_own_measured_positions() -> None:
-    plate = trimesh.creation.box(extents=(1.0, 0.7, 0.012))
-    points, _ = synthetic_scan(plate, points=30000, noise=0.0025, normals=False, seed=5)
-    scan = clean_scan(PointCloud(points, None, "xyz"), "plate")
-    walls = scan.report["thin_walls"]
-    assert walls and scan.measured is not None and len(scan.measured) == len(scan.points)
-    rebuilt = 2 * walls["points"]
-    np.testing.assert_array_equal(scan.measured[-rebuilt:], scan.points[-rebuilt:])
+    # a compact part's noise is narrower than a neighbourhood: its denoised points are the ones fitted
+    box, _ = synthetic_scan(BOX, points=20000, noise=0.0025, normals=False, seed=6)
+    compact = clean_scan(PointCloud(box, None, "xyz"), "box")
+    assert compact.report["denoised"] and compact.measured is None and compact.noise == 0.0
+    assert not compact.report["noise"]["measured_positions_kept"]

@@ -102,11 +102,14 @@ class Scan:
     wall_thickness: float = 0.0  # median thickness of the thin walls rebuilt (`rebuild_thin_walls`); 0: none
     # the last points, which no scanner measured: the plane closing a side never scanned (`close_unseen_side`)
     closing_points: int = 0
-    # Where the points were denoised: each one's position as measured (on a rebuilt thin wall and on a
+    # Where the points were denoised over a neighbourhood wider than `normal_neighbours` (the noise
+    # several point spacings wide): each one's position as measured (on a rebuilt thin wall and on a
     # closing plane, the point itself), and the standard deviation of the noise across the surface.
     # A fit to the measured positions has the noise to average out but not the denoising's bias: the
     # points of a curved wall moved onto their neighbours' planes lie inside it by the neighbourhood's
-    # sagitta, and a corner's are rounded.
+    # sagitta, and a corner's are rounded, both growing with the neighbourhood's area. Over the
+    # narrowest one the bias is smaller than what measured points cost a fit: a band wide enough for
+    # their noise also holds the points of the blends and edges beside the curve.
     measured: np.ndarray | None = None
     noise: float = 0.0
 
@@ -266,9 +269,12 @@ def clean_scan(cloud: PointCloud, path: object, config: ScanConfig | None = None
                      f"them {residual / spacing:.2f} x the point spacing)") if denoised else False,
     }
     noise = residual / _MEDIAN_OF_ABSOLUTE_NORMAL if denoised else 0.0
+    widened = denoised and plane_k > k
     if denoised:
-        report["noise"] = {"deviation": noise, "rule": "the points' median distance from their neighbours' planes "
-                           "over a Gaussian noise's (0.674 deviations)"}
+        report["noise"] = {"deviation": noise, "measured_positions_kept": widened,
+                           "rule": "the points' median distance from their neighbours' planes over a Gaussian "
+                                   "noise's (0.674 deviations); their positions as measured are kept, for the "
+                                   f"curves' refit, where the neighbourhood grew past {k} points"}
     if normals is not None:
         report["normals"] = "given"
         # Given normals are trusted for direction; a file whose normals all point inwards is turned.
@@ -298,7 +304,7 @@ def clean_scan(cloud: PointCloud, path: object, config: ScanConfig | None = None
                              f"{config.area_neighbours} nearest neighbours; inside where >= 0.5")
     return Scan(points, normals, areas, report, normals_given=report["normals"] == "given", config=config,
                 wall_thickness=walls["median_thickness"] if walls else 0.0, closing_points=len(points) - measured_count,
-                measured=measured if denoised else None, noise=noise)
+                measured=measured if widened else None, noise=noise if widened else 0.0)
 
 
 def _planes_wider_than_the_noise(points: np.ndarray, tree: cKDTree, projected: np.ndarray, residual: float, k: int,
