@@ -14,7 +14,7 @@ def fit_planes(groups: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     groups = np.asarray(groups, dtype=np.float64)
     centroids = groups.mean(axis=1)
     centred = groups - centroids[:, None, :]
-    scatter = np.matmul(centred.transpose(0, 2, 1), centred)  # a batched product: einsum is 10x slower here
+    scatter = np.matmul(centred.transpose(0, 2, 1), centred)  # batched: far faster than the same einsum
     eigenvalues, vectors = np.linalg.eigh(scatter)
     return centroids, vectors[:, :, 0], eigenvalues
 

@@ -130,9 +130,9 @@ def rebuild_thin_walls(points: np.ndarray, normals: np.ndarray, areas: np.ndarra
     form two layers is replaced by two, on the wall's faces (`wall_planes`; `wall_half_thickness` of the
     moments pooled along the wall, stray points left out, by `wall_moments`: one neighbourhood's measure
     is too noisy to tell a wall under three noise deviations thick from one noisy face, a region's is
-    not), each with the point's area and the face's outward normal. The winding number of the result is then about 1
-    between the faces. Returns the points, normals and areas, the measured positions beside them (a
-    rebuilt point's own), and a report (None where no wall was found).
+    not), each with the point's area and the face's outward normal. The winding number of the result
+    is then about 1 between the faces. Returns the points, normals and areas, the measured positions
+    beside them (a rebuilt point's own), and a report (None where no wall was found).
     """
     wall = points_on_unseen_walls(points, normals, areas, neighbours, config)
     enough = max(1, math.ceil(config.sheet_min_share * len(points)))
