@@ -155,3 +155,10 @@ def test_a_noisy_circle_is_read_from_its_measured_points() -> None:
     assert measured["type"] == "circle" and measured["radius"] == pytest.approx(radius, rel=0.005)
     (plain,) = fit_ring(ring, _config(), walls=WallPoints(points, normals)).curves
     assert plain["radius"] < 0.98 * radius
+
+
+def test_a_negative_noise_band_is_refused() -> None:
+    from secad.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="wall_refit_noise"):
+        RefineConfig(wall_refit_noise=-1.0)

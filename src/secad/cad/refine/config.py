@@ -421,7 +421,7 @@ class RefineConfig:
         ):
             if getattr(self, name) < 1:
                 raise ConfigError("RefineConfig", name, f"must be at least 1, not {getattr(self, name)!r}")
-        for name in ("section_change", "section_simplify"):
+        for name in ("section_change", "section_simplify", "wall_refit_noise"):
             if getattr(self, name) < 0:
                 raise ConfigError("RefineConfig", name, f"must be >= 0, not {getattr(self, name)!r}")
         if not 0 < self.corner_degrees < 180:
