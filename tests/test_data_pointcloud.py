@@ -291,7 +291,7 @@ def test_the_points_across_a_wall_are_taken_in_a_cylinder() -> None:
     # Two faces 2.5 noise deviations apart, their points two noise deviations apart along them (a plate
     # 1.25 % of its size with 0.25 % noise, 60,000 points), measured from points on the mid-plane. The
     # nearest points in space would be a sphere around each, which holds more of each face's inner
-    # noise than of its outer: the moments then read the wall about 4 % thin.
+    # noise than of its outer: the moments then read the wall a few percent thin.
     rng = np.random.default_rng(0)
     half, noise = 0.16, 0.064
     face = rng.choice([-half, half], 60000)
