@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+from shapely.geometry import LinearRing, Point
 
 from secad.cad.curves import arc_angles
 from secad.cad.refine.config import RefineConfig
-from secad.cad.refine.fitting import fit_ring
+from secad.cad.refine.fitting import clean_ring, fit_ring
 
 
 def _tessellated_arc(radius: float, start_degrees: float, sweep_degrees: float, sagitta: float) -> np.ndarray:
@@ -42,6 +43,29 @@ def test_a_tessellated_circle_is_a_circle_and_a_rectangle_four_lines() -> None:
     assert [curve["type"] for curve in curves] == ["line"] * 4
     assert sorted(map(tuple, (curve["start"] for curve in curves))) == sorted(map(tuple, rectangle.tolist()))
 
+
+def test_cleaning_a_fine_circle_leaves_it_within_the_tolerance() -> None:
+    """A circle of 90 vertices on a scan's coarse tolerances (resolution 0.01): the cleaned ring keeps
+    every vertex it drops within the tolerance of the edge that replaces it, so it is still a
+    circle's polygon and is fitted as one circle. Dropped one at a time against its two neighbours
+    alone, such a ring loses vertex after vertex, down to a square at radius 0.1."""
+    config = RefineConfig().for_resolution(0.01)
+    for radius in (0.05, 0.1, 0.29, 0.34):
+        angles = np.linspace(0.0, 2 * np.pi, 90, endpoint=False)
+        ring = radius * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+        cleaned = clean_ring(ring, config.min_edge)
+        assert len(cleaned) < len(ring)
+        edges = LinearRing(cleaned)
+        assert max(edges.distance(Point(point)) for point in ring) <= config.min_edge
+        (curve,) = fit_ring(ring, config).curves
+        assert curve["type"] == "circle" and abs(curve["radius"] - radius) < config.section_fit_tolerance
+    # a rectangle's vertices, each edge split in three, are its four corners
+    corners = np.array([[-0.4, -0.1], [0.4, -0.1], [0.4, 0.1], [-0.4, 0.1]])
+    following = np.roll(corners, -1, axis=0)
+    split = np.vstack([corner + t * (after - corner) for corner, after in zip(corners, following, strict=True)
+                       for t in (0.0, 1 / 3, 2 / 3)])
+    cleaned = clean_ring(np.roll(split, 2, axis=0), 1e-6)
+    assert sorted(map(tuple, cleaned.tolist())) == sorted(map(tuple, corners.tolist()))
 
 
 def test_a_ring_that_steps_back_by_a_hair_is_a_circle() -> None:

@@ -144,37 +144,57 @@ class SketchRegistry:
 
 def clean_ring(points: np.ndarray, tolerance: float) -> np.ndarray:
     """The ring's vertices without repeats and without vertices on the line through their neighbours
-    (within `tolerance`), in one pass."""
+    (within `tolerance`), in one pass. Every vertex left out lies within `tolerance` of the edge that
+    replaces it: dropping one vertex at a time against its neighbours alone would let a finely
+    tessellated circle lose vertex after vertex until it is a polygon of a few long chords."""
     points = np.asarray(points, dtype=np.float64)
     if len(points) > 1 and np.allclose(points[0], points[-1]):
         points = points[:-1]
     if len(points) <= 3:
         return points
 
-    def redundant(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> bool:
+    def within(a: np.ndarray, c: np.ndarray, between: list[np.ndarray]) -> bool:
+        """Whether every point of `between` lies within the tolerance of the chord a-c, along it."""
         chord = c - a
         length_squared = float(chord @ chord)
-        offset = b - a
+        offsets = np.asarray(between) - a
         if length_squared == 0.0:
-            return True
-        cross = chord[0] * offset[1] - chord[1] * offset[0]
-        forward = float(offset @ chord)
-        return cross * cross < tolerance * tolerance * length_squared and 0.0 <= forward <= length_squared
+            return bool(np.all(np.abs(offsets).max(axis=1) < tolerance))
+        cross = chord[0] * offsets[:, 1] - chord[1] * offsets[:, 0]
+        forward = offsets @ chord
+        inside = (cross * cross < tolerance * tolerance * length_squared) & (forward >= 0.0)
+        return bool(np.all(inside & (forward <= length_squared)))
 
+    # dropped[i]: the ring's vertices left out between kept[i] and kept[i + 1]
     kept: list[np.ndarray] = [points[0]]
+    dropped: list[list[np.ndarray]] = [[]]
     for point in list(points[1:]) + [points[0]]:
         if np.abs(point - kept[-1]).max() < tolerance:
+            dropped[-1].append(point)
             continue
-        while len(kept) >= 2 and redundant(kept[-2], kept[-1], point):
+        while len(kept) >= 2:
+            between = [*dropped[-2], kept[-1], *dropped[-1]]
+            if not within(kept[-2], point, between):
+                break
             kept.pop()
+            dropped.pop()
+            dropped[-1] = between
         kept.append(point)
+        dropped.append([])
+    # the ring closes on its first vertex, which the pass ends on again (or ends within the tolerance of)
     if len(kept) > 1 and np.abs(kept[-1] - kept[0]).max() < tolerance:
-        kept.pop()
-    # the seam: the first vertex may lie on the line through its neighbours too
-    while len(kept) > 3 and redundant(kept[-1], kept[0], kept[1]):
+        last, after = kept.pop(), dropped.pop()
+        dropped[-1] = [*dropped[-1], last, *after]
+    # now dropped[i] lies between kept[i] and kept[i + 1], round the ring; the seam's first vertex may
+    # lie on the line through its neighbours too
+    while len(kept) > 3 and within(kept[-1], kept[1], between := [*dropped[-1], kept[0], *dropped[0]]):
         kept.pop(0)
-    while len(kept) > 3 and redundant(kept[-2], kept[-1], kept[0]):
+        dropped.pop(0)
+        dropped[-1] = between
+    while len(kept) > 3 and within(kept[-2], kept[0], between := [*dropped[-2], kept[-1], *dropped[-1]]):
         kept.pop()
+        dropped.pop()
+        dropped[-1] = between
     return np.asarray(kept)
 
 
