@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 from typing import Any
 
@@ -10,7 +11,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from secad.cad.refine.axes import candidate_axes
+from secad.cad.refine.axes import angle_between_lines, candidate_axes
 from secad.cad.refine.config import RefineConfig
 from secad.cad.refine.occupancy import program_inside
 from secad.cad.refine.refine import refine_program
@@ -78,6 +79,7 @@ def test_the_refined_scan_is_the_drawn_part(scanned: dict[str, Any]) -> None:
     report = refined.report
     assert report["applied"] and report["valid"]
     assert report["input_resolution"] == surface.resolution
+    assert report["cap_degrees"] == pytest.approx(max(8.0, 3 * surface.normal_tilt_degrees), abs=1e-4)
     assert report["fit_against"].startswith("the scan's inside test")
     cylinders = refined.program["cylinders"]
     assert len(cylinders) == 2
@@ -162,6 +164,27 @@ def test_a_scan_has_the_rulings_of_its_curved_faces() -> None:
     mesh = trimesh.Trimesh(np.array([[v.X, v.Y, v.Z] for v in vertices]), np.asarray(triangles))
     rulings = _sampled_surface(mesh, noise_degrees=4.0).ruling_directions(*arguments)
     assert len(rulings) == 1 and abs(rulings[0].direction[2]) > np.cos(np.radians(0.5))
+
+
+def test_a_noisy_thin_disc_is_drawn_along_its_axis() -> None:
+    """A disc 0.8 across and 0.05 thick whose normals tilt by 6 degrees, as a noisy scan's do. The
+    tilt is read back from the normals. Within a fixed 8-degree angle, 41 % of the disc's faces would
+    fall outside the cone round its axis but only 18 % outside the band square to an axis in its
+    plane, so the in-plane axis would explain more; with the caps counted within three tilts, the
+    disc's axis explains nearly all of it and comes first."""
+    config = RefineConfig().for_resolution(0.005)
+    disc = trimesh.creation.cylinder(radius=0.4, height=0.05, sections=256)
+    surface = _sampled_surface(disc, noise_degrees=6.0)
+    assert surface.normal_tilt_degrees == pytest.approx(6.0, rel=0.1)
+    z, x = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])
+    assert surface.explained_area(z, config.face_axis_degrees) > 0.95
+    assert surface.explained_area(z, config.face_axis_degrees) > surface.explained_area(x, config.face_axis_degrees)
+    axes = candidate_axes(surface, config)
+    assert abs(float(axes[0].normal @ z)) > np.cos(np.radians(1.0))
+    # axes nearer each other than that cone have the same caps: one of them is offered
+    apart = surface.cap_degrees(config.face_axis_degrees)
+    assert apart == pytest.approx(3 * surface.normal_tilt_degrees)
+    assert all(angle_between_lines(a.normal, b.normal) >= apart for a, b in itertools.combinations(axes, 2))
 
 
 def test_a_scanned_rod_is_one_slab_of_its_circle(tmp_path: Path) -> None:

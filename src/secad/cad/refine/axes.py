@@ -129,12 +129,17 @@ def candidate_axes(surface: Surface, config: RefineConfig) -> list[Axis]:
         axes.append(Axis(frame_for(normal, vectors, config), explained, caps))
     # The best explaining axis first; then those that explain nearly as much (another way to draw the
     # part) or explain faces that the ones before do not (a feature along another axis). A facet of a
-    # tessellated curved wall has a planar normal too, but explains little of the rest.
+    # tessellated curved wall has a planar normal too, but explains little of the rest. An axis
+    # closer to one kept than the cone its caps are counted within has the same caps: the normals
+    # cannot tell the two apart.
     axes.sort(key=lambda a: -a.explained)
+    apart = surface.cap_degrees(config.face_axis_degrees)
     kept: list[Axis] = []
     for axis in axes:
         if len(kept) == config.max_axes:
             break
+        if any(angle_between_lines(axis.normal, k.normal) < apart for k in kept):
+            continue
         if not kept or axis.explained >= config.axis_explained_share * kept[0].explained:
             kept.append(axis)
             continue

@@ -82,6 +82,13 @@ class ScanSurfaceConfig:
     # points joined, and is split where the two sides spread least, when its heights span at most this
     # many tolerances; a wider group is no plane at all (a slanted or curved face's points) and is dropped
     cap_thickness: float = 8.0
+    # the points' normals tilt from their faces by a deviation read on the normals within this cone
+    # (degrees) of their densest direction, sought within this narrower cone; an axis's caps are the
+    # points whose normals lie within this many such deviations of it (at least the refinement's
+    # `face_axis_degrees`, within which its walls are counted)
+    tilt_cone_degrees: float = 30.0
+    tilt_seed_degrees: float = 8.0
+    cap_tilts: float = 3.0
 
 
 # the datums a designer measures positions from, per world axis

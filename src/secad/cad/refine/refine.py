@@ -430,6 +430,9 @@ def refine_program(
         ),
         "samples": int(len(samples.inside)),
         "input_resolution": float(surface.resolution),
+        # the cone within which the axes' caps were counted: wider than their walls' band where the
+        # input's normals tilt by more (a noisy scan's)
+        "cap_degrees": round(float(surface.cap_degrees(config.face_axis_degrees)), 4),
         # the input's tessellation as measured, and the arc tolerances it set (normalized units, degrees)
         "tessellation": {
             "measured_sagitta": float(tessellation.sagitta),

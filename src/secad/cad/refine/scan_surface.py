@@ -3,6 +3,7 @@ mesh of its inside test, smoothed along their outlines and with their rounded co
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -160,6 +161,7 @@ class ScanSurface(MeshSurface):
         self._point_area = float(self._point_areas.sum())
         self._measured = self._points if measured is None else np.asarray(measured, dtype=np.float64)
         self._noise = float(noise) if measured is not None else 0.0
+        self._cones: dict[float, tuple[np.ndarray, np.ndarray, scipy.sparse.csr_matrix]] = {}
 
     def tessellation(self, config: RefineConfig) -> Tessellation:
         # the surface is meshed from the scan's inside test, not tessellated from curves: its facets
@@ -255,29 +257,15 @@ class ScanSurface(MeshSurface):
         # area-weighted mean of the normals within the cone, until it settles; then its members leave.
         # The density is kept on a fine lattice of directions (a Fibonacci sphere): each normal adds its
         # area to its nearest lattice direction, and a direction's density is the area within its cone.
-        normals, areas = self._point_normals, self._point_areas
+        normals = self._point_normals
         cosine = np.cos(np.radians(cluster_degrees))
-        lattice = fibonacci_sphere(self.config.direction_lattice)
-        both_ways = cKDTree(np.vstack([lattice, -lattice]))
-        nearest = both_ways.query(normals)[1] % len(lattice)
-        cones = both_ways.query_ball_point(lattice, 2.0 * np.sin(np.radians(cluster_degrees) / 2.0))
-        rows = np.concatenate([np.full(len(c), i) for i, c in enumerate(cones)])
-        columns = np.concatenate([np.asarray(c, dtype=np.int64) for c in cones]) % len(lattice)
-        within = scipy.sparse.csr_matrix((np.ones(len(rows)), (rows, columns)), shape=(len(lattice),) * 2)
+        lattice, nearest, within = self._direction_cones(cluster_degrees)
         remaining = np.ones(len(normals), dtype=bool)
         found: list[PlanarDirection] = []
         for _ in range(self.config.max_directions):
-            held = np.bincount(nearest[remaining], weights=areas[remaining], minlength=len(lattice))
-            if not held.any():
+            direction = self._densest_direction(remaining, lattice, nearest, within, cosine)
+            if direction is None:
                 break
-            direction = lattice[int(np.argmax(within @ held))]
-            for _ in range(self.config.mean_shift_steps):
-                dots = normals @ direction
-                members = remaining & (np.abs(dots) >= cosine)
-                total = (np.sign(dots[members]) * areas[members]) @ normals[members]
-                if np.linalg.norm(total) == 0:
-                    break
-                direction = total / np.linalg.norm(total)
             members = remaining & (np.abs(normals @ direction) >= cosine)
             if not members.any():
                 break
@@ -292,6 +280,65 @@ class ScanSurface(MeshSurface):
             else:
                 found.append(fitted)
         return sorted((d for d in found if d.area >= self.config.min_direction_share), key=lambda d: -d.area)
+
+    def _direction_cones(self, degrees: float) -> tuple[np.ndarray, np.ndarray, scipy.sparse.csr_matrix]:
+        """The lattice of directions (`direction_lattice` on a Fibonacci sphere), each normal's nearest
+        lattice direction (sign-free) and which lattice directions lie within `degrees` of which, made
+        once per cone."""
+        if degrees not in self._cones:
+            lattice = fibonacci_sphere(self.config.direction_lattice)
+            both_ways = cKDTree(np.vstack([lattice, -lattice]))
+            nearest = both_ways.query(self._point_normals)[1] % len(lattice)
+            cones = both_ways.query_ball_point(lattice, 2.0 * np.sin(np.radians(degrees) / 2.0))
+            rows = np.concatenate([np.full(len(c), i) for i, c in enumerate(cones)])
+            columns = np.concatenate([np.asarray(c, dtype=np.int64) for c in cones]) % len(lattice)
+            within = scipy.sparse.csr_matrix((np.ones(len(rows)), (rows, columns)), shape=(len(lattice),) * 2)
+            self._cones[degrees] = (lattice, nearest, within)
+        return self._cones[degrees]
+
+    def _densest_direction(
+        self,
+        remaining: np.ndarray,
+        lattice: np.ndarray,
+        nearest: np.ndarray,
+        within: scipy.sparse.csr_matrix,
+        cosine: float,
+    ) -> np.ndarray | None:
+        """The lattice direction whose cone holds the most area of the remaining normals, moved to the
+        area-weighted mean of the normals in its cone until it settles; None with no area left."""
+        normals, areas = self._point_normals, self._point_areas
+        held = np.bincount(nearest[remaining], weights=areas[remaining], minlength=len(lattice))
+        if not held.any():
+            return None
+        direction = lattice[int(np.argmax(within @ held))]
+        for _ in range(self.config.mean_shift_steps):
+            dots = normals @ direction
+            members = remaining & (np.abs(dots) >= cosine)
+            total = (np.sign(dots[members]) * areas[members]) @ normals[members]
+            if np.linalg.norm(total) == 0:
+                break
+            direction = total / np.linalg.norm(total)
+        return direction
+
+    @functools.cached_property
+    def normal_tilt_degrees(self) -> float:
+        """How far the points' normals tilt from their faces' (degrees, the deviation of each of the
+        tilt's two components), read on the densest direction of normals (the mean shift of
+        `planar_directions` within `tilt_seed_degrees`: a plane's normals gather closer than a curved
+        face's): the median angle of the normals within `tilt_cone_degrees` of it, over a Rayleigh
+        distribution's median (1.177 deviations). The normals of a noisy scan, each from a few
+        points' plane, tilt by several degrees; a cone of fixed width holds fewer of them than a band
+        of that width round a great circle does, so caps would explain less of the area than walls
+        (`cap_degrees`)."""
+        seed = self.config.tilt_seed_degrees
+        lattice, nearest, within = self._direction_cones(seed)
+        remaining = np.ones(len(self._point_normals), dtype=bool)
+        direction = self._densest_direction(remaining, lattice, nearest, within, float(np.cos(np.radians(seed))))
+        if direction is None:
+            return 0.0
+        dots = np.abs(self._point_normals @ direction)
+        angles = np.degrees(np.arccos(np.clip(dots[dots >= np.cos(np.radians(self.config.tilt_cone_degrees))], 0, 1)))
+        return float(np.median(angles) / np.sqrt(2.0 * np.log(2.0))) if len(angles) else 0.0
 
     def _fitted_planes(self, direction: np.ndarray, members: np.ndarray) -> PlanarDirection | None:
         """The direction of the planes that points facing `direction` lie in: the members grouped by
@@ -322,7 +369,13 @@ class ScanSurface(MeshSurface):
         return self._points @ (np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis))
 
     def explained_area(self, axis: np.ndarray, angle_degrees: float, others: Sequence[np.ndarray] = ()) -> float:
-        return explained_share(self._point_normals, self._point_areas, axis, angle_degrees, others)
+        return explained_share(self._point_normals, self._point_areas, axis, angle_degrees, others,
+                               self.cap_degrees(angle_degrees))
+
+    def cap_degrees(self, angle_degrees: float) -> float:
+        # a cone as wide as most of the normals' tilt: a face's noisy normals then stay cap to its axis
+        # about as often as they stay wall to an axis in its plane within the narrower band
+        return max(angle_degrees, self.config.cap_tilts * self.normal_tilt_degrees)
 
     def cap_levels(self, axis: np.ndarray, angle_degrees: float, tolerance: float) -> list[CapLevel]:
         # Points facing along the axis, grouped where their heights follow each other within the

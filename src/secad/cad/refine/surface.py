@@ -98,9 +98,16 @@ class Surface(Protocol):
         its own."""
         ...
 
+    def cap_degrees(self, angle_degrees: float) -> float:
+        """The cone (degrees) round an axis within which `explained_area` counts a normal as a cap, where
+        walls are counted within `angle_degrees` of square to it: wider where the input's normals tilt
+        by more (a noisy scan's), since a cone holds fewer of a face's tilted normals than a band as
+        wide round a great circle does. Axes closer than it share their caps."""
+        ...
+
     def explained_area(self, axis: np.ndarray, angle_degrees: float, others: Sequence[np.ndarray] = ()) -> float:
-        """Share of the surface area that is perpendicular (a cap) or parallel (a wall) to `axis` and
-        to none of the `others`."""
+        """Share of the surface area that is perpendicular (a cap, within `cap_degrees(angle_degrees)`)
+        or parallel (a wall, within `angle_degrees`) to `axis` and to none of the `others`."""
         ...
 
     def cap_levels(self, axis: np.ndarray, angle_degrees: float, tolerance: float) -> list[CapLevel]:
@@ -153,19 +160,28 @@ def axis_alignment(normals: np.ndarray, axis: np.ndarray) -> np.ndarray:
     return np.abs(normals @ (np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)))
 
 
-def cap_or_wall(normals: np.ndarray, axis: np.ndarray, angle_degrees: float) -> np.ndarray:
-    """Whether each unit normal is within the angle of the axis (a cap) or of perpendicular to it (a wall)."""
+def cap_or_wall(
+    normals: np.ndarray, axis: np.ndarray, angle_degrees: float, cap_degrees: float | None = None
+) -> np.ndarray:
+    """Whether each unit normal is within `cap_degrees` (by default the angle) of the axis (a cap) or
+    within the angle of perpendicular to it (a wall)."""
     alignment = axis_alignment(normals, axis)
-    return (alignment >= np.cos(np.radians(angle_degrees))) | (alignment <= np.sin(np.radians(angle_degrees)))
+    cap = angle_degrees if cap_degrees is None else cap_degrees
+    return (alignment >= np.cos(np.radians(cap))) | (alignment <= np.sin(np.radians(angle_degrees)))
 
 
 def explained_share(
-    normals: np.ndarray, areas: np.ndarray, axis: np.ndarray, angle_degrees: float, others: Sequence[np.ndarray]
+    normals: np.ndarray,
+    areas: np.ndarray,
+    axis: np.ndarray,
+    angle_degrees: float,
+    others: Sequence[np.ndarray],
+    cap_degrees: float | None = None,
 ) -> float:
     """Share of the area whose normals are cap or wall to the axis and to none of the others."""
-    explained = cap_or_wall(normals, axis, angle_degrees)
+    explained = cap_or_wall(normals, axis, angle_degrees, cap_degrees)
     for other in others:
-        explained &= ~cap_or_wall(normals, other, angle_degrees)
+        explained &= ~cap_or_wall(normals, other, angle_degrees, cap_degrees)
     return float(areas[explained].sum() / areas.sum())
 
 
@@ -416,6 +432,9 @@ class MeshSurface:
 
     def _alignment(self, axis: np.ndarray) -> np.ndarray:
         return axis_alignment(self._normals, axis)
+
+    def cap_degrees(self, angle_degrees: float) -> float:
+        return angle_degrees
 
     def explained_area(self, axis: np.ndarray, angle_degrees: float, others: Sequence[np.ndarray] = ()) -> float:
         return explained_share(self._normals, self._areas, axis, angle_degrees, others)
