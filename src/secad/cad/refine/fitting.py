@@ -150,14 +150,22 @@ def clean_ring(points: np.ndarray, tolerance: float) -> np.ndarray:
     points = np.asarray(points, dtype=np.float64)
     if len(points) > 1 and np.allclose(points[0], points[-1]):
         points = points[:-1]
-    if len(points) <= 3:
+    count = len(points)
+    if count <= 3:
         return points
+    # the ring and its first vertex again; the vertices left out between two kept ones (indices into
+    # it) are those between them in the ring
+    ring = np.vstack([points, points[:1]])
 
-    def within(a: np.ndarray, c: np.ndarray, between: list[np.ndarray]) -> bool:
-        """Whether every point of `between` lies within the tolerance of the chord a-c, along it."""
-        chord = c - a
+    def between(first: int, last: int) -> np.ndarray:
+        return ring[first + 1:last] if first < last else np.vstack([ring[first + 1:count], ring[:last]])
+
+    def within(first: int, last: int) -> bool:
+        """Whether every vertex between `first` and `last` lies within the tolerance of the chord
+        between the two, along it."""
+        a, chord = ring[first], ring[last] - ring[first]
         length_squared = float(chord @ chord)
-        offsets = np.asarray(between) - a
+        offsets = between(first, last) - a
         if length_squared == 0.0:
             return bool(np.all(np.abs(offsets).max(axis=1) < tolerance))
         cross = chord[0] * offsets[:, 1] - chord[1] * offsets[:, 0]
@@ -165,37 +173,22 @@ def clean_ring(points: np.ndarray, tolerance: float) -> np.ndarray:
         inside = (cross * cross < tolerance * tolerance * length_squared) & (forward >= 0.0)
         return bool(np.all(inside & (forward <= length_squared)))
 
-    # dropped[i]: the ring's vertices left out between kept[i] and kept[i + 1]
-    kept: list[np.ndarray] = [points[0]]
-    dropped: list[list[np.ndarray]] = [[]]
-    for point in list(points[1:]) + [points[0]]:
-        if np.abs(point - kept[-1]).max() < tolerance:
-            dropped[-1].append(point)
+    kept = [0]
+    for index in range(1, count + 1):
+        if np.abs(ring[index] - ring[kept[-1]]).max() < tolerance:
             continue
-        while len(kept) >= 2:
-            between = [*dropped[-2], kept[-1], *dropped[-1]]
-            if not within(kept[-2], point, between):
-                break
+        while len(kept) >= 2 and within(kept[-2], index):
             kept.pop()
-            dropped.pop()
-            dropped[-1] = between
-        kept.append(point)
-        dropped.append([])
-    # the ring closes on its first vertex, which the pass ends on again (or ends within the tolerance of)
-    if len(kept) > 1 and np.abs(kept[-1] - kept[0]).max() < tolerance:
-        last, after = kept.pop(), dropped.pop()
-        dropped[-1] = [*dropped[-1], last, *after]
-    # now dropped[i] lies between kept[i] and kept[i + 1], round the ring; the seam's first vertex may
-    # lie on the line through its neighbours too
-    while len(kept) > 3 and within(kept[-1], kept[1], between := [*dropped[-1], kept[0], *dropped[0]]):
-        kept.pop(0)
-        dropped.pop(0)
-        dropped[-1] = between
-    while len(kept) > 3 and within(kept[-2], kept[0], between := [*dropped[-2], kept[-1], *dropped[-1]]):
+        kept.append(index)
+    # the pass ends on the first vertex again (or within the tolerance of it)
+    if len(kept) > 1 and np.abs(ring[kept[-1]] - ring[0]).max() < tolerance:
         kept.pop()
-        dropped.pop()
-        dropped[-1] = between
-    return np.asarray(kept)
+    # the seam's first vertex may lie on the line through its neighbours too
+    while len(kept) > 3 and within(kept[-1], kept[1]):
+        kept.pop(0)
+    while len(kept) > 3 and within(kept[-2], kept[0]):
+        kept.pop()
+    return ring[kept]
 
 
 def turning_angles(points: np.ndarray) -> np.ndarray:
