@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 from shapely.geometry import LinearRing, Point
 
@@ -66,6 +70,18 @@ def test_cleaning_a_fine_circle_leaves_it_within_the_tolerance() -> None:
                        for t in (0.0, 1 / 3, 2 / 3)])
     cleaned = clean_ring(np.roll(split, 2, axis=0), 1e-6)
     assert sorted(map(tuple, cleaned.tolist())) == sorted(map(tuple, corners.tolist()))
+
+
+def test_the_ring_cleaning_benchmark_runs() -> None:
+    """benchmarks/clean_ring_speed.py, on small squares: each comes down to its four corners and the
+    circle keeps more than four vertices."""
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "clean_ring_speed.py"
+    run = subprocess.run([sys.executable, str(script), "--sides", "10,40", "--repeats", "1"],
+                         capture_output=True, text=True, check=True)
+    lines = run.stdout.splitlines()
+    assert [line.split(": ")[0] for line in lines[:2]] == ["square of 40 vertices", "square of 160 vertices"]
+    assert all(line.endswith(", 4 left") for line in lines[:2])
+    assert lines[2].startswith("circle of 90 vertices") and int(lines[2].split(", ")[-1].split()[0]) > 4
 
 
 def test_a_ring_that_steps_back_by_a_hair_is_a_circle() -> None:
