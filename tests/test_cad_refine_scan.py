@@ -187,6 +187,15 @@ def test_a_noisy_thin_disc_is_drawn_along_its_axis() -> None:
     assert all(angle_between_lines(a.normal, b.normal) >= apart for a, b in itertools.combinations(axes, 2))
 
 
+def test_tilt_settings_out_of_range_are_refused() -> None:
+    from secad.cad.refine.config import ScanSurfaceConfig
+    from secad.errors import ConfigError
+
+    for settings in ({"tilt_cone_degrees": 0.0}, {"tilt_seed_degrees": 120.0}, {"cap_tilts": -1.0}):
+        with pytest.raises(ConfigError, match=next(iter(settings))):
+            ScanSurfaceConfig(**settings)
+
+
 def test_a_scanned_rod_is_one_slab_of_its_circle(tmp_path: Path) -> None:
     # A rod 13 times as long as it is wide: its points lie closer than the cells of a grid of 128 per
     # length, and the surface meshed on such a grid wobbles by a cell, which reads as cap planes across

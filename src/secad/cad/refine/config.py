@@ -90,6 +90,13 @@ class ScanSurfaceConfig:
     tilt_seed_degrees: float = 8.0
     cap_tilts: float = 3.0
 
+    def __post_init__(self) -> None:
+        for name in ("tilt_cone_degrees", "tilt_seed_degrees"):
+            if not 0 < getattr(self, name) <= 90:
+                raise ConfigError("ScanSurfaceConfig", name, f"must be in (0, 90], not {getattr(self, name)!r}")
+        if self.cap_tilts < 0:
+            raise ConfigError("ScanSurfaceConfig", "cap_tilts", f"must be >= 0, not {self.cap_tilts!r}")
+
 
 # the datums a designer measures positions from, per world axis
 DATUMS = ("world origin", "lower end", "middle")
