@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import shapely
 
 from secad.cad.refine.config import RefineConfig, ScanTolerances
 from secad.cad.refine.fitting import SketchRegistry, WallPoints, fit_ring
@@ -162,3 +163,122 @@ def test_a_negative_noise_band_is_refused() -> None:
 
     with pytest.raises(ConfigError, match="wall_refit_noise"):
         RefineConfig(wall_refit_noise=-1.0)
+
+
+SHEET_NOISE = 0.8 * RESOLUTION  # as a scan's: its noise a little under the resolution it resolves
+
+
+def _sheet(rng: np.random.Generator, inside, area: float, boundary: np.ndarray, box: np.ndarray,
+           thickness: float = 1.8 * SHEET_NOISE, density: float = 200_000.0):
+    """A sheet's points as a scan's rebuilt thin wall gives them: both faces of the region (`inside`
+    tells its points, `area` its area, within `box`) and its edge (`boundary`, points along it evenly
+    spaced), sampled at one density per area and scattered by the noise in every direction, each
+    facing up or down. Returns their sketch coordinates and their normals along the axis."""
+    count = int(density * area)
+    faces = []
+    while sum(len(f) for f in faces) < 2 * count:
+        candidates = rng.uniform(box[0], box[1], (4 * count, 2))
+        faces.append(candidates[inside(candidates)])
+    faces = np.vstack(faces)[: 2 * count]
+    steps = np.linalg.norm(np.diff(boundary, axis=0), axis=1)
+    edge_count = int(density * thickness * steps.sum())
+    stations = rng.uniform(0.0, steps.sum(), edge_count)
+    along = np.concatenate([[0.0], np.cumsum(steps)])
+    edge = np.column_stack([np.interp(stations, along, boundary[:, k]) for k in range(2)])
+    points = np.vstack([faces, edge]) + rng.normal(0.0, SHEET_NOISE, (len(faces) + len(edge), 2))
+    facing = np.concatenate([np.repeat([1.0, -1.0], count), rng.choice([1.0, -1.0], edge_count)])
+    return points, facing, thickness
+
+
+def _sheet_walls(points: np.ndarray, facing: np.ndarray, thickness: float) -> WallPoints:
+    from secad.cad.refine.fitting import SheetPoints
+
+    # a sheet's edge is too low for points that face out of it: the wall points are none
+    return WallPoints(np.zeros((0, 2)), np.zeros((0, 3)), noise=SHEET_NOISE,
+                      sheet=SheetPoints(points, facing, thickness))
+
+
+def test_a_sheets_lines_move_to_where_its_points_end() -> None:
+    # A rectangular sheet 1.8 noise deviations thick. The inside test of its points reaches past its
+    # edges by about their noise: a section grown by 1.5 deviations. Its outermost points lie farther
+    # out still, and its edge's own points, one thickness of them, sit where it ends; the count of its
+    # points across each line, less the edge's, puts the line where the sheet ends.
+    from secad.cad.refine.assembly import sheet_fitting
+
+    x, y = HALF
+    boundary = np.array([(x, -y), (x, y), (-x, y), (-x, -y), (x, -y)])
+    rng = np.random.default_rng(5)
+    walls = _sheet_walls(*_sheet(rng, lambda p: np.all(np.abs(p) <= HALF, axis=1), 4 * x * y, boundary,
+                                 np.array([-HALF, HALF])))
+    config = sheet_fitting(_config(), walls)
+    ring = _section_ring(bias=1.5 * SHEET_NOISE, cut=1.5 * RESOLUTION)
+    refitted = fit_ring(ring, config, walls=walls).curves
+    assert len(_long_lines(refitted)) == 4
+    assert _offsets_from_sides(refitted).max() < 0.25 * SHEET_NOISE
+    # with the thickness of its edge left in, each line lies half a thickness out
+    thick = _sheet_walls(walls.sheet.points, walls.sheet.facing, 0.0)
+    offsets = _offsets_from_sides(fit_ring(ring, config, walls=thick).curves)
+    np.testing.assert_allclose(offsets, 0.9 * SHEET_NOISE, atol=0.2 * SHEET_NOISE)
+    # and without the sheet's points the lines stay on the section
+    plain = fit_ring(ring, config, walls=WallPoints(np.zeros((0, 2)), np.zeros((0, 3)), noise=SHEET_NOISE))
+    assert _offsets_from_sides(plain.curves).min() > 1.2 * SHEET_NOISE
+
+
+@pytest.mark.parametrize("hole", [True, False], ids=["hole", "disc"])
+def test_a_sheets_circle_takes_the_radius_of_where_its_points_end(hole: bool) -> None:
+    # a hole of radius 0.1 in a square sheet, or a disc of radius 0.25; either section reaches past
+    # the sheet by 1.5 noise deviations
+    from secad.cad.refine.assembly import sheet_fitting
+
+    radius = 0.1 if hole else 0.25
+    angles = np.linspace(0, 2 * np.pi, 400)
+    circle = np.stack([np.cos(angles), np.sin(angles)], axis=1) * radius
+    box = np.array([[-0.3, -0.3], [0.3, 0.3]])
+    def inside(p: np.ndarray) -> np.ndarray:
+        return (np.linalg.norm(p, axis=1) >= radius) == hole
+
+    area = 0.36 - np.pi * radius**2 if hole else np.pi * radius**2
+    walls = _sheet_walls(*_sheet(np.random.default_rng(6), inside, area, circle, box))
+    if hole:
+        walls = walls.flipped()  # a hole's ring runs counter-clockwise with the part outside it
+    config = sheet_fitting(_config(), walls)
+    section = np.linspace(0, 2 * np.pi, 90, endpoint=False)
+    grown = radius - 1.5 * SHEET_NOISE if hole else radius + 1.5 * SHEET_NOISE
+    ring = np.stack([np.cos(section), np.sin(section)], axis=1) * grown
+    (fitted,) = fit_ring(ring, config, walls=walls).curves
+    assert fitted["type"] == "circle" and fitted["radius"] == pytest.approx(radius, abs=0.15 * SHEET_NOISE)
+    assert np.linalg.norm(fitted["center"]) < 0.25 * SHEET_NOISE
+
+
+def test_only_thin_additions_are_sheets() -> None:
+    from secad.cad.refine.assembly import Extrusion, wall_points
+    from secad.cad.refine.fitting import OrientedPoints
+    from secad.cad.refine.selection import ADD, CUT
+
+    rng = np.random.default_rng(7)
+    points = rng.uniform(-0.5, 0.5, (2000, 3))
+    normals = np.tile([0.0, 0.0, 1.0], (2000, 1))
+    oriented = OrientedPoints(points, normals, SHEET_NOISE)
+    config = _config()
+    band = WallPoints(points[:, :2], normals, noise=SHEET_NOISE).band(config)
+    frame = np.eye(3)
+    region = shapely.geometry.MultiPolygon([shapely.geometry.box(-0.4, -0.2, 0.4, 0.2)])
+
+    def sheet(operation: str, height: float) -> bool:
+        extrusion = Extrusion(operation, frame, -height / 2, height / 2, region, [], [])
+        walls = wall_points(oriented, extrusion, config)
+        return walls is not None and walls.sheet is not None
+
+    assert sheet(ADD, config.sheet_bands * band)
+    assert not sheet(ADD, 1.01 * config.sheet_bands * band)
+    assert not sheet(CUT, band)
+    # an exact mesh has no points to refit to
+    assert wall_points(None, Extrusion(ADD, frame, -band / 2, band / 2, region, [], []), config) is None
+
+
+@pytest.mark.parametrize("setting", [{"sheet_edge_depth": 0.0}, {"sheet_bands": -1.0}, {"sheet_smoothing": -0.5}])
+def test_sheet_settings_are_checked(setting: dict) -> None:
+    from secad.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=next(iter(setting))):
+        RefineConfig(**setting)

@@ -258,6 +258,9 @@ def test_rounded_corners_are_made_sharp() -> None:
     circle = np.stack([np.cos(np.linspace(0, 2 * np.pi, 24, endpoint=False)), np.sin(np.linspace(0, 2 * np.pi, 24,
                        endpoint=False))], axis=1) * 0.05
     assert len(sharpen_corners(circle, span=0.05, turn_degrees=45.0)) == 24
+    # a run longer than `longest_run` is a round of the part's own: each quarter circle is 0.079 long
+    assert len(sharpen_corners(np.asarray(ring), span=0.05, turn_degrees=45.0, longest_run=0.07)) == len(ring)
+    assert len(sharpen_corners(np.asarray(ring), span=0.05, turn_degrees=45.0, longest_run=0.08)) == 4
 
 
 def test_smoothing_keeps_a_circle() -> None:

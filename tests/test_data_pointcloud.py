@@ -23,7 +23,14 @@ from secad.data.scan_sampling import (
     scan_surface_resolution,
     scan_voxels,
 )
-from secad.data.scan_walls import enclosed_cells, pooled_moments, wall_half_thickness, wall_moments, wall_planes
+from secad.data.scan_walls import (
+    enclosed_cells,
+    enclosed_patches,
+    pooled_moments,
+    wall_half_thickness,
+    wall_moments,
+    wall_planes,
+)
 from secad.data.shape import shape_seed
 from secad.data.synthetic import synthetic_scan
 from secad.errors import InputError, SecadError
@@ -285,6 +292,26 @@ def test_pooling_along_a_wall_narrows_the_two_layer_measure() -> None:
         _, pooled = wall_half_thickness(pooled_moments(moments, near, 128))
         assert np.std(single) > 0.05 and np.std(pooled) < 0.02
         assert np.mean(pooled) == pytest.approx(expected, abs=0.02)
+
+
+def test_a_patch_that_reads_as_one_layer_inside_a_wall_is_the_wall() -> None:
+    # A 30 x 30 grid of points: the first 24 columns a wall, the rest off it (the part's seen
+    # surface). Two patches of the wall read as one layer: one inside it, one against the seen
+    # surface, as the rim of a side never scanned is. The first is the wall; the second stays.
+    side = 30
+    grid = np.stack(np.meshgrid(np.arange(side), np.arange(side), indexing="ij"), axis=-1).reshape(-1, 2)
+    _, neighbours = cKDTree(grid).query(grid, k=9)
+    wall = grid[:, 0] < 24
+    candidates = np.flatnonzero(wall)
+    inner = (np.abs(grid[:, 0] - 10) <= 2) & (np.abs(grid[:, 1] - 15) <= 2)
+    rim = (grid[:, 0] >= 21) & (grid[:, 0] < 24) & (np.abs(grid[:, 1] - 5) <= 2)
+    layered = ~(inner | rim)[candidates]
+    found = np.zeros(len(grid), dtype=bool)
+    found[candidates] = enclosed_patches(layered, candidates, neighbours)
+    assert found[inner].all() and not found[rim].any()
+    assert np.array_equal(found[wall & ~inner], ~rim[wall & ~inner])
+    # with every wall point layered nothing changes
+    assert enclosed_patches(np.ones(len(candidates), dtype=bool), candidates, neighbours).all()
 
 
 def test_the_points_across_a_wall_are_taken_in_a_cylinder() -> None:

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse
+import scipy.sparse.csgraph
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
@@ -121,6 +122,37 @@ def pooled_moments(moments: np.ndarray, neighbours: np.ndarray, steps: int) -> n
     return pooled
 
 
+def enclosed_patches(layered: np.ndarray, candidates: np.ndarray, neighbours: np.ndarray) -> np.ndarray:
+    """`layered` (over the wall points `candidates`, indices into the points) with every patch of wall
+    points that are not, whose neighbours (N, k: every point's) outside the patch are all layered wall
+    points, taken as layered too.
+
+    How clearly a neighbourhood's points form two layers varies along a wall, more so where stray
+    points crowd it: a wall 1.8 noise deviations thick reads 0.13 on the whole but dips below
+    `sheet_two_layers` in patches, which left as they are would be holes through it. The rim of a side
+    never scanned, one noisy face, borders on points off the wall and stays.
+    """
+    count = len(neighbours)
+    unlayered = np.zeros(count, dtype=bool)
+    unlayered[candidates[~layered]] = True
+    if not unlayered.any():
+        return layered
+    members = np.flatnonzero(unlayered)
+    rows = np.repeat(members, neighbours.shape[1])
+    columns = neighbours[members].reshape(-1)
+    inside = unlayered[columns]
+    graph = scipy.sparse.csr_matrix((np.ones(int(inside.sum())), (rows[inside], columns[inside])),
+                                    shape=(count, count))
+    _, labels = scipy.sparse.csgraph.connected_components(graph, directed=True, connection="weak")
+    two_layered = np.zeros(count, dtype=bool)
+    two_layered[candidates[layered]] = True
+    # a patch is enclosed when no neighbour of its points is neither in it nor layered wall
+    border = ~inside & ~two_layered[columns]
+    open_patches = np.unique(labels[rows[border]])
+    enclosed = unlayered & ~np.isin(labels, open_patches)
+    return layered | enclosed[candidates]
+
+
 def rebuild_thin_walls(points: np.ndarray, normals: np.ndarray, areas: np.ndarray, measured: np.ndarray,
                        neighbours: np.ndarray, config: ScanConfig
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any] | None]:
@@ -143,8 +175,9 @@ def rebuild_thin_walls(points: np.ndarray, normals: np.ndarray, areas: np.ndarra
     _, near = cKDTree(points[candidates]).query(points[candidates], k=min(config.normal_neighbours + 1,
                                                                            len(candidates)))
     half, two_layers = wall_half_thickness(wall_moments(offsets, near, config))
-    # One noisy face (as at the rim of a side the scanner never saw) is no wall.
-    layered = two_layers >= config.sheet_two_layers
+    # One noisy face (as at the rim of a side the scanner never saw) is no wall; a patch that reads as
+    # one inside a wall that reads as two is the wall.
+    layered = enclosed_patches(two_layers >= config.sheet_two_layers, candidates, neighbours)
     wall[candidates[~layered]] = False
     count = int(wall.sum())
     if count < enough:

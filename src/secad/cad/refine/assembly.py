@@ -5,7 +5,7 @@ circles (or kept as its exact polygon), and the cylinders, boolean tree and trim
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -17,6 +17,7 @@ from secad.cad.refine import fitting, sections
 from secad.cad.refine.axes import matrix_to_quaternion
 from secad.cad.refine.config import RefineConfig
 from secad.cad.refine.regions import clean_region
+from secad.cad.refine.scan_surface import smooth_outline
 from secad.cad.refine.selection import ADD, Choice, Pool, merged_profile
 
 
@@ -177,7 +178,40 @@ def wall_points(
     keep = (heights >= extrusion.low) & (heights <= extrusion.high)
     keep &= np.abs(normals @ frame[2]) <= np.sin(np.radians(config.wall_refit_degrees))
     side = 1.0 if extrusion.operation == ADD else -1.0
-    return fitting.WallPoints(points[keep] @ frame[:2].T, normals[keep] @ frame.T, side, oriented.noise)
+    walls = fitting.WallPoints(points[keep] @ frame[:2].T, normals[keep] @ frame.T, side, oriented.noise)
+    band = walls.band(config)
+    if extrusion.operation == ADD and extrusion.high - extrusion.low <= config.sheet_bands * band:
+        between = (heights >= extrusion.low - band) & (heights <= extrusion.high + band)
+        walls.sheet = fitting.SheetPoints(
+            points[between] @ frame[:2].T, normals[between] @ frame[2], extrusion.high - extrusion.low
+        )
+    return walls
+
+
+def sheet_fitting(config: RefineConfig, walls: fitting.WallPoints) -> RefineConfig:
+    """The settings a sheet's outlines are fitted with: its lines, refitted to its points whatever
+    their outline's waves, run as far as the outline stays within one band of them; its vertices may
+    move, and its curves lie off the outline, by as much more as its outline's smoothing moved its
+    corners."""
+    band = walls.band(config)
+    moved = config.sheet_smoothing * band
+    return replace(
+        config,
+        line_tolerance=max(config.line_tolerance, band),
+        wall_refit_reach=config.wall_refit_reach + moved,
+        section_fit_tolerance=config.section_fit_tolerance + moved / 2,
+    )
+
+
+def sheet_outline(region: MultiPolygon, walls: fitting.WallPoints, config: RefineConfig) -> MultiPolygon:
+    """A sheet's region (`RefineConfig.sheet_bands`) with its outlines smoothed over `sheet_smoothing`
+    refit bands, its corners made sharp again as a scan's sections' are: where a sheet's points end
+    wanders by their noise, and its edges have no points facing out of them that would straighten the
+    lines."""
+    sigma = config.sheet_smoothing * walls.band(config)
+    span = config.scan_surface.rounded_corner_span * sigma
+    # a run longer than the smoothing rounds a corner over is a round of the part's own (a fillet)
+    return smooth_outline(region, sigma, config, span, config.scan_surface.sharp_corner_degrees, span)
 
 
 def assemble(
@@ -198,15 +232,20 @@ def assemble(
     registries: dict[tuple[float, ...], fitting.SketchRegistry] = {}
     references: dict[tuple[float, ...], shapely.Geometry] = {}
     walls = [wall_points(oriented, extrusion, config) for extrusion in extrusions]
+    regions, configs = [], []
+    for extrusion, along in zip(extrusions, walls, strict=True):
+        sheet = along is not None and along.sheet is not None
+        regions.append(sheet_outline(extrusion.region, along, config) if sheet else extrusion.region)
+        configs.append(sheet_fitting(config, along) if sheet else config)
     if shared:
         # a first pass finds every plane's circles, so that the second draws each shared wall alike
-        for extrusion, along in zip(extrusions, walls, strict=True):
+        for extrusion, region, along, fit in zip(extrusions, regions, walls, configs, strict=True):
             if extrusion.cylinder is None:
                 key = tuple(np.round(extrusion.frame.ravel(), 12))
                 registry = registries.setdefault(
                     key, fitting.SketchRegistry(config.share_distance, config.snap_distance)
                 )
-                fitting.fit_region(extrusion.region, config, registry, along)
+                fitting.fit_region(region, fit, registry, along)
         registries = {key: registry.second_pass() for key, registry in registries.items()}
     next_index = first_index
     for position, extrusion in enumerate(extrusions):
@@ -220,14 +259,14 @@ def assemble(
                 if shared
                 else None
             )
-            region = extrusion.region
+            region = regions[position]
             if shared:
                 region = snapped_to_sketches(region, references.get(key), config)
                 references[key] = shapely.union_all([references.get(key, Polygon()), region.boundary])
             if position in exact:
                 profile = fitting.FittedProfile(polygon_loops(region, config, registry), [])
             else:
-                profile = fitting.fit_region(region, config, registry, walls[position])
+                profile = fitting.fit_region(region, configs[position], registry, walls[position])
             index = next_index
             next_index += 1
             entry = cylinder_entry(index, extrusion.frame, extrusion.low, extrusion.high, profile)

@@ -350,6 +350,15 @@ class RefineConfig:
     # is at least this many of their noise deviations wide on either side: a band narrower than the
     # noise holds its near half only, which draws the fit towards the curve it starts from.
     wall_refit_noise: float = 3.0
+    # A sheet: an addition at most `sheet_bands` refit bands thick, whose two faces lie within the
+    # noise of each other and whose edges are too low to hold points that face out of them. Its
+    # outlines are smoothed along their length over `sheet_smoothing` bands before they are fitted
+    # (where a sheet's points end wanders by the noise), and each of its lines and arcs is refitted to
+    # where the sheet's own points end (`fitting.SheetPoints`): the points within `sheet_edge_depth`
+    # bands inside the curve give the sheet's density, those beyond it how far the sheet reaches.
+    sheet_bands: float = 2.0
+    sheet_smoothing: float = 1.0
+    sheet_edge_depth: float = 1.5
 
     # --- selection of extrusions
     occupancy_uniform: int = 24_000  # uniform samples in the part's bounding box
@@ -435,7 +444,9 @@ class RefineConfig:
         ):
             if getattr(self, name) < 1:
                 raise ConfigError("RefineConfig", name, f"must be at least 1, not {getattr(self, name)!r}")
-        for name in ("section_change", "section_simplify", "wall_refit_noise"):
+        if not self.sheet_edge_depth > 0:
+            raise ConfigError("RefineConfig", "sheet_edge_depth", f"must be positive, not {self.sheet_edge_depth!r}")
+        for name in ("section_change", "section_simplify", "wall_refit_noise", "sheet_bands", "sheet_smoothing"):
             if getattr(self, name) < 0:
                 raise ConfigError("RefineConfig", name, f"must be >= 0, not {getattr(self, name)!r}")
         if not 0 < self.corner_degrees < 180:

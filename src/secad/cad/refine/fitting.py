@@ -63,21 +63,36 @@ class OrientedPoints:
     noise: float = 0.0
 
 
+@dataclass(frozen=True)
+class SheetPoints:
+    """The input's points between the caps of a sheet (`RefineConfig.sheet_bands`), whatever way they
+    face, for finding where the sheet ends: their sketch coordinates (N, 2), each one's normal along
+    the extrusion axis (N,), and the sheet's thickness. A sheet's edge is sampled as densely as its
+    faces, and its points lie where the sheet ends: they add the thickness, shared by the faces that
+    cover the sheet, to how far the sheet seems to reach."""
+
+    points: np.ndarray
+    facing: np.ndarray
+    thickness: float
+
+
 @dataclass
 class WallPoints:
     """An input's oriented points in a sketch's frame, for refitting its curves: their sketch
     coordinates (N, 2) and their unit normals (N, 3) in the frame (sketch x, y and the extrusion
     axis). `side` is +1 where the part's outside lies to the right of a counter-clockwise loop's travel
     (an addition's outline), -1 where it lies to the left (a cut's, or a hole's). `noise`: as in
-    `OrientedPoints`."""
+    `OrientedPoints`; `sheet`: where the extrusion is a sheet, its points, which its lines are refitted
+    to first."""
 
     points: np.ndarray
     normals: np.ndarray
     side: float = 1.0
     noise: float = 0.0
+    sheet: SheetPoints | None = None
 
     def flipped(self) -> WallPoints:
-        return WallPoints(self.points, self.normals, -self.side, self.noise)
+        return WallPoints(self.points, self.normals, -self.side, self.noise, self.sheet)
 
     def band(self, config: RefineConfig) -> float:
         """How far from a curve its points are looked for: `wall_refit_band`, and wide enough to hold
@@ -514,6 +529,141 @@ def _refitted_line(start: np.ndarray, end: np.ndarray, walls: WallPoints, config
     return ("line", anchor, fitted)
 
 
+def _sheet_line(start: np.ndarray, end: np.ndarray, walls: WallPoints, config: RefineConfig) -> Carrier | None:
+    """("line", a point, the direction) along where a sheet's points end near the chord start-end, or
+    None. Each half of the chord gives a point of the line: the points of the sheet within
+    `sheet_edge_depth` bands inside the chord give its density (per unit distance across the chord),
+    which turns the count of those beyond into how far past that depth the sheet reaches; the edge's
+    own points are taken off (the thickness over the number of faces that cover the sheet, read from
+    which way the inner points face). Noise that scatters the points across the edge leaves their count
+    as it is, so the edge is found where it is, not where the outermost points lie."""
+    sheet = walls.sheet
+    assert sheet is not None
+    reach, band = config.wall_refit_reach, walls.band(config)
+    depth = config.sheet_edge_depth * band
+    chord = end - start
+    length = float(np.linalg.norm(chord))
+    margin = max(reach, 2 * depth)  # points nearer the ends than this belong to a corner as well
+    if length <= 2 * margin:
+        return None
+    direction = chord / length
+    outward = walls.side * np.array([direction[1], -direction[0]])
+    offsets = sheet.points - start
+    along, past = offsets @ direction, offsets @ outward
+    cosine = np.cos(np.radians(config.wall_refit_degrees))
+    ends = []
+    for low, high in ((margin, 0.5 * length), (0.5 * length, length - margin)):
+        near = (along > low) & (along < high)
+        inner = near & (past > -2 * depth) & (past <= -depth)
+        beyond = np.count_nonzero(near & (past > -depth) & (past <= reach + band))
+        faces = [int(np.count_nonzero(inner & (sheet.facing >= cosine))),
+                 int(np.count_nonzero(inner & (sheet.facing <= -cosine)))]
+        count = int(np.count_nonzero(inner))
+        edge = _sheet_edge(count, int(beyond), faces, sheet, depth) if count >= config.wall_refit_min_points else None
+        if edge is None:
+            return None
+        ends.append(start + 0.5 * (low + high) * direction + edge * outward)
+    fitted = ends[1] - ends[0]
+    fitted = fitted / float(np.linalg.norm(fitted))
+    for point in (start, end):
+        offset = point - ends[0]
+        if abs(offset[0] * fitted[1] - offset[1] * fitted[0]) > reach:
+            return None
+    return ("line", ends[0], fitted)
+
+
+def _sheet_edge(inner: int, beyond: int, faces: list[int], sheet: SheetPoints, depth: float,
+                radius: float = np.inf, outward: float = 1.0) -> float | None:
+    """How far past a line (or a circle of `radius` whose outside lies `outward`, +1 or -1, of the
+    sheet) the sheet's points end, from the counts of them `inner` (between `depth` and twice that
+    inside) and `beyond` (past `depth` inside), `faces` those of the inner ones facing up and down.
+    Per unit distance past a circle, a ring of it holds area in proportion to its radius there."""
+    if max(faces) == 0:
+        return None
+    edge = sheet.thickness * max(faces) / sum(faces)  # the edge's own points, over the faces' count
+    if not np.isfinite(radius):
+        return depth * (beyond / inner - 1.0) - edge
+
+    def held(distance: float) -> float:
+        return radius * distance + outward * distance**2 / 2
+
+    # beyond / density = held(E) - held(-depth) + edge * (radius + outward * E), solved for E
+    total = beyond * (held(-depth) - held(-2 * depth)) / inner + held(-depth) - edge * radius
+    linear = outward * radius + edge
+    discriminant = linear**2 + 2 * outward * total
+    if discriminant < 0:
+        return None
+    return float(-linear + np.sign(linear) * np.sqrt(discriminant))
+
+
+def _sheet_circle(
+    center: np.ndarray, radius: float, start_angle: float, sweep: float, walls: WallPoints, config: RefineConfig
+) -> Carrier | None:
+    """("circle", centre, radius) through where a sheet's points end along the arc of `sweep` radians
+    from `start_angle` (a full circle: sweep 2 pi), or None: `_sheet_line`'s count at three stations
+    along it (six round a full circle), each giving a point of the circle."""
+    sheet = walls.sheet
+    assert sheet is not None
+    reach, band = config.wall_refit_reach, walls.band(config)
+    depth = config.sheet_edge_depth * band
+    outward = walls.side * (1.0 if sweep > 0 else -1.0)
+    if outward > 0 and radius <= 2 * depth:
+        return None  # the inner count would reach across the centre
+    offsets = sheet.points - center
+    past = outward * (np.linalg.norm(offsets, axis=1) - radius)
+    travelled = np.mod((np.arctan2(offsets[:, 1], offsets[:, 0]) - start_angle) * np.sign(sweep), 2 * np.pi)
+    full = abs(abs(sweep) - 2 * np.pi) < 1e-9
+    margin = 0.0 if full else max(reach, 2 * depth) / radius
+    span = abs(sweep) - 2 * margin
+    if span <= 0:
+        return None
+    cosine = np.cos(np.radians(config.wall_refit_degrees))
+    stations = 6 if full else 3
+    ends = []
+    for station in range(stations):
+        low, high = margin + span * station / stations, margin + span * (station + 1) / stations
+        near = (travelled > low) & (travelled < high)
+        inner = near & (past > -2 * depth) & (past <= -depth)
+        count = int(np.count_nonzero(inner))
+        if count < config.wall_refit_min_points:
+            return None
+        faces = [int(np.count_nonzero(inner & (sheet.facing >= cosine))),
+                 int(np.count_nonzero(inner & (sheet.facing <= -cosine)))]
+        beyond = int(np.count_nonzero(near & (past > -depth) & (past <= reach + band)))
+        edge = _sheet_edge(count, beyond, faces, sheet, depth, radius, outward)
+        if edge is None:
+            return None
+        angle = start_angle + np.sign(sweep) * 0.5 * (low + high)
+        ends.append(center + (radius + outward * edge) * np.array([np.cos(angle), np.sin(angle)]))
+    fitted_center, fitted_radius = fit_circle(np.asarray(ends))
+    if not np.isfinite(fitted_radius) or fitted_radius > config.max_arc_radius:
+        return None
+    if full:
+        return _within_reach(center, radius, start_angle, sweep, fitted_center, float(fitted_radius), reach)
+    # The arc's ends may lie past where the sheet's round meets the lines beside it (a smoothed outline
+    # reaches round a fillet farther than the fillet does), so only its middle is held within reach.
+    middle = center + radius * np.array([np.cos(start_angle + sweep / 2), np.sin(start_angle + sweep / 2)])
+    if abs(np.linalg.norm(middle - fitted_center) - fitted_radius) > reach:
+        return None
+    return ("circle", fitted_center, float(fitted_radius))
+
+
+def _within_reach(
+    center: np.ndarray, radius: float, start_angle: float, sweep: float, fitted_center: np.ndarray,
+    fitted_radius: float, reach: float,
+) -> Carrier | None:
+    """The refitted circle where it stays within reach of the arc at its ends and middle (a shallow
+    arc's centre may move far where the arc itself moves a little), else None."""
+    if abs(abs(sweep) - 2 * np.pi) < 1e-9:
+        moved = np.linalg.norm(fitted_center - center) + abs(fitted_radius - radius)
+        return ("circle", fitted_center, fitted_radius) if moved <= reach else None
+    for angle in (start_angle, start_angle + sweep / 2, start_angle + sweep):
+        point = center + radius * np.array([np.cos(angle), np.sin(angle)])
+        if abs(np.linalg.norm(point - fitted_center) - fitted_radius) > reach:
+            return None
+    return ("circle", fitted_center, fitted_radius)
+
+
 def _refitted_circle(
     center: np.ndarray, radius: float, start_angle: float, sweep: float, walls: WallPoints, config: RefineConfig
 ) -> Carrier | None:
@@ -543,16 +693,15 @@ def _refitted_circle(
     if not np.isfinite(fitted_radius) or fitted_radius > config.max_arc_radius or walls.noise > fitted_radius / 2:
         return None
     fitted_radius -= walls.noise**2 / (2 * fitted_radius)
-    # the refitted circle stays within reach of the arc at its ends and middle (a shallow arc's centre
-    # may move far where the arc itself moves a little)
-    if full:
-        return ("circle", fitted_center, float(fitted_radius)) if (
-            np.linalg.norm(fitted_center - center) + abs(fitted_radius - radius) <= reach) else None
-    for angle in (start_angle, start_angle + sweep / 2, start_angle + sweep):
-        point = center + radius * np.array([np.cos(angle), np.sin(angle)])
-        if abs(np.linalg.norm(point - fitted_center) - fitted_radius) > reach:
-            return None
-    return ("circle", fitted_center, float(fitted_radius))
+    return _within_reach(center, radius, start_angle, sweep, fitted_center, float(fitted_radius), reach)
+
+
+def _refitted_arc(
+    center: np.ndarray, radius: float, start_angle: float, sweep: float, walls: WallPoints, config: RefineConfig
+) -> Carrier | None:
+    """The arc's circle refitted to a sheet's points where it is a sheet's, else to its wall points."""
+    carrier = _sheet_circle(center, radius, start_angle, sweep, walls, config) if walls.sheet is not None else None
+    return carrier or _refitted_circle(center, radius, start_angle, sweep, walls, config)
 
 
 def _projected(point: np.ndarray, carrier: Carrier) -> np.ndarray:
@@ -613,7 +762,9 @@ def refit_pieces(
         start, end = vertices[position], vertices[(position + 1) % count]
         piece = Piece(piece.kind, piece.first, piece.last, piece.center, piece.radius)
         if piece.kind == "line":
-            carrier = _refitted_line(start, end, walls, config)
+            carrier = _sheet_line(start, end, walls, config) if walls.sheet is not None else None
+            if carrier is None:
+                carrier = _refitted_line(start, end, walls, config)
         elif _known(piece.center, piece.radius, circles):  # type: ignore[arg-type]
             assert piece.center is not None
             carrier = ("circle", piece.center, piece.radius)
@@ -621,7 +772,7 @@ def refit_pieces(
             assert piece.center is not None
             segment = points[np.arange(piece.first, piece.last + 1) % len(points)]
             angles = np.unwrap(np.arctan2(segment[:, 1] - piece.center[1], segment[:, 0] - piece.center[0]))
-            carrier = _refitted_circle(piece.center, piece.radius, angles[0], angles[-1] - angles[0], walls, config)
+            carrier = _refitted_arc(piece.center, piece.radius, angles[0], angles[-1] - angles[0], walls, config)
             if carrier is not None:
                 piece.center, piece.radius = carrier[1], carrier[2]
         carriers.append(carrier)
@@ -636,14 +787,14 @@ def fit_ring(
     """Curves for one counter-clockwise ring of a section polygon, with their relations; with `walls`
     (an input read as points), refitted to them where the loop still follows the ring."""
     points = clean_ring(points, config.min_edge)
-    refit = walls is not None and config.wall_refit_reach > 0 and len(walls.points) > 0
+    refit = walls is not None and config.wall_refit_reach > 0 and (len(walls.points) > 0 or walls.sheet is not None)
     fitted = fit_pieces(points, config, registry.known_circles if registry is not None else ())
     if isinstance(fitted, Piece):
         assert fitted.center is not None
         center, radius = fitted.center, fitted.radius
         known = registry.known_circles if registry is not None else ()
         carrier = (
-            _refitted_circle(center, radius, 0.0, 2 * np.pi, walls, config)  # type: ignore[arg-type]
+            _refitted_arc(center, radius, 0.0, 2 * np.pi, walls, config)  # type: ignore[arg-type]
             if refit and not _known(center, radius, known)
             else None
         )

@@ -47,10 +47,13 @@ def smooth_ring(coordinates: np.ndarray, sigma: float) -> np.ndarray:
     return gaussian_filter1d(resampled, sigma=count * sigma / along[-1], axis=0, mode="wrap")
 
 
-def sharpen_corners(coordinates: np.ndarray, span: float, turn_degrees: float) -> np.ndarray:
+def sharpen_corners(
+    coordinates: np.ndarray, span: float, turn_degrees: float, longest_run: float = np.inf
+) -> np.ndarray:
     """A closed ring with each rounded corner made sharp: a run of edges shorter than `span` between two
-    longer ones, turning by more than `turn_degrees` in all, is replaced by the point where the two
-    longer edges' lines meet, when that lies no farther from the run's ends than the run is long."""
+    longer ones, turning by more than `turn_degrees` in all and at most `longest_run` long, is replaced
+    by the point where the two longer edges' lines meet, when that lies no farther from the run's ends
+    than the run is long."""
     ring = np.asarray(coordinates, dtype=np.float64)
     if np.allclose(ring[0], ring[-1]):
         ring = ring[:-1]
@@ -80,6 +83,7 @@ def sharpen_corners(coordinates: np.ndarray, span: float, turn_degrees: float) -
             reach = max(float(lengths[run].sum()), span)
             if (
                 abs(turn) > np.radians(turn_degrees)
+                and float(lengths[run].sum()) <= longest_run
                 and corner is not None
                 and np.linalg.norm(corner - ring[first]) <= reach
                 and np.linalg.norm(corner - ring[after]) <= reach
@@ -105,6 +109,26 @@ def map_rings(
 def smooth_region(region: MultiPolygon, sigma: float, grid: float, min_area: float) -> MultiPolygon:
     """The region with every outline smoothed by `smooth_ring`."""
     return map_rings(region, lambda ring: smooth_ring(ring, sigma), grid, min_area)
+
+
+def smooth_outline(
+    region: MultiPolygon,
+    sigma: float,
+    config: RefineConfig,
+    span: float,
+    turn_degrees: float,
+    longest_run: float = np.inf,
+) -> MultiPolygon:
+    """The region with every outline smoothed along its length over `sigma` (`smooth_ring`), simplified
+    by `section_simplify`, and with its corners, which the smoothing rounded, made sharp again
+    (`sharpen_corners` over runs of edges shorter than `span`, at most `longest_run` long in all)."""
+    grid, min_area, simplify = config.coordinate_grid, config.min_region_area, config.section_simplify
+    smoothed = smooth_region(region, sigma, grid, min_area)
+    if simplify > 0:
+        smoothed = clean_region(shapely.simplify(smoothed, simplify, preserve_topology=True), grid, min_area)
+    return map_rings(
+        smoothed, lambda ring: sharpen_corners(ring, span, turn_degrees, longest_run), grid, min_area
+    )
 
 
 def _best_split(values: np.ndarray) -> int:
@@ -443,18 +467,10 @@ class ScanSurface(MeshSurface):
         # simplified, so that a straight wall's outline is straight within the noise, not zigzag.
         # Its corners come out rounded over a few resolutions: they are made sharp again where the two
         # walls meeting there, extended, meet nearby.
-        grid, min_area, simplify = config.coordinate_grid, config.min_region_area, config.section_simplify
-        found = self.raw_sections(frame, heights, config)
-        smoothed = [smooth_region(region, self.resolution, grid, min_area) for region in found]
-        if simplify > 0:
-            smoothed = [
-                clean_region(shapely.simplify(region, simplify, preserve_topology=True), grid, min_area)
-                for region in smoothed
-            ]
         span = self.config.rounded_corner_span * self.resolution
-        turn = self.config.sharp_corner_degrees
         return [
-            map_rings(region, lambda ring: sharpen_corners(ring, span, turn), grid, min_area) for region in smoothed
+            smooth_outline(region, self.resolution, config, span, self.config.sharp_corner_degrees)
+            for region in self.raw_sections(frame, heights, config)
         ]
 
     def oriented_points(self) -> OrientedPoints | None:
