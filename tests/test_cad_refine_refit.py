@@ -4,6 +4,8 @@ scan's points along each wall lie about it."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import pytest
 import shapely
@@ -168,8 +170,9 @@ def test_a_negative_noise_band_is_refused() -> None:
 SHEET_NOISE = 0.8 * RESOLUTION  # as a scan's: its noise a little under the resolution it resolves
 
 
-def _sheet(rng: np.random.Generator, inside, area: float, boundary: np.ndarray, box: np.ndarray,
-           thickness: float = 1.8 * SHEET_NOISE, density: float = 200_000.0):
+def _sheet(rng: np.random.Generator, inside: Callable[[np.ndarray], np.ndarray], area: float, boundary: np.ndarray,
+           box: np.ndarray, thickness: float = 1.8 * SHEET_NOISE,
+           density: float = 200_000.0) -> tuple[np.ndarray, np.ndarray, float]:
     """A sheet's points as a scan's rebuilt thin wall gives them: both faces of the region (`inside`
     tells its points, `area` its area, within `box`) and its edge (`boundary`, points along it evenly
     spaced), sampled at one density per area and scattered by the noise in every direction, each
@@ -234,6 +237,7 @@ def test_a_sheets_circle_takes_the_radius_of_where_its_points_end(hole: bool) ->
     angles = np.linspace(0, 2 * np.pi, 400)
     circle = np.stack([np.cos(angles), np.sin(angles)], axis=1) * radius
     box = np.array([[-0.3, -0.3], [0.3, 0.3]])
+
     def inside(p: np.ndarray) -> np.ndarray:
         return (np.linalg.norm(p, axis=1) >= radius) == hole
 
