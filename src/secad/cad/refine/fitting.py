@@ -550,16 +550,10 @@ def _sheet_line(start: np.ndarray, end: np.ndarray, walls: WallPoints, config: R
     outward = walls.side * np.array([direction[1], -direction[0]])
     offsets = sheet.points - start
     along, past = offsets @ direction, offsets @ outward
-    cosine = np.cos(np.radians(config.wall_refit_degrees))
     ends = []
     for low, high in ((margin, 0.5 * length), (0.5 * length, length - margin)):
         near = (along > low) & (along < high)
-        inner = near & (past > -2 * depth) & (past <= -depth)
-        beyond = np.count_nonzero(near & (past > -depth) & (past <= reach + band))
-        faces = [int(np.count_nonzero(inner & (sheet.facing >= cosine))),
-                 int(np.count_nonzero(inner & (sheet.facing <= -cosine)))]
-        count = int(np.count_nonzero(inner))
-        edge = _sheet_edge(count, int(beyond), faces, sheet, depth) if count >= config.wall_refit_min_points else None
+        edge = _sheet_edge(past[near], sheet.facing[near], sheet.thickness, depth, reach + band, config)
         if edge is None:
             return None
         ends.append(start + 0.5 * (low + high) * direction + edge * outward)
@@ -572,15 +566,23 @@ def _sheet_line(start: np.ndarray, end: np.ndarray, walls: WallPoints, config: R
     return ("line", ends[0], fitted)
 
 
-def _sheet_edge(inner: int, beyond: int, faces: list[int], sheet: SheetPoints, depth: float,
-                radius: float = np.inf, outward: float = 1.0) -> float | None:
+def _sheet_edge(past: np.ndarray, facing: np.ndarray, thickness: float, depth: float, limit: float,
+                config: RefineConfig, radius: float = np.inf, outward: float = 1.0) -> float | None:
     """How far past a line (or a circle of `radius` whose outside lies `outward`, +1 or -1, of the
-    sheet) the sheet's points end, from the counts of them `inner` (between `depth` and twice that
-    inside) and `beyond` (past `depth` inside), `faces` those of the inner ones facing up and down.
-    Per unit distance past a circle, a ring of it holds area in proportion to its radius there."""
-    if max(faces) == 0:
+    sheet) the sheet's points end, from their distances `past` it and their normals along the axis
+    (`facing`): those between `depth` and twice that inside give the density, those from `depth`
+    inside to `limit` outside how far the sheet reaches. None where fewer than `wall_refit_min_points`
+    lie inside or none of them faces up or down. Per unit distance past a circle, a ring of it holds
+    area in proportion to its radius there."""
+    inner_points = (past > -2 * depth) & (past <= -depth)
+    inner = int(np.count_nonzero(inner_points))
+    cosine = np.cos(np.radians(config.wall_refit_degrees))
+    faces = [int(np.count_nonzero(inner_points & (facing >= cosine))),
+             int(np.count_nonzero(inner_points & (facing <= -cosine)))]
+    if inner < config.wall_refit_min_points or max(faces) == 0:
         return None
-    edge = sheet.thickness * max(faces) / sum(faces)  # the edge's own points, over the faces' count
+    beyond = int(np.count_nonzero((past > -depth) & (past <= limit)))
+    edge = thickness * max(faces) / sum(faces)  # the edge's own points, over the faces' count
     if not np.isfinite(radius):
         return depth * (beyond / inner - 1.0) - edge
 
@@ -617,20 +619,13 @@ def _sheet_circle(
     span = abs(sweep) - 2 * margin
     if span <= 0:
         return None
-    cosine = np.cos(np.radians(config.wall_refit_degrees))
     stations = 6 if full else 3
     ends = []
     for station in range(stations):
         low, high = margin + span * station / stations, margin + span * (station + 1) / stations
         near = (travelled > low) & (travelled < high)
-        inner = near & (past > -2 * depth) & (past <= -depth)
-        count = int(np.count_nonzero(inner))
-        if count < config.wall_refit_min_points:
-            return None
-        faces = [int(np.count_nonzero(inner & (sheet.facing >= cosine))),
-                 int(np.count_nonzero(inner & (sheet.facing <= -cosine)))]
-        beyond = int(np.count_nonzero(near & (past > -depth) & (past <= reach + band)))
-        edge = _sheet_edge(count, beyond, faces, sheet, depth, radius, outward)
+        edge = _sheet_edge(past[near], sheet.facing[near], sheet.thickness, depth, reach + band, config, radius,
+                           outward)
         if edge is None:
             return None
         angle = start_angle + np.sign(sweep) * 0.5 * (low + high)
