@@ -536,6 +536,21 @@ def test_the_plane_neighbourhood_grows_wider_than_the_noise() -> None:
     assert "their 24 nearest" in clean_scan(PointCloud(points, None, "xyz"), "plate").report["denoised"]
 
 
+def test_stray_points_do_not_hide_a_plates_two_faces_from_the_plane_neighbourhood() -> None:
+    # A plate six noise deviations thick: 48 neighbours reach its far face. The stray points that the
+    # outlier test leaves near it lie far off every plane; counted in the two-layer measure they hide
+    # the two faces, the neighbourhood doubles, the faces are averaged into one and the noise reads
+    # twice as wide.
+    plate = trimesh.creation.box((1.0, 0.7, 0.015))
+    noise = {}
+    for outliers in (0.0, 0.01):
+        points, _ = synthetic_scan(plate, points=60_000, noise=0.0025, outliers=outliers, normals=False, seed=2)
+        report = clean_scan(PointCloud(points, None, "xyz"), "plate").report
+        assert "their 24 nearest" in report["denoised"]
+        noise[outliers] = report["noise"]["deviation"]
+    assert noise[0.01] == pytest.approx(noise[0.0], rel=0.05)
+
+
 def test_a_slender_scan_keeps_its_measured_positions_and_noise() -> None:
     # A rod a quarter of whose radius is noise, wider than its points' spacing: denoised over a wider
     # neighbourhood, whose planes cut its circle as chords do, so the refinement refits its curves to

@@ -315,7 +315,10 @@ def _planes_wider_than_the_noise(points: np.ndarray, tree: cKDTree, projected: n
     distance and the k taken. A wider neighbourhood that reaches the far face of a thin wall moves the
     points farther from its plane too, but then their distances form two layers (`wall_half_thickness`
     of their moments, as thin walls are told: at least `sheet_two_layers`), where noise spreads them
-    in one: that growth is the wall's, and k stays (the wall is rebuilt from the measured points)."""
+    in one: that growth is the wall's, and k stays (the wall is rebuilt from the measured points).
+    Stray points left by the outlier test lie far off every plane and would weigh most in the fourth
+    moment, hiding the two layers: points farther than the wider planes' median distance plus
+    `sheet_trim` noise deviations (from the narrower planes) are left out of that measure."""
     while 2 * k <= min(config.max_plane_neighbours, len(points) - 1):
         _, wider = tree.query(points, k=2 * k + 1)
         wider_projected = project_to_planes(points, wider)
@@ -323,7 +326,8 @@ def _planes_wider_than_the_noise(points: np.ndarray, tree: cKDTree, projected: n
         wider_residual = float(np.median(distances))
         if wider_residual <= config.plane_noise_growth * residual:
             break
-        _, two_layers = wall_half_thickness(np.array([[np.mean(distances**2), np.mean(distances**4)]]))
+        near = distances[distances <= wider_residual + config.sheet_trim * residual / _MEDIAN_OF_ABSOLUTE_NORMAL]
+        _, two_layers = wall_half_thickness(np.array([[np.mean(near**2), np.mean(near**4)]]))
         if two_layers[0] >= config.sheet_two_layers:
             break
         projected, residual, k = wider_projected, wider_residual, 2 * k

@@ -64,7 +64,8 @@ class ScanConfig:
     sheet_neighbours: int = 256
     # Of those, the ones farther from the wall's mid-plane than its half thickness plus sheet_trim noise
     # deviations are stray points, left out of its thickness (`wall_moments`); the bound is read again
-    # without them sheet_trim_passes times.
+    # without them sheet_trim_passes times. The same bound, from the wider planes' median distance,
+    # leaves them out of the two layers that keep the plane neighbourhood from growing.
     sheet_trim: float = 4.0
     sheet_trim_passes: int = 2
     # A side never scanned (`close_unseen_side`): the points' area-weighted normals sum to more than
