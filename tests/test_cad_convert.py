@@ -563,6 +563,20 @@ def test_a_solid_with_faces_the_mesher_cannot_fill_is_not_valid() -> None:
     assert built.unmeshable == [0]
 
 
+def test_boundary_faces_hold_the_points_on_a_solids_faces_only() -> None:
+    """A point is on the boundary where a face lies within the tolerance: on a face, just off one,
+    not deep inside the solid (a solid's distance there would be 0) nor beyond it."""
+    from OCP.BRepPrimAPI import BRepPrimAPI_MakeBox
+    from OCP.gp import gp_Pnt
+
+    box = BRepPrimAPI_MakeBox(gp_Pnt(0.0, 0.0, 0.0), 2.0, 1.0, 0.5).Shape()
+    boundary = brep.BoundaryFaces(box, 1e-3)
+    assert boundary.holds((1.0, 0.5, 0.5)) and boundary.holds((2.0, 0.3, 0.2)) and boundary.holds((0.0, 0.0, 0.0))
+    assert boundary.holds((1.0, 1.0005, 0.25)) and boundary.holds((1.0, 0.9995, 0.25))
+    assert not boundary.holds((1.0, 0.5, 0.25)) and not boundary.holds((1.0, 1.01, 0.25))
+    assert not boundary.holds((3.0, 3.0, 3.0))
+
+
 def test_a_face_only_the_booleans_make_names_the_cylinders_that_bring_it() -> None:
     """A real fixture: five cylinders of a turned pipe tee's scan model (refitted arcs). Each meshes
     on its own, but their union and difference leave one planar face the mesher cannot fill. The

@@ -392,17 +392,35 @@ def _point_inside_face(face: TopoDS_Face, steps: int = 16) -> tuple[float, float
     return None
 
 
-def distance_to_boundary(shape: TopoDS_Shape, point: Sequence[float]) -> float:
-    """How far a point lies from the nearest face of a shape (inside a solid too: from its boundary)."""
-    vertex = BRepBuilderAPI_MakeVertex(gp_Pnt(*(float(v) for v in point))).Vertex()
-    nearest = float("inf")
-    explorer = TopExp_Explorer(shape, TopAbs_FACE)
-    while explorer.More():
-        measure = BRepExtrema_DistShapeShape(vertex, explorer.Current())
-        if measure.IsDone():
-            nearest = min(nearest, measure.Value())
-        explorer.Next()
-    return nearest
+class BoundaryFaces:
+    """The faces of a shape, each with its bounding box grown by `tolerance`, to ask of many points
+    whether they lie on the shape's boundary: a point outside a face's box is farther than `tolerance`
+    from that face, so only the faces whose boxes hold it are measured."""
+
+    def __init__(self, shape: TopoDS_Shape, tolerance: float) -> None:
+        self.tolerance = tolerance
+        self.faces: list[tuple[TopoDS_Shape, Bnd_Box]] = []
+        explorer = TopExp_Explorer(shape, TopAbs_FACE)
+        while explorer.More():
+            box = Bnd_Box()
+            BRepBndLib.Add_s(explorer.Current(), box, False)  # from the geometry: a triangulation's may be short
+            box.Enlarge(tolerance)
+            self.faces.append((explorer.Current(), box))
+            explorer.Next()
+
+    def holds(self, point: Sequence[float]) -> bool:
+        """Whether the point lies within the tolerance of one of the faces (inside a solid too: of its
+        boundary, not of the solid)."""
+        place = gp_Pnt(*(float(v) for v in point))
+        vertex = None
+        for face, box in self.faces:
+            if box.IsOut(place):
+                continue
+            vertex = vertex or BRepBuilderAPI_MakeVertex(place).Vertex()
+            measure = BRepExtrema_DistShapeShape(vertex, face)
+            if measure.IsDone() and measure.Value() <= self.tolerance:
+                return True
+        return False
 
 
 def _defects(analyzer: BRepCheck_Analyzer, shape: TopoDS_Shape) -> list[str]:

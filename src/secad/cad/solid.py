@@ -164,12 +164,9 @@ def _face_owners(
     shapes: dict[int, Any], faces: list[list[tuple[float, float, float]]], size: float
 ) -> list[list[int]]:
     """For each face of the solid (as points of it), the cylinders on whose boundary all of it lies."""
-    tolerance = UNMESHED_FACE_TOLERANCE * size
-    return [
-        [index for index, shape in shapes.items()
-         if all(brep.distance_to_boundary(shape, point) <= tolerance for point in points)]
-        for points in faces
-    ]
+    boundaries = {index: brep.BoundaryFaces(shape, UNMESHED_FACE_TOLERANCE * size) for index, shape in shapes.items()}
+    return [[index for index, boundary in boundaries.items() if all(boundary.holds(point) for point in points)]
+            for points in faces]
 
 
 def _edge_blended(shape: Any, blends: list[dict[str, Any]]) -> tuple[Any, list[str]]:

@@ -399,6 +399,9 @@ def fit_edge_blends(
     blends: list[dict[str, Any]] = list(program.get("edge_blends", []))
     made_near = np.zeros(len(points), dtype=bool)
     made: set[int] = set()  # ids of the regions made
+    # the model without a family's steps, built once for every family that has the same steps (a
+    # made blend changes the model, and the number of blends is part of the key)
+    sharp_builds: dict[tuple[frozenset[int], int], tuple[Any, list[str]]] = {}
     usable = [entry for entry in merged_regions(found, config.blend_degrees)
               if OPERATIONS.get(entry[0].kind) is not None and entry[0].beyond_reach <= 0.5]
     for attempt in blend_attempts(usable):
@@ -424,7 +427,10 @@ def fit_edge_blends(
             continue
         sharp_built = built
         if steps:
-            sharp_built, problems = build({**sharp, "edge_blends": blends})
+            key = (frozenset(steps), len(blends))
+            if key not in sharp_builds:
+                sharp_builds[key] = build({**sharp, "edge_blends": blends})
+            sharp_built, problems = sharp_builds[key]
             if problems:
                 log.debug("%s of %d regions: the model without steps %s does not build (%s)", operation,
                           len(regions), sorted(steps), problems[0])
