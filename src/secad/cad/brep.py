@@ -403,7 +403,7 @@ class BoundaryFaces:
         explorer = TopExp_Explorer(shape, TopAbs_FACE)
         while explorer.More():
             box = Bnd_Box()
-            BRepBndLib.Add_s(explorer.Current(), box, False)  # from the geometry: a triangulation's may be short
+            BRepBndLib.Add_s(explorer.Current(), box, False)  # the geometry's: a triangulation's may fall short
             box.Enlarge(tolerance)
             self.faces.append((explorer.Current(), box))
             explorer.Next()
@@ -416,7 +416,8 @@ class BoundaryFaces:
         for face, box in self.faces:
             if box.IsOut(place):
                 continue
-            vertex = vertex or BRepBuilderAPI_MakeVertex(place).Vertex()
+            if vertex is None:
+                vertex = BRepBuilderAPI_MakeVertex(place).Vertex()
             measure = BRepExtrema_DistShapeShape(vertex, face)
             if measure.IsDone() and measure.Value() <= self.tolerance:
                 return True
