@@ -25,6 +25,8 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from secad.atomic import atomic_path
+
 # file under the data folder: the single solids among the samples (assemblies, surfaces and furniture
 # left out)
 SAMPLES = {
@@ -49,7 +51,10 @@ def read_part(path: Path):  # noqa: ANN201 (build123d Shape)
     triangulation and would reuse it for a coarser one)."""
     from build123d import import_brep, import_step
 
-    shape = import_step(str(path)) if path.suffix.lower() in (".step", ".stp") else import_brep(str(path))
+    try:
+        shape = import_step(str(path)) if path.suffix.lower() in (".step", ".stp") else import_brep(str(path))
+    except Exception as error:  # OpenCascade's readers raise their own types
+        raise SystemExit(f"{path}: cannot be read ({error})") from error
     solids = shape.solids()
     if not solids:
         raise SystemExit(f"{path}: no solid in the file")
@@ -94,7 +99,8 @@ def main() -> None:
         for tessellation in tessellations:
             mesh = triangles(args.source / SAMPLES[name], tessellation)
             path = args.out / f"{name}_{tessellation}.stl"
-            mesh.export(path)
+            with atomic_path(path, ".stl") as temporary:  # an interrupted run leaves no half-written STL
+                mesh.export(temporary)
             print(f"{path}: {len(mesh.faces)} triangles, watertight {mesh.is_watertight}, volume {mesh.volume:.6g}")
 
 
