@@ -26,6 +26,7 @@ from secad.data.scan_sampling import (
 from secad.data.scan_walls import (
     enclosed_cells,
     enclosed_patches,
+    patch_thickness,
     pooled_moments,
     wall_half_thickness,
     wall_moments,
@@ -217,7 +218,7 @@ def test_a_plate_scanned_from_above_is_closed_by_the_plane_of_its_rim() -> None:
     scan = clean_scan(PointCloud(points, None, "xyz"), "plate")
     closing = scan.report["unseen_side"]
     assert closing["closed"] and closing["direction"] == pytest.approx([0.0, 0.0, -1.0], abs=0.01)
-    assert closing["level"] == pytest.approx(0.015, abs=0.003)  # the bottom face, at z = -0.015
+    assert [level["level"] for level in closing["levels"]] == [pytest.approx(0.015, abs=0.003)]  # z = -0.015
     assert closing["plane_area_share"] == pytest.approx(1.0, abs=0.1)
     assert scan.closing_points == closing["points_added"] > 0
     assert _iou(scan.inside(queries), truth) > 0.9 and not scan.inside(in_hole).any()
@@ -225,10 +226,42 @@ def test_a_plate_scanned_from_above_is_closed_by_the_plane_of_its_rim() -> None:
     assert left_open.report["unseen_side"] is False and _iou(left_open.inside(queries), truth) < 0.8
 
 
+def test_a_stepped_underside_is_closed_on_each_level_its_walls_end_at() -> None:
+    # A plate with a foot below one end: its underside, unseen, is two faces, the plate's at z = -0.03
+    # and the foot's at z = -0.13, and the foot's inner wall goes on past the first.
+    from build123d import Box, Pos
+
+    part = Box(1.0, 0.7, 0.06) + Pos(0.3, 0.0, -0.08) * Box(0.4, 0.7, 0.1)
+    vertices, triangles = part.tessellate(1e-3, 0.5)
+    stepped = trimesh.Trimesh(np.array([[v.X, v.Y, v.Z] for v in vertices]), np.asarray(triangles))
+    points, _ = synthetic_scan(stepped, points=30000, noise=0.0025, missing_side="-z", normals=False, seed=3)
+    queries = np.random.default_rng(2).uniform(-0.5, 0.5, size=(40000, 3)) * [1.0, 0.7, 0.3] + [0.0, 0.0, -0.05]
+    truth = geometry.inside(stepped, queries)
+    scan = clean_scan(PointCloud(points, None, "xyz"), "stepped")
+    closing = scan.report["unseen_side"]
+    assert closing["closed"] and closing["direction"] == pytest.approx([0.0, 0.0, -1.0], abs=0.02)
+    levels = sorted(level["level"] for level in closing["levels"])
+    assert levels == [pytest.approx(0.03, abs=0.004), pytest.approx(0.13, abs=0.004)]
+    assert _iou(scan.inside(queries), truth) > 0.95
+    # no level of it counted as square to the direction, the underside stays open
+    left_open = clean_scan(PointCloud(points, None, "xyz"), "stepped", ScanConfig(rim_wall_cosine=0.0))
+    assert not left_open.report["unseen_side"]["closed"] and _iou(left_open.inside(queries), truth) < 0.9
+
+
 def test_closed_scans_are_not_closed_again() -> None:
     points, _ = synthetic_scan(BOX, points=8000, noise=0.0025, normals=False, seed=2)
     scan = clean_scan(PointCloud(points, None, "xyz"), "scan")
     assert scan.report["unseen_side"] is False and scan.closing_points == 0
+
+
+def test_a_patch_taken_into_a_wall_is_as_thick_as_the_wall_beside_it() -> None:
+    # two walls, 0.02 and 0.05 thick; a point of each reads one layer (thickness 0), and would put its
+    # two faces' points on one spot
+    positions = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.2, 0.0, 0.0], [5.0, 0.0, 0.0], [5.1, 0.0, 0.0]])
+    half = np.array([0.01, 0.0, 0.01, 0.025, 0.0])
+    two_layered = half > 0.0
+    assert patch_thickness(half, two_layered, positions) == pytest.approx([0.01, 0.01, 0.01, 0.025, 0.025])
+    assert patch_thickness(half, np.ones(5, dtype=bool), positions) is half
 
 
 def test_enclosed_cells_count_the_loops_around_them() -> None:
@@ -368,7 +401,7 @@ def test_thick_parts_and_unseen_sides_are_no_walls() -> None:
                                      {"sheet_neighbours": 4}, {"sheet_pooling": -1}, {"sheet_trim": 0.0},
                                      {"sheet_trim_passes": -1}, {"unseen_side_share": 0.0},
                                      {"rim_shift": 1.0}, {"rim_window": 0.0}, {"unseen_side_area_tolerance": -0.1},
-                                     {"unseen_side_past_share": 1.5}])
+                                     {"rim_peak_prominence": 0.0}, {"rim_wall_cosine": 1.5}])
 def test_wall_settings_are_checked(setting: dict) -> None:
     with pytest.raises(SecadError, match=next(iter(setting))):
         ScanConfig(**setting)

@@ -77,10 +77,15 @@ class ScanConfig:
     rim_alignment: float = 0.9
     # The walls' points within this many point spacings below the rim points give the rim's level.
     rim_window: float = 1.5
-    # The plane across the rim closes the hole when its area is the hole's within this share, and no
-    # more than unseen_side_past_share of the points lie more than two windows past it.
+    # A level of the rim (`rim_levels`): a peak of the rim points' heights that stands out from the
+    # valleys beside it by this share of its count.
+    rim_peak_prominence: float = 0.5
+    # A level is a plane where its walls stand square to the hole's direction: the median |cosine| of
+    # its rim points' normals with it at most this (the walls of a stepped part end square to it, a
+    # curved underside's rim, such as a lying cylinder's, slants).
+    rim_wall_cosine: float = 0.2
+    # The planes across the rim close the hole when their area together is the hole's within this share.
     unseen_side_area_tolerance: float = 0.25
-    unseen_side_past_share: float = 0.01
     # A mesh none of whose edges is longer than this share of its largest extent samples its surface on a
     # fine, even pitch (marching cubes of a voxel grid, a remeshed scan) instead of following its faces:
     # its facets turn along staircases and ripples, and it is read as max_points points of its surface.
@@ -131,8 +136,9 @@ class ScanConfig:
             raise SecadError(f"unseen_side_share must be in (0, 1], got {self.unseen_side_share}")
         if not (0.0 < self.rim_shift < 1.0 and -1.0 <= self.rim_alignment <= 1.0 and self.rim_window > 0.0):
             raise SecadError("rim_shift must be in (0, 1), rim_alignment in [-1, 1] and rim_window above 0")
-        if not 0.0 <= self.unseen_side_past_share <= 1.0:
-            raise SecadError(f"unseen_side_past_share must be in [0, 1], got {self.unseen_side_past_share}")
+        if not (0.0 < self.rim_peak_prominence <= 1.0 and 0.0 <= self.rim_wall_cosine <= 1.0):
+            raise SecadError("rim_peak_prominence must be in (0, 1] and rim_wall_cosine in [0, 1], got "
+                             f"{self.rim_peak_prominence} and {self.rim_wall_cosine}")
         if not 0.0 <= self.sampled_mesh_edge < 1.0:
             raise SecadError(f"sampled_mesh_edge must be in [0, 1), got {self.sampled_mesh_edge}")
         if self.escape_samples < 0 or not 1 <= self.escape_rays <= 14 or not 0.0 <= self.filled_share <= 1.0:

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse
 import scipy.sparse.csgraph
-from scipy import ndimage
+from scipy import ndimage, signal
 from scipy.spatial import cKDTree
 
 from secad.data.scan_config import ScanConfig
@@ -153,6 +153,19 @@ def enclosed_patches(layered: np.ndarray, candidates: np.ndarray, neighbours: np
     return layered | enclosed[candidates]
 
 
+def patch_thickness(half: np.ndarray, two_layered: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """The half thicknesses (M,) of wall points, those not `two_layered` (the patches that
+    `enclosed_patches` takes into a wall) given the half thickness of the nearest two-layered point
+    (positions (M, 3)). Their own measure reads one layer, often a thickness of 0, which would put the
+    wall's two faces on one spot, where they cancel in the winding number and coincide."""
+    if two_layered.all() or not two_layered.any():
+        return half
+    _, nearest = cKDTree(positions[two_layered]).query(positions[~two_layered], k=1)
+    filled = half.copy()
+    filled[~two_layered] = half[two_layered][nearest]
+    return filled
+
+
 def rebuild_thin_walls(points: np.ndarray, normals: np.ndarray, areas: np.ndarray, measured: np.ndarray,
                        neighbours: np.ndarray, config: ScanConfig
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any] | None]:
@@ -162,7 +175,8 @@ def rebuild_thin_walls(points: np.ndarray, normals: np.ndarray, areas: np.ndarra
     form two layers is replaced by two, on the wall's faces (`wall_planes`; `wall_half_thickness` of the
     moments pooled along the wall, stray points left out, by `wall_moments`: one neighbourhood's measure
     is too noisy to tell a wall under three noise deviations thick from one noisy face, a region's is
-    not), each with the point's area and the face's outward normal. The winding number of the result
+    not; a patch taken into a wall has its nearest two-layered point's, `patch_thickness`), each with
+    the point's area and the face's outward normal. The winding number of the result
     is then about 1 between the faces. Returns the points, normals and areas, the measured positions
     beside them (a rebuilt point's own), and a report (None where no wall was found).
     """
@@ -177,7 +191,9 @@ def rebuild_thin_walls(points: np.ndarray, normals: np.ndarray, areas: np.ndarra
     half, two_layers = wall_half_thickness(wall_moments(offsets, near, config))
     # One noisy face (as at the rim of a side the scanner never saw) is no wall; a patch that reads as
     # one inside a wall that reads as two is the wall.
-    layered = enclosed_patches(two_layers >= config.sheet_two_layers, candidates, neighbours)
+    two_layered = two_layers >= config.sheet_two_layers
+    layered = enclosed_patches(two_layered, candidates, neighbours)
+    half = patch_thickness(half, two_layered, points[candidates])
     wall[candidates[~layered]] = False
     count = int(wall.sum())
     if count < enough:
@@ -264,20 +280,40 @@ def enclosed_cells(outline: np.ndarray) -> np.ndarray:
     return (depth[regions] % 2 == 1) & (regions > 0)
 
 
+def rim_levels(heights: np.ndarray, rim: np.ndarray, window: float, prominence: float) -> list[np.ndarray]:
+    """The rim points (a mask) grouped by the level their walls end at, one mask per level.
+
+    Points a step from the wall's end are taken for rim points along edges and curved faces too, spread
+    over every height; those of a level crowd within a neighbourhood of it. Counted over five windows
+    of height, a level is a peak of at least `_MIN_RIM_POINTS` that stands out from the valleys beside
+    it by `prominence` of its count (two levels a few windows apart are two peaks)."""
+    rim_heights = heights[rim]
+    low = float(rim_heights.min()) - 3.0 * window
+    bins = np.floor((rim_heights - low) / window).astype(int)
+    counts = np.convolve(np.bincount(bins, minlength=int(bins.max()) + 4), np.ones(5), mode="same")
+    peaks, found = signal.find_peaks(counts, height=_MIN_RIM_POINTS, distance=4, prominence=1)
+    peaks = peaks[found["prominences"] >= prominence * counts[peaks]]
+    return [rim & (np.abs(heights - (low + (peak + 0.5) * window)) <= 2.5 * window) for peak in peaks]
+
+
 def close_unseen_side(points: np.ndarray, normals: np.ndarray, areas: np.ndarray, config: ScanConfig
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any] | bool]:
-    """A side the scanner never saw, closed by a plane where its rim lies on one.
+    """A side the scanner never saw, closed by planes where its rim lies on them.
 
     The area-weighted normals of a closed surface sum to zero; those of a scan missing a side sum to
     the hole's area (projected across that sum's direction) facing away from it. Where that is more
-    than `unseen_side_share` of the scanned area, the hole's rim (`rim_points`, `rim_level`) is taken
-    as the outline of a plane across the hole's direction: the cells of a grid that the rim encloses
-    (`enclosed_cells`) get a point each, facing out of the hole. A thin plate whose bottom face was not
-    scanned otherwise has a winding number near 0.5 all through it. The plane is kept only where no
-    more than `unseen_side_past_share` of the points lie past it, its area matches the hole's within
-    `unseen_side_area_tolerance` and rim points run along its outline, so a hole whose rim is not one
-    plane (or not found whole) is left open. Returns the points, normals and areas with the plane's points
-    added, and a report (False where no side is missing).
+    than `unseen_side_share` of the scanned area, the hole's rim (`rim_points`) is grouped by the level
+    its walls end at (`rim_levels`, `rim_level`): the underside of a stepped part ends at several. A
+    level is a plane across the hole's direction only where the walls there stand square to it (the
+    median |cosine| of its rim points' normals with the direction at most `rim_wall_cosine`: the rim of
+    a curved side, such as a cylinder's lower half, slants). On each, the cells of a grid that the walls
+    reaching the level enclose (`enclosed_cells`), less those that the walls going on past it enclose,
+    get a point each, facing out of the hole. A thin plate whose bottom face was not scanned otherwise
+    has a winding number near 0.5 all through it. The planes are kept only where their area together
+    matches the hole's within `unseen_side_area_tolerance` and rim points run along every outline that
+    no wall goes on past, so a hole whose rim is not on planes (or not found whole) is left open.
+    Returns the points, normals and areas with the planes' points added, and a report (False where no
+    side is missing).
     """
     area_vector = (normals * areas[:, None]).sum(axis=0)
     hole_area = float(np.linalg.norm(area_vector))
@@ -295,21 +331,7 @@ def close_unseen_side(points: np.ndarray, normals: np.ndarray, areas: np.ndarray
     axes = _plane_axes(direction)
     heights, plane = points @ direction, points @ axes.T
     window = config.rim_window * spacing
-    # the rim's walls: points facing sideways within `_RIM_REACH` point spacings of a rim point, across
-    # the plane
     sideways = np.abs(normals @ direction) < 0.5
-    near_rim = sideways & (cKDTree(plane[rim]).query(plane, k=1)[0] <= _RIM_REACH * spacing)
-    level = rim_level(heights, rim, near_rim, window)
-    # The part lies behind the plane: a level with points well past it is inside the part (the rim
-    # points were found elsewhere too), not where its walls end.
-    past = float(np.mean(heights > level + 2.0 * window))
-    if past > config.unseen_side_past_share:
-        return points, normals, areas, {**report, "level": round(level, 6), "points_past_level": round(past, 4),
-                                        "closed": False, "why": "points lie past the plane of the rim"}
-    # The outline: every point from two windows before the level to one past it. The part lies behind
-    # the plane, so these are the walls where they end at it (the rim points alone leave gaps of a few
-    # point spacings, and the normals of a wall only a few point spacings tall are not all sideways).
-    outline = (heights >= level - 2.0 * window) & (heights <= level + window)
     low = plane.min(axis=0) - (_MAX_RIM_CLOSING + 2) * spacing
     shape = tuple(np.ceil((plane.max(axis=0) - low) / spacing).astype(int) + _MAX_RIM_CLOSING + 3)
 
@@ -319,35 +341,81 @@ def close_unseen_side(points: np.ndarray, normals: np.ndarray, areas: np.ndarray
         drawing[cells[:, 0], cells[:, 1]] = True
         return drawing
 
-    drawn, rim_cells = cells_of(outline), cells_of(rim & (np.abs(heights - level) <= 2.0 * window))
+    def across_from(mask: np.ndarray) -> np.ndarray:
+        # the points within `_RIM_REACH` point spacings of one of `mask`, across the plane
+        if not mask.any():
+            return np.zeros(len(points), dtype=bool)
+        return cKDTree(plane[mask]).query(plane, k=1)[0] <= _RIM_REACH * spacing
 
-    def supported(fill: np.ndarray, closing: int) -> bool:
-        # Walls that pass the level (where the rim is not one plane) enclose the part's section there
-        # too; walls that end at it have rim points along the outline of what they enclose.
-        edge = fill & ~ndimage.binary_erosion(fill)
-        near_edge = ndimage.binary_dilation(edge, iterations=closing + 1)
-        return bool(edge.any()) and (rim_cells & near_edge).sum() >= _MIN_RIM_SUPPORT * edge.sum()
-
-    # The drawn outline is widened, a cell at a time, until the cells it encloses (grown back to the
-    # middle of the widened outline, where the walls end) hold the hole's area.
-    fill, filled_area = None, 0.0
-    for closing in range(1, _MAX_RIM_CLOSING + 1):
-        enclosed = enclosed_cells(ndimage.binary_dilation(drawn, iterations=closing))
-        candidate = ndimage.binary_dilation(enclosed, iterations=closing)
-        filled_area = float(candidate.sum()) * spacing**2
-        if abs(filled_area - hole_area) <= config.unseen_side_area_tolerance * hole_area:
-            fill = candidate if supported(candidate, closing) else None
-            break
-    report.update({"level": round(level, 6), "plane_area_share": round(filled_area / hole_area, 4)})
-    if fill is None:
+    # Per level: the cells the points from two windows before it to one past it fall in (walls that end
+    # there and walls that go on), those of the points from one to three windows past it (walls that go
+    # on), and those of its rim points. The part lies behind a level where its walls end: the first
+    # enclose the part's section there, the second the section past it, and the plane is between.
+    levels, wall_cosines = [], []
+    for members in rim_levels(heights, rim, window, config.rim_peak_prominence):
+        wall_cosine = float(np.median(np.abs(normals[members] @ direction)))
+        wall_cosines.append(round(wall_cosine, 3))
+        if wall_cosine > config.rim_wall_cosine:
+            continue
+        middle = float(np.median(heights[members]))
+        # the walls that end at the level: sideways, beside its rim, and not going on past it
+        going_on = (heights > middle + 2.0 * window) & (heights <= middle + 4.0 * window)
+        near_rim = sideways & across_from(members) & ~across_from(going_on)
+        level = rim_level(heights, members, near_rim, window)
+        levels.append((level, cells_of((heights >= level - 2.0 * window) & (heights <= level + window)),
+                       cells_of((heights > level + window) & (heights <= level + 3.0 * window)),
+                       cells_of(members & (np.abs(heights - level) <= 2.0 * window))))
+    report["rim_wall_cosines"] = wall_cosines
+    if not levels:
         return points, normals, areas, {**report, "closed": False,
-                                        "why": "the rim does not enclose the hole's area on one plane"}
-    added = ((np.argwhere(fill) + 0.5) * spacing + low) @ axes + level * direction
+                                        "why": "no level of the rim has walls square to the hole's direction"}
+
+    def section(drawn: np.ndarray, closing: int) -> np.ndarray:
+        # the cells the drawn outline, widened by `closing` cells, encloses, grown back to the middle of
+        # the widened outline, where the walls are
+        if not drawn.any():
+            return drawn
+        return ndimage.binary_dilation(enclosed_cells(ndimage.binary_dilation(drawn, iterations=closing)),
+                                       iterations=closing)
+
+    def supported(fill: np.ndarray, past: np.ndarray, rim_cells: np.ndarray, closing: int) -> bool:
+        # Walls that end at the level have rim points along the outline of what they enclose; the
+        # outline along walls that go on past it has none.
+        edge = fill & ~ndimage.binary_erosion(fill) & ~ndimage.binary_dilation(past, iterations=closing + 1)
+        near_edge = ndimage.binary_dilation(edge, iterations=closing + 1)
+        return not edge.any() or (rim_cells & near_edge).sum() >= _MIN_RIM_SUPPORT * edge.sum()
+
+    # The drawn outlines are widened, a cell at a time, until the planes hold the hole's area. A strip
+    # narrower than the widening, along a wall that goes on past the level, is the two sections' edges
+    # apart by the noise, not a face: it is opened away.
+    fills: list[tuple[float, np.ndarray]] = []
+    filled_area = 0.0
+    for closing in range(1, _MAX_RIM_CLOSING + 1):
+        fills = []
+        for level, reaching, past, rim_cells in levels:
+            past_section = section(past, closing)
+            fill = ndimage.binary_opening(section(reaching, closing) & ~past_section, iterations=closing)
+            if fill.any() and supported(fill, past_section, rim_cells, closing):
+                fills.append((level, fill))
+        filled_area = sum(float(fill.sum()) for _, fill in fills) * spacing**2
+        if abs(filled_area - hole_area) <= config.unseen_side_area_tolerance * hole_area:
+            break
+    else:
+        fills = []
+    report["plane_area_share"] = round(filled_area / hole_area, 4)
+    if not fills:
+        return points, normals, areas, {**report, "levels": [round(level, 6) for level, *_ in levels],
+                                        "closed": False, "why": "the rim does not enclose the hole's area on planes"}
+    planes = [((np.argwhere(fill) + 0.5) * spacing + low) @ axes + level * direction for level, fill in fills]
+    added = np.concatenate(planes)
     report.update({"closed": True, "points_added": len(added),
-                   "rule": (f"a point per cell of {spacing:.4g} that the points from "
-                            f"{2.0 * config.rim_window:g} point spacings before the level to "
-                            f"{config.rim_window:g} past it enclose an odd number of times, on the plane "
-                            "points . direction = level, facing along direction")})
+                   "levels": [{"level": round(level, 6), "points_added": len(plane_points)}
+                              for (level, _), plane_points in zip(fills, planes, strict=True)],
+                   "rule": (f"a point per cell of {spacing:.4g} that the points from {2.0 * config.rim_window:g} "
+                            f"point spacings before a level to {config.rim_window:g} past it enclose an odd "
+                            f"number of times and those from {config.rim_window:g} to "
+                            f"{3.0 * config.rim_window:g} past it do not, on the plane points . direction = "
+                            "level, facing along direction")})
     return (np.concatenate([points, added]), np.concatenate([normals, np.tile(direction, (len(added), 1))]),
             np.concatenate([areas, np.full(len(added), spacing**2)]), report)
 
