@@ -243,9 +243,27 @@ def test_a_stepped_underside_is_closed_on_each_level_its_walls_end_at() -> None:
     levels = sorted(level["level"] for level in closing["levels"])
     assert levels == [pytest.approx(0.03, abs=0.004), pytest.approx(0.13, abs=0.004)]
     assert _iou(scan.inside(queries), truth) > 0.95
-    # no level of it counted as square to the direction, the underside stays open
-    left_open = clean_scan(PointCloud(points, None, "xyz"), "stepped", ScanConfig(rim_wall_cosine=0.0))
-    assert not left_open.report["unseen_side"]["closed"] and _iou(left_open.inside(queries), truth) < 0.9
+    left_open = clean_scan(PointCloud(points, None, "xyz"), "stepped", ScanConfig(unseen_side_share=1.0))
+    assert _iou(left_open.inside(queries), truth) < 0.9
+
+
+def test_a_lying_cylinder_scanned_from_above_is_not_cut_by_the_plane_of_its_rim() -> None:
+    # Its unseen underside is curved: the rim, where the scan's faces turn 60 degrees from the hole,
+    # faces partly into it, and a plane across it would cut off the cylinder's bottom.
+    from build123d import Cylinder, Rot
+
+    vertices, triangles = (Rot(0, 90, 0) * Cylinder(0.1, 1.0)).tessellate(1e-3, 0.5)
+    lying = trimesh.Trimesh(np.array([[v.X, v.Y, v.Z] for v in vertices]), np.asarray(triangles))
+    points, _ = synthetic_scan(lying, points=30000, noise=0.0025, missing_side="-z", normals=False, seed=4)
+    queries = np.random.default_rng(0).uniform(-0.55, 0.55, size=(40000, 3)) * [1.0, 0.25, 0.25]
+    truth = geometry.inside(lying, queries)
+    scan = clean_scan(PointCloud(points, None, "xyz"), "lying")
+    closing = scan.report["unseen_side"]
+    assert closing["direction"] == pytest.approx([0.0, 0.0, -1.0], abs=0.02) and not closing["closed"]
+    assert max(closing["rim_wall_cosines"]) > 0.2
+    cut = clean_scan(PointCloud(points, None, "xyz"), "lying", ScanConfig(rim_wall_cosine=1.0))
+    assert cut.report["unseen_side"]["closed"] and cut.report["unseen_side"]["levels"][0]["level"] < 0.08
+    assert _iou(cut.inside(queries), truth) < _iou(scan.inside(queries), truth)
 
 
 def test_closed_scans_are_not_closed_again() -> None:

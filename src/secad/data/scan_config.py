@@ -80,9 +80,9 @@ class ScanConfig:
     # A level of the rim (`rim_levels`): a peak of the rim points' heights that stands out from the
     # valleys beside it by this share of its count.
     rim_peak_prominence: float = 0.5
-    # A level is a plane where its walls stand square to the hole's direction: the median |cosine| of
-    # its rim points' normals with it at most this (the walls of a stepped part end square to it, a
-    # curved underside's rim, such as a lying cylinder's, slants).
+    # A level is a plane where its walls do not slant towards the hole: the median cosine of its rim
+    # points' normals with the hole's direction at most this (the walls of a stepped part end square to
+    # it; a curved underside's rim, such as a lying cylinder's, faces partly into the hole).
     rim_wall_cosine: float = 0.2
     # The planes across the rim close the hole when their area together is the hole's within this share.
     unseen_side_area_tolerance: float = 0.25
@@ -136,8 +136,8 @@ class ScanConfig:
             raise SecadError(f"unseen_side_share must be in (0, 1], got {self.unseen_side_share}")
         if not (0.0 < self.rim_shift < 1.0 and -1.0 <= self.rim_alignment <= 1.0 and self.rim_window > 0.0):
             raise SecadError("rim_shift must be in (0, 1), rim_alignment in [-1, 1] and rim_window above 0")
-        if not (0.0 < self.rim_peak_prominence <= 1.0 and 0.0 <= self.rim_wall_cosine <= 1.0):
-            raise SecadError("rim_peak_prominence must be in (0, 1] and rim_wall_cosine in [0, 1], got "
+        if not (0.0 < self.rim_peak_prominence <= 1.0 and -1.0 <= self.rim_wall_cosine <= 1.0):
+            raise SecadError("rim_peak_prominence must be in (0, 1] and rim_wall_cosine in [-1, 1], got "
                              f"{self.rim_peak_prominence} and {self.rim_wall_cosine}")
         if not 0.0 <= self.sampled_mesh_edge < 1.0:
             raise SecadError(f"sampled_mesh_edge must be in [0, 1), got {self.sampled_mesh_edge}")

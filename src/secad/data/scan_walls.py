@@ -304,14 +304,16 @@ def close_unseen_side(points: np.ndarray, normals: np.ndarray, areas: np.ndarray
     the hole's area (projected across that sum's direction) facing away from it. Where that is more
     than `unseen_side_share` of the scanned area, the hole's rim (`rim_points`) is grouped by the level
     its walls end at (`rim_levels`, `rim_level`): the underside of a stepped part ends at several. A
-    level is a plane across the hole's direction only where the walls there stand square to it (the
-    median |cosine| of its rim points' normals with the direction at most `rim_wall_cosine`: the rim of
-    a curved side, such as a cylinder's lower half, slants). On each, the cells of a grid that the walls
-    reaching the level enclose (`enclosed_cells`), less those that the walls going on past it enclose,
-    get a point each, facing out of the hole. A thin plate whose bottom face was not scanned otherwise
-    has a winding number near 0.5 all through it. The planes are kept only where their area together
-    matches the hole's within `unseen_side_area_tolerance` and rim points run along every outline that
-    no wall goes on past, so a hole whose rim is not on planes (or not found whole) is left open.
+    level is a plane across the hole's direction only where the walls there do not slant towards the
+    hole (the median cosine of its rim points' normals with the direction at most `rim_wall_cosine`:
+    the rim of a curved side, such as a cylinder's lower half, faces partly into the hole; the short
+    walls of a thin plate read their top face's normals too, which face away). On each, the cells of a
+    grid that the walls reaching the level enclose (`enclosed_cells`), less those that the walls going
+    on past it enclose, get a point each, facing out of the hole. A thin plate whose bottom face was
+    not scanned otherwise has a winding number near 0.5 all through it. The planes are kept only where
+    their area together matches the hole's within `unseen_side_area_tolerance` and rim points run along
+    every outline that no wall goes on past, so a hole whose rim is not on planes (or not found whole)
+    is left open.
     Returns the points, normals and areas with the planes' points added, and a report (False where no
     side is missing).
     """
@@ -353,7 +355,7 @@ def close_unseen_side(points: np.ndarray, normals: np.ndarray, areas: np.ndarray
     # enclose the part's section there, the second the section past it, and the plane is between.
     levels, wall_cosines = [], []
     for members in rim_levels(heights, rim, window, config.rim_peak_prominence):
-        wall_cosine = float(np.median(np.abs(normals[members] @ direction)))
+        wall_cosine = float(np.median(normals[members] @ direction))
         wall_cosines.append(round(wall_cosine, 3))
         if wall_cosine > config.rim_wall_cosine:
             continue
@@ -368,7 +370,7 @@ def close_unseen_side(points: np.ndarray, normals: np.ndarray, areas: np.ndarray
     report["rim_wall_cosines"] = wall_cosines
     if not levels:
         return points, normals, areas, {**report, "closed": False,
-                                        "why": "no level of the rim has walls square to the hole's direction"}
+                                        "why": "every level of the rim slants towards the hole"}
 
     def section(drawn: np.ndarray, closing: int) -> np.ndarray:
         # the cells the drawn outline, widened by `closing` cells, encloses, grown back to the middle of
