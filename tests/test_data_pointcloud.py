@@ -273,13 +273,14 @@ def test_closed_scans_are_not_closed_again() -> None:
 
 
 def test_a_patch_taken_into_a_wall_is_as_thick_as_the_wall_beside_it() -> None:
-    # two walls, 0.02 and 0.05 thick; a point of each reads one layer (thickness 0), and would put its
-    # two faces' points on one spot
-    positions = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.2, 0.0, 0.0], [5.0, 0.0, 0.0], [5.1, 0.0, 0.0]])
-    half = np.array([0.01, 0.0, 0.01, 0.025, 0.0])
-    two_layered = half > 0.0
-    assert patch_thickness(half, two_layered, positions) == pytest.approx([0.01, 0.01, 0.01, 0.025, 0.025])
-    assert patch_thickness(half, np.ones(5, dtype=bool), positions) is half
+    # two walls, 0.02 and 0.05 thick; a point of each reads no thickness (moments of one layer), and
+    # would put its two faces' points on one spot; a third reads one layer but some thickness, and keeps it
+    positions = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.2, 0.0, 0.0], [0.3, 0.0, 0.0], [5.0, 0.0, 0.0],
+                          [5.1, 0.0, 0.0]])
+    half = np.array([0.01, 0.0, 0.01, 0.008, 0.025, 0.0])
+    two_layered = np.array([True, False, True, False, True, False])
+    assert patch_thickness(half, two_layered, positions) == pytest.approx([0.01, 0.01, 0.01, 0.008, 0.025, 0.025])
+    assert patch_thickness(half, np.ones(6, dtype=bool), positions) is half
 
 
 def test_enclosed_cells_count_the_loops_around_them() -> None:

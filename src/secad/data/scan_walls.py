@@ -154,15 +154,16 @@ def enclosed_patches(layered: np.ndarray, candidates: np.ndarray, neighbours: np
 
 
 def patch_thickness(half: np.ndarray, two_layered: np.ndarray, positions: np.ndarray) -> np.ndarray:
-    """The half thicknesses (M,) of wall points, those not `two_layered` (the patches that
-    `enclosed_patches` takes into a wall) given the half thickness of the nearest two-layered point
-    (positions (M, 3)). Their own measure reads one layer, often a thickness of 0, which would put the
-    wall's two faces on one spot, where they cancel in the winding number and coincide."""
-    if two_layered.all() or not two_layered.any():
+    """The half thicknesses (M,) of wall points, those that read no thickness at all (moments of one
+    layer, in the patches that `enclosed_patches` takes into a wall) given the half thickness of the
+    nearest `two_layered` point (positions (M, 3)). With a thickness of 0 the wall's two faces would lie
+    on one spot, where they cancel in the winding number and coincide."""
+    flat = ~two_layered & (half <= 0.0)
+    if not flat.any() or not two_layered.any():
         return half
-    _, nearest = cKDTree(positions[two_layered]).query(positions[~two_layered], k=1)
+    _, nearest = cKDTree(positions[two_layered]).query(positions[flat], k=1)
     filled = half.copy()
-    filled[~two_layered] = half[two_layered][nearest]
+    filled[flat] = half[two_layered][nearest]
     return filled
 
 
@@ -175,10 +176,11 @@ def rebuild_thin_walls(points: np.ndarray, normals: np.ndarray, areas: np.ndarra
     form two layers is replaced by two, on the wall's faces (`wall_planes`; `wall_half_thickness` of the
     moments pooled along the wall, stray points left out, by `wall_moments`: one neighbourhood's measure
     is too noisy to tell a wall under three noise deviations thick from one noisy face, a region's is
-    not; a patch taken into a wall has its nearest two-layered point's, `patch_thickness`), each with
-    the point's area and the face's outward normal. The winding number of the result
-    is then about 1 between the faces. Returns the points, normals and areas, the measured positions
-    beside them (a rebuilt point's own), and a report (None where no wall was found).
+    not; a point of a patch taken into a wall that reads no thickness has its nearest two-layered
+    point's, `patch_thickness`), each with the point's area and the face's outward normal. The winding
+    number of the result is then about 1 between the faces. Returns the points, normals and areas,
+    the measured positions beside them (a rebuilt point's own), and a report (None where no wall was
+    found).
     """
     wall = points_on_unseen_walls(points, normals, areas, neighbours, config)
     enough = max(1, math.ceil(config.sheet_min_share * len(points)))
