@@ -315,9 +315,8 @@ def close_unseen_side(points: np.ndarray, normals: np.ndarray, areas: np.ndarray
     not scanned otherwise has a winding number near 0.5 all through it. The planes are kept only where
     their area together matches the hole's within `unseen_side_area_tolerance` and rim points run along
     every outline that no wall goes on past, so a hole whose rim is not on planes (or not found whole)
-    is left open.
-    Returns the points, normals and areas with the planes' points added, and a report (False where no
-    side is missing).
+    is left open. Returns the points, normals and areas with the planes' points added, and a report
+    (False where no side is missing).
     """
     area_vector = (normals * areas[:, None]).sum(axis=0)
     hole_area = float(np.linalg.norm(area_vector))
@@ -408,7 +407,8 @@ def close_unseen_side(points: np.ndarray, normals: np.ndarray, areas: np.ndarray
         fills = []
     report["plane_area_share"] = round(filled_area / hole_area, 4)
     if not fills:
-        return points, normals, areas, {**report, "levels": [round(level, 6) for level, *_ in levels],
+        return points, normals, areas, {**report, "levels": [{"level": round(level, 6), "points_added": 0}
+                                                              for level, *_ in levels],
                                         "closed": False, "why": "the rim does not enclose the hole's area on planes"}
     planes = [((np.argwhere(fill) + 0.5) * spacing + low) @ axes + level * direction for level, fill in fills]
     added = np.concatenate(planes)
