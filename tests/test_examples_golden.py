@@ -57,11 +57,11 @@ GOLDEN: dict[str, Golden] = {
     "118269_fa4b08d7_0000": Golden(cd=0.14057, iou=1.0, cylinders=2),
     "129414_61c80644_0000": Golden(cd=0.06834, iou=1.0, cylinders=2),
     "134027_a6a95d00_0004": Golden(cd=0.18265, iou=1.0, cylinders=1),
-    # The scan scores low: its underside is missing and its inside test fills space the scan sees
-    # through (report.json's preparation.inside_check says "filled"). Its CD is to the cleaned points
-    # and its IoU against the scan's own inside test; these figures are floors against regressions.
+    # The scan's underside is missing, on three levels, each closed by a plane (report.json's
+    # preparation.unseen_side). Its CD is to the cleaned points and its IoU against the scan's own
+    # inside test; against the mesh it was scanned from it scores as a mesh input nearly does.
     "129414_61c80644_0000_scan": Golden(
-        cd=2.37169, iou=0.59566, cylinders=3, truth="129414_61c80644_0000", truth_cd=1.33331, truth_iou=0.64296
+        cd=0.31710, iou=0.96499, cylinders=5, truth="129414_61c80644_0000", truth_cd=0.06618, truth_iou=0.98563
     ),
 }
 
