@@ -448,6 +448,59 @@ def test_a_solid_that_cannot_be_triangulated_gives_a_clear_error(monkeypatch: py
         exporters.tessellate(brep.box([0.0, 0.0, 0.0], [1.0, 1.0, 1.0]), 1e-3)
 
 
+def test_a_part_the_glb_cannot_show_is_left_out_and_said_so(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A cylinder's part is cut by the tools as the solid is but not checked (only the GLB shows it):
+    one OpenCascade cannot triangulate leaves the GLB without it, not the model without its files."""
+    import trimesh
+
+    from secad.cad import exporters
+    from secad.errors import SecadError
+
+    field = field_of(
+        ExtrusionField(IDENTITY, np.zeros(3), 0.1, rectangle_with_hole),
+        ExtrusionField(rotation_quaternion((1, 0, 0), np.pi / 2), np.array([0.0, 0.1, 0.0]), 0.05, l_profile),
+    )
+    result = convert_field(field, ConvertConfig(**FAST))
+    unshowable = result.built.cylinder_shapes[1]
+    tessellate = exporters.tessellate
+
+    def failing(shape, tolerance, angular_tolerance=0.2):  # noqa: ANN001, ANN202
+        if shape is unshowable:
+            raise SecadError("OpenCascade could not triangulate the solid")
+        return tessellate(shape, tolerance, angular_tolerance)
+
+    monkeypatch.setattr(exporters, "tessellate", failing)
+    report = write_outputs(result, tmp_path / "out")
+    assert report["glb_left_out"]["cylinders"] == [1]
+    assert sorted(trimesh.load(tmp_path / "out" / "model.glb").graph.nodes_geometry) == ["cylinder_0"]
+    assert trimesh.load(tmp_path / "out" / "model.stl").volume == pytest.approx(report["volume"], rel=0.01)
+
+
+def test_trial_builds_make_no_per_cylinder_parts_until_asked(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The refinement builds many programs to check them; the per-cylinder parts (each cut by every
+    tool) are made only when the GLB asks for them, and then as the boolean tree cut the solid."""
+    program = {
+        "format": "secad-program", "version": 1, "units": "input",
+        "normalization": {"center": [0.0, 0.0, 0.0], "scale": 4.0},
+        "cylinders": [
+            {"index": i, "origin": origin, "rotation": np.eye(3).tolist(), "quaternion": [1.0, 0.0, 0.0, 0.0],
+             "half_height": 0.5, "loops": [{"depth": 0, "operation": "add", "parent": None,
+                                            "curves": [{"type": "circle", "center": [0.0, 0.0], "radius": radius}]}]}
+            for i, origin, radius in ((0, [0.0, 0.0, 0.0], 2.0), (1, [1.5, 0.0, 0.5], 1.0), (2, [0.0, 0.0, 0.0], 0.5))
+        ],
+        "boolean": {"operation": "difference", "operands": [{"operation": "union", "operands": [0, 1]}, 2]},
+    }
+    cuts = []
+    real_cut = brep.cut
+    monkeypatch.setattr(brep, "cut", lambda first, second: cuts.append(1) or real_cut(first, second))
+    built = build_solid(program)
+    assert built.valid and len(cuts) == 1  # the solid's own difference
+    parts = built.cylinder_shapes
+    assert sorted(parts) == [0, 1] and len(cuts) == 3  # then each part of the model cut by the tool
+    assert brep.volume(parts[0]) == pytest.approx(np.pi * (4.0 - 0.25), rel=1e-3)
+    assert built.cylinder_shapes is parts  # made once
+
+
 # ------------------------------------------------------------- OpenCascade booleans that go wrong
 
 PROGRAMS = Path(__file__).parent / "data" / "programs"

@@ -121,19 +121,26 @@ def write_stl(shape: Any, path: str | os.PathLike[str], tolerance: float) -> Non
         mesh.export(temporary, file_type="stl")
 
 
-def write_glb(cylinder_shapes: dict[int, Any], path: str | os.PathLike[str], tolerance: float) -> None:
+def write_glb(cylinder_shapes: dict[int, Any], path: str | os.PathLike[str], tolerance: float) -> list[int]:
     """One node per cylinder, named `cylinder_<index>`, each in its own colour, so a viewer can show,
-    hide and tell apart the primitives."""
+    hide and tell apart the primitives. Returns the cylinders left out: those whose part (cut by the
+    tools as the solid is, but not checked as the solid is) OpenCascade cannot triangulate."""
     import trimesh
 
     scene = trimesh.Scene()
+    left_out = []
     for index, shape in sorted(cylinder_shapes.items()):
-        mesh = tessellate(shape, tolerance)
+        try:
+            mesh = tessellate(shape, tolerance)
+        except SecadError:
+            left_out.append(index)
+            continue
         colour = primitive_colour(index)
         mesh.visual = trimesh.visual.ColorVisuals(mesh, face_colors=np.tile(colour, (len(mesh.faces), 1)))
         scene.add_geometry(mesh, node_name=f"cylinder_{index}", geom_name=f"cylinder_{index}")
     with atomic_path(path, suffix=".glb") as temporary:
         scene.export(temporary, file_type="glb")
+    return left_out
 
 
 def write_mesh(mesh: Any, path: str | os.PathLike[str]) -> None:

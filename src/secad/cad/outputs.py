@@ -8,6 +8,7 @@ The folder is built under a temporary name and renamed into place when complete.
 from __future__ import annotations
 
 import json
+import logging
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -24,6 +25,8 @@ from secad.cad.program import program_json
 from secad.cad.script import render_script
 from secad.cad.solid import BuiltSolid
 
+log = logging.getLogger(__name__)
+
 # what report.json keeps of each FreeCAD sketch
 SKETCH_SUMMARY = ("sketch", "cylinder", "dof", "dof_from", "constraints", "skipped")
 
@@ -39,20 +42,22 @@ class SketchImage:
 
 def write_model_files(
     folder: Path, program: dict[str, Any], built: BuiltSolid, tolerance: float, *, title: str = ""
-) -> list[str]:
+) -> tuple[list[str], list[int]]:
     """program.json, program.py and, for a valid solid, model.step, model.stl and model.glb (meshed to
-    the chordal `tolerance`, in the program's units) in `folder`; returns the names written."""
+    the chordal `tolerance`, in the program's units) in `folder`; returns the names written and the
+    cylinders model.glb leaves out (`exporters.write_glb`)."""
     with atomic_open(folder / layout.PROGRAM_JSON, "w", encoding="utf-8") as handle:
         handle.write(program_json(program))
     with atomic_open(folder / layout.PROGRAM_PY, "w", encoding="utf-8") as handle:
         handle.write(render_script(program, title=title))
     files = [layout.PROGRAM_JSON, layout.PROGRAM_PY]
+    left_out: list[int] = []
     if built.valid:
         exporters.write_step(built.shape, folder / layout.MODEL_STEP)
         exporters.write_stl(built.shape, folder / layout.MODEL_STL, tolerance)
-        exporters.write_glb(built.cylinder_shapes, folder / layout.MODEL_GLB, tolerance)
+        left_out = exporters.write_glb(built.cylinder_shapes, folder / layout.MODEL_GLB, tolerance)
         files += [layout.MODEL_STEP, layout.MODEL_STL, layout.MODEL_GLB]
-    return files
+    return files, left_out
 
 
 def write_freecad_files(folder: Path, program: dict[str, Any], built: BuiltSolid) -> dict[str, Any]:
@@ -124,7 +129,11 @@ def write_model_folder(
     size = float(program["normalization"]["scale"]) if program["units"] == "input" else 1.0
     with atomic_directory(out_dir) as folder:
         started = time.perf_counter()
-        files = write_model_files(folder, program, built, mesh_tolerance * size, title=name)
+        files, left_out = write_model_files(folder, program, built, mesh_tolerance * size, title=name)
+        if left_out:
+            log.warning("%s: model.glb leaves out cylinders %s, whose parts OpenCascade cannot triangulate "
+                        "(model.step and model.stl hold the whole solid)", name, left_out)
+            report["glb_left_out"] = {"cylinders": left_out, "because": "OpenCascade cannot triangulate their parts"}
         stages["export"] = round(time.perf_counter() - started, 4)
         if freecad:
             started = time.perf_counter()

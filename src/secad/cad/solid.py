@@ -39,11 +39,47 @@ class CylinderFailure:
 
 
 @dataclass
+class ShownParts:
+    """The recipe of the per-cylinder parts: the cylinders as built, the tools cut from the model in
+    the order the boolean tree cut them (each with the cylinders the model held then), the cylinders
+    the solid keeps, and the trim box and blended solid the parts are shown within."""
+
+    cylinders: dict[int, Any]
+    cuts: list[tuple[Any, list[int]]] = field(default_factory=list)
+    kept: list[int] = field(default_factory=list)
+    trim: tuple[Any, Any] | None = None
+    blended: Any = None
+
+    def parts(self) -> dict[int, Any]:
+        """Per cylinder the solid keeps, its part: cut by each tool that cut the model while it held
+        the cylinder, trimmed, and as the blended solid keeps it."""
+        kept = set(self.kept)
+        parts = {index: shape for index, shape in self.cylinders.items() if index in kept}
+        for tool, indices in self.cuts:
+            for index in indices:
+                if index not in parts:
+                    continue  # a tool's own cylinder, or one a former tool took whole
+                try:
+                    remainder = brep.cut(parts[index], tool)
+                except Exception:  # only the per-cylinder display suffers: show the part uncut
+                    remainder = parts[index]
+                if solids_of(remainder):
+                    parts[index] = remainder
+                else:  # a part wholly inside the tool is gone from the model
+                    del parts[index]
+        if self.trim is not None:
+            # unchecked: they are only shown, and the check costs a second per part on large models
+            parts = {index: brep.trimmed(part, *self.trim, check=False)[0] for index, part in parts.items()}
+        if self.blended is not None:
+            parts = _shown_blended(parts, self.blended)
+        return parts
+
+
+@dataclass
 class BuiltSolid:
     """The union of the cylinders that built, and what happened to the others."""
 
     shape: Any  # TopoDS_Shape of the union, or None when no cylinder built
-    cylinder_shapes: dict[int, Any] = field(default_factory=dict)  # cylinder index -> its TopoDS_Shape
     failures: list[CylinderFailure] = field(default_factory=list)
     valid: bool = False
     problems: list[str] = field(default_factory=list)  # what BRepCheck says about the union, if invalid
@@ -55,6 +91,20 @@ class BuiltSolid:
     # cylinders valid only after ShapeFix (e.g. loops that cross themselves): program.py, which draws the
     # loops as they are, cannot build them
     repaired: list[int] = field(default_factory=list)
+
+    # how the per-cylinder parts are made from the cylinders when they are first asked for
+    # (`cylinder_shapes`): only the written model shows them, and cutting every part by every tool
+    # costs more than the solid's own booleans, so the refinement's trial builds skip it
+    shown: ShownParts | None = field(default=None, repr=False)
+    _shown_parts: dict[int, Any] | None = field(default=None, init=False, repr=False)
+
+    @property
+    def cylinder_shapes(self) -> dict[int, Any]:
+        """Per cylinder index, the part of it that the solid keeps (a cut cylinder shows cut, a tool
+        does not show), as the GLB shows them."""
+        if self._shown_parts is None:
+            self._shown_parts = self.shown.parts() if self.shown is not None else {}
+        return self._shown_parts
 
     def volume(self) -> float:
         """The solid's volume (0 without one)."""
@@ -118,14 +168,13 @@ def build_solid(program: dict[str, Any]) -> BuiltSolid:
         if checked is not shape:
             built.repaired.append(index)
         built_shapes[index] = checked
-    built.shape, parts = _evaluate(boolean_tree(program), built_shapes, built)
+    built.shown = ShownParts(built_shapes)
+    built.shape, built.shown.kept = _evaluate(boolean_tree(program), built_shapes, built)
     if built.shape is not None and "trim" in program:
         lower, upper = program["trim"]["min"], program["trim"]["max"]
         built.shape, built.trim_failure = brep.trimmed(built.shape, lower, upper)
         if built.trim_failure is None:  # the per-cylinder parts (the GLB's) are shown trimmed as well
-            # (unchecked: they are only shown, and the check costs a second per part on large models)
-            parts = {index: brep.trimmed(part, lower, upper, check=False)[0] for index, part in parts.items()}
-    built.cylinder_shapes = parts
+            built.shown.trim = (lower, upper)
     if built.shape is not None:
         # faces on one surface merged, as build123d does after every boolean, so that program.py
         # rebuilds this solid face for face (kept unmerged should merging break it)
@@ -138,7 +187,7 @@ def build_solid(program: dict[str, Any]) -> BuiltSolid:
         if not built.problems and program.get("edge_blends"):
             built.shape, built.problems = _edge_blended(built.shape, program["edge_blends"])
             if not built.problems:
-                built.cylinder_shapes = _shown_blended(built.cylinder_shapes, built.shape)
+                built.shown.blended = built.shape
         if not built.problems:
             # a face the mesher cannot fill leaves no STL (and a hole in any viewer's mesh); then say
             # which cylinders bring such faces, so that the converter can refit their curves
@@ -198,14 +247,14 @@ def _shown_blended(parts: dict[int, Any], blended: Any) -> dict[int, Any]:
     return shown
 
 
-def _evaluate(
-    node: int | dict[str, Any], shapes: dict[int, Any], built: BuiltSolid
-) -> tuple[Any, dict[int, Any]]:
-    """The shape of a boolean (sub)tree and, per cylinder in it, the part of the cylinder that the
-    result keeps (the GLB shows those, so a cut cylinder shows cut and a tool does not show)."""
+def _evaluate(node: int | dict[str, Any], shapes: dict[int, Any], built: BuiltSolid) -> tuple[Any, list[int]]:
+    """The shape of a boolean (sub)tree and the cylinders in it that the result keeps; each tool it
+    cuts is recorded in `built.shown` with the cylinders of the model it cut (their parts are cut
+    by it when the per-cylinder parts are asked for)."""
+    assert built.shown is not None
     if isinstance(node, int):
         shape = shapes.get(node)
-        return shape, ({node: shape} if shape is not None else {})
+        return shape, ([node] if shape is not None else [])
     results = [_evaluate(operand, shapes, built) for operand in node["operands"]]
     if node["operation"] == "union":
         try:
@@ -214,15 +263,15 @@ def _evaluate(
             first = next((position for position, (shape, _) in enumerate(results) if shape is not None), 0)
             union = results[first][0] if results else None
             skipped = {position: _describe(error) for position in range(first + 1, len(results))}
-        parts: dict[int, Any] = {}
-        for position, (_, operand_parts) in enumerate(results):
+        kept: list[int] = []
+        for position, (_, operand_kept) in enumerate(results):
             if position in skipped:
-                built.failures += [CylinderFailure(index, "union", skipped[position]) for index in operand_parts]
+                built.failures += [CylinderFailure(index, "union", skipped[position]) for index in operand_kept]
             else:
-                parts.update(operand_parts)
-        return union, parts
-    model, parts = results[0]
-    for tool, tool_parts in results[1:]:
+                kept += operand_kept
+        return union, kept
+    model, kept = results[0]
+    for tool, tool_kept in results[1:]:
         if model is None or tool is None:
             continue  # a missing base or tool is already reported as a failure of its cylinder
         try:
@@ -231,20 +280,12 @@ def _evaluate(
             found = [_describe(error)]
         if found:
             built.failures += [
-                CylinderFailure(index, "difference", "; ".join(found)) for index in tool_parts
+                CylinderFailure(index, "difference", "; ".join(found)) for index in tool_kept
             ]
             continue
         model = difference
-        kept = {}
-        for index, part in parts.items():
-            try:
-                remainder = brep.cut(part, tool)
-            except Exception:  # only the per-cylinder display suffers: show the part uncut
-                remainder = part
-            if solids_of(remainder):  # a part wholly inside the tool is gone from the model
-                kept[index] = remainder
-        parts = kept
-    return model, parts
+        built.shown.cuts.append((tool, list(kept)))
+    return model, kept
 
 
 def _describe(error: BaseException) -> str:
