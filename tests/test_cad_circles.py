@@ -140,3 +140,28 @@ def test_crossings() -> None:
     found = circle_crossing(np.zeros(2), 5.0, np.array([8.0, 0.0]), 5.0, np.array([4.0, 2.0]))
     assert found is not None and np.allclose(found, [4.0, 3.0])
     assert circle_crossing(np.zeros(2), 1.0, np.array([5.0, 0.0]), 1.0, np.zeros(2)) is None
+
+
+def test_an_arc_flatter_than_the_rounding_is_written_as_its_chord() -> None:
+    """A fitted arc of a huge circle bends by less than the rounding of its points: rounded, its three
+    points may lie on one line (OpenCascade then finds no arc and the cylinder does not build), so it
+    is its chord. One that bends by more stays an arc."""
+    def plate(bend: float) -> dict:
+        return {
+            "index": 0, "origin": [0.0, 0.0, 0.0], **Z_UP, "half_height": 0.05,
+            "loops": [{"depth": 0, "operation": "add", "parent": None, "curves": [
+                {"type": "line", "start": [-0.2, -0.1], "end": [0.2, -0.1]},
+                {"type": "arc", "start": [0.2, -0.1], "mid": [0.1 + bend, 0.0], "end": [0.0, 0.1]},
+                {"type": "line", "start": [0.0, 0.1], "end": [-0.2, -0.1]},
+            ]}],
+            "relations": [{"type": "tangent", "curves": [[0, 0], [0, 1]]},
+                          {"type": "perpendicular", "curves": [[0, 0], [0, 2]]}],
+        }
+
+    flat = in_input_units(_program(plate(1e-12)))  # 60 long: rounded to 1e-4
+    assert [curve["type"] for curve in flat["cylinders"][0]["loops"][0]["curves"]] == ["line"] * 3
+    assert flat["cylinders"][0]["relations"] == [{"type": "perpendicular", "curves": [[0, 0], [0, 2]]}]
+    assert build_solid(flat).valid
+    bent = in_input_units(_program(plate(1e-3)))
+    assert [curve["type"] for curve in bent["cylinders"][0]["loops"][0]["curves"]] == ["line", "arc", "line"]
+    assert build_solid(bent).valid

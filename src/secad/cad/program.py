@@ -77,6 +77,20 @@ def _round(value: Any, decimals: int) -> Any:
     return value
 
 
+def _flat(arc: dict[str, Any], step: float) -> bool:
+    """Whether the arc's middle lies within `step` (the rounding's) of its chord: the rounding then
+    sets which way and how far it bends (OpenCascade finds three points that lie on one line to about
+    1e-10 no arc at all), so it is written as its chord."""
+    start, mid, end = (np.asarray(arc[key], dtype=np.float64) for key in ("start", "mid", "end"))
+    chord = end - start
+    length = float(np.linalg.norm(chord))
+    if length == 0.0:
+        return False  # a closed arc is no chord
+    offset = mid - start
+    along = float(offset @ chord) / length**2
+    return 0.0 < along < 1.0 and abs(float(chord[0] * offset[1] - chord[1] * offset[0])) / length <= step
+
+
 # Circles of one plane direction whose centres and radii agree within this share of the shape's
 # size are one circle (secad.cad.circles): rounding an arc's three points moves its circle by many
 # times the rounding, and cylinders that nearly coincide leave faces no mesher can fill.
@@ -101,14 +115,22 @@ def round_program(program: dict[str, Any]) -> dict[str, Any]:
         # the rounded height (0.3175 stays 0.3175, not 2 * 0.1587)
         entry["half_height"] = _round(float(cylinder["half_height"]) * 2.0, decimals) / 2.0
         entry["loops"] = []
-        for loop in cylinder["loops"]:
+        straightened = []
+        for loop_position, loop in enumerate(cylinder["loops"]):
             curves = []
             for curve in loop["curves"]:
                 rounded_curve = {key: _round(value, decimals) for key, value in curve.items()}
                 if curve["type"] == "bspline":
                     rounded_curve["knots"] = _round([float(k) for k in curve["knots"]], 9)
+                if curve["type"] == "arc" and _flat(rounded_curve, 10.0**-decimals):
+                    rounded_curve = {"type": "line", "start": rounded_curve["start"], "end": rounded_curve["end"]}
+                    straightened.append([loop_position, len(curves)])
                 curves.append(rounded_curve)
             entry["loops"].append({**loop, "curves": curves})
+        if straightened and "relations" in cylinder:
+            # a relation of an arc (its radius, its centre) names no line
+            entry["relations"] = [relation for relation in cylinder["relations"]
+                                  if not any(list(named) in straightened for named in relation["curves"])]
         rounded["cylinders"].append(entry)
     if "trim" in program:
         rounded["trim"] = {key: _round([float(v) for v in program["trim"][key]], decimals) for key in ("min", "max")}
