@@ -18,7 +18,9 @@ from secad.cad import brep
 from secad.cad.program import validate_program
 from secad.cad.refine.config import RefineConfig, TypedDimensionsConfig
 from secad.cad.refine.edge_blends import (
+    SolidFrame,
     chosen_size,
+    edges_along_pieces,
     fit_edge_blends,
     program_without,
     size_candidates,
@@ -137,6 +139,44 @@ def test_no_edge_blend_is_made_on_an_input_read_as_points() -> None:
     )
     assert program_back is program and built_back is built
     assert report["made"] == [] and "read as points" in report["skipped"]
+
+
+def _prism(corners: np.ndarray) -> Any:
+    """A prism 0.2 high on the polygon `corners`, built alone as the refinement builds its cylinders."""
+    from secad.cad.solid import build_cylinder
+
+    count = len(corners)
+    return build_cylinder({
+        "index": 0, "origin": [0.0, 0.0, 0.1], "rotation": np.eye(3).tolist(), "quaternion": [1.0, 0.0, 0.0, 0.0],
+        "half_height": 0.1, "loops": [{"depth": 0, "operation": "add", "parent": None, "curves": [
+            {"type": "line", "start": corners[k].tolist(), "end": corners[(k + 1) % count].tolist()}
+            for k in range(count)]}]})
+
+
+def test_a_blend_along_a_polygon_has_as_many_edges_on_its_pieces_and_collinear_ones_count_once() -> None:
+    """Before the model without a blend's steps is built, the edges the blend runs along are counted
+    on the cylinders that stay: a 60-sided disc's top rim is 60 edges, a square plate's top side
+    split into ten collinear lines is one."""
+    from scipy.spatial import cKDTree
+
+    config = RefineConfig()
+    reach = 0.05
+    angles = np.linspace(0.0, 2.0 * np.pi, 60, endpoint=False)
+    disc = _prism(0.4 * np.stack([np.cos(angles), np.sin(angles)], axis=1))
+    # a round's surface beside the rim, a third of its width in and down from the sharp edge
+    fine = np.linspace(0.0, 2.0 * np.pi, 2000, endpoint=False)
+    rim = np.stack([(0.4 - reach / 3) * np.cos(fine), (0.4 - reach / 3) * np.sin(fine),
+                    np.full_like(fine, 0.2 - reach / 3)], axis=1)
+    frame = SolidFrame({"normalization": {"center": [0.0, 0.0, 0.0], "scale": 1.0}}, "normalized")
+    assert edges_along_pieces([disc], [cKDTree(rim)], [reach], frame, config) == [60]
+    side = np.linspace(-0.4, 0.4, 11)
+    corners = np.concatenate([np.stack([side, np.full(11, -0.4)], axis=1)[:-1],
+                              [[0.4, -0.4], [0.4, 0.4], [-0.4, 0.4]]])
+    plate = _prism(corners)
+    along = cKDTree(np.stack([np.linspace(-0.38, 0.38, 400), np.full(400, reach / 3 - 0.4),
+                              np.full(400, 0.2 - reach / 3)], axis=1))
+    tight = RefineConfig(edge_blends=type(config.edge_blends)(max_piece_edges=4))
+    assert [edges_along_pieces([plate], [along], [reach], frame, each) for each in (config, tight)] == [[10], [1]]
 
 
 def _surface(mesh: Any) -> MeshSurface:

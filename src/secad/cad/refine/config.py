@@ -177,6 +177,10 @@ class EdgeBlendsConfig:
     # a region along more edges than this is left as it is: it runs along a polygon's many short
     # edges (a profile left as its exact section), not along the edges a designer blended
     max_edges: int = 16
+    # ... counted first on the cylinders that stay once the steps are left out, each alone (before the
+    # model without the steps is built: a build of a model drawn with polygons takes seconds); the
+    # booleans hide some of them, so twice as many
+    max_piece_edges: int = 32
     # the points along an edge, this share of the blend's width apart
     edge_spacing: float = 0.25
     # ... and half of them at least this share of the blend's width from the region's surface: the
@@ -198,7 +202,7 @@ class EdgeBlendsConfig:
     def __post_init__(self) -> None:
         if self.max_regions < 0:
             raise ConfigError("EdgeBlendsConfig", "max_regions", f"must be >= 0, not {self.max_regions!r}")
-        for name in ("probes", "max_edges"):
+        for name in ("probes", "max_edges", "max_piece_edges"):
             if getattr(self, name) < 1:
                 raise ConfigError("EdgeBlendsConfig", name, f"must be at least 1, not {getattr(self, name)!r}")
         if not self.max_deviation > 0:

@@ -205,6 +205,22 @@ def edges_along(
     return found
 
 
+def edges_along_pieces(
+    pieces: list[Any], regions: list[cKDTree], reaches: list[float], frame: SolidFrame, config: RefineConfig
+) -> list[int]:
+    """Per region, how many sharp edges of the pieces (shapes built alone) it runs along
+    (`edges_along`); where that is more than `EdgeBlendsConfig.max_piece_edges`, counted again on the
+    pieces with the edges that lie on one line or circle merged, as the model's are once built."""
+    def count(shapes: list[Any]) -> list[int]:
+        return [sum(len(edges_along(shape, region, reach, frame, config)) for shape in shapes)
+                for region, reach in zip(regions, reaches, strict=True)]
+
+    counts = count(pieces)
+    if counts and max(counts) > config.edge_blends.max_piece_edges:
+        counts = count([brep.unified(piece) for piece in pieces])
+    return counts
+
+
 def solid_mesh(shape: Any, frame: SolidFrame) -> Any:
     """A fine triangulation of the built solid, in normalized units (a trimesh)."""
     from secad.cad.exporters import tessellate
@@ -427,6 +443,16 @@ def fit_edge_blends(
             continue
         sharp_built = built
         if steps:
+            # the edges the regions run along counted first on the cylinders that stay, each as built
+            # alone: the model's edges are theirs, split or hidden by the booleans, so a polygon's many
+            # there leave the model along many too, and the model without the steps is not built
+            pieces = [built.shown.cylinders[index] for index in tree_leaves(boolean_tree(sharp))
+                      if built.shown is not None and index in built.shown.cylinders]
+            on_pieces = edges_along_pieces(pieces, trees, reaches, frame, config)
+            if max(on_pieces) > settings.max_piece_edges:
+                log.debug("%s of %d regions (steps %s): edges along them on the cylinders that stay %s", operation,
+                          len(regions), sorted(steps), on_pieces)
+                continue
             key = (frozenset(steps), len(blends))
             if key not in sharp_builds:
                 sharp_builds[key] = build({**sharp, "edge_blends": blends})
