@@ -105,3 +105,35 @@ def test_a_ring_that_steps_back_by_a_hair_is_a_circle() -> None:
     assert curve["type"] == "circle" and abs(curve["radius"] - radius) < 1e-4
     too_far = config.section_fit_tolerance + config.tessellation_sagitta
     assert all(curve["type"] != "circle" for curve in fit_ring(stepping_back(too_far), config).curves)
+
+
+def test_a_fitted_loop_whose_arc_hooks_back_against_its_neighbour_is_not_accepted() -> None:
+    """At a corner, an arc a few grid steps wide that turns nearly a full turn (radius 0.046 here)
+    comes back onto the next arc: sampled with 16 points each they miss each other, OpenCascade
+    finds the wire self-intersecting and the cylinder does not build. Such a fit is not accepted,
+    so that the ring falls back before the model is built; the loop without the hook is."""
+    from secad.cad import brep
+    from secad.cad.curves import sample_curve
+    from secad.cad.refine.fitting import SIMPLE_LOOP_SAMPLES, _acceptable
+    from secad.cad.solid import build_cylinder
+
+    hook = {"type": "arc", "start": [0.0, 0.0], "mid": [-0.07257, -0.05153], "end": [0.01493, -0.02063]}
+    down = {"type": "arc", "start": [0.01493, -0.02063], "mid": [0.06245, -0.30963], "end": [0.01409, -0.648]}
+    frame = [[0.01409, -0.648], [0.01409, -5.0], [5.0, -5.0], [5.0, 4.0], [0.0, 4.0], [0.0, 0.0]]
+    sides = [{"type": "line", "start": a, "end": b} for a, b in zip(frame[:-1], frame[1:], strict=True)]
+
+    def accepted(curves: list[dict]) -> bool:
+        points = np.vstack([sample_curve(curve, 256)[:-1] for curve in curves])  # the ring it was fitted to
+        return _acceptable(curves, points, RefineConfig())
+
+    def problems(curves: list[dict]) -> list[str]:
+        return brep.problems(build_cylinder({
+            "index": 0, "origin": [0.0, 0.0, 0.0], "rotation": np.eye(3).tolist(), "quaternion": [1.0, 0.0, 0.0, 0.0],
+            "half_height": 1.0, "loops": [{"depth": 0, "operation": "add", "parent": None, "curves": curves}]}))
+
+    hooked = [hook, down, *sides]
+    coarse = np.vstack([sample_curve(curve, 16)[:-1] for curve in hooked])
+    assert LinearRing(coarse).is_simple and SIMPLE_LOOP_SAMPLES > 16  # what 16 points each cannot see
+    assert problems(hooked) and not accepted(hooked)
+    straight = [{**down, "start": [0.0, 0.0]}, *sides]
+    assert not problems(straight) and accepted(straight)

@@ -823,6 +823,13 @@ def fit_ring(
     return FittedLoop(curves, relations)
 
 
+# Points per arc (or spline) where a fitted loop is checked to be simple: an arc a few grid steps
+# wide that turns back beside its neighbour at a corner (a hook of nearly a full turn) touches the
+# neighbour between the points of a coarser sampling, and OpenCascade finds the wire
+# self-intersecting, which fails the whole build.
+SIMPLE_LOOP_SAMPLES = 64
+
+
 def _acceptable(curves: list[Curve], points: np.ndarray, config: RefineConfig) -> bool:
     if any(
         np.linalg.norm(np.subtract(c["end"], c["start"])) < config.coordinate_grid
@@ -830,7 +837,7 @@ def _acceptable(curves: list[Curve], points: np.ndarray, config: RefineConfig) -
         if c["type"] != "circle"
     ):
         return False
-    sampled = np.vstack([sample_curve(c, 16)[:-1] for c in curves])
+    sampled = np.vstack([sample_curve(c, SIMPLE_LOOP_SAMPLES)[:-1] for c in curves])
     if len(sampled) < 3 or not LinearRing(sampled).is_simple:
         return False
     deviation = _loop_deviation(curves, points, config.judge_sampling * config.section_fit_tolerance)
