@@ -823,10 +823,10 @@ def fit_ring(
     return FittedLoop(curves, relations)
 
 
-# Points per arc (or spline) where a fitted loop is checked to be simple: an arc a few grid steps
-# wide that turns back beside its neighbour at a corner (a hook of nearly a full turn) touches the
-# neighbour between the points of a coarser sampling, and OpenCascade finds the wire
-# self-intersecting, which fails the whole build.
+# Points per arc (or spline) where a fitted loop is checked to be simple: a tiny arc (its radius a
+# few hundred-thousandths of the part's size) that turns nearly a full turn at a corner comes back
+# against its neighbour between the points of a coarser sampling, and OpenCascade finds the wire
+# invalid, which fails the whole build.
 SIMPLE_LOOP_SAMPLES = 64
 
 
