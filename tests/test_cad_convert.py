@@ -474,6 +474,18 @@ def test_a_part_the_glb_cannot_show_is_left_out_and_said_so(tmp_path: Path, monk
     assert report["glb_left_out"]["cylinders"] == [1]
     assert sorted(trimesh.load(tmp_path / "out" / "model.glb").graph.nodes_geometry) == ["cylinder_0"]
     assert trimesh.load(tmp_path / "out" / "model.stl").volume == pytest.approx(report["volume"], rel=0.01)
+    # with no part to show, the GLB shows the solid whole
+    parts = [id(shape) for shape in result.built.cylinder_shapes.values()]
+
+    def failing_every_part(shape, tolerance, angular_tolerance=0.2):  # noqa: ANN001, ANN202
+        if id(shape) in parts:
+            raise SecadError("OpenCascade could not triangulate the solid")
+        return tessellate(shape, tolerance, angular_tolerance)
+
+    monkeypatch.setattr(exporters, "tessellate", failing_every_part)
+    report = write_outputs(result, tmp_path / "none")
+    assert report["glb_left_out"]["cylinders"] == [0, 1]
+    assert list(trimesh.load(tmp_path / "none" / "model.glb").graph.nodes_geometry) == ["model"]
 
 
 def test_trial_builds_make_no_per_cylinder_parts_until_asked(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -108,9 +108,9 @@ def test_a_ring_that_steps_back_by_a_hair_is_a_circle() -> None:
 
 
 def test_a_fitted_loop_whose_arc_hooks_back_against_its_neighbour_is_not_accepted() -> None:
-    """At a corner, an arc a few grid steps wide that turns nearly a full turn (radius 0.046 here)
-    comes back onto the next arc: sampled with 16 points each they miss each other, OpenCascade
-    finds the wire self-intersecting and the cylinder does not build. Such a fit is not accepted,
+    """At a corner, a tiny arc that turns nearly a full turn (radius 0.046 in a loop 5 wide) comes
+    back against the next arc: sampled with 16 points each they miss each other, OpenCascade finds
+    the wire invalid and the cylinder does not build. Such a fit is not accepted,
     so that the ring falls back before the model is built; the loop without the hook is."""
     from secad.cad import brep
     from secad.cad.curves import sample_curve

@@ -121,10 +121,13 @@ def write_stl(shape: Any, path: str | os.PathLike[str], tolerance: float) -> Non
         mesh.export(temporary, file_type="stl")
 
 
-def write_glb(cylinder_shapes: dict[int, Any], path: str | os.PathLike[str], tolerance: float) -> list[int]:
+def write_glb(
+    cylinder_shapes: dict[int, Any], path: str | os.PathLike[str], tolerance: float, solid: Any = None
+) -> list[int]:
     """One node per cylinder, named `cylinder_<index>`, each in its own colour, so a viewer can show,
     hide and tell apart the primitives. Returns the cylinders left out: those whose part (cut by the
-    tools as the solid is, but not checked as the solid is) OpenCascade cannot triangulate."""
+    tools as the solid is, but not checked as the solid is) OpenCascade cannot triangulate. Where no
+    part is left to show, the `solid` is shown whole, as one node named `model`."""
     import trimesh
 
     scene = trimesh.Scene()
@@ -138,6 +141,8 @@ def write_glb(cylinder_shapes: dict[int, Any], path: str | os.PathLike[str], tol
         colour = primitive_colour(index)
         mesh.visual = trimesh.visual.ColorVisuals(mesh, face_colors=np.tile(colour, (len(mesh.faces), 1)))
         scene.add_geometry(mesh, node_name=f"cylinder_{index}", geom_name=f"cylinder_{index}")
+    if scene.is_empty and solid is not None:  # a GLB holds at least one mesh
+        scene.add_geometry(tessellate(solid, tolerance), node_name="model", geom_name="model")
     with atomic_path(path, suffix=".glb") as temporary:
         scene.export(temporary, file_type="glb")
     return left_out

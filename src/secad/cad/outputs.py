@@ -55,7 +55,7 @@ def write_model_files(
     if built.valid:
         exporters.write_step(built.shape, folder / layout.MODEL_STEP)
         exporters.write_stl(built.shape, folder / layout.MODEL_STL, tolerance)
-        left_out = exporters.write_glb(built.cylinder_shapes, folder / layout.MODEL_GLB, tolerance)
+        left_out = exporters.write_glb(built.cylinder_shapes, folder / layout.MODEL_GLB, tolerance, built.shape)
         files += [layout.MODEL_STEP, layout.MODEL_STL, layout.MODEL_GLB]
     return files, left_out
 
