@@ -371,3 +371,39 @@ def test_a_sliver_between_cylinders_is_drawn_away_on_the_smallest_of_them() -> N
     # [10, 11]: 11 is the smaller; [12, 13]: 13 failed already; [10, 12]: 12 is the smaller
     assert fewest == {1, 2, 3}
     assert named == {0, 1, 2, 3}
+
+
+def test_tapered_slabs_beyond_the_slab_budget_are_cut_more_coarsely() -> None:
+    """Each frustum of a stack is a slab whose section shrinks along it; cut into `subdivisions` each
+    they would make more slabs than `max_slabs`, and the axis (the part's only one) would be dropped.
+    Each is cut into as many as the budget allows instead, the widest first."""
+    from secad.cad.refine import sections
+    from secad.cad.refine.axes import candidate_axes
+
+    frustums = []
+    for level, radius in enumerate((0.9, 0.75, 0.6, 0.45, 0.3)):
+        frustum = trimesh.creation.cylinder(radius=radius, height=0.3, sections=64)
+        top = frustum.vertices[:, 2] > 0
+        frustum.vertices[top, :2] *= 0.7
+        frustum.apply_translation([0.0, 0.0, 0.3 * level - 0.6])
+        frustums.append(frustum)
+    surface = MeshSurface(trimesh.util.concatenate(frustums))
+    config = RefineConfig(max_slabs=20)
+    along = next(axis for axis in candidate_axes(surface, config) if abs(axis.normal[2]) > 0.999)
+    coarse = sections.slab_levels(surface, along, config)
+    assert len(coarse) - 1 == 5 and 5 * config.subdivisions > config.max_slabs
+    decomposition = sections.decompose(surface, along, config)
+    assert decomposition is not None and len(decomposition.slabs) == config.max_slabs
+    steps = [int(np.sum((decomposition.levels[:-1] >= low - 1e-9) & (decomposition.levels[:-1] < high - 1e-9)))
+             for low, high in zip(coarse[:-1], coarse[1:], strict=True)]
+    assert min(steps) >= 2 and steps == sorted(steps, reverse=True)
+
+
+def test_subdivision_counts_spend_the_spare_slabs_where_the_section_changes_most() -> None:
+    from secad.cad.refine.sections import subdivision_counts
+
+    assert subdivision_counts(np.array([0.0, 2.0, 1.0]), 10, 40).tolist() == [1, 10, 10]
+    counts = subdivision_counts(np.array([0.0, 4.0, 1.0, 0.0]), 10, 12)
+    assert counts.sum() == 12 and counts[0] == counts[3] == 1 and counts[1] > counts[2] > 1
+    assert subdivision_counts(np.array([1.0, 1.0]), 10, 2).tolist() == [1, 1]
+

@@ -256,8 +256,9 @@ class RefineConfig:
     # most section heights per slab where the section changes within it (mesh vertices inside the slab)
     max_section_heights: int = 12
     # a slab whose section at some height exceeds that at every height by this share is cut into
-    # `subdivisions` thinner ones (a staircase that follows a tapered or slanted wall), each at least
-    # `min_subdivision_slabs` times min_slab thick (thinner steps would follow the tessellation)
+    # `subdivisions` thinner ones (a staircase that follows a tapered or slanted wall; fewer where the
+    # axis would have more than `max_slabs`), each at least `min_subdivision_slabs` times min_slab
+    # thick (thinner steps would follow the tessellation)
     subdivide_mismatch: float = 0.05
     subdivisions: int = 10
     min_subdivision_slabs: float = 10.0
@@ -375,7 +376,8 @@ class RefineConfig:
     overlap_penalty: float = 0.05
     # at most this many extrusions are selected
     max_extrusions: int = 24
-    # a whole decomposition along one axis is tried when its slabs number at most this many
+    # a whole decomposition along one axis is tried when the slabs between its cap planes number at most
+    # this many; their staircases (`subdivisions`) are cut within the same count
     max_slabs: int = 40
     # ranges of consecutive slabs are candidates up to this many slabs long (single slabs always)
     max_range: int = 12

@@ -128,33 +128,61 @@ def _sectioned(
 
 
 def decompose(surface: Surface, axis: Axis, config: RefineConfig) -> Decomposition | None:
-    """The slabs along an axis with their sections; None when there are more than `max_slabs`.
+    """The slabs along an axis with their sections; None when its cap planes make more than `max_slabs`.
 
     A slab whose section changes much within it (a tapered wall, a slanted face: what is present at
     every height differs from what is present at some height by more than `subdivide_mismatch` of the
-    latter) is cut into `subdivisions` thinner slabs, so that a staircase of extrusions can follow it."""
+    latter) is cut into thinner slabs, so that a staircase of extrusions can follow it: into
+    `subdivisions` each, or, where that would make more than `max_slabs`, into as many as the slabs
+    left over allow (see `subdivision_counts`)."""
     levels = slab_levels(surface, axis, config)
     if len(levels) - 1 > config.max_slabs:
         return None
     spans = surface.slanted_spans(axis.normal, config.face_axis_degrees)
     features = surface.feature_levels(axis.normal, config.face_axis_degrees)
-    slabs = []
-    for slab in _sectioned(surface, axis, levels, spans, features, config):
+    coarse = _sectioned(surface, axis, levels, spans, features, config)
+    mismatches = []
+    for slab in coarse:
         mismatch = slab.union.area - slab.intersection.area
         thick = slab.high - slab.low >= config.subdivisions * config.min_slab * config.min_subdivision_slabs
-        if not slab.prismatic and thick and mismatch > config.subdivide_mismatch * max(slab.union.area, 1e-12):
-            finer = np.linspace(slab.low, slab.high, config.subdivisions + 1)
+        changes = not slab.prismatic and thick and mismatch > config.subdivide_mismatch * max(slab.union.area, 1e-12)
+        mismatches.append(mismatch if changes else 0.0)
+    counts = subdivision_counts(np.asarray(mismatches), config.subdivisions, config.max_slabs)
+    slabs = []
+    for slab, count in zip(coarse, counts, strict=True):
+        if count > 1:
+            finer = np.linspace(slab.low, slab.high, count + 1)
             slabs.extend(_sectioned(surface, axis, finer, spans, features, config))
         else:
             slabs.append(slab)
-    if len(slabs) > config.max_slabs:
-        return None
     corners = np.array(
         [[x, y, z] for x in surface.bounds[:, 0] for y in surface.bounds[:, 1] for z in surface.bounds[:, 2]]
     )
     planar = corners @ axis.frame[:2].T
     frame_box = box(*(planar.min(axis=0) - config.frame_margin), *(planar.max(axis=0) + config.frame_margin))
     return Decomposition(axis, slabs, frame_box)
+
+
+def subdivision_counts(mismatches: np.ndarray, most: int, max_slabs: int) -> np.ndarray:
+    """Into how many slabs to cut each slab whose section changes within it by `mismatches` (an area;
+    0 for a slab to keep whole), at most `most` each and `max_slabs` in all.
+
+    A staircase of n steps over a slab leaves about mismatch / n of it unfollowed, so each further step
+    goes to the slab where it follows the most, mismatch / (n (n + 1)); where the budget allows, every
+    changing slab gets `most` steps."""
+    counts = np.ones(len(mismatches), dtype=np.int64)
+    changing = mismatches > 0
+    spare = max_slabs - len(mismatches)
+    if spare >= int(changing.sum()) * (most - 1):
+        counts[changing] = most
+        return counts
+    for _ in range(max(spare, 0)):
+        gains = np.where(changing & (counts < most), mismatches / (counts * (counts + 1)), 0.0)
+        best = int(np.argmax(gains))
+        if gains[best] <= 0.0:
+            break
+        counts[best] += 1
+    return counts
 
 
 def range_intersection(
