@@ -407,3 +407,28 @@ def test_subdivision_counts_spend_the_spare_slabs_where_the_section_changes_most
     assert counts.sum() == 12 and counts[0] == counts[3] == 1 and counts[1] > counts[2] > 1
     assert subdivision_counts(np.array([1.0, 1.0]), 10, 2).tolist() == [1, 1]
 
+
+def test_an_exact_polygon_keeps_its_own_vertices_where_snapping_would_make_it_touch_itself() -> None:
+    """Two squares joined by a neck thinner than the sketches' share distance: snapped onto the
+    vertices another sketch of the plane has at the neck, both sides of the neck meet, and the wire
+    through those vertices twice does not close. The ring keeps its own vertices there."""
+    from shapely.geometry import LinearRing, MultiPolygon, Polygon
+
+    from secad.cad import brep
+    from secad.cad.refine import fitting
+    from secad.cad.refine.assembly import polygon_loops
+    from secad.cad.solid import make_curve
+
+    config = RefineConfig()
+    neck = 0.4 * config.share_distance
+    outline = [(-1.0, -0.5), (-0.01, -0.5), (-0.01, -neck), (0.01, -neck), (0.01, -0.5), (1.0, -0.5), (1.0, 0.5),
+               (0.01, 0.5), (0.01, neck), (-0.01, neck), (-0.01, 0.5), (-1.0, 0.5)]
+    region = MultiPolygon([Polygon(outline)])
+    registry = fitting.SketchRegistry(config.share_distance, config.snap_distance)
+    registry.next_loop()
+    for point in ((-0.01, 0.0), (0.01, 0.0)):  # the other sketch's vertices, at the neck's middle
+        registry.point(np.array(point))
+    (loop,) = polygon_loops(region, config, registry)
+    ring = np.array([curve["start"] for curve in loop["curves"]])
+    assert LinearRing(ring).is_simple
+    assert brep.loop([make_curve(curve) for curve in loop["curves"]]).Closed()

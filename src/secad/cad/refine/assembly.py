@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 import shapely
-from shapely.geometry import MultiPolygon, Polygon
+from shapely.geometry import LinearRing, MultiPolygon, Polygon
 
 from secad.cad.program import PROGRAM_FORMAT, PROGRAM_VERSION
 from secad.cad.refine import fitting, sections
@@ -237,8 +237,9 @@ def assemble(
         sheet = along is not None and along.sheet is not None
         regions.append(sheet_outline(extrusion.region, along, config) if sheet else extrusion.region)
         configs.append(sheet_fitting(config, along) if sheet else config)
-    if shared:
+    if shared and any(e.cylinder is None and position not in exact for position, e in enumerate(extrusions)):
         # a first pass finds every plane's circles, so that the second draws each shared wall alike
+        # (exact polygons use none: where every profile is one, there is nothing to find)
         for extrusion, region, along, fit in zip(extrusions, regions, walls, configs, strict=True):
             if extrusion.cylinder is None:
                 key = tuple(np.round(extrusion.frame.ravel(), 12))
@@ -336,7 +337,9 @@ def polygon_loops(
             if registry is not None:
                 registry.next_loop()
                 snapped = fitting.clean_ring(np.array([registry.point(point) for point in ring]), config.min_edge)
-                if len(snapped) >= 3:
+                # points snapped onto those of other sketches can meet where the ring passes close to
+                # itself (a narrow neck), and a wire through one vertex twice does not close
+                if len(snapped) >= 3 and LinearRing(snapped).is_simple:
                     ring = snapped
             operation = "add" if depth == 0 else "cut"
             loops.append(
