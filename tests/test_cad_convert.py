@@ -311,6 +311,19 @@ def test_a_clockwise_profile_extrudes_to_an_outward_solid(tmp_path: Path) -> Non
     assert brep.step_signed_volume(str(tmp_path / "model.step")) == pytest.approx(0.4 * 0.4 * 0.2, rel=1e-6)
 
 
+def test_the_step_file_is_read_back_once(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Both checks of the written file (turned inside out? the same solid?) take one reading of it: a
+    large part's STEP file takes seconds to read."""
+    from secad.cad.exporters import write_step
+
+    reads = []
+    read = brep.step_signed_volume
+    monkeypatch.setattr(brep, "step_signed_volume", lambda path: reads.append(path) or read(path))
+    built = build_solid(_program(_cylinder(0, [_square_loop(0.2)])))
+    write_step(built.shape, tmp_path / "model.step")
+    assert len(reads) == 1 and read(str(tmp_path / "model.step")) == pytest.approx(0.4 * 0.4 * 0.2, rel=1e-6)
+
+
 def test_a_model_that_the_step_writer_turns_inside_out_is_written_outward(tmp_path: Path) -> None:
     """A fine-tuned model (a real fixture) whose valid solid reads back from OpenCascade's STEP writer
     with its volume negated, which the evaluator (rightly) calls no valid solid."""
@@ -589,10 +602,10 @@ def test_the_real_unmeshable_cylinder_builds_once_its_loops_are_polygons() -> No
 
 def test_union_leaves_out_the_smaller_shape_when_a_fuse_fails(monkeypatch: pytest.MonkeyPatch) -> None:
     """A sliver fused first must not push the body out of the model when the two cannot be fused."""
-    def failing(first, second):  # noqa: ANN001, ANN202
+    def failing(first, second, volumes):  # noqa: ANN001, ANN202
         raise brep.BrepError("the boolean union failed")
 
-    monkeypatch.setattr(brep, "fused_checked", failing)
+    monkeypatch.setattr(brep, "_fused_checked", failing)
     sliver = brep.box([0.0, 0.0, 0.0], [1.0, 1.0, 0.01])
     body = brep.box([0.0, 0.0, 0.0], [1.0, 1.0, 1.0])
     corner = brep.box([2.0, 0.0, 0.0], [2.1, 0.1, 0.1])

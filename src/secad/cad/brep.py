@@ -192,14 +192,15 @@ def step_signed_volume(path: str) -> float:
     return signed_volume(reader.OneShape())
 
 
-def step_needs_reversing(shape: TopoDS_Shape, written: str) -> bool:
-    """Whether the STEP file `written` from `shape` reads back inside-out although the shape is not.
+def step_reads_inside_out(volume: float, read_back: float) -> bool:
+    """Whether a STEP file written from a shape of signed `volume` reads back inside-out (its signed
+    volume `read_back`, `step_signed_volume`) although the shape is not.
 
     Seen on fine-tuned models: a solid that BRepCheck passes, of positive volume, reads back from
     OpenCascade's own STEP writer with the same volume negated. Writing the reversed shape then reads
     back right, so the writers check and rewrite.
     """
-    return signed_volume(shape) > 0 and step_signed_volume(written) < 0
+    return volume > 0 and read_back < 0
 
 
 def fuse(first: TopoDS_Shape, second: TopoDS_Shape) -> TopoDS_Shape:
@@ -516,6 +517,15 @@ UNION_VOLUME_SLACK = 0.05
 
 def fused_checked(first: TopoDS_Shape, second: TopoDS_Shape) -> TopoDS_Shape:
     """The union of two valid solids, checked; raises BrepError with the reason when none is valid.
+    (See `_fused_checked`.)"""
+    return _fused_checked(first, second, (signed_volume(first), signed_volume(second)))[0]
+
+
+def _fused_checked(
+    first: TopoDS_Shape, second: TopoDS_Shape, volumes: tuple[float, float]
+) -> tuple[TopoDS_Shape, float]:
+    """The union of two valid solids of signed `volumes`, checked, and its volume; raises BrepError
+    with the reason when none is valid.
 
     Extrusions that share a face or an edge (a wall standing on a plate) can make OpenCascade's
     fuse return a solid that is inside out in part (a negative volume from operands of positive
@@ -524,7 +534,6 @@ def fused_checked(first: TopoDS_Shape, second: TopoDS_Shape) -> TopoDS_Shape:
     larger operand's and the sum of both; the glued one must also classify sample points as its
     operands do, since gluing shapes that cross can go wrong quietly.
     """
-    volumes = (signed_volume(first), signed_volume(second))
     slack = UNION_VOLUME_SLACK * sum(volumes)
     reasons = []
     for name, operation in (("union", fuse), ("glued union", fuse_glued)):
@@ -549,7 +558,7 @@ def fused_checked(first: TopoDS_Shape, second: TopoDS_Shape) -> TopoDS_Shape:
             if disagree > max(3, DISAGREEMENT * occupied):
                 reasons.append(f"the {name} disagrees with its operands at {disagree} of {occupied} sample points")
                 continue
-        return fused
+        return fused, united
     raise BrepError("; ".join(reasons))
 
 
@@ -561,24 +570,26 @@ def union(shapes: Sequence[TopoDS_Shape | None]) -> tuple[TopoDS_Shape | None, d
     Returns the union (None if nothing is left) and, per position left out, the reason.
     """
     result: TopoDS_Shape | None = None
+    result_volume = 0.0  # the union so far's, kept rather than integrated again at every step
     included: list[int] = []
     failures: dict[int, str] = {}
     for position, shape in enumerate(shapes):
         if shape is None:
             continue
+        volume = signed_volume(shape)
         if result is None:
-            result, included = shape, [position]
+            result, result_volume, included = shape, volume, [position]
             continue
         try:
-            result = fused_checked(result, shape)
+            result, result_volume = _fused_checked(result, shape, (result_volume, volume))
             included.append(position)
         except BrepError as error:
-            if signed_volume(shape) <= signed_volume(result):
+            if volume <= result_volume:
                 failures[position] = str(error)
                 continue
             for earlier in included:
                 failures[earlier] = f"left out for the larger shape at position {position}, as {error}"
-            result, included = shape, [position]
+            result, result_volume, included = shape, volume, [position]
     return result, failures
 
 

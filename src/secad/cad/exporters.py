@@ -46,9 +46,10 @@ def write_step(shape: Any, path: str | os.PathLike[str]) -> None:
     """The TopoDS shape as STEP (AP214 through build123d)."""
     import build123d
 
-    from secad.cad.brep import signed_volume, step_needs_reversing, step_signed_volume
+    from secad.cad.brep import signed_volume, step_reads_inside_out, step_signed_volume
     from secad.cad.solid import as_build123d
 
+    expected = signed_volume(shape)
     with atomic_path(path, suffix=".step") as temporary:
         for attempt in (shape, shape.Reversed()):
             try:
@@ -58,12 +59,13 @@ def write_step(shape: Any, path: str | os.PathLike[str]) -> None:
                 raise OutputError(path, f"could not write the STEP file ({reason})") from error
             if written is False:
                 raise OutputError(path, f"could not write the STEP file ({_write_failure(temporary, None)})")
-            if not step_needs_reversing(shape, str(temporary)):
+            # read back once, for both checks (a large part's STEP takes seconds to read)
+            read_back = step_signed_volume(str(temporary))
+            if not step_reads_inside_out(expected, read_back):
                 break
         # OpenCascade's writer can also turn a solid that BRepCheck passes into one that reads back as
         # another (a wrongly glued union can read back with a volume of the other sign); such a file
         # must not be handed out as the model.
-        expected, read_back = signed_volume(shape), step_signed_volume(str(temporary))
         if abs(abs(read_back) - abs(expected)) > STEP_VOLUME_TOLERANCE * abs(expected):
             raise OutputError(
                 path, f"the STEP file reads back as a different solid (volume {read_back:.4g}, written {expected:.4g})"

@@ -109,6 +109,26 @@ class FittedLoop:
 # ------------------------------------------------------------------------------------------- registry
 
 
+def circles_within(
+    point: np.ndarray, circles: Sequence[tuple[np.ndarray, float]], tolerance: float, radius: float | None = None
+) -> np.ndarray:
+    """Positions (in order) of the circles whose curve may pass within `tolerance` of `point`, or, given
+    a `radius`, whose center may lie within it of `point` and whose radius within it of `radius`.
+    One vector test over all of them, widened by a few rounding steps so that it never leaves out one
+    that the exact scalar test keeps: the callers test the few it returns as before."""
+    if not len(circles):
+        return np.zeros(0, dtype=np.int64)
+    centers = np.array([center for center, _ in circles], dtype=np.float64)
+    radii = np.array([known for _, known in circles], dtype=np.float64)
+    distances = np.sqrt(np.sum((centers - np.asarray(point, dtype=np.float64)) ** 2, axis=1))
+    slack = 1e-9 * (tolerance + np.abs(radii) + distances) + 1e-300
+    if radius is None:
+        near = np.abs(distances - radii) <= tolerance + slack
+    else:
+        near = (distances <= tolerance + slack) & (np.abs(radii - radius) <= tolerance + slack)
+    return np.flatnonzero(near)
+
+
 class SketchRegistry:
     """Points and circles already used by sketches on one plane direction. A new vertex or circle
     within `tolerance` of a registered one takes its exact coordinates, so that extrusions which share
@@ -146,7 +166,8 @@ class SketchRegistry:
 
     def circle(self, center: np.ndarray, radius: float) -> tuple[np.ndarray, float]:
         # circles merge only within the tighter circle tolerance: two walls of a thin tube are two circles
-        for known_center, known_radius in self.circles:
+        for position in circles_within(center, self.circles, self.circle_tolerance, radius):
+            known_center, known_radius = self.circles[position]
             close = np.linalg.norm(known_center - center) <= self.circle_tolerance
             if close and abs(known_radius - radius) <= self.circle_tolerance:
                 return known_center.copy(), known_radius
@@ -288,7 +309,8 @@ def _known_arc(
     (so that both draw the shared wall alike), each chord within the tessellation's sagitta of it."""
     count = len(points)
     best: Piece | None = None
-    for center, radius in circles:
+    for position in circles_within(points[begin % count], circles, config.section_fit_tolerance):
+        center, radius = circles[position]
         if abs(np.linalg.norm(points[begin % count] - center) - radius) > config.section_fit_tolerance:
             continue
         end, turned = begin, 0.0
