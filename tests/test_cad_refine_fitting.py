@@ -137,3 +137,27 @@ def test_a_fitted_loop_whose_arc_hooks_back_against_its_neighbour_is_not_accepte
     assert problems(hooked) and not accepted(hooked)
     straight = [{**down, "start": [0.0, 0.0]}, *sides]
     assert not problems(straight) and accepted(straight)
+
+
+def test_the_vector_test_for_near_circles_keeps_every_circle_the_exact_test_keeps() -> None:
+    """`circles_within` only narrows down the circles the exact scalar tests look at: every circle that
+    passes those (also at the boundary, within rounding) is among the ones it returns, in order."""
+    from secad.cad.refine.fitting import circles_within
+
+    rng = np.random.default_rng(3)
+    centers = rng.uniform(-1.0, 1.0, (400, 2))
+    radii = rng.uniform(0.01, 0.5, 400)
+    point = np.array([0.1, -0.2])
+    tolerance = 1e-3
+    distances = [float(np.linalg.norm(point - center)) for center in centers]
+    radii[:20] = np.array(distances[:20]) + tolerance  # on the boundary of the curve test
+    circles = [(center, float(radius)) for center, radius in zip(centers, radii, strict=True)]
+    on_curve = [i for i, (c, r) in enumerate(circles) if abs(np.linalg.norm(point - c) - r) <= tolerance]
+    found = circles_within(point, circles, tolerance).tolist()
+    assert found == sorted(found) and set(on_curve) <= set(found) and len(found) < 60
+    centers[:5] = point + tolerance / np.sqrt(2.0)  # centers on the boundary of the concentric test
+    circles = [(center, float(radius)) for center, radius in zip(centers, radii, strict=True)]
+    same = [i for i, (c, r) in enumerate(circles)
+            if np.linalg.norm(c - point) <= tolerance and abs(r - radii[0]) <= tolerance]
+    assert same and set(same) <= set(circles_within(point, circles, tolerance, float(radii[0])).tolist())
+    assert circles_within(point, [], tolerance).tolist() == []
