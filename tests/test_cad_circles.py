@@ -6,6 +6,7 @@ import copy
 
 import numpy as np
 import pytest
+from shapely.geometry import LinearRing
 
 from secad.cad.circles import circle_crossing, line_circle_crossing, welded_circles
 from secad.cad.curves import arc_angles
@@ -165,3 +166,23 @@ def test_an_arc_flatter_than_the_rounding_is_written_as_its_chord() -> None:
     bent = in_input_units(_program(plate(1e-3)))
     assert [curve["type"] for curve in bent["cylinders"][0]["loops"][0]["curves"]] == ["line", "arc", "line"]
     assert build_solid(bent).valid
+
+
+def test_a_polygon_passing_within_the_rounding_of_itself_is_not_rounded_into_crossing_itself() -> None:
+    """An exact section polygon with a notch whose tip comes within the rounding (1e-4 on a part 60
+    long) of the opposite side: rounded as the rest of the program, the tip lands on that side and
+    the loop touches itself (BRepCheck rejects the cylinder). It keeps more decimals; the others are
+    rounded as before."""
+    def notched(tip: float) -> dict:
+        outline = [(-0.2, -0.1), (0.2, -0.1), (0.2, 0.1), (0.0, -0.1 + tip), (-0.2, 0.1)]
+        lines = [{"type": "line", "start": list(a), "end": list(b)}
+                 for a, b in zip(outline, outline[1:] + outline[:1], strict=True)]
+        return {"index": 0, "origin": [0.0, 0.0, 0.0], **Z_UP, "half_height": 0.05,
+                "loops": [{"depth": 0, "operation": "add", "parent": None, "curves": lines}]}
+
+    close = in_input_units(_program(notched(0.41234567e-4 / 60.0)))  # that far from the bottom, in input units
+    tip = close["cylinders"][0]["loops"][0]["curves"][3]["start"]
+    assert tip[1] != -6.0 and LinearRing([c["start"] for c in close["cylinders"][0]["loops"][0]["curves"]]).is_simple
+    assert build_solid(close).valid
+    apart = in_input_units(_program(notched(0.3)))
+    assert apart["cylinders"][0]["loops"][0]["curves"][3]["start"] == [0.0, 12.0]

@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from shapely.geometry import LinearRing
 
 from secad.cad.circles import welded_circles
 from secad.cad.curves import CURVE_KINDS, scale_curve
@@ -91,6 +92,14 @@ def _flat(arc: dict[str, Any], step: float) -> bool:
     return 0.0 < along < 1.0 and abs(float(chord[0] * offset[1] - chord[1] * offset[0])) / length <= step
 
 
+def _crossed_by_rounding(curves: list[dict[str, Any]], rounded: list[dict[str, Any]]) -> bool:
+    """Whether a loop of lines that is a simple ring crosses or touches itself once rounded."""
+    if len(curves) < 3 or any(curve["type"] != "line" for curve in curves):
+        return False
+    ring = LinearRing([curve["start"] for curve in rounded])
+    return not ring.is_simple and LinearRing([curve["start"] for curve in curves]).is_simple
+
+
 # Circles of one plane direction whose centres and radii agree within this share of the shape's
 # size are one circle (secad.cad.circles): rounding an arc's three points moves its circle by many
 # times the rounding, and cylinders that nearly coincide leave faces no mesher can fill.
@@ -126,6 +135,12 @@ def round_program(program: dict[str, Any]) -> dict[str, Any]:
                     rounded_curve = {"type": "line", "start": rounded_curve["start"], "end": rounded_curve["end"]}
                     straightened.append([loop_position, len(curves)])
                 curves.append(rounded_curve)
+            if _crossed_by_rounding(loop["curves"], curves):
+                # a polygon passing within the rounding of itself (a section's narrow neck) would cross
+                # itself: its vertices keep more decimals, or all of theirs
+                finer = [{key: _round(value, decimals + EXACT_EXTRA_DECIMALS) for key, value in curve.items()}
+                         for curve in loop["curves"]]
+                curves = finer if not _crossed_by_rounding(loop["curves"], finer) else [dict(c) for c in loop["curves"]]
             entry["loops"].append({**loop, "curves": curves})
         if straightened and "relations" in cylinder:
             # a relation of an arc (its radius, its centre) names no line
