@@ -247,6 +247,17 @@ def all_programs() -> dict[str, dict[str, Any]]:
     return made
 
 
+def tessellated(part: Any) -> Any:
+    """A build123d part as a trimesh, tessellated as the data set's meshes are: to 0.1 % of its
+    largest extent."""
+    import trimesh
+
+    box = part.bounding_box()
+    size = max(box.size.X, box.size.Y, box.size.Z)
+    vertices, triangles = part.tessellate(size * 1e-3, 0.5)
+    return trimesh.Trimesh(np.array([[v.X, v.Y, v.Z] for v in vertices]), np.asarray(triangles))
+
+
 def empty_program(mesh: Any) -> dict[str, Any]:
     """A proposal with no cylinders for a mesh (the refinement on its own), normalized as the pipeline
     normalizes the mesh."""

@@ -242,6 +242,7 @@ def test_edit_command_writes_a_complete_folder_that_rebuilds(
         (["--rotate", "1", "q", "30"], "axis"),
         (["--height", "x", "1"], "integer"),
         (["--offset-loop", "2", "0", "-0.3"], "collapses"),
+        (["--taper", "1", "95"], "between -90 and 90"),
         (["--move", "1", "0", "0", "0", "--delete", "0", "--delete", "1", "--delete", "2", "--delete", "3",
           "--delete", "4"], "no cylinder"),
     ],

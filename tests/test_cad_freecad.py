@@ -22,9 +22,12 @@ from cad_programs import (
     PROGRAMS,
     all_programs,
     built_solid,
+    circle,
     cylinder,
     loop,
     polygon_area,
+    polyline,
+    slot_with_arcs,
     z_profile,
 )
 from cad_programs import program as make_program
@@ -41,11 +44,17 @@ ALL = all_programs()
 # Opens each document, recomputes it, reports the states and the model's volume (of a fine
 # triangulation, and "exact": Shape.Volume, right for planes and cylinders but percent-level off on
 # B-spline faces) and exports its shape as BREP;
-# then applies each edit (an object's property, or a named sketch constraint) and reports again.
+# then applies each edit (an object's property, or a named sketch constraint) and reports again;
+# "properties" ([object, property] pairs) are reported as read after the first recompute.
 _INSPECT = r"""
 import json
 import FreeCAD as App
 import Mesh
+
+def value(read):
+    if hasattr(read, "Base"):  # a placement: its position
+        return list(read.Base)
+    return getattr(read, "Value", read)  # a quantity's number
 
 def state(doc, model):
     shape = model.Shape
@@ -60,6 +69,8 @@ for job in jobs:
     doc.recompute()
     model = doc.getObject(job["model"])
     entry = state(doc, model)
+    entry["properties"] = {f"{name}.{prop}": value(getattr(doc.getObject(name), prop))
+                           for name, prop in job.get("properties", [])}
     model.Shape.exportBrep(job["fcstd"] + ".brep")
     entry["edits"] = []
     for edit in job["edits"]:
@@ -334,3 +345,80 @@ def test_equal_sides_and_equal_holes_leave_no_freedom(tmp_path: Path) -> None:
     (sketch,) = write_freecad(make_program(plate), tmp_path / "plate")["sketches"]
     assert (sketch["dof"], sketch["dof_from"]) == (0, "rank") and "free" not in sketch, sketch
     assert not sketch["conflicting"] and not sketch["redundant"]
+
+
+def _tapered(name: str) -> dict[str, Any]:
+    """Programs of one cylinder to taper, by name: a cone frustum (a circle; mid plane z = 5), a square
+    with a round hole, the tilted slot of lines and arcs around a round hole and without it, and a
+    sketch of two regions (a disc with a ring-shaped hole holding an island, and a square beside it)."""
+    if name.startswith("cone"):
+        made = make_program(cylinder(0, [loop(circle((1.0, 2.0), 10.0))], 4.0, origin=(0.0, 0.0, 5.0)))
+    elif name == "square-hole":
+        square = loop(polyline([(-10.0, -10.0), (10.0, -10.0), (10.0, 10.0), (-10.0, 10.0)]))
+        made = make_program(cylinder(0, [square, loop(circle((2.0, 1.0), 4.0), 1, 0)], 3.0))
+    elif name.startswith("slot"):
+        made = slot_with_arcs()
+        if name == "slot-outline":
+            del made["cylinders"][0]["loops"][1:]
+    else:
+        centre = (0.0, 0.0)
+        disc = [loop(circle(centre, 20.0)), loop(circle(centre, 12.0), 1, 0), loop(circle(centre, 6.0), 2, 1)]
+        beside = loop(polyline([(30.0, -5.0), (40.0, -5.0), (40.0, 5.0), (30.0, 5.0)]))
+        made = make_program(cylinder(0, [*disc, beside], 2.0, origin=(1.0, 1.0, 1.0)))
+    return made
+
+
+TAPERED = [("cone", -45.0, "Pad0"), ("cone", 20.0, "Pad0"), ("square-hole", 10.0, "Extrusion0"),
+           ("slot", -20.0, "Extrusion0"), ("slot", 20.0, "Extrusion0"), ("slot-outline", 20.0, "Pad0"),
+           ("two-regions", 10.0, "Extrusion0")]  # fmt: skip
+
+
+@needs_freecad
+@pytest.mark.parametrize(("name", "taper", "feature"), TAPERED)
+def test_tapered_cylinders_rebuild_the_package_solid(tmp_path: Path, name: str, taper: float, feature: str) -> None:
+    """A tapered cylinder's sketch lies on its bottom plane and is extruded by the whole height along
+    its normal with TaperAngle the negative of the taper (FreeCAD's positive angle grows the
+    material): the document's solid is the B-rep's, holes growing as the material shrinks. A Pad
+    where the sketch is one region without a circle for a hole (FreeCAD 0.20's tapered Pad drafts
+    such a hole with the outer loop), else a Part Extrusion."""
+    program = _tapered(name)
+    program["cylinders"][0]["taper"] = taper
+    result = write_freecad(program, tmp_path)
+    (sketch,) = result["sketches"]
+    assert sketch["status"] == 0 and not sketch["conflicting"] and not sketch["redundant"]
+    assert sketch["skipped"] == [] and sketch["dof"] == 0
+    built = build_solid(program)
+    expected = brep.volume(built.shape)
+    assert result["volume"] == pytest.approx(expected, rel=5e-3)
+    pad = feature.startswith("Pad")
+    properties = [
+        [feature, "TaperAngle"],
+        [feature, "Midplane" if pad else "Symmetric"],
+        [feature, "Length" if pad else "LengthFwd"],
+        ["Sketch0", "Placement"],
+    ]
+    job = {"fcstd": str(tmp_path / "model.FCStd"), "model": result["model"], "edits": [], "properties": properties}
+    (inspected,) = inspect([job], tmp_path)
+    assert inspected["errors"] == [] and inspected["valid"]
+    assert result["model"] == ("Body0" if pad else feature)
+    angle, two_sided, length, placed = (inspected["properties"][f"{o}.{p}"] for o, p in properties)
+    cylinder_data = program["cylinders"][0]
+    half_height = cylinder_data["half_height"]
+    assert angle == pytest.approx(-taper) and two_sided is False and length == pytest.approx(2 * half_height)
+    bottom = [o - half_height * n for o, n in zip(cylinder_data["origin"], cylinder_data["rotation"][2], strict=True)]
+    assert placed == pytest.approx(bottom, abs=1e-9)
+    shape = _read_brep(tmp_path / "model.FCStd.brep")
+    symmetric_difference = brep.volume(brep.cut(shape, built.shape)) + brep.volume(brep.cut(built.shape, shape))
+    assert symmetric_difference < 5e-3 * expected
+
+
+def test_the_macro_holds_a_taper_only_for_a_tapered_cylinder() -> None:
+    """An upright cylinder's data holds no taper; a tapered one's holds its angle."""
+
+    def data(program: dict[str, Any]) -> str:
+        return freecad_macro(program).split("# BEGIN DATA\n")[1].split("# END DATA\n")[0].replace('"', "'")
+
+    assert "'taper'" not in data(ALL["l-plate"])
+    program = _tapered("cone")
+    program["cylinders"][0]["taper"] = 20.0
+    assert "'taper': 20.0" in data(program)

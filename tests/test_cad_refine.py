@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from cad_programs import tessellated
 from secad.cad.program import validate_program
 from secad.cad.refine.axes import matrix_to_quaternion
 from secad.cad.refine.config import RefineConfig
@@ -17,14 +18,6 @@ from secad.cad.refine.surface import MeshSurface
 from secad.cad.solid import as_build123d, build_solid
 from secad.data import geometry
 from secad.shape_field import quaternion_to_matrix
-
-
-def _mesh_of(part: Any) -> trimesh.Trimesh:
-    """The part tessellated as the data set's meshes are: to 0.1 % of its largest extent."""
-    box = part.bounding_box()
-    size = max(box.size.X, box.size.Y, box.size.Z)
-    vertices, triangles = part.tessellate(size * 1e-3, 0.5)
-    return trimesh.Trimesh(np.array([[v.X, v.Y, v.Z] for v in vertices]), np.asarray(triangles))
 
 
 def _l_plate() -> Any:
@@ -141,7 +134,7 @@ def _surface_chamfer(a: trimesh.Trimesh, b: trimesh.Trimesh, count: int = 3000) 
 
 def _proposal_of(name: str) -> tuple[trimesh.Trimesh, MeshSurface, dict[str, Any]]:
     """A part's mesh, its surface and a network-like proposal for it."""
-    mesh = _mesh_of(PARTS[name]())
+    mesh = tessellated(PARTS[name]())
     center, scale = geometry.normalization(mesh)
     surface = MeshSurface.from_input(mesh, center, scale)
     kind = {"l_plate": "tilted", "plate_holes_boss": "rounded", "z_bracket": "empty", "t_slot_block": "tilted"}[name]

@@ -20,8 +20,11 @@ from OCP.BRepBndLib import BRepBndLib
 from OCP.BRepBuilderAPI import (
     BRepBuilderAPI_MakeEdge,
     BRepBuilderAPI_MakeFace,
+    BRepBuilderAPI_MakePolygon,
+    BRepBuilderAPI_MakeSolid,
     BRepBuilderAPI_MakeVertex,
     BRepBuilderAPI_MakeWire,
+    BRepBuilderAPI_Sewing,
     BRepBuilderAPI_Transform,
 )
 from OCP.BRepCheck import BRepCheck_Analyzer
@@ -31,6 +34,7 @@ from OCP.BRepExtrema import BRepExtrema_DistShapeShape
 from OCP.BRepFilletAPI import BRepFilletAPI_MakeChamfer, BRepFilletAPI_MakeFillet
 from OCP.BRepGProp import BRepGProp
 from OCP.BRepMesh import BRepMesh_IncrementalMesh
+from OCP.BRepOffsetAPI import BRepOffsetAPI_ThruSections
 from OCP.BRepPrimAPI import BRepPrimAPI_MakeBox, BRepPrimAPI_MakePrism
 from OCP.BRepTools import BRepTools
 from OCP.collections import (
@@ -43,13 +47,14 @@ from OCP.collections import (
 from OCP.GC import GC_MakeArcOfCircle, GC_MakeSegment
 from OCP.GCPnts import GCPnts_AbscissaPoint
 from OCP.Geom import Geom_BSplineCurve
+from OCP.GeomAbs import GeomAbs_Line
 from OCP.gp import gp_Ax2, gp_Ax3, gp_Circ, gp_Dir, gp_Pln, gp_Pnt, gp_Pnt2d, gp_Trsf, gp_Vec
 from OCP.GProp import GProp_GProps
 from OCP.IFSelect import IFSelect_ReturnStatus
-from OCP.ShapeFix import ShapeFix_Shape
+from OCP.ShapeFix import ShapeFix_Shape, ShapeFix_Solid
 from OCP.ShapeUpgrade import ShapeUpgrade_UnifySameDomain
 from OCP.STEPControl import STEPControl_Reader
-from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SOLID, TopAbs_State, TopAbs_VERTEX
+from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SHELL, TopAbs_SOLID, TopAbs_State, TopAbs_VERTEX
 from OCP.TopExp import TopExp, TopExp_Explorer
 from OCP.TopLoc import TopLoc_Location
 from OCP.TopoDS import TopoDS, TopoDS_Edge, TopoDS_Face, TopoDS_Shape, TopoDS_Wire
@@ -174,6 +179,101 @@ def cylinder(
     for prism in prisms[1:]:
         solid = fuse(solid, prism)
     return BRepBuilderAPI_Transform(solid, _placement(origin, rotation), True).Shape()
+
+
+def _lifted(shape: TopoDS_Shape, height: float) -> TopoDS_Shape:
+    lift = gp_Trsf()
+    lift.SetTranslation(gp_Vec(0.0, 0.0, float(height)))
+    return BRepBuilderAPI_Transform(shape, lift, True).Shape()
+
+
+def _edges_of(wire: TopoDS_Wire) -> list[TopoDS_Edge]:
+    found = []
+    explorer = TopExp_Explorer(wire, TopAbs_EDGE)
+    while explorer.More():
+        found.append(TopoDS.Edge(explorer.Current()))
+        explorer.Next()
+    return found
+
+
+def _side(bottom: TopoDS_Edge, top: TopoDS_Edge) -> TopoDS_Face:
+    """The face between an edge at -h and its drafted copy at +h: a plane between two lines (four
+    corners), a cone between two arcs or circles of one axis."""
+    curve = BRepAdaptor_Curve(bottom)
+    if curve.GetType() == GeomAbs_Line:
+        corners = []
+        for edge in (bottom, top):
+            ends = BRepAdaptor_Curve(edge)
+            corners.append((ends.Value(ends.FirstParameter()), ends.Value(ends.LastParameter())))
+        polygon = BRepBuilderAPI_MakePolygon(corners[0][0], corners[0][1], corners[1][1], corners[1][0], True)
+        face = BRepBuilderAPI_MakeFace(polygon.Wire(), True)
+        if not face.IsDone():
+            raise BrepError("a drafted side of lines is not planar")
+        return face.Face()
+    # ThruSections rules two circles of one axis into a conical face
+    loft = BRepOffsetAPI_ThruSections(False, True)
+    loft.CheckCompatibility(False)
+    for edge in (bottom, top):
+        loft.AddWire(BRepBuilderAPI_MakeWire(edge).Wire())
+    loft.Build()
+    if not loft.IsDone():
+        raise BrepError("a drafted side of arcs failed")
+    explorer = TopExp_Explorer(loft.Shape(), TopAbs_FACE)
+    return TopoDS.Face(explorer.Current())
+
+
+def _ruled(bottom: TopoDS_Wire, top: TopoDS_Wire, half_height: float) -> TopoDS_Shape:
+    """The solid between a wire at -h and a wire at +h (both drawn in the plane z = 0) whose edges
+    correspond in order: the two planar faces they bound and between each pair of edges a plane
+    (lines) or a cone (arcs of one axis), sewn into a closed shell. Analytic faces keep the booleans
+    and the meshing of a drafted extrusion as cheap as an upright one's."""
+    low, high = TopoDS.Wire(_lifted(bottom, -half_height)), TopoDS.Wire(_lifted(top, half_height))
+    low_edges, high_edges = _edges_of(low), _edges_of(high)
+    if len(low_edges) != len(high_edges):
+        raise BrepError("a drafted loop's top has other edges than its bottom")
+    sewing = BRepBuilderAPI_Sewing(1e-7 * max(1.0, diagonal(low)))
+    for wire in (low, high):
+        sewing.Add(BRepBuilderAPI_MakeFace(wire, True).Face())
+    for a, b in zip(low_edges, high_edges, strict=True):
+        sewing.Add(_side(a, b))
+    sewing.Perform()
+    shells = TopExp_Explorer(sewing.SewedShape(), TopAbs_SHELL)
+    if not shells.More():
+        raise BrepError("the drafted sides do not close")
+    solid = BRepBuilderAPI_MakeSolid(TopoDS.Shell(shells.Current()))
+    if not solid.IsDone():
+        raise BrepError("the drafted sides make no solid")
+    fixed = ShapeFix_Solid(solid.Solid())
+    fixed.Perform()
+    shape = fixed.Solid()
+    if signed_volume(shape) < 0.0:
+        shape = shape.Reversed()
+    return shape
+
+
+def tapered_cylinder(
+    origin: Sequence[float],
+    rotation: Sequence[Sequence[float]],
+    half_height: float,
+    regions: Sequence[tuple[tuple[TopoDS_Wire, TopoDS_Wire], Sequence[tuple[TopoDS_Wire, TopoDS_Wire]]]],
+) -> TopoDS_Shape:
+    """A drafted extrusion from -h to +h, placed: per region its outer loop's (bottom, top) wires and
+    its holes' (bottom, top) wires, each drawn in the plane z = 0; the outer solid minus the holes',
+    and the regions' union."""
+    if half_height <= 0:
+        raise BrepError(f"half height {half_height} is not positive")
+    if not regions:
+        raise BrepError("no profile to extrude")
+    solids = []
+    for outer, holes in regions:
+        solid = _ruled(*outer, half_height)
+        for hole in holes:
+            solid = cut(solid, _ruled(*hole, half_height))
+        solids.append(solid)
+    shape = solids[0]
+    for solid in solids[1:]:
+        shape = fuse(shape, solid)
+    return BRepBuilderAPI_Transform(shape, _placement(origin, rotation), True).Shape()
 
 
 def signed_volume(shape: TopoDS_Shape) -> float:

@@ -177,6 +177,19 @@ class Program:
         cylinder["half_height"] = height / 2
         return Program(data)
 
+    def set_taper(self, index: int, degrees: float) -> Program:
+        """Draft cylinder `index`'s walls by `degrees` (program.json's "taper": positive shrinks its
+        material from its sketch upward, negative grows it); 0 makes it upright again."""
+        degrees = _finite(degrees, f"the taper of cylinder {index}")
+        if not abs(degrees) < 90.0:
+            raise SecadError(f"the taper of cylinder {index} must lie between -90 and 90 degrees, not {degrees!r}")
+        data, cylinder = self._edited(index)
+        if degrees == 0.0:
+            cylinder.pop("taper", None)
+        else:
+            cylinder["taper"] = degrees
+        return Program(data)
+
     def delete(self, index: int) -> Program:
         """Remove cylinder `index`. Deleting the base (first operand) of a difference removes the whole
         difference, tools included: without a base the tools cut nothing, so the solid is the same."""

@@ -3,10 +3,16 @@
 The macro builds, per cylinder, a Sketcher sketch on the cylinder's plane holding its loops (the
 holes of a loop in the same sketch) and extrudes it symmetrically by the cylinder's height: a
 PartDesign Body with a Pad (Midplane) when the sketch is one region, a Part Extrusion (Symmetric)
-when it holds several (PartDesign keeps one solid per Body). The cylinders combine as the program's
-boolean tree says (Part MultiFuse and Cut, refined), the trim is a Part Common with a Part Box, and
-the program's edge blends are Part Fillet and Part Chamfer features of the result (each edge the one
-nearest the blend's point on it; their radius or size is the feature's property a person edits).
+when it holds several (PartDesign keeps one solid per Body). A tapered cylinder's sketch lies on its
+bottom plane (the cylinder's plane moved by -h along its normal) and is extruded by the full height
+to one side, its TaperAngle the negative of the program's taper: FreeCAD's positive angle grows the
+material (outer loops outward, holes inward, corners mitred), the program's shrinks it. A tapered
+sketch with a circle for a hole is a Part Extrusion even when it is one region: FreeCAD 0.20's
+tapered Pad drafts such a hole with the outer loop where that is no circle. The cylinders combine
+as the program's boolean tree says (Part MultiFuse and Cut, refined), the trim is a Part Common with
+a Part Box, and the program's edge blends are Part Fillet and Part Chamfer features of the result
+(each edge the one nearest the blend's point on it; their radius or size is the feature's property
+a person edits).
 
 Each sketch carries the constraints a designer would set: Coincident where consecutive curves of a
 loop meet, Horizontal and Vertical for lines that are exactly so, the program's optional
@@ -112,6 +118,7 @@ def _cylinder_data(cylinder: dict[str, Any]) -> dict[str, Any]:
         "origin": [float(v) for v in cylinder["origin"]],
         "rotation": [[float(v) for v in row] for row in cylinder["rotation"]],
         "height": 2.0 * float(cylinder["half_height"]),
+        **({"taper": float(cylinder["taper"])} if float(cylinder.get("taper", 0.0)) != 0.0 else {}),
         "loops": [
             {"depth": int(loop["depth"]), "parent": loop.get("parent"), "curves": loop["curves"]}
             for loop in cylinder["loops"]
@@ -160,7 +167,8 @@ def freecad_macro(program: dict[str, Any], fcstd_path: str | os.PathLike[str] = 
         f"# the document to save (a relative path is taken beside the macro); lengths in {program['units']} units",
         f"FCSTD = {str(fcstd_path)!r}",
         "# per cylinder: its sketch plane (origin; rows: sketch x axis, y axis, normal), the height it is",
-        "# extruded to (half to each side of the plane), its loops (even depth adds, odd depth cuts) and",
+        "# extruded to (half to each side of the plane), where given its taper (degrees the material's",
+        "# outline moves inward from -h to +h), its loops (even depth adds, odd depth cuts) and",
         "# the relations between its curves ([loop, curve] positions)",
         f"CYLINDERS = {_literal(cylinders)}",
         "# how the cylinders combine: a cylinder index, or a union / difference (the first minus the rest)",

@@ -19,7 +19,8 @@ from secad.cad.freecad_rank import rank_degrees_of_freedom  # the macro holds th
 # the document to save (a relative path is taken beside the macro)
 FCSTD = "model.FCStd"
 # per cylinder: its sketch plane (origin; rows: sketch x axis, y axis, normal), the height it is
-# extruded to (half to each side of the plane), its loops (even depth adds, odd depth cuts) and
+# extruded to (half to each side of the plane), where given its taper (degrees the material's
+# outline moves inward from -h to +h), its loops (even depth adds, odd depth cuts) and
 # the relations between its curves ([loop, curve] positions)
 CYLINDERS: list = []
 # how the cylinders combine: a cylinder index, or a union / difference (the first minus the rest)
@@ -113,9 +114,14 @@ def add_curve(sketch, curve):
 
 
 def placement(cylinder):
+    """The sketch's placement: the cylinder's plane, or for a tapered cylinder its bottom plane (moved
+    by half the height against the normal), where the drafted extrusion starts."""
     x, y, z = cylinder["rotation"]  # the columns of the placement's rotation
     matrix = App.Matrix(x[0], y[0], z[0], 0, x[1], y[1], z[1], 0, x[2], y[2], z[2], 0, 0, 0, 0, 1)
-    return App.Placement(V(*cylinder["origin"]), App.Rotation(matrix))
+    origin = V(*cylinder["origin"])
+    if cylinder.get("taper", 0.0) != 0.0:
+        origin -= V(*z) * (cylinder["height"] / 2)
+    return App.Placement(origin, App.Rotation(matrix))
 
 
 # Above this many curves a sketch (a polygon left where no lines and arcs fitted) is constrained in one
@@ -333,11 +339,21 @@ def solver_lists(sketch):
 
 
 def cylinder_feature(doc, cylinder, report):
-    """The sketch and its symmetric extrusion: a PartDesign Body and Pad when the sketch is one region
-    (one outer loop, no islands), else a Part Extrusion."""
+    """The sketch and its extrusion, symmetric about the sketch's plane: a PartDesign Body and Pad when
+    the sketch is one region (one outer loop, no islands), else a Part Extrusion. A tapered cylinder's
+    sketch is on its bottom plane and extruded by the whole height along the normal, drafted by
+    TaperAngle (a Part Extrusion where a hole is a circle, see below): FreeCAD's positive angle moves
+    the material's outline outward (outer loops grow, holes shrink, corners stay sharp), the
+    program's taper inward, so the angle is the taper's negative."""
     i = cylinder["index"]
+    taper = cylinder.get("taper", 0.0)
     one_region = sum(loop["depth"] == 0 for loop in cylinder["loops"]) == 1 and all(
         loop["depth"] <= 1 for loop in cylinder["loops"])
+    if taper != 0.0 and any(loop["depth"] == 1 and len(loop["curves"]) == 1 for loop in cylinder["loops"]):
+        # FreeCAD 0.20's tapered Pad offsets a hole of one edge (a circle) without negating the offset,
+        # which drafts it the right way only inside an outer circle: inside a polygon or a slot the
+        # hole grows with the material. Part Extrusion drafts every hole against its outer loop.
+        one_region = False
     if one_region:
         body = doc.addObject("PartDesign::Body", f"Body{i}")
         sketch = body.newObject("Sketcher::SketchObject", f"Sketch{i}")
@@ -370,6 +386,10 @@ def cylinder_feature(doc, cylinder, report):
     if one_region:
         pad = body.newObject("PartDesign::Pad", f"Pad{i}")
         pad.Profile = sketch
+        if taper != 0.0:
+            pad.Length = cylinder["height"]
+            pad.TaperAngle = -taper
+            return body
         pad.Midplane = True
         pad.Length = cylinder["height"]
         return body
@@ -377,8 +397,12 @@ def cylinder_feature(doc, cylinder, report):
     extrusion.Base = sketch
     extrusion.DirMode = "Normal"
     extrusion.Solid = True
-    extrusion.Symmetric = True
-    extrusion.LengthFwd = cylinder["height"]
+    if taper != 0.0:
+        extrusion.LengthFwd = cylinder["height"]
+        extrusion.TaperAngle = -taper
+    else:
+        extrusion.Symmetric = True
+        extrusion.LengthFwd = cylinder["height"]
     extrusion.FaceMakerClass = "Part::FaceMakerBullseye"
     return extrusion
 

@@ -4,7 +4,7 @@ program.json (version 1):
   {"format": "secad-program", "version": 1, "units": "input" | "normalized",
    "normalization": {"center": [3], "scale": s},
    "cylinders": [{"index": i, "origin": [3], "rotation": [[3], [3], [3]], "quaternion": [w, x, y, z],
-                  "half_height": h,
+                  "half_height": h, "taper": degrees,                                    (optional)
                   "loops": [{"depth": d, "operation": "add" | "cut", "parent": j | null, "curves": [...]}],
                   "relations": [{"type": t, "curves": [[loop, curve], ...]}, ...]}],         (optional)
    "boolean": "union" | {"operation": "union" | "difference", "operands": [i | {...}, ...]},
@@ -22,6 +22,11 @@ sketch plane's x axis, y axis and normal in world coordinates (the box -> world 
 x = origin + rotation^T (u, v, w)); `quaternion` is the same rotation in the ShapeField convention.
 Loops of even depth add material and odd ones cut it; `parent` is the position of the enclosing loop
 in the same list. Curve dicts are described in secad.cad.curves. #P is the total number of loops.
+"taper", when present and not 0, drafts the cylinder's walls by that many degrees: the sketch (at -h)
+is extruded to +h while the outline of its material moves inward by tan(taper) per unit of height (a
+positive taper shrinks the material, a negative one grows it: even-depth loops move inward and
+odd-depth ones outward, corners stay sharp), as build123d's `extrude(taper=...)` and a tapered
+FreeCAD Pad make it; |taper| < 90.
 "edge_blends", when present, are fillets (radius `size`) and chamfers (`size` on both faces) of the
 combined, trimmed solid's edges, made in order; each edge is named by a point on it ("edges", world
 coordinates in `units`), and the edge nearest that point is blended.
@@ -106,6 +111,17 @@ def _crossed_by_rounding(curves: list[dict[str, Any]], rounded: list[dict[str, A
 SHARED_CIRCLE_SHARE = 1e-4
 
 
+# a taper angle is written to a millionth of a degree: its walls then move less than 1e-8 of the
+# height against the unrounded angle
+TAPER_DECIMALS = 6
+
+
+def taper_offset(cylinder: dict[str, Any]) -> float:
+    """How far the outline of the cylinder's material moves outward from its sketch (at -h) to its top
+    (at +h): -2 h tan(taper); 0 for an upright cylinder."""
+    return -2.0 * float(cylinder["half_height"]) * math.tan(math.radians(float(cylinder.get("taper", 0.0))))
+
+
 def round_program(program: dict[str, Any]) -> dict[str, Any]:
     """The program with readable numbers: lengths to about 1e-6 of the shape's size (length_decimals;
     half heights so that the full height is so rounded; exact short numbers kept), directions and
@@ -123,6 +139,8 @@ def round_program(program: dict[str, Any]) -> dict[str, Any]:
         # the height is what a designer types: rounded whole and halved, so that 2 * half_height is
         # the rounded height (0.3175 stays 0.3175, not 2 * 0.1587)
         entry["half_height"] = _round(float(cylinder["half_height"]) * 2.0, decimals) / 2.0
+        if "taper" in cylinder:
+            entry["taper"] = round(float(cylinder["taper"]), TAPER_DECIMALS)
         entry["loops"] = []
         straightened = []
         for loop_position, loop in enumerate(cylinder["loops"]):
@@ -180,6 +198,10 @@ def validate_program(program: object, source: str = "program") -> dict[str, Any]
         _require_finite(cylinder["origin"], (3,), f"cylinder {position} 'origin'", source)
         _require_finite(cylinder["rotation"], (3, 3), f"cylinder {position} 'rotation'", source)
         _require_finite(cylinder["half_height"], (), f"cylinder {position} 'half_height'", source)
+        if "taper" in cylinder:
+            _require_finite(cylinder["taper"], (), f"cylinder {position} 'taper'", source)
+            if not abs(float(cylinder["taper"])) < 90.0:
+                raise InputError(source, f"cylinder {position} 'taper' {cylinder['taper']!r} is not between -90 and 90")
         if "quaternion" in cylinder:
             _require_finite(cylinder["quaternion"], (4,), f"cylinder {position} 'quaternion'", source)
         loops = cylinder["loops"]

@@ -2,7 +2,8 @@
 
 Each cylinder is a `BuildSketch` on the plane of its lower face, its loops drawn in a `BuildLine`
 (`Line`, `ThreePointArc`, `BSpline`) and made a face, or drawn as a `Circle`; even-depth loops add
-and odd-depth ones subtract (`Mode.SUBTRACT`). `extrude(amount=HEIGHT)` makes the cylinder. A
+and odd-depth ones subtract (`Mode.SUBTRACT`). `extrude(amount=HEIGHT)` makes the cylinder
+(`extrude(amount=HEIGHT, taper=TAPER)` a drafted one, its walls TAPER degrees off upright). A
 boolean tree nests `BuildPart`s (a difference subtracts its later operands from the first) and the
 trim is `Box(..., mode=Mode.INTERSECT)`; edge blends are `fillet()` and `chamfer()` of the edges
 nearest their points (`model.edges().sort_by_distance(POINT)[0]`). The script imports build123d and
@@ -130,7 +131,9 @@ class _ScriptWriter:
                 self.body += _curve_lines(curve, inner + _INDENT)
                 self.imports.add(_CURVE_CLASSES[curve["type"]])
             self.body.append(f"{inner}make_face({subtract.removeprefix(', ')})")
-        self.body.append(f"{indent}extrude(amount={height}{self.mode(mode, ', ')})")
+        taper = float(cylinder.get("taper", 0.0))
+        drafted = f", taper={self.constant(f'TAPER_{index}', taper)}" if taper != 0.0 else ""
+        self.body.append(f"{indent}extrude(amount={height}{drafted}{self.mode(mode, ', ')})")
 
     def edge_blend(self, blend: dict[str, Any], position: int) -> None:
         """A fillet (radius) or chamfer (length) of the model's edges, each the one nearest a point on it."""

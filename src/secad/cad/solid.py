@@ -12,9 +12,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+from shapely.geometry import LinearRing
+
 from secad.cad import brep
-from secad.cad.curves import Curve
-from secad.cad.program import boolean_tree
+from secad.cad.curves import Curve, offset_curves, sample_loop
+from secad.cad.program import boolean_tree, taper_offset
+from secad.errors import SecadError
 
 # how far (a share of the solid's diagonal) an edge blend's point may lie from the edge it names: the
 # program's points are rounded to about 1e-6 of the part's size
@@ -134,11 +138,42 @@ def make_curve(curve: Curve) -> Any:
     raise brep.BrepError(f"unknown curve type {kind!r}")
 
 
+def tapered_loops(cylinder: dict[str, Any]) -> list[list[Curve]]:
+    """The curves of a tapered cylinder's loops at its top: each loop offset as `taper_offset` moves
+    the material's outline. Raises BrepError where the offset folds a curve over (a taper too steep
+    for a short edge or a notch) or a loop cannot be offset (a B-spline)."""
+    offset = taper_offset(cylinder)
+    tops = []
+    for position, loop in enumerate(cylinder["loops"]):
+        try:
+            top = offset_curves(loop["curves"], offset if loop["depth"] % 2 == 0 else -offset)
+        except SecadError as error:
+            raise brep.BrepError(f"loop {position} cannot be tapered: {error}") from None
+        for before, after in zip(loop["curves"], top, strict=True):
+            if before["type"] == "line":
+                turned = np.subtract(after["end"], after["start"]) @ np.subtract(before["end"], before["start"])
+                if turned <= 0.0:
+                    raise brep.BrepError(f"the taper folds a line of loop {position} over")
+        ring = sample_loop(top, 16)
+        if len(top) > 1 and not LinearRing(ring).is_simple:
+            raise brep.BrepError(f"the taper makes loop {position} cross itself")
+        tops.append(top)
+    return tops
+
+
 def build_cylinder(cylinder: dict[str, Any]) -> Any:
     """The TopoDS_Shape of one cylinder: each even-depth loop a face with its odd-depth children as
-    holes, extruded from -h to +h and placed on the cylinder's plane."""
+    holes, extruded from -h to +h (drafted by its taper) and placed on the cylinder's plane."""
     loops = cylinder["loops"]
     wires = [brep.loop([make_curve(curve) for curve in loop["curves"]]) for loop in loops]
+    if float(cylinder.get("taper", 0.0)) != 0.0:
+        tops = [brep.loop([make_curve(curve) for curve in top]) for top in tapered_loops(cylinder)]
+        regions = []
+        for position, loop in enumerate(loops):
+            if loop["depth"] % 2 == 0:
+                holes = [(wires[j], tops[j]) for j, other in enumerate(loops) if other.get("parent") == position]
+                regions.append(((wires[position], tops[position]), holes))
+        return brep.tapered_cylinder(cylinder["origin"], cylinder["rotation"], cylinder["half_height"], regions)
     faces = []
     for position, loop in enumerate(loops):
         if loop["depth"] % 2 == 0:
@@ -278,6 +313,8 @@ def _evaluate(node: int | dict[str, Any], shapes: dict[int, Any], built: BuiltSo
             difference, found = brep.checked(brep.cut(model, tool))
         except Exception as error:
             found = [_describe(error)]
+
+
         if found:
             built.failures += [
                 CylinderFailure(index, "difference", "; ".join(found)) for index in tool_kept
@@ -313,5 +350,3 @@ def as_build123d(shape: Any) -> Any:
 
     solids = [build123d.Solid(solid) for solid in solids_of(shape)]
     return solids[0] if len(solids) == 1 else build123d.Compound(solids)
-
-

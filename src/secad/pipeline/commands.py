@@ -357,6 +357,7 @@ EDIT_OPTIONS = (
     ("rotate", ("I", "AXIS", "DEG"), "rotate cylinder I about the world x, y or z axis through its origin"),
     ("scale", ("I", "F"), "scale cylinder I (sketch and height) by F about its origin"),
     ("height", ("I", "H"), "set cylinder I's full extrusion height to H (half_height = H/2)"),
+    ("taper", ("I", "DEG"), "draft cylinder I's walls by DEG degrees (positive narrows it upward; 0: upright)"),
     ("delete", ("I",), "remove cylinder I"),
     ("union", ("I", "J"), "group cylinders I and J (and what they are combined with) into one union"),
     ("difference", ("I", "J"), "cut cylinder J (and what it is combined with) from cylinder I"),

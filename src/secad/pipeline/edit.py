@@ -52,6 +52,8 @@ def apply_edit(program: Program, operation: str, values: list[str]) -> Program:
         return program.scale(cylinder(values[0]), number(values[1]))
     if operation == "height":
         return program.set_height(cylinder(values[0]), number(values[1]))
+    if operation == "taper":
+        return program.set_taper(cylinder(values[0]), number(values[1]))
     if operation == "delete":
         return program.delete(cylinder(values[0]))
     if operation in ("union", "difference"):

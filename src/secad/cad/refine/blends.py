@@ -2,7 +2,8 @@
 caps, chamfers, drafts and doubly curved blends, each with how far the model stays from it.
 
 An extrusion's surface has normals of two kinds only: along its axis (its caps) and perpendicular to it
-(its walls, whose profile may hold arcs: a fillet along the extrusion is exact). A point of the input
+(its walls, whose profile may hold arcs: a fillet along the extrusion is exact), or tilted towards it by
+its draft where it is tapered. A point of the input
 whose normal is oblique to every axis of the model lies on a face the model can only approximate, by
 the steps of its slabs or by a corner. Such points are grouped into connected regions, and each region
 is described the way a designer would name it: a cylindrical blend (its axis and radius, a round when
@@ -18,11 +19,13 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import shapely
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from secad.cad.refine.occupancy import program_inside
+from secad.cad.program import taper_offset
+from secad.cad.refine.occupancy import program_inside, sketch_region
 
 
 @dataclass
@@ -56,6 +59,35 @@ def oblique_mask(normals: np.ndarray, axes: np.ndarray, degrees: float) -> np.nd
     limit = np.sin(np.radians(degrees))
     cap_or_wall = (cosines >= np.cos(np.radians(degrees))) | (cosines <= limit)
     return ~cap_or_wall.any(axis=1)
+
+
+def on_drafted_walls(
+    points: np.ndarray, normals: np.ndarray, program: dict[str, Any], reach: float, degrees: float
+) -> np.ndarray:
+    """Which surface points lie on a drafted wall of the program: within `reach` of a tapered
+    cylinder's side at their height, their normals within `degrees` of its draft."""
+    found = np.zeros(len(points), dtype=bool)
+    for cylinder in program["cylinders"]:
+        offset = taper_offset(cylinder)
+        if offset == 0.0:
+            continue
+        rotation = np.asarray(cylinder["rotation"], dtype=np.float64)
+        local = (points - np.asarray(cylinder["origin"], dtype=np.float64)) @ rotation.T
+        half = float(cylinder["half_height"])
+        tilt = np.degrees(np.arccos(np.clip(np.abs(normals @ rotation[2]), 0.0, 1.0)))
+        drafted = np.abs(tilt - (90.0 - abs(float(cylinder["taper"])))) <= degrees
+        near = np.flatnonzero((np.abs(local[:, 2]) <= half + reach) & drafted)
+        region = sketch_region(cylinder["loops"])
+        if not len(near) or region.is_empty:
+            continue
+        planar = local[near, :2]
+        shapely.prepare(region)
+        inside = shapely.contains_xy(region, planar[:, 0], planar[:, 1])
+        distance = shapely.distance(region.boundary, shapely.points(planar))
+        along = np.clip((local[near, 2] + half) / (2.0 * half), 0.0, 1.0)
+        # on the side at its height, the outline has moved outward by offset * along
+        found[near] |= np.abs(np.where(inside, distance, -distance) + offset * along) <= reach
+    return found
 
 
 def regions(points: np.ndarray, link: float, min_points: int) -> list[np.ndarray]:
@@ -170,7 +202,9 @@ def blend_regions(surface: Any, program: dict[str, Any], config: Any) -> list[Bl
     normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
     axes = np.array([np.asarray(c["rotation"], dtype=np.float64)[2] for c in program["cylinders"]]).reshape(-1, 3)
     degrees = max(config.blend_degrees, config.face_axis_degrees)
-    oblique = np.flatnonzero(oblique_mask(normals, axes, degrees))
+    # (a tapered cylinder's sides are the model's own, to the tessellation's sagitta)
+    drafted = on_drafted_walls(points, normals, program, 2.0 * config.tessellation_sagitta, degrees)
+    oblique = np.flatnonzero(oblique_mask(normals, axes, degrees) & ~drafted)
     if len(oblique) == 0:
         return []
     # samples are spread evenly by area: their typical spacing links a region's samples, not its neighbours'

@@ -262,6 +262,22 @@ class RefineConfig:
     subdivide_mismatch: float = 0.05
     subdivisions: int = 10
     min_subdivision_slabs: float = 10.0
+    # drafted extrusions (tapered walls, cones): a region of a changing slab whose outline at every
+    # sectioned height is one mitred offset of its lowest (to `taper_tolerance` tessellation sagittas
+    # as a mean distance along its outline, or `taper_residual` of its distance to the lowest) is
+    # offered as one tapered extrusion, drafted by at most `max_taper_degrees` off upright, and
+    # continued over up to `taper_continuation` cap planes each way (a cone that a cap plane parts)
+    tapers: bool = True
+    taper_tolerance: float = 1.0
+    taper_residual: float = 0.25
+    max_taper_degrees: float = 75.0
+    taper_continuation: int = 2
+    # a drafted run of a slab's sections that starts or ends this share of the slab's height from one
+    # of its cap planes is drawn to it
+    taper_snap_share: float = 0.25
+    # the draft of a tapered extrusion's fitted curves replaces that of its section polygons where
+    # they differ by at most this share of it (chords' sagitta; more is a fit that went elsewhere)
+    taper_refit_share: float = 0.1
     # the sketch plane's rectangle around the part, grown by this, bounds what a cut removes
     frame_margin: float = 0.01
     # section outlines are simplified within this distance (0: as they are; a scan's are noisy)

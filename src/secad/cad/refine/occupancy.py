@@ -9,7 +9,7 @@ import shapely
 from shapely.geometry import MultiPolygon, Polygon
 
 from secad.cad.curves import sample_curve
-from secad.cad.program import boolean_tree
+from secad.cad.program import boolean_tree, taper_offset
 
 
 def loop_polygon(curves: list[dict[str, Any]], samples: int = 24) -> Polygon:
@@ -41,16 +41,46 @@ def sketch_region(loops: list[dict[str, Any]]) -> shapely.Geometry:
     return shapely.union_all(pieces) if pieces else MultiPolygon()
 
 
+def tapered_inside(region: shapely.Geometry, planar: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Which sketch points lie in the region moved outward by `offsets` (one per point; negative moves
+    it inward): by their signed distance to its outline, so a reflex corner is rounded where a draft
+    keeps it sharp (less than the offset off). Only points between the region moved by the least and
+    by the most offset are measured; inside the one they are in, outside the other out."""
+    inside = np.zeros(len(planar), dtype=bool)
+    if not len(planar):
+        return inside
+    # (widened by a share of the offsets for the chords by which a buffer draws its rounded corners)
+    margin = 0.02 * float(np.abs(offsets).max()) + 1e-12
+    least, most = float(offsets.min()) - margin, float(offsets.max()) + margin
+    surely, maybe = shapely.buffer(region, least), shapely.buffer(region, most)
+    shapely.prepare(surely)
+    shapely.prepare(maybe)
+    inside = shapely.contains_xy(surely, planar[:, 0], planar[:, 1])
+    band = np.flatnonzero(~inside & shapely.contains_xy(maybe, planar[:, 0], planar[:, 1]))
+    if len(band):
+        shapely.prepare(region)
+        within = shapely.contains_xy(region, planar[band, 0], planar[band, 1])
+        distance = shapely.distance(region.boundary, shapely.points(planar[band]))
+        inside[band] = np.where(within, distance, -distance) >= -offsets[band]
+    return inside
+
+
 def cylinder_inside(cylinder: dict[str, Any], points: np.ndarray) -> np.ndarray:
     rotation = np.asarray(cylinder["rotation"], dtype=np.float64)
     local = (points - np.asarray(cylinder["origin"], dtype=np.float64)) @ rotation.T
-    mask = np.abs(local[:, 2]) <= float(cylinder["half_height"])
+    half_height = float(cylinder["half_height"])
+    mask = np.abs(local[:, 2]) <= half_height
     indices = np.flatnonzero(mask)
     region = sketch_region(cylinder["loops"])
     mask[:] = False
     if len(indices) and not region.is_empty:
-        shapely.prepare(region)
-        mask[indices] = shapely.contains_xy(region, local[indices, 0], local[indices, 1])
+        offset = taper_offset(cylinder)
+        if offset != 0.0:
+            along = (local[indices, 2] + half_height) / (2.0 * half_height)
+            mask[indices] = tapered_inside(region, local[indices, :2], offset * along)
+        else:
+            shapely.prepare(region)
+            mask[indices] = shapely.contains_xy(region, local[indices, 0], local[indices, 1])
     return mask
 
 

@@ -4,8 +4,9 @@ Every candidate is an extrusion along one of the decompositions' axes over a ran
 slabs (or over a network cylinder's snapped extent): the region present at every height of the range
 (it never over-fills), the region present at some height (an envelope, which may over-fill where a
 feature crosses the range), or the region empty at every height (a cut, which never removes
-material). Candidates are taken greedily by how many samples they correct, less a price per loop,
-until none pays for itself; then each is dropped again if the rest do as well without it.
+material); or a drafted region of a slab, material or hole, tapered as its sections are.
+Candidates are taken greedily by how many samples they correct, less a price per loop, until none
+pays for itself; then each is dropped again if the rest do as well without it.
 
 The model is (union of the added extrusions) minus (union of the cut ones): a cut removes only empty
 space, so it never conflicts with an added extrusion that holds only material.
@@ -22,6 +23,7 @@ from shapely.geometry import MultiPolygon
 
 from secad.cad.refine import sections
 from secad.cad.refine.config import RefineConfig
+from secad.cad.refine.occupancy import tapered_inside
 from secad.cad.refine.regions import clean_region, overlay
 from secad.cad.refine.surface import Surface
 
@@ -65,6 +67,7 @@ class Candidate:
     profile: MultiPolygon | None = None  # filled in lazily for slab ranges
     mask: np.ndarray | None = None  # samples inside the extrusion
     cylinder: dict | None = None  # a network cylinder taken as it is (decomposition -1)
+    taper: sections.Taper | None = None  # the drafted region a tapered extrusion extrudes
 
 
 @dataclass
@@ -104,6 +107,7 @@ class Pool:
             self._planar.append(lifted[:, :2])
             self._heights.append(lifted[:, 2])
             self._add_slab_candidates(index, decomposition)
+            self._add_taper_candidates(index, decomposition)
 
     def planar(self, decomposition: int) -> np.ndarray:
         return self._planar[decomposition]
@@ -149,6 +153,28 @@ class Pool:
                 empty = all_heights & ~some
                 if empty.any():
                     self.candidates.append(Candidate(CUT, "complement", index, low, high, first, last, mask=empty))
+
+    def _add_taper_candidates(self, index: int, decomposition: sections.Decomposition) -> None:
+        heights, planar = self._heights[index], self._planar[index]
+        for taper in decomposition.tapers:
+            # only points within the box of its bottom and top outlines may be inside it
+            reach = max(taper.rate * (taper.high - taper.low), 0.0)
+            lower, upper = np.asarray(taper.profile.bounds[:2]) - reach, np.asarray(taper.profile.bounds[2:]) + reach
+            mask = (heights >= taper.low) & (heights <= taper.high)
+            mask &= np.all((planar >= lower) & (planar <= upper), axis=1)
+            within = np.flatnonzero(mask)
+            rise = heights[within] - taper.low
+            inside = tapered_inside(taper.profile, planar[within], taper.rate * rise)
+            if taper.hole is not None:
+                inside &= ~tapered_inside(taper.hole, planar[within], taper.hole_rate * rise)
+            mask[within] = inside
+            if mask.any():
+                profile = MultiPolygon([taper.profile])
+                self.candidates.append(
+                    Candidate(
+                        taper.operation, "taper", index, taper.low, taper.high, profile=profile, mask=mask, taper=taper
+                    )
+                )
 
     def add_network_candidate(
         self, decomposition: int, low: float, high: float, profile: MultiPolygon, network_index: int
@@ -198,6 +224,12 @@ def _evaluate(pool: Pool, candidate: Candidate, gains: np.ndarray, price: float)
         loops = len(candidate.cylinder["loops"])
         gain = float(gains[candidate.mask].sum())
         return Choice(candidate, MultiPolygon(), candidate.mask, loops) if gain > price * loops else None
+    if candidate.taper is not None:
+        # a drafted region is one extrusion: taken whole or not at all
+        assert candidate.mask is not None and candidate.profile is not None
+        loops = loop_count(candidate.profile) + (candidate.taper.hole is not None)
+        gain = float(gains[candidate.mask].sum())
+        return Choice(candidate, candidate.profile, candidate.mask, loops) if gain > price * loops else None
     profile = pool.profile(candidate)
     if profile.is_empty:
         return None
