@@ -115,7 +115,7 @@ def _refined(part: Any) -> tuple[Any, float]:
     mesh = tessellated(part)
     program = empty_program(mesh)
     center, scale = np.asarray(program["normalization"]["center"]), float(program["normalization"]["scale"])
-    return refine_program(program, MeshSurface.from_input(mesh, center, scale), RefineConfig()), scale
+    return refine_program(program, MeshSurface.from_input(mesh, center, scale), RefineConfig(tapers=True)), scale
 
 
 def _countersunk_screw() -> Any:
@@ -136,6 +136,8 @@ def test_a_countersunk_head_is_one_tapered_extrusion_at_its_angle() -> None:
     tapered = [c for c in result.program["cylinders"] if c.get("taper")]
     assert len(tapered) == 1 and tapered[0]["taper"] == pytest.approx(-45.0, abs=0.5)
     assert len(result.program["cylinders"]) == 2  # the shank and the head
+    drafted = [e for e in result.report["extrusions"] if "sections_taper_degrees" in e]
+    assert len(drafted) == 1 and drafted[0]["sources"] == ["taper"] and drafted[0]["sections_taper_degrees"] < -44.0
     built = build_solid(result.program)
     assert built.valid
     assert brep.volume(built.shape) * scale**3 == pytest.approx(part.volume, rel=3e-3)  # the drawn part's
@@ -211,3 +213,22 @@ def test_an_edit_drafts_a_cylinder_and_makes_it_upright_again() -> None:
     assert drafted.build().volume() == pytest.approx(frustum, rel=1e-3)
     assert "taper" not in drafted.set_taper(0, 0.0).to_dict()["cylinders"][0]
     assert drafted.set_taper(0, 0.0).build().volume() == pytest.approx(32.0, rel=1e-6)
+
+
+def test_the_hole_of_a_ring_that_a_blend_replaces_goes_with_it() -> None:
+    from secad.cad.refine.edge_blends import orphaned_cuts
+
+    def square_at(index: int, half: float, low: float, high: float) -> dict[str, Any]:
+        return cylinder(index, [loop(_square(half))], (high - low) / 2, origin=(0.0, 0.0, (low + high) / 2))
+
+    base, ring, hole = square_at(0, 2.0, 0.0, 1.0), square_at(1, 1.5, 1.0, 1.2), square_at(2, 1.0, 1.0, 1.2)
+    kept = square_at(3, 0.2, 0.0, 1.0)  # a hole through the base alone
+    made = program(base, ring, hole, kept)
+    made["boolean"] = {
+        "operation": "union",
+        "operands": [{"operation": "difference", "operands": [{"operation": "union", "operands": [0, 1]}, 2, 3]}],
+    }
+    points = np.random.default_rng(0).uniform([-2.5, -2.5, -0.5], [2.5, 2.5, 1.5], size=(20000, 3))
+    # with the ring's extrusion gone, its hole cuts nothing; the base's hole still does
+    assert orphaned_cuts(made, {1}, points) == {2}
+    assert orphaned_cuts(made, set(), points) == set()

@@ -65,6 +65,14 @@ def add_conversion_options(parser: argparse.ArgumentParser) -> None:
         f"keep the paper's conversion of the learned sketches (none) ({refine.mode})",
     )
     parser.add_argument(
+        "--drafts",
+        action=argparse.BooleanOptionalAction,
+        default=refine.tapers,
+        help="offer drafted (tapered) extrusions where a slab's section grows or shrinks as one offset of "
+        "itself: cones, drafted walls, a dome's shell; where they take a bevel, no chamfer is made of it "
+        f"({'on' if refine.tapers else 'off'})",
+    )
+    parser.add_argument(
         "--curves",
         choices=CURVE_MODES,
         default=convert.curves,
@@ -175,7 +183,7 @@ def run_options(args: argparse.Namespace) -> RunOptions:
             freecad=args.freecad,
         )
         field_mesh = dataclasses.replace(defaults.field_mesh, resolution=args.mc_resolution)
-        refine = dataclasses.replace(defaults.refine, mode=args.refine)
+        refine = dataclasses.replace(defaults.refine, mode=args.refine, tapers=args.drafts)
         finetune = defaults.finetune
         if hasattr(args, "finetune_steps"):
             finetune = dataclasses.replace(finetune, steps=args.finetune_steps, weighting=args.weighting)

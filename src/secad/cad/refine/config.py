@@ -267,7 +267,9 @@ class RefineConfig:
     # as a mean distance along its outline, or `taper_residual` of its distance to the lowest) is
     # offered as one tapered extrusion, drafted by at most `max_taper_degrees` off upright, and
     # continued over up to `taper_continuation` cap planes each way (a cone that a cap plane parts)
-    tapers: bool = True
+    # (off by default: a drafted bevel is then no chamfer operation, and a dome's drafted rings build
+    # slowly where their curves leave faces OpenCascade's mesher cannot fill; `--drafts` turns it on)
+    tapers: bool = False
     taper_tolerance: float = 1.0
     taper_residual: float = 0.25
     max_taper_degrees: float = 75.0

@@ -168,7 +168,34 @@ def steps_of(
         changed = program_inside(without, points) != inside
         if changed.any() and float(region.query(points[changed])[0].max()) <= reach:
             steps.add(index)
-    return steps
+    return steps | orphaned_cuts(program, steps, points)
+
+
+def _cut_leaves(node: int | dict[str, Any]) -> list[int]:
+    """The cylinders a boolean tree cuts with: the leaves under a difference's later operands."""
+    if isinstance(node, int):
+        return []
+    if node["operation"] == "difference":
+        tools = [leaf for tool in node["operands"][1:] for leaf in tree_leaves(tool)]
+        return [*_cut_leaves(node["operands"][0]), *tools]
+    return [leaf for operand in node["operands"] for leaf in _cut_leaves(operand)]
+
+
+def orphaned_cuts(program: dict[str, Any], steps: set[int], points: np.ndarray) -> set[int]:
+    """The cuts that cut nothing (at `points`) once the steps are gone: the hole of a drafted ring
+    whose extrusion was a step goes with it."""
+    if not steps:
+        return set()
+    sharp = program_without(program, steps)
+    if sharp is None:
+        return set()
+    inside = program_inside(sharp, points)
+    orphans = set()
+    for index in _cut_leaves(boolean_tree(sharp)):
+        without = program_without(sharp, {index})
+        if without is not None and np.array_equal(program_inside(without, points), inside):
+            orphans.add(index)
+    return orphans
 
 
 class SolidFrame:

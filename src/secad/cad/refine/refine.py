@@ -13,6 +13,7 @@ a refined model that fits the samples worse than the network's program gives way
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -417,6 +418,7 @@ def refine_program(
         "cylinders": cylinder_entries,
         "extrusions": [
             {"operation": e.operation, "sources": e.sources, "network": e.network, "low": e.low, "high": e.high}
+            | ({"sections_taper_degrees": round(-math.degrees(math.atan(e.rate)), 6)} if e.rate else {})
             for e in extrusions
         ],
         "fit_before": {"iou": round(fit_before, 5), "uniform_iou": round(uniform_before, 5)},
