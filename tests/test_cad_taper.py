@@ -232,3 +232,14 @@ def test_the_hole_of_a_ring_that_a_blend_replaces_goes_with_it() -> None:
     # with the ring's extrusion gone, its hole cuts nothing; the base's hole still does
     assert orphaned_cuts(made, {1}, points) == {2}
     assert orphaned_cuts(made, set(), points) == set()
+
+
+def test_drafts_are_offered_only_when_asked() -> None:
+    from secad.cli import build_parser
+    from secad.pipeline.commands import run_options
+
+    def tapers(*flags: str) -> bool:
+        return run_options(build_parser().parse_args(["reconstruct", "in.ply", "-o", "out", *flags])).refine.tapers
+
+    assert RefineConfig().tapers is False and tapers() is False
+    assert tapers("--drafts") is True and tapers("--drafts", "--no-drafts") is False
