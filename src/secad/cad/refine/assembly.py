@@ -230,7 +230,7 @@ def _ray_to_curve(point: np.ndarray, normal: np.ndarray, curve: dict[str, Any]) 
     return min(roots, key=abs)
 
 
-def fitted_rate(extrusion: Extrusion, profile: fitting.FittedProfile, config: RefineConfig) -> float:
+def profile_rate(extrusion: Extrusion, profile: fitting.FittedProfile, config: RefineConfig) -> float:
     """A drafted extrusion's rate for its fitted profile: that of the curves fitted to its lowest and
     highest sections (`drafted_rate`) where they pair up and it lies within `taper_refit_share` of the
     sections' own; else the sections'."""
@@ -436,7 +436,7 @@ def assemble(
                     extrusion.low,
                     extrusion.high,
                     profile,
-                    fitted_rate(extrusion, profile, config),
+                    profile_rate(extrusion, profile, config),
                 )
                 if extrusion.rate != 0.0 and not drafts_cleanly(entry):
                     # fitted curves whose draft folds over (an arc of a smaller radius than the offset):
