@@ -242,9 +242,9 @@ def test_a_rounded_edge_comes_back_as_a_fillet() -> None:
 
 @pytest.mark.slow
 def test_a_pattern_of_countersinks_is_one_chamfer() -> None:
-    """Two holes countersunk by one 2 mm chamfer: the sections cut both countersinks with one stepped
-    sketch, which neither blend's removal alone leaves; as a family the two are one chamfer of 2 on
-    both holes' top edges, and the step is gone."""
+    """Two holes countersunk by one 2 mm chamfer: the sections cut both countersinks as drafted cuts,
+    which neither blend's removal alone leaves; as a family the two are one chamfer of 2 on both
+    holes' top edges, and the drafted cuts are gone."""
     pytest.importorskip("build123d")
     design = _real_parts().countersunk_plate()
     program, report = _refined(design)
@@ -255,6 +255,9 @@ def test_a_pattern_of_countersinks_is_one_chamfer() -> None:
     assert len({np.sign(edge[0]) for edge in blend["edges"]}) == 2
     [made] = report["edge_blends"]["made"]
     assert made["regions"] == 2 and made["steps_removed"]
+    # the sections give each countersink exactly, as a drafted cut: the chamfer takes their place
+    assert made["in_place_of"] == "drafted extrusions"
+    assert not any(c.get("taper") for c in program["cylinders"])
     built = build_solid(program)
     assert built.valid
     assert brep.symmetric_difference_volume(built.shape, design.wrapped) < 1e-3 * brep.volume(design.wrapped)
@@ -272,6 +275,7 @@ def test_a_coarse_bushing_keeps_its_round_outline_and_its_chamfers() -> None:
     assert "trim" not in program
     made = sorted((b["operation"], b["size"], len(b["edges"])) for b in program["edge_blends"])
     assert made == [("chamfer", 1.0, 2), ("chamfer", 1.5, 1)]
+    assert not any(c.get("taper") for c in program["cylinders"])
     built = build_solid(program)
     assert built.valid
     assert brep.symmetric_difference_volume(built.shape, design.wrapped) < 1e-3 * brep.volume(design.wrapped)

@@ -162,6 +162,25 @@ def test_a_widening_hole_is_a_tapered_cut_and_a_notched_plate_no_taper() -> None
     assert slab_tapers(slab, box(-1.5, -1.5, 1.5, 1.5), RefineConfig()) == []
 
 
+def test_a_cylinder_sectioned_across_its_axis_narrows_along_its_sides_only_and_is_no_draft() -> None:
+    from shapely.geometry import MultiPolygon, box
+
+    from secad.cad.refine.sections import Slab, fitted_rate, slab_tapers
+
+    # a shaft of radius 1 and length 8 lying along x, sectioned across y at 0.3 and 0.35: each
+    # section a rectangle whose sides move in as it narrows while its ends stay at x = 0 and 8; its
+    # area changes within the tolerance of an offset's, the ends' points lie off it
+    heights = [0.3, 0.35]
+    sections = [MultiPolygon([box(0.0, -math.sqrt(1.0 - h**2), 8.0, math.sqrt(1.0 - h**2))]) for h in heights]
+    parts = [section.geoms[0] for section in sections]
+    assert fitted_rate(parts, np.asarray(heights), 0.006, 0.25, 0.75) is None
+    slab = Slab(0.3, 0.35, sections[-1], sections[0], heights, sections)
+    assert slab_tapers(slab, box(-1.0, -2.0, 9.0, 2.0), RefineConfig(tessellation_sagitta=0.006)) == []
+    # the same rectangles drafted on every side are one taper
+    drafted = [box(-d, -math.sqrt(0.91) - d, 8.0 + d, math.sqrt(0.91) + d) for d in (0.0, -0.05)]
+    assert fitted_rate(drafted, np.asarray(heights), 0.006, 0.25, 0.75) == pytest.approx(-1.0, rel=0.02)
+
+
 def test_a_drafted_wall_is_no_blend_of_the_tapered_extrusion_that_has_it_and_a_chamfer_elsewhere_is() -> None:
     from secad.cad.refine.blends import on_drafted_walls
 
@@ -171,6 +190,21 @@ def test_a_drafted_wall_is_no_blend_of_the_tapered_extrusion_that_has_it_and_a_c
     normals = np.array([[math.sqrt(0.5), 0.0, -math.sqrt(0.5)], [1.0, 0.0, 0.0], tilted, tilted])
     # on its side; on its side but upright (no draft of it); 45 degrees but away from it, twice
     assert on_drafted_walls(points, normals, program, 0.01, 1.0).tolist() == [True, False, False, False]
+
+
+def test_a_bevel_the_model_has_as_a_draft_is_reported_only_once_made_a_chamfer() -> None:
+    from secad.cad.refine.blends import BlendRegion, blends_report
+
+    def region(on_bevel: bool, made_as: dict[str, Any] | None = None) -> BlendRegion:
+        points = np.zeros((3, 3))
+        return BlendRegion("conical chamfer or draft", 0.01, np.zeros(3), np.array([0.0, 0.0, 1.0]), None, None,
+                           None, 45.0, 0.0, 0.0, 0.0, points, points, made_as=made_as, on_bevel=on_bevel)
+
+    chamfer = {"operation": "chamfer", "size": 0.1, "edges": 1}
+    report = blends_report([region(False), region(True), region(True, chamfer)], {"center": [0.0] * 3, "scale": 1.0},
+                           "input", 0.1)
+    assert report["count"] == 2 and report["area_share"] == pytest.approx(0.02)
+    assert [entry["approximation"].split(" ")[0] for entry in report["regions"]] == ["by", "made"]
 
 
 def _drafted_cup() -> Any:
@@ -234,12 +268,12 @@ def test_the_hole_of_a_ring_that_a_blend_replaces_goes_with_it() -> None:
     assert orphaned_cuts(made, set(), points) == set()
 
 
-def test_drafts_are_offered_only_when_asked() -> None:
+def test_drafts_are_offered_unless_turned_off() -> None:
     from secad.cli import build_parser
     from secad.pipeline.commands import run_options
 
     def tapers(*flags: str) -> bool:
         return run_options(build_parser().parse_args(["reconstruct", "in.ply", "-o", "out", *flags])).refine.tapers
 
-    assert RefineConfig().tapers is False and tapers() is False
-    assert tapers("--drafts") is True and tapers("--drafts", "--no-drafts") is False
+    assert RefineConfig().tapers is True and tapers() is True
+    assert tapers("--no-drafts") is False and tapers("--no-drafts", "--drafts") is True

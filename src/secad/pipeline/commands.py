@@ -69,7 +69,8 @@ def add_conversion_options(parser: argparse.ArgumentParser) -> None:
         action=argparse.BooleanOptionalAction,
         default=refine.tapers,
         help="offer drafted (tapered) extrusions where a slab's section grows or shrinks as one offset of "
-        "itself: cones, drafted walls, a dome's shell; where they take a bevel, no chamfer is made of it "
+        "itself: cones, drafted walls, a dome's shell; a steep one that bevels an edge becomes a chamfer of it "
+        "where that fits as well "
         f"({'on' if refine.tapers else 'off'})",
     )
     parser.add_argument(

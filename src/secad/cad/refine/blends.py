@@ -49,6 +49,9 @@ class BlendRegion:
     normals: np.ndarray  # (K, 3) their unit normals
     # how the model has it, where it is made as an edge blend (secad.cad.refine.edge_blends)
     made_as: dict[str, Any] | None = None
+    # it lies on a steep drafted wall of the model (a bevel the model has exactly): a chamfer may
+    # take that wall's place where it fits as well; otherwise it is no blend to report
+    on_bevel: bool = False
 
 
 def oblique_mask(normals: np.ndarray, axes: np.ndarray, degrees: float) -> np.ndarray:
@@ -66,8 +69,16 @@ def on_drafted_walls(
 ) -> np.ndarray:
     """Which surface points lie on a drafted wall of the program: within `reach` of a tapered
     cylinder's side at their height, their normals within `degrees` of its draft."""
-    found = np.zeros(len(points), dtype=bool)
-    for cylinder in program["cylinders"]:
+    return drafted_wall_of(points, normals, program, reach, degrees) >= 0
+
+
+def drafted_wall_of(
+    points: np.ndarray, normals: np.ndarray, program: dict[str, Any], reach: float, degrees: float
+) -> np.ndarray:
+    """For each surface point, the position in program["cylinders"] of the tapered cylinder on whose
+    drafted wall it lies (see `on_drafted_walls`), or -1."""
+    found = np.full(len(points), -1, dtype=np.int64)
+    for position, cylinder in enumerate(program["cylinders"]):
         offset = taper_offset(cylinder)
         if offset == 0.0:
             continue
@@ -86,7 +97,8 @@ def on_drafted_walls(
         distance = shapely.distance(region.boundary, shapely.points(planar))
         along = np.clip((local[near, 2] + half) / (2.0 * half), 0.0, 1.0)
         # on the side at its height, the outline has moved outward by offset * along
-        found[near] |= np.abs(np.where(inside, distance, -distance) + offset * along) <= reach
+        on_side = np.abs(np.where(inside, distance, -distance) + offset * along) <= reach
+        found[near[on_side & (found[near] < 0)]] = position
     return found
 
 
@@ -202,9 +214,14 @@ def blend_regions(surface: Any, program: dict[str, Any], config: Any) -> list[Bl
     normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
     axes = np.array([np.asarray(c["rotation"], dtype=np.float64)[2] for c in program["cylinders"]]).reshape(-1, 3)
     degrees = max(config.blend_degrees, config.face_axis_degrees)
-    # (a tapered cylinder's sides are the model's own, to the tessellation's sagitta)
-    drafted = on_drafted_walls(points, normals, program, 2.0 * config.tessellation_sagitta, degrees)
-    oblique = np.flatnonzero(oblique_mask(normals, axes, degrees) & ~drafted)
+    # (a tapered cylinder's sides are the model's own, to the tessellation's sagitta; a steep one's
+    # are offered to the edge blends as the chamfer a designer makes of a bevel)
+    wall_of = drafted_wall_of(points, normals, program, 2.0 * config.tessellation_sagitta, degrees)
+    tapers = np.array([abs(float(c.get("taper", 0.0))) for c in program["cylinders"]])
+    blends = config.edge_blends
+    bevel = (wall_of >= 0) & (tapers[wall_of] >= blends.bevel_degrees) & blends.enabled
+    bevel &= surface.resolution == 0 or blends.on_points
+    oblique = np.flatnonzero(oblique_mask(normals, axes, degrees) & ((wall_of < 0) | bevel))
     if len(oblique) == 0:
         return []
     # samples are spread evenly by area: their typical spacing links a region's samples, not its neighbours'
@@ -275,6 +292,7 @@ def blend_regions(surface: Any, program: dict[str, Any], config: Any) -> list[Bl
             beyond_reach=float(np.mean(~np.isfinite(distances))),
             points=region_points,
             normals=region_normals,
+            on_bevel=bool(bevel[members].mean() > 0.5),
         ))
     return found
 
@@ -292,7 +310,8 @@ def blends_report(
         return None if value is None else round(value * scale, 6)
 
     entries = []
-    for region in found:
+    reported = [region for region in found if region.made_as is not None or not region.on_bevel]
+    for region in reported:
         if region.made_as is not None:
             made = region.made_as
             approximation = (f"made as a {made['operation']} of {length(made['size'])} on "
@@ -320,6 +339,6 @@ def blends_report(
         "what": "faces of the input whose normals are oblique to every extrusion axis of the model: no "
                 "extrusion has them, so the model approximates them",
         "count": len(entries),
-        "area_share": round(sum(region.area_share for region in found), 5),
+        "area_share": round(sum(region.area_share for region in reported), 5),
         "regions": entries,
     }

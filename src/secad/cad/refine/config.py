@@ -198,8 +198,14 @@ class EdgeBlendsConfig:
     # more than this IoU (of the sizes that do, a designer's number first; else a grid multiple unless
     # the measured size fits better by more than typed.max_fit_loss)
     min_gain: float = 1e-4
+    # a drafted extrusion drafted this steeply (degrees) or more is a bevel (a mould's drafts are a
+    # few degrees, a chamfer's and a countersink's 30 to 60): a chamfer of the edge it bevels takes
+    # its place where, without it, the chamfer fits as well (not better: the draft is exact too)
+    bevel_degrees: float = 20.0
 
     def __post_init__(self) -> None:
+        if not 0 <= self.bevel_degrees <= 90:
+            raise ConfigError("EdgeBlendsConfig", "bevel_degrees", f"must be in [0, 90], not {self.bevel_degrees!r}")
         if self.max_regions < 0:
             raise ConfigError("EdgeBlendsConfig", "max_regions", f"must be >= 0, not {self.max_regions!r}")
         for name in ("probes", "max_edges", "max_piece_edges"):
@@ -267,11 +273,12 @@ class RefineConfig:
     # as a mean distance along its outline, or `taper_residual` of its distance to the lowest) is
     # offered as one tapered extrusion, drafted by at most `max_taper_degrees` off upright, and
     # continued over up to `taper_continuation` cap planes each way (a cone that a cap plane parts)
-    # (off by default: a drafted bevel is then no chamfer operation, and a dome's drafted rings build
-    # slowly where their curves leave faces OpenCascade's mesher cannot fill; `--drafts` turns it on)
-    tapers: bool = False
+    tapers: bool = True
     taper_tolerance: float = 1.0
     taper_residual: float = 0.25
+    # ... with no point of its highest section farther off the offset than `taper_tolerance` or this
+    # share of how far the offset moved (an outline whose ends stay put lies the whole of it off there)
+    taper_point_residual: float = 0.75
     max_taper_degrees: float = 75.0
     taper_continuation: int = 2
     # a drafted run of a slab's sections that starts or ends this share of the slab's height from one
@@ -470,7 +477,15 @@ class RefineConfig:
                 raise ConfigError("RefineConfig", name, f"must be at least 1, not {getattr(self, name)!r}")
         if not self.sheet_edge_depth > 0:
             raise ConfigError("RefineConfig", "sheet_edge_depth", f"must be positive, not {self.sheet_edge_depth!r}")
-        for name in ("section_change", "section_simplify", "wall_refit_noise", "sheet_bands", "sheet_smoothing"):
+        for name in (
+            "section_change",
+            "section_simplify",
+            "wall_refit_noise",
+            "sheet_bands",
+            "sheet_smoothing",
+            "taper_residual",
+            "taper_point_residual",
+        ):
             if getattr(self, name) < 0:
                 raise ConfigError("RefineConfig", name, f"must be >= 0, not {getattr(self, name)!r}")
         if not 0 < self.corner_degrees < 180:

@@ -20,6 +20,10 @@ sharp edge and blended it. So for each region, largest first:
    steps) and fits the occupancy samples better than without it (the samples near the region
    tested against the built solid's triangulation, as a blend is no extrusion that
    secad.cad.refine.occupancy knows).
+
+A bevel the model already has exactly, as a steeply drafted extrusion (a countersink, a chamfered
+rim), is a region too: where a chamfer of the edge that extrusion bevels fits as well without it, the
+chamfer takes its place, as the designer's operation.
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from secad.cad import brep
-from secad.cad.program import boolean_tree, tree_leaves
+from secad.cad.program import boolean_tree, taper_offset, tree_leaves
 from secad.cad.refine.blends import BlendRegion, meeting_point
 from secad.cad.refine.config import RefineConfig, TypedDimensionsConfig
 from secad.cad.refine.occupancy import occupancy_iou, program_inside
@@ -100,7 +104,7 @@ def merged_regions(found: list[BlendRegion], degrees: float) -> list[tuple[Blend
     for region in found:
         operation = OPERATIONS.get(region.kind)
         for position, (joined, members) in enumerate(groups):
-            if OPERATIONS.get(joined.kind) != operation or operation is None:
+            if OPERATIONS.get(joined.kind) != operation or operation is None or joined.on_bevel != region.on_bevel:
                 continue
             if (joined.axis is None) != (region.axis is None):
                 continue
@@ -332,7 +336,8 @@ class Trial:
 
     def __init__(self, shape: Any, edge_points: list[list[float]], frame: SolidFrame, elsewhere: np.ndarray,
                  near: np.ndarray, samples: Any, probes: np.ndarray, current_fit: float, allowed: float,
-                 nearer_than: float) -> None:
+                 nearer_than: float | None) -> None:
+        """`nearer_than` None: the blend replaces an exact drafted wall, and need only fit as well."""
         self.shape, self.edge_points, self.frame = shape, edge_points, frame
         self.elsewhere, self.near, self.samples, self.probes = elsewhere, near, samples, probes
         self.current_fit, self.allowed, self.nearer_than = current_fit, allowed, nearer_than
@@ -360,11 +365,15 @@ class Trial:
             if scored is None:
                 continue
             fit, deviation = scored
-            log.debug("edge blend %s %.6g on %d edges: fit %.5f (was %.5f), deviation %.3g (allowed %.3g, %.3g)",
+            log.debug("edge blend %s %.6g on %d edges: fit %.5f (was %.5f), deviation %.3g (allowed %.3g, %s)",
                       operation, size, len(self.edge_points), fit, self.current_fit, deviation, self.allowed,
-                      self.nearer_than)
-            on_surface = deviation <= min(self.allowed, self.nearer_than)
-            if on_surface and fit > self.current_fit + config.edge_blends.min_gain:
+                      "as well" if self.nearer_than is None else f"{self.nearer_than:.3g}")
+            if self.nearer_than is None:  # as well as the exact draft, to what a designer's number may lose
+                fits = deviation <= self.allowed and fit >= self.current_fit - config.typed.max_fit_loss
+            else:
+                fits = (deviation <= min(self.allowed, self.nearer_than)
+                        and fit > self.current_fit + config.edge_blends.min_gain)
+            if fits:
                 passing.append((designers, fit, deviation, size))
                 if designers:
                     break  # the simplest designer's number that fits: it is the one taken
@@ -385,7 +394,7 @@ def blend_families(
         region = entry[0]
         for family in families:
             first = family[0][0]
-            if OPERATIONS.get(first.kind) != OPERATIONS.get(region.kind):
+            if OPERATIONS.get(first.kind) != OPERATIONS.get(region.kind) or first.on_bevel != region.on_bevel:
                 continue
             widths = (width(first), width(region))
             if max(widths) > SAME_SECTION * min(widths):
@@ -464,6 +473,13 @@ def fit_edge_blends(
         probes = every_point[:: max(1, len(every_point) // settings.probes)]
 
         steps = steps_of(program, inside, points, tree, reach)
+        # a bevel the model has as a drafted extrusion is replaced only with that extrusion
+        on_bevel = all(region.on_bevel for region in regions)
+        cylinders = {int(c.get("index", p)): c for p, c in enumerate(program["cylinders"])}
+        if on_bevel and not any(taper_offset(cylinders[index]) for index in steps if index in cylinders):
+            log.debug("%s of %d regions on drafted walls: no drafted step (steps %s)", operation, len(regions),
+                      sorted(steps))
+            continue
         sharp = program_without(program, steps) if steps else program
         if sharp is None:
             log.debug("%s of %d regions: its steps are the whole model", operation, len(regions))
@@ -500,7 +516,7 @@ def fit_edge_blends(
         sharp_inside = program_inside(sharp, points)
         trial = Trial(sharp_built.shape, [point.tolist() for point, _ in along], frame, sharp_inside, near, samples,
                       probes, current_fit, settings.max_deviation * reach + config.tessellation_sagitta,
-                      settings.deviation_drop * current_deviation)
+                      None if on_bevel else settings.deviation_drop * current_deviation)
         # a chamfer's size as far as its flat reaches from its edges, the median over the family
         edge_distance = float(np.median([
             np.percentile(cKDTree(np.concatenate([samples_of_edge for _, samples_of_edge in each])).query(
@@ -540,6 +556,7 @@ def fit_edge_blends(
             "kind": regions[0].kind, "operation": operation, "size": round(size * frame.scale, 6),
             "edges": len(along), "regions": sum(len(members) for _, members in attempt),
             "steps_removed": sorted(steps),
+            "in_place_of": "drafted extrusions" if on_bevel else "steps",
             "fit_before": round(current_fit, 5), "fit_after": round(fit, 5),
             "deviation_before": round(current_deviation * frame.scale, 6),
             "deviation_after": round(deviation * frame.scale, 6),

@@ -201,14 +201,19 @@ def _single(region: shapely.Geometry) -> Polygon | None:
     return polygons[0] if len(polygons) == 1 else None
 
 
-def fitted_rate(parts: list[Polygon], heights: np.ndarray, tolerance: float, residual: float) -> float | None:
+def fitted_rate(
+    parts: list[Polygon], heights: np.ndarray, tolerance: float, residual: float, point_residual: float
+) -> float | None:
     """The rate at which the first part's outline moves outward with height to give the last (a mitred
     offset of it: their difference in area over their mean perimeter), or None where the parts change
     in another way: where some part lies further than `tolerance` (mean distance along its outline)
-    or than `residual` times its distance to the first part off the offset first part, or where the
-    last differs from the first by no more than `tolerance`. The end sections set the rate: they lie
-    next to the wall's edges, where a tessellation has its vertices, and sections between cut its
-    triangles deeper inside a curved wall."""
+    or than `residual` times its distance to the first part off the offset first part, where some
+    point of the last part's outline lies further than `tolerance` or `point_residual` times the
+    distance the offset moves it (every edge of a drafted wall moves: a cylinder sectioned across
+    its axis narrows like a draft along its sides while the ends of its outline stay put), or
+    where the last differs from the first by no more than `tolerance`. The end sections set the
+    rate: they lie next to the wall's edges, where a tessellation has its vertices, and sections
+    between cut its triangles deeper inside a curved wall."""
     first, last = parts[0], parts[-1]
     length = 0.5 * (first.length + last.length)
     if shapely.symmetric_difference(first, last).area / length <= tolerance:
@@ -220,6 +225,11 @@ def fitted_rate(parts: list[Polygon], heights: np.ndarray, tolerance: float, res
         offset = shapely.buffer(first, rate * float(height - heights[0]), join_style="mitre", mitre_limit=10.0)
         if shapely.symmetric_difference(offset, part).area / length > max(tolerance, residual * upright):
             return None
+    # the last part's points only (`offset` is the first moved to it): it has moved farthest, and
+    # nearer the first the sections' noise is as large as the motion
+    moved = abs(rate * float(heights[-1] - heights[0]))
+    if shapely.hausdorff_distance(offset, last) > max(tolerance, point_residual * moved):
+        return None
     return rate
 
 
@@ -251,7 +261,7 @@ def _tapered_runs(parts: list[Polygon], heights: np.ndarray, config: RefineConfi
     """The longest runs of consecutive sections (first, last, rate) that one taper fits, bottom up; a
     run ends where the next section breaks the fit, and the next run starts at its last section."""
     tolerance = config.taper_tolerance * config.tessellation_sagitta
-    whole = fitted_rate(parts, heights, tolerance, config.taper_residual)
+    whole = fitted_rate(parts, heights, tolerance, config.taper_residual, config.taper_point_residual)
     if whole is not None:
         return [(0, len(parts) - 1, whole)]
     runs = []
@@ -259,7 +269,13 @@ def _tapered_runs(parts: list[Polygon], heights: np.ndarray, config: RefineConfi
     while start < len(parts) - 1:
         end, rate = start, None
         while end + 1 < len(parts):
-            found = fitted_rate(parts[start : end + 2], heights[start : end + 2], tolerance, config.taper_residual)
+            found = fitted_rate(
+                parts[start : end + 2],
+                heights[start : end + 2],
+                tolerance,
+                config.taper_residual,
+                config.taper_point_residual,
+            )
             if found is None:
                 break
             end, rate = end + 1, found
@@ -354,7 +370,13 @@ def _ring_tapers(
     tolerance = config.taper_tolerance * config.tessellation_sagitta
     rings = []
     for first, last, rate in _tapered_runs(outers, heights, config):
-        hole_rate = fitted_rate(holes[first : last + 1], heights[first : last + 1], tolerance, config.taper_residual)
+        hole_rate = fitted_rate(
+            holes[first : last + 1],
+            heights[first : last + 1],
+            tolerance,
+            config.taper_residual,
+            config.taper_point_residual,
+        )
         upright = all(
             shapely.symmetric_difference(holes[first], hole).area <= tolerance * hole.length
             for hole in holes[first + 1 : last + 1]
