@@ -257,11 +257,16 @@ def _folds(polygon: Polygon, offset: float) -> bool:
     return False
 
 
+def _taper_rate(parts: list[Polygon], heights: np.ndarray, config: RefineConfig) -> float | None:
+    """`fitted_rate` at the tolerances of `config` (its taper_* fields and tessellation sagitta)."""
+    tolerance = config.taper_tolerance * config.tessellation_sagitta
+    return fitted_rate(parts, heights, tolerance, config.taper_residual, config.taper_point_residual)
+
+
 def _tapered_runs(parts: list[Polygon], heights: np.ndarray, config: RefineConfig) -> list[tuple[int, int, float]]:
     """The longest runs of consecutive sections (first, last, rate) that one taper fits, bottom up; a
     run ends where the next section breaks the fit, and the next run starts at its last section."""
-    tolerance = config.taper_tolerance * config.tessellation_sagitta
-    whole = fitted_rate(parts, heights, tolerance, config.taper_residual, config.taper_point_residual)
+    whole = _taper_rate(parts, heights, config)
     if whole is not None:
         return [(0, len(parts) - 1, whole)]
     runs = []
@@ -269,13 +274,7 @@ def _tapered_runs(parts: list[Polygon], heights: np.ndarray, config: RefineConfi
     while start < len(parts) - 1:
         end, rate = start, None
         while end + 1 < len(parts):
-            found = fitted_rate(
-                parts[start : end + 2],
-                heights[start : end + 2],
-                tolerance,
-                config.taper_residual,
-                config.taper_point_residual,
-            )
+            found = _taper_rate(parts[start : end + 2], heights[start : end + 2], config)
             if found is None:
                 break
             end, rate = end + 1, found
@@ -370,13 +369,7 @@ def _ring_tapers(
     tolerance = config.taper_tolerance * config.tessellation_sagitta
     rings = []
     for first, last, rate in _tapered_runs(outers, heights, config):
-        hole_rate = fitted_rate(
-            holes[first : last + 1],
-            heights[first : last + 1],
-            tolerance,
-            config.taper_residual,
-            config.taper_point_residual,
-        )
+        hole_rate = _taper_rate(holes[first : last + 1], heights[first : last + 1], config)
         upright = all(
             shapely.symmetric_difference(holes[first], hole).area <= tolerance * hole.length
             for hole in holes[first + 1 : last + 1]
