@@ -9,6 +9,7 @@ A loop is a closed chain of curves, counter-clockwise; a profile is an outer loo
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from OCP.Bnd import Bnd_Box
@@ -187,13 +188,24 @@ def _lifted(shape: TopoDS_Shape, height: float) -> TopoDS_Shape:
     return BRepBuilderAPI_Transform(shape, lift, True).Shape()
 
 
-def _edges_of(wire: TopoDS_Wire) -> list[TopoDS_Edge]:
+def _explored(shape: TopoDS_Shape, kind: Any, cast: Any) -> list[Any]:
+    """The sub-shapes of one kind (a TopAbs value) in a shape, in the explorer's order, each cast
+    (TopoDS.Edge, TopoDS.Solid, ...)."""
     found = []
-    explorer = TopExp_Explorer(wire, TopAbs_EDGE)
+    explorer = TopExp_Explorer(shape, kind)
     while explorer.More():
-        found.append(TopoDS.Edge(explorer.Current()))
+        found.append(cast(explorer.Current()))
         explorer.Next()
     return found
+
+
+def _edges_of(wire: TopoDS_Wire) -> list[TopoDS_Edge]:
+    return _explored(wire, TopAbs_EDGE, TopoDS.Edge)
+
+
+def solids_of(shape: TopoDS_Shape) -> list[Any]:
+    """The TopoDS_Solids in a shape."""
+    return _explored(shape, TopAbs_SOLID, TopoDS.Solid)
 
 
 def _side(bottom: TopoDS_Edge, top: TopoDS_Edge) -> TopoDS_Face:

@@ -67,7 +67,7 @@ class ShownParts:
                     remainder = brep.cut(parts[index], tool)
                 except Exception:  # only the per-cylinder display suffers: show the part uncut
                     remainder = parts[index]
-                if solids_of(remainder):
+                if brep.solids_of(remainder):
                     parts[index] = remainder
                 else:  # a part wholly inside the tool is gone from the model
                     del parts[index]
@@ -330,23 +330,9 @@ def _describe(error: BaseException) -> str:
     return f"{type(error).__name__}: {message}" if message else type(error).__name__
 
 
-def solids_of(shape: Any) -> list[Any]:
-    """The TopoDS_Solids in a shape."""
-    from OCP.TopAbs import TopAbs_SOLID
-    from OCP.TopExp import TopExp_Explorer
-    from OCP.TopoDS import TopoDS
-
-    found = []
-    explorer = TopExp_Explorer(shape, TopAbs_SOLID)
-    while explorer.More():
-        found.append(TopoDS.Solid(explorer.Current()))
-        explorer.Next()
-    return found
-
-
 def as_build123d(shape: Any) -> Any:
     """A build123d Solid (or Compound of Solids) for a TopoDS shape, for the exporters."""
     import build123d
 
-    solids = [build123d.Solid(solid) for solid in solids_of(shape)]
+    solids = [build123d.Solid(solid) for solid in brep.solids_of(shape)]
     return solids[0] if len(solids) == 1 else build123d.Compound(solids)
